@@ -1,0 +1,1 @@
+//! gonio-sim: a simulated pgII gonio-photometer that speaks goniod's serial protocol.

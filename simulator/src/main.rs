@@ -1,0 +1,3 @@
+fn main() {
+    println!("gonio-sim {}", env!("CARGO_PKG_VERSION"));
+}

@@ -1,0 +1,1 @@
+//! Per-sample solid-angle weights for irregular sampling on the sphere. TODO(issue 2).

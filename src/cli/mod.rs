@@ -1,0 +1,94 @@
+//! Command-line interface. Each subcommand lives in its own file with its own `Args`.
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+mod bench_device;
+mod bench_store;
+mod bench_walter;
+mod bench_ward;
+mod export;
+mod fit_walter;
+mod fit_ward;
+mod import;
+mod info;
+mod plan;
+mod query;
+mod scan;
+mod score;
+
+/// goniod: acquisition, storage and BSDF models for the pgII gonio-photometer.
+#[derive(Parser, Debug)]
+#[command(name = "goniod", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Evaluate a model (XML or Walter JSON) at `theta_in phi_in theta_out phi_out` lines from stdin.
+    Query(query::Args),
+    /// Components, basis, rank, hemispherical values and health report of a model.
+    Info(info::Args),
+    /// Fit measurements to a model.
+    #[command(subcommand)]
+    Fit(FitCommand),
+    /// Truth metrics of a model against a reference material or model.
+    Score(score::Args),
+    /// Scan plans.
+    Plan(plan::Args),
+    /// Make a scan in the database from pab-opto files.
+    Import(import::Args),
+    /// Write a stored scan as pab-opto files.
+    Export(export::Args),
+    /// Run scans from the command line.
+    Scan(scan::Args),
+    /// Benchmarks (figures go to docs/benchmarks.md).
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// Print version and build provenance.
+    Version,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum FitCommand {
+    /// Fit the Walter et al. 2007 microfacet model.
+    Walter(fit_walter::Args),
+    /// The data-driven route of Ward et al. (lobes, mesh, transport, tensor tree / Klems).
+    Ward(fit_ward::Args),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Driver throughput through a pseudo-terminal.
+    Device(bench_device::Args),
+    /// SQLite sample ingest.
+    Store(bench_store::Args),
+    /// Walter fit speed and accuracy.
+    Walter(bench_walter::Args),
+    /// Ward route speed and accuracy.
+    Ward(bench_ward::Args),
+}
+
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Query(a) => query::run(a),
+        Command::Info(a) => info::run(a),
+        Command::Fit(FitCommand::Walter(a)) => fit_walter::run(a),
+        Command::Fit(FitCommand::Ward(a)) => fit_ward::run(a),
+        Command::Score(a) => score::run(a),
+        Command::Plan(a) => plan::run(a),
+        Command::Import(a) => import::run(a),
+        Command::Export(a) => export::run(a),
+        Command::Scan(a) => scan::run(a),
+        Command::Bench(BenchCommand::Device(a)) => bench_device::run(a),
+        Command::Bench(BenchCommand::Store(a)) => bench_store::run(a),
+        Command::Bench(BenchCommand::Walter(a)) => bench_walter::run(a),
+        Command::Bench(BenchCommand::Ward(a)) => bench_ward::run(a),
+        Command::Version => {
+            println!("goniod {} ({})", goniod::VERSION, goniod::GIT_HASH);
+            Ok(())
+        }
+    }
+}

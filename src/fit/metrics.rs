@@ -1,0 +1,1 @@
+//! Truth metrics shared by the fitting routes (issue 6).

@@ -1,0 +1,9 @@
+//! Fitting measured samples to models (core layer, pure).
+//!
+//! * [`walter`]: the Walter et al. 2007 fit (variable projection, multi-start).
+//! * [`ward`]: the data-driven route (lobes, incident mesh, mass transport).
+//! * [`metrics`]: truth metrics shared by both routes.
+
+pub mod metrics;
+pub mod walter;
+pub mod ward;

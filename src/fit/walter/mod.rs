@@ -1,0 +1,1 @@
+//! Walter et al. 2007 fit (issue 6).

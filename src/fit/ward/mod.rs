@@ -1,0 +1,1 @@
+//! Ward et al. data-driven route (issue 7).

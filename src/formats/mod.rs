@@ -1,0 +1,7 @@
+//! Text formats goniod reads and writes (core layer, pure).
+//!
+//! * [`pabopto`]: pgII "Mountain" measurement exports, RADIANCE `pabopto2bsdf` input.
+//! * [`xml`]: LBNL/WINDOW XML BSDF files (Klems matrices and tensor trees).
+
+pub mod pabopto;
+pub mod xml;

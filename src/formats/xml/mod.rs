@@ -1,0 +1,1 @@
+//! LBNL XML BSDF files.

@@ -1,0 +1,27 @@
+//! goniod: the software beside a pgII gonio-photometer.
+//!
+//! The crate is split in two layers, and dependencies point one way only:
+//!
+//! * **core** (pure, no I/O, no async): [`bsdf`] holds geometry, conventions and every BSDF
+//!   representation behind one [`bsdf::Bsdf`] interface; [`formats`] reads and writes pab-opto
+//!   and LBNL XML text; [`fit`] turns samples into models.
+//! * **shell**: [`device`] (protocol, driver, transports), [`acquisition`] (plans and the run
+//!   engine), [`store`] (SQLite through sqlx), [`jobs`] (workers) and [`api`] (axum). The shell
+//!   wires the core to the world and holds no numerics.
+//!
+//! The core never imports the shell.
+
+pub mod bsdf;
+pub mod fit;
+pub mod formats;
+
+pub mod acquisition;
+pub mod api;
+pub mod device;
+pub mod jobs;
+pub mod store;
+
+/// goniod's version, for provenance records.
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");
+/// The git commit goniod was built from ("unknown" outside a checkout).
+pub const GIT_HASH: &str = env!("GONIOD_GIT_HASH");
