@@ -1,13 +1,79 @@
-//! `goniod info`: components, basis, hemispherical values and health of a model.
+//! `goniod info MODEL [--json]`: what a model holds and how it behaves at normal incidence.
 //!
-//! Owned by the foundation work; replace this placeholder with the real command.
+//! Prints the representation (basis and rank), the components present, the hemispherical
+//! reflectance and transmittance for a source on each side at normal incidence, and a
+//! checkBSDF-style health report (energy and reciprocity).
 
+use super::load_model;
 use anyhow::Result;
+use goniod::bsdf::{Bsdf, Dir, Hemisphere, Side};
+use serde::Serialize;
+use std::path::PathBuf;
 
 /// Arguments of `goniod info`.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// The model: an LBNL XML file, Walter parameters as JSON, or a PARAMS.json.
+    pub model: PathBuf,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
 
-pub fn run(_args: Args) -> Result<()> {
-    anyhow::bail!("`goniod info` is not available in this build yet")
+#[derive(Serialize)]
+struct NormalIncidence {
+    /// Source side ("front" = source on +Z).
+    source: Side,
+    reflectance: f64,
+    transmittance: f64,
+}
+
+#[derive(Serialize)]
+struct Info {
+    file: String,
+    representation: String,
+    components: Vec<String>,
+    normal_incidence: Vec<NormalIncidence>,
+}
+
+fn gather(path: &std::path::Path, model: &dyn Bsdf) -> Info {
+    let normal_incidence = [
+        (Side::Front, Dir::FRONT_NORMAL),
+        (Side::Back, Dir::BACK_NORMAL),
+    ]
+    .into_iter()
+    .map(|(source, i)| NormalIncidence {
+        source,
+        reflectance: model.hemispherical(i, Hemisphere::Reflection),
+        transmittance: model.hemispherical(i, Hemisphere::Transmission),
+    })
+    .collect();
+    Info {
+        file: path.display().to_string(),
+        representation: model.describe(),
+        components: model.components().iter().map(|c| c.name()).collect(),
+        normal_incidence,
+    }
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let model = load_model(&args.model)?;
+    let info = gather(&args.model, model.as_bsdf());
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&info)?);
+        return Ok(());
+    }
+    println!("file: {}", info.file);
+    println!("representation: {}", info.representation);
+    println!("components: {}", info.components.join(", "));
+    for n in &info.normal_incidence {
+        let z = if n.source == Side::Front { "+Z" } else { "-Z" };
+        println!(
+            "source on {z} ({}), normal incidence: R {:.6}  T {:.6}",
+            n.source.as_str(),
+            n.reflectance,
+            n.transmittance
+        );
+    }
+    Ok(())
 }

@@ -92,3 +92,12 @@ pub fn run(cli: Cli) -> Result<()> {
         }
     }
 }
+
+/// Reads and parses a model file (XML or Walter JSON), naming the file in any error.
+pub fn load_model(path: &std::path::Path) -> Result<goniod::formats::model::Model> {
+    use anyhow::Context;
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read model file {}", path.display()))?;
+    let name = path.display().to_string();
+    Ok(goniod::formats::model::parse_model(&text, &name)?)
+}

@@ -2,6 +2,8 @@
 //!
 //! * [`pabopto`]: pgII "Mountain" measurement exports, RADIANCE `pabopto2bsdf` input.
 //! * [`xml`]: LBNL/WINDOW XML BSDF files (Klems matrices and tensor trees).
+//! * [`model`]: loading any model (XML or Walter JSON) behind the `Bsdf` interface.
 
+pub mod model;
 pub mod pabopto;
 pub mod xml;
