@@ -17,6 +17,7 @@ pub mod formats;
 
 pub mod acquisition;
 pub mod api;
+pub mod config;
 pub mod device;
 pub mod jobs;
 pub mod store;

@@ -37,7 +37,9 @@ impl Radiance {
 }
 
 fn required() -> bool {
-    std::env::var("REQUIRE_RADIANCE").map(|v| v == "1").unwrap_or(false)
+    std::env::var("REQUIRE_RADIANCE")
+        .map(|v| v == "1")
+        .unwrap_or(false)
 }
 
 /// Reports a missing prerequisite: a visible skip, or a failure under `REQUIRE_RADIANCE=1`.
@@ -51,13 +53,17 @@ pub fn skip_or_fail(test: &str, why: &str) {
 
 fn venv_candidates() -> Vec<PathBuf> {
     let mut v = Vec::new();
-    if let Ok(p) = std::env::var("GONIOD_RADIANCE_VENV") {
+    if let Ok(p) = std::env::var("GONIO_RADIANCE_VENV") {
         v.push(PathBuf::from(p));
     }
     if let Ok(t) = std::env::var("CARGO_TARGET_DIR") {
         v.push(Path::new(&t).join("venv"));
     }
-    v.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("target").join("venv"));
+    v.push(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("target")
+            .join("venv"),
+    );
     v
 }
 
@@ -84,21 +90,24 @@ pub fn radiance(test: &str) -> Option<Radiance> {
     }
     skip_or_fail(
         test,
-        "RADIANCE (pyradiance 1.3.1) not found; run .ci/run or set GONIOD_RADIANCE_VENV",
+        "RADIANCE (pyradiance 1.3.1) not found; run .ci/run or set GONIO_RADIANCE_VENV",
     );
     None
 }
 
 /// The shared XML test data directory (`../shared/data/xml`), or a skip/failure.
 pub fn shared_xml(test: &str) -> Option<PathBuf> {
-    let dir = std::env::var("GONIOD_SHARED_DATA")
+    let dir = std::env::var("GONIO_SHARED_DATA")
         .map(PathBuf::from)
         .unwrap_or_else(|_| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"))
         .join("xml");
     if dir.is_dir() {
         Some(dir)
     } else {
-        skip_or_fail(test, &format!("shared test data not found at {}", dir.display()));
+        skip_or_fail(
+            test,
+            &format!("shared test data not found at {}", dir.display()),
+        );
         None
     }
 }

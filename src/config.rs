@@ -1,0 +1,231 @@
+//! Daemon configuration (shell layer): defaults compiled in, then a `--config` file, then
+//! `GONIOD_*` environment variables, each overriding the one before key by key.
+//!
+//! Every key is checked at start-up: an unknown key, a wrong type or an unsafe combination
+//! (a non-loopback listen address without a token) is an error that names the key.
+
+use figment::providers::{Env, Format, Toml};
+use figment::Figment;
+use serde::{Deserialize, Serialize};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// The default configuration file, compiled into the binary.
+pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
+
+/// Why the configuration was refused.
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    #[error("configuration: {0}")]
+    Figment(Box<figment::Error>),
+    #[error("configuration file {0}: not found")]
+    Missing(PathBuf),
+    #[error("configuration key `{key}`: {message}")]
+    Invalid { key: String, message: String },
+}
+
+/// How goniod reaches its instrument.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DeviceKind {
+    Simulated,
+    Serial,
+    Tcp,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeviceConfig {
+    pub kind: DeviceKind,
+    /// Simulated material preset name or material file.
+    pub material: String,
+    pub seed: u64,
+    /// Simulated clock factor.
+    pub speed: f64,
+    /// Serial port path.
+    pub port: String,
+    pub baud: u32,
+    /// TCP address of a device server.
+    pub address: String,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JobsConfig {
+    pub workers: usize,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ApiConfig {
+    pub token: String,
+}
+
+/// Log output style.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogFormat {
+    Human,
+    Json,
+}
+
+/// The whole configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub listen: SocketAddr,
+    pub database: PathBuf,
+    pub log_format: LogFormat,
+    pub device: DeviceConfig,
+    pub jobs: JobsConfig,
+    pub api: ApiConfig,
+}
+
+impl Config {
+    /// Defaults, then `file` (if given), then the process environment.
+    pub fn load(file: Option<&Path>) -> Result<Config, ConfigError> {
+        Self::load_with_env(file, Env::prefixed("GONIOD_").split("__"))
+    }
+
+    /// As [`Config::load`] with an explicit environment provider (for tests).
+    pub fn load_with_env(file: Option<&Path>, env: Env) -> Result<Config, ConfigError> {
+        let mut fig = Figment::from(Toml::string(DEFAULT_TOML));
+        if let Some(f) = file {
+            if !f.exists() {
+                return Err(ConfigError::Missing(f.to_path_buf()));
+            }
+            fig = fig.merge(Toml::file(f));
+        }
+        let cfg: Config = fig
+            .merge(env)
+            .extract()
+            .map_err(|e| ConfigError::Figment(Box::new(e)))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks value ranges and safety rules that types alone cannot express.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |key: &str, message: String| {
+            Err(ConfigError::Invalid {
+                key: key.to_string(),
+                message,
+            })
+        };
+        if !self.listen.ip().is_loopback() && self.api.token.is_empty() {
+            return bad(
+                "listen",
+                format!(
+                    "{} is not a loopback address; set api.token (GONIOD_API__TOKEN) to expose the API",
+                    self.listen
+                ),
+            );
+        }
+        if !(self.device.speed.is_finite() && self.device.speed > 0.0) {
+            return bad(
+                "device.speed",
+                format!("must be > 0, got {}", self.device.speed),
+            );
+        }
+        if self.jobs.workers == 0 || self.jobs.workers > 64 {
+            return bad(
+                "jobs.workers",
+                format!("must be 1..=64, got {}", self.jobs.workers),
+            );
+        }
+        if self.device.baud == 0 {
+            return bad("device.baud", "must be > 0".into());
+        }
+        if self.database.as_os_str().is_empty() {
+            return bad("database", "must not be empty".into());
+        }
+        if self.device.kind == DeviceKind::Simulated && self.device.material.trim().is_empty() {
+            return bad(
+                "device.material",
+                "must name a material preset or file".into(),
+            );
+        }
+        Ok(())
+    }
+
+    /// A stable hash of the effective configuration (token excluded), for scan provenance.
+    pub fn provenance_hash(&self) -> String {
+        let mut c = self.clone();
+        c.api.token = String::new();
+        let text = serde_json::to_string(&c).unwrap_or_default();
+        // FNV-1a 64: small, stable across builds and platforms.
+        let mut h: u64 = 0xcbf29ce484222325;
+        for b in text.bytes() {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x100000001b3);
+        }
+        format!("{h:016x}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Figment reads the real environment; each test uses its own prefix so tests cannot race.
+    fn env(prefix: &str, vars: &[(&str, &str)]) -> Env {
+        for (k, v) in vars {
+            std::env::set_var(format!("{prefix}{k}"), v);
+        }
+        Env::prefixed(prefix).split("__")
+    }
+
+    #[test]
+    fn defaults_are_valid() {
+        let c = Config::load_with_env(None, Env::prefixed("GONIOD_NOTHING_SET_")).unwrap();
+        assert_eq!(c.listen.to_string(), "127.0.0.1:8080");
+        assert_eq!(c.device.kind, DeviceKind::Simulated);
+        assert_eq!(c.device.material, "frosted-glass");
+        assert_eq!(c.jobs.workers, 2);
+        assert!(c.api.token.is_empty());
+    }
+
+    #[test]
+    fn environment_overrides_nested_keys() {
+        let e = env(
+            "GONIODT1_",
+            &[("LISTEN", "127.0.0.1:0"), ("DEVICE__SPEED", "1000")],
+        );
+        let c = Config::load_with_env(None, e).unwrap();
+        assert_eq!(c.listen.port(), 0);
+        assert_eq!(c.device.speed, 1000.0);
+    }
+
+    #[test]
+    fn errors_name_the_key() {
+        let e = env("GONIODT2_", &[("DEVICE__SEED", "abc")]);
+        let msg = Config::load_with_env(None, e).unwrap_err().to_string();
+        assert!(msg.to_lowercase().contains("device.seed"), "{msg}");
+        let e = env("GONIODT3_", &[("JOBS__WORKERS", "0")]);
+        let msg = Config::load_with_env(None, e).unwrap_err().to_string();
+        assert!(msg.contains("jobs.workers"), "{msg}");
+    }
+
+    #[test]
+    fn non_loopback_needs_a_token() {
+        let e = env("GONIODT4_", &[("LISTEN", "0.0.0.0:8080")]);
+        let msg = Config::load_with_env(None, e).unwrap_err().to_string();
+        assert!(msg.contains("listen") && msg.contains("token"), "{msg}");
+    }
+
+    #[test]
+    fn unknown_keys_in_a_file_are_rejected() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("c.toml");
+        std::fs::write(&f, "[device]\nkindd = \"serial\"\n").unwrap();
+        let msg = Config::load_with_env(Some(&f), Env::prefixed("GONIOD_NOTHING_SET_"))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("kindd"), "{msg}");
+        assert!(
+            Config::load_with_env(Some(&dir.path().join("nope.toml")), Env::prefixed("X_"))
+                .is_err()
+        );
+    }
+}
