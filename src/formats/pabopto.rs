@@ -1,1 +1,0 @@
-//! pab-opto measurement files.
