@@ -1,1 +1,195 @@
-//! Ward et al. data-driven route (issue 7).
+//! Ward et al. data-driven route (issue 7): sparse, irregular pgII scans to a BSDF at any
+//! incident direction (core layer, pure: no I/O, no async).
+//!
+//! The stages, one module each:
+//!
+//! * [`lobes`]: per incident direction, Gaussian lobes fitted to the samples (peaks fitted
+//!   directly, the rest averaged on an equal-solid-angle grid), with a per-incident fit error.
+//! * [`mesh`]: the incident directions as a chain in theta (isotropic), a spherical Delaunay
+//!   triangulation (anisotropic), or a chain along a line (all on one great circle through the
+//!   normal); symmetry from the phi coverage.
+//! * [`transport`]: an exact transportation-problem solver for the plan along each mesh edge.
+//! * [`interp`]: displacement interpolation at any incident direction; [`WardModel`]
+//!   implements [`crate::bsdf::Bsdf`], so every output (tensor tree, Klems) is "sample the
+//!   model".
+//! * [`synth`]: pgII-like synthetic scans from an analytic BSDF, for tests and benchmarks.
+
+pub mod interp;
+pub mod lobes;
+pub mod mesh;
+pub mod synth;
+pub mod transport;
+
+pub use interp::{ComponentModel, WardModel};
+pub use lobes::{FitError, Lobe, LobeOptions, LobeSet};
+pub use mesh::{Mesh, Symmetry};
+
+use crate::bsdf::geom::{Angles, Component, Side};
+use crate::bsdf::measured::IncidentSet;
+use rayon::prelude::*;
+use serde::Serialize;
+use std::time::Instant;
+use thiserror::Error;
+
+/// Why the route could not build a model.
+#[derive(Debug, Error)]
+pub enum WardError {
+    #[error("no measured incident sets given")]
+    NoData,
+    #[error("incident set at {incident} has no samples")]
+    EmptySet { incident: Angles },
+    #[error("incident set at {incident}, sample {index}: {why}")]
+    BadSample {
+        incident: Angles,
+        index: usize,
+        why: String,
+    },
+    #[error("component {component}: {why}")]
+    Mesh { component: Component, why: String },
+    #[error("component {component}, edge {a}-{b}: {source}")]
+    Transport {
+        component: Component,
+        a: usize,
+        b: usize,
+        source: transport::TransportError,
+    },
+}
+
+/// Options of the whole route.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct WardOptions {
+    pub lobes: LobeOptions,
+    /// Forced symmetry (`pabopto2bsdf -s`); `None` detects it from the phi coverage.
+    pub symmetry: Option<Symmetry>,
+}
+
+/// Fit quality of one incident direction.
+#[derive(Clone, Debug, Serialize)]
+pub struct IncidentReport {
+    pub component: String,
+    pub theta: f64,
+    pub phi: f64,
+    pub samples: usize,
+    pub lobes: usize,
+    pub peaks: usize,
+    pub rel_rms: f64,
+    pub log_rms: f64,
+    pub measured_integral: f64,
+    pub model_volume: f64,
+}
+
+/// What the route did and how long each stage took.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct FitReport {
+    pub seconds_lobes: f64,
+    pub seconds_mesh: f64,
+    pub seconds_transport: f64,
+    pub lobes: usize,
+    pub edges: usize,
+    pub per_incident: Vec<IncidentReport>,
+    /// Per component: the symmetry used and the mesh kind.
+    pub meshes: Vec<(String, String, String)>,
+}
+
+/// Runs lobes, mesh and transport on measured sets (any mix of components and sides).
+pub fn fit(sets: &[IncidentSet], opts: &WardOptions) -> Result<(WardModel, FitReport), WardError> {
+    if sets.is_empty() {
+        return Err(WardError::NoData);
+    }
+    let mut report = FitReport::default();
+    let mut comps: Vec<Component> = sets.iter().map(|s| s.component).collect();
+    comps.sort();
+    comps.dedup();
+    let mut models = Vec::new();
+    for component in comps {
+        let group: Vec<IncidentSet> = sets
+            .iter()
+            .filter(|s| s.component == component)
+            .map(canonical)
+            .collect();
+        let group = merge_duplicates(group);
+        let t0 = Instant::now();
+        let fitted: Result<Vec<LobeSet>, WardError> = group
+            .par_iter()
+            .map(|s| lobes::fit_lobes(s, &opts.lobes))
+            .collect();
+        let fitted = fitted?;
+        report.seconds_lobes += t0.elapsed().as_secs_f64();
+        for (ls, s) in fitted.iter().zip(&group) {
+            let a = uncanonical_dir(ls.incident, component.source).angles();
+            report.per_incident.push(IncidentReport {
+                component: component.name(),
+                theta: a.theta,
+                phi: a.phi,
+                samples: s.samples.len(),
+                lobes: ls.lobes.len(),
+                peaks: ls.peaks,
+                rel_rms: ls.error.rel_rms,
+                log_rms: ls.error.log_rms,
+                measured_integral: ls.error.measured_integral,
+                model_volume: ls.error.model_volume,
+            });
+            report.lobes += ls.lobes.len();
+        }
+        let cm = interp::ComponentModel::build(component, fitted, opts.symmetry, &mut report)?;
+        report.meshes.push((
+            component.name(),
+            format!("{:?}", cm.symmetry),
+            cm.mesh.kind().to_string(),
+        ));
+        report.edges += cm.edge_count();
+        models.push(cm);
+    }
+    Ok((WardModel::new(models), report))
+}
+
+/// Moves a set whose source is on the back into the front frame (z negated on every vector),
+/// so meshes and lobes are always built for a front source.
+fn canonical(s: &IncidentSet) -> IncidentSet {
+    if s.component.source == Side::Front {
+        return s.clone();
+    }
+    IncidentSet {
+        incident: s.incident.flipped_z(),
+        component: s.component,
+        samples: s
+            .samples
+            .iter()
+            .map(|x| crate::bsdf::measured::Sample {
+                outgoing: x.outgoing.flipped_z(),
+                value: x.value,
+            })
+            .collect(),
+        label: s.label.clone(),
+    }
+}
+
+/// The inverse of [`canonical`] for one direction.
+pub(crate) fn uncanonical_dir(d: crate::bsdf::Dir, source: Side) -> crate::bsdf::Dir {
+    match source {
+        Side::Front => d,
+        Side::Back => d.flipped_z(),
+    }
+}
+
+/// Sorts sets into a canonical order (theta, then phi) and merges sets measured at the same
+/// incident direction (duplicate files) into one, so the result never depends on file order.
+fn merge_duplicates(mut group: Vec<IncidentSet>) -> Vec<IncidentSet> {
+    let key = |s: &IncidentSet| {
+        let a = s.incident.angles();
+        let phi = if a.theta < 1e-6 { 0.0 } else { a.phi };
+        ((a.theta * 1e6).round() as i64, (phi * 1e6).round() as i64)
+    };
+    group.sort_by_key(key);
+    let mut out: Vec<IncidentSet> = Vec::new();
+    for s in group {
+        if let Some(last) = out.last_mut() {
+            if last.incident.angle_to(s.incident) < 1e-6 {
+                last.samples.extend_from_slice(&s.samples);
+                continue;
+            }
+        }
+        out.push(s);
+    }
+    out
+}

@@ -1,0 +1,514 @@
+//! Displacement interpolation between measured incident directions, and the resulting
+//! [`Bsdf`].
+//!
+//! Along a mesh edge at fraction `t`, each flow `(i -> j, mass f)` of the edge's optimal plan
+//! becomes one lobe: direction the slerp of `d_i` and `d_j`, `r^2` the blend of `r_i^2` and
+//! `r_j^2`, volume `f` times the linear blend of the two vertices' total volumes (so the total
+//! volume interpolates linearly and each lobe's peak follows from its volume). Inside a
+//! triangle `(a, b, c)` with barycentric weights, the plans of the two edges leaving the
+//! lowest-numbered vertex `a` are combined: flows `a_i -> b_j` (mass `f`) and `a_i -> c_k`
+//! (mass `g`) give a lobe of mass `f g / m_i` at the weighted spherical (Karcher) mean of the
+//! three directions, which on an edge reduces to the slerp. Vertex numbering is canonical
+//! (sorted by theta, phi), so the choice of `a` never depends on file order.
+//!
+//! Costs are `angle(d_i, d_j)^2 + (r_i - r_j)^2` (REFERENCE §5) without RADIANCE's image
+//! neighbourhood term: goniod's lobes are few and fitted, not grid cells, so there is no
+//! image to compare.
+
+use super::lobes::{self, Lobe, LobeSet};
+use super::mesh::{stereographic, Location, Mesh, Symmetry};
+use super::transport::{self, Plan};
+use super::{FitReport, WardError};
+use crate::bsdf::geom::{Component, Dir, Hemisphere, Side};
+use crate::bsdf::Bsdf;
+use glam::DVec3;
+use rayon::prelude::*;
+use std::cell::RefCell;
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// One measured component: its vertices (lobe sets, canonical front-source frame), mesh and
+/// one optimal plan per mesh edge.
+#[derive(Clone, Debug)]
+pub struct ComponentModel {
+    pub component: Component,
+    pub symmetry: Symmetry,
+    /// Smallest phi of the measured arc (radians): the reference azimuth for isotropic data
+    /// and the mirror line for bilateral/quadrilateral data.
+    pub phi_ref: f64,
+    pub vertices: Vec<LobeSet>,
+    pub mesh: Mesh,
+    /// Plans keyed by `(a, b)` with `a < b`, flows from `a` to `b`.
+    pub plans: BTreeMap<(usize, usize), Plan>,
+    /// BSDF floor (1/sr).
+    pub floor: f64,
+    /// Whether vertex 0 was synthesised (normal incidence for isotropic data).
+    pub synthesised_normal: bool,
+}
+
+/// Transport cost between two lobes.
+fn cost(a: &Lobe, b: &Lobe) -> f64 {
+    let ang = a.dir.angle_to(b.dir);
+    let dr = a.r2.sqrt() - b.r2.sqrt();
+    ang * ang + dr * dr
+}
+
+/// The optimal plan from lobe set `a` to lobe set `b`.
+pub fn plan_between(a: &[Lobe], b: &[Lobe]) -> Result<Plan, transport::TransportError> {
+    let sa: Vec<f64> = a.iter().map(|l| l.volume()).collect();
+    let sb: Vec<f64> = b.iter().map(|l| l.volume()).collect();
+    let mut c = Vec::with_capacity(a.len() * b.len());
+    for la in a {
+        for lb in b {
+            c.push(cost(la, lb));
+        }
+    }
+    transport::solve(&sa, &sb, &c)
+}
+
+/// Weighted spherical mean (Karcher mean) of unit vectors; exact slerp for two.
+fn spherical_mean(ds: &[DVec3], ws: &[f64]) -> DVec3 {
+    let mut m = ds
+        .iter()
+        .zip(ws)
+        .map(|(d, w)| *d * *w)
+        .sum::<DVec3>()
+        .normalize_or(ds[0]);
+    for _ in 0..4 {
+        let mut v = DVec3::ZERO;
+        for (d, &w) in ds.iter().zip(ws) {
+            let c = m.dot(*d).clamp(-1.0, 1.0);
+            let perp = *d - c * m;
+            let len = perp.length();
+            if len > 1e-15 {
+                v += w * c.acos() * perp / len;
+            }
+        }
+        let a = v.length();
+        if a < 1e-14 {
+            break;
+        }
+        m = (m * a.cos() + v / a * a.sin()).normalize();
+    }
+    m
+}
+
+/// Lobes displaced between two lobe sets at fraction `t`.
+fn along_edge(a: &LobeSet, b: &LobeSet, plan: &Plan, t: f64) -> Vec<Lobe> {
+    let total = (1.0 - t) * a.volume() + t * b.volume();
+    plan.flows
+        .iter()
+        .filter_map(|&(i, j, f)| {
+            let (li, lj) = (&a.lobes[i], &b.lobes[j]);
+            let d = spherical_mean(&[li.dir.vec(), lj.dir.vec()], &[1.0 - t, t]);
+            let r2 = (1.0 - t) * li.r2 + t * lj.r2;
+            Some(Lobe::from_volume(Dir::new(d)?, r2, f * total))
+        })
+        .collect()
+}
+
+impl ComponentModel {
+    /// Builds mesh and plans for one component's fitted vertices (canonical order, canonical
+    /// frame). `forced` overrides the detected symmetry.
+    pub fn build(
+        component: Component,
+        mut vertices: Vec<LobeSet>,
+        forced: Option<Symmetry>,
+        report: &mut FitReport,
+    ) -> Result<ComponentModel, WardError> {
+        let t0 = Instant::now();
+        let mesh_err = |why: String| WardError::Mesh { component, why };
+        // Sets without any lobe (nothing measured above zero) carry no mass to move; keep them
+        // as zero-volume vertices by giving them one empty-volume lobe would break the plan,
+        // so drop them unless every set is empty.
+        vertices.retain(|v| v.volume() > 0.0);
+        if vertices.is_empty() {
+            return Err(mesh_err(
+                "no incident direction has positive measured values".into(),
+            ));
+        }
+        let dirs: Vec<Dir> = vertices.iter().map(|v| v.incident).collect();
+        let (detected, phi_ref) = Symmetry::detect(&dirs);
+        let symmetry = forced.unwrap_or(detected);
+        let floor = vertices
+            .iter()
+            .map(|v| v.floor)
+            .filter(|&f| f > 0.0)
+            .fold(f64::INFINITY, f64::min);
+        let floor = if floor.is_finite() { floor } else { 0.0 };
+        let mut synthesised_normal = false;
+        let mut plans = BTreeMap::new();
+        let mesh = if symmetry == Symmetry::Isotropic {
+            // Rotate every vertex to the reference azimuth so the chain is in one plane.
+            for v in vertices.iter_mut() {
+                let a = v.incident;
+                if a.z() < (0.5f64).to_radians().cos() {
+                    let phi = a.y().atan2(a.x());
+                    let rot = phi_ref - phi;
+                    v.incident = v.incident.rotated_z(rot);
+                    for l in v.lobes.iter_mut() {
+                        l.dir = l.dir.rotated_z(rot);
+                    }
+                }
+            }
+            let min_theta = vertices
+                .iter()
+                .map(|v| v.incident.z().clamp(-1.0, 1.0).acos())
+                .fold(f64::INFINITY, f64::min);
+            if min_theta > 1f64.to_radians() {
+                // Synthesise normal incidence: the nearest incidence and its mirror image
+                // (rotated 180 degrees about the normal), displaced half way.
+                let nearest = vertices
+                    .iter()
+                    .min_by(|a, b| b.incident.z().total_cmp(&a.incident.z()))
+                    .cloned()
+                    .ok_or_else(|| mesh_err("no vertices".into()))?;
+                let mut mirror = nearest.clone();
+                for l in mirror.lobes.iter_mut() {
+                    l.dir = l.dir.rotated_z(std::f64::consts::PI);
+                }
+                let plan = plan_between(&nearest.lobes, &mirror.lobes).map_err(|source| {
+                    WardError::Transport {
+                        component,
+                        a: 0,
+                        b: 0,
+                        source,
+                    }
+                })?;
+                let lobes = along_edge(&nearest, &mirror, &plan, 0.5);
+                let normal = LobeSet {
+                    incident: Dir::FRONT_NORMAL,
+                    component,
+                    lobes,
+                    peaks: 0,
+                    error: nearest.error,
+                    floor: nearest.floor,
+                };
+                vertices.insert(0, normal);
+                synthesised_normal = true;
+            }
+            let dirs: Vec<Dir> = vertices.iter().map(|v| v.incident).collect();
+            Mesh::theta_chain(&dirs)
+        } else {
+            let dirs: Vec<Dir> = vertices.iter().map(|v| v.incident).collect();
+            Mesh::delaunay(&dirs).map_err(mesh_err)?
+        };
+        report.seconds_mesh += t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let edges = mesh.edges();
+        let solved: Vec<Result<((usize, usize), Plan), WardError>> = edges
+            .par_iter()
+            .map(|&(a, b)| {
+                plan_between(&vertices[a].lobes, &vertices[b].lobes)
+                    .map(|p| ((a, b), p))
+                    .map_err(|source| WardError::Transport {
+                        component,
+                        a,
+                        b,
+                        source,
+                    })
+            })
+            .collect();
+        for s in solved {
+            let (k, p) = s?;
+            plans.insert(k, p);
+        }
+        report.seconds_transport += t1.elapsed().as_secs_f64();
+        Ok(ComponentModel {
+            component,
+            symmetry,
+            phi_ref,
+            vertices,
+            mesh,
+            plans,
+            floor,
+            synthesised_normal,
+        })
+    }
+
+    /// Number of planned edges.
+    pub fn edge_count(&self) -> usize {
+        self.plans.len()
+    }
+
+    /// The symmetry transform (a rotation or mirror about Z) that maps a canonical-frame
+    /// incident direction into the measured range, and the location found there.
+    /// Returns `(location, transform)`, where the transform maps query frame to data frame
+    /// and is its own inverse for mirrors (rotations are returned as angles).
+    fn locate(&self, incident: Dir) -> (Location, Frame) {
+        match self.symmetry {
+            Symmetry::Isotropic => {
+                let theta = incident.z().clamp(-1.0, 1.0).acos();
+                let rot = if incident.z() < 1.0 - 1e-12 {
+                    self.phi_ref - incident.y().atan2(incident.x())
+                } else {
+                    0.0
+                };
+                let loc = self.mesh.locate([theta, 0.0]);
+                (loc, Frame::Rotate(rot))
+            }
+            Symmetry::Anisotropic => (self.mesh.locate(stereographic(incident)), Frame::Identity),
+            Symmetry::Bilateral | Symmetry::Quadrilateral => {
+                let axes: Vec<f64> = if self.symmetry == Symmetry::Bilateral {
+                    vec![self.phi_ref]
+                } else {
+                    vec![self.phi_ref, self.phi_ref + std::f64::consts::FRAC_PI_2]
+                };
+                let mut cands = vec![Frame::Identity];
+                for &a in &axes {
+                    cands.push(Frame::Mirror(a));
+                }
+                if axes.len() == 2 {
+                    cands.push(Frame::Rotate(std::f64::consts::PI));
+                }
+                let mut best: Option<(Location, Frame)> = None;
+                for f in cands {
+                    let q = f.apply(incident);
+                    let loc = self.mesh.locate(stereographic(q));
+                    let better = match &best {
+                        None => true,
+                        Some((b, _)) => loc.outside < b.outside - 1e-12,
+                    };
+                    if better {
+                        best = Some((loc, f));
+                    }
+                }
+                best.unwrap_or((self.mesh.locate(stereographic(incident)), Frame::Identity))
+            }
+        }
+    }
+
+    /// Interpolated lobes (canonical frame, data-frame transform undone) for a canonical-frame
+    /// incident direction.
+    pub fn lobes_at(&self, incident: Dir) -> Vec<Lobe> {
+        let (loc, frame) = self.locate(incident);
+        let mut lobes = self.lobes_at_location(&loc);
+        let inv = frame.inverse();
+        for l in lobes.iter_mut() {
+            l.dir = inv.apply(l.dir);
+        }
+        lobes
+    }
+
+    /// Interpolated lobes at mesh location `loc` (data frame).
+    pub fn lobes_at_location(&self, loc: &Location) -> Vec<Lobe> {
+        let w = &loc.weights;
+        match w.len() {
+            0 => Vec::new(),
+            1 => self.vertices[w[0].0].lobes.clone(),
+            2 => {
+                let (a, b) = (w[0].0, w[1].0);
+                match self.plans.get(&(a, b)) {
+                    Some(p) => along_edge(&self.vertices[a], &self.vertices[b], p, w[1].1),
+                    None => self.vertices[if w[0].1 >= w[1].1 { a } else { b }]
+                        .lobes
+                        .clone(),
+                }
+            }
+            _ => self.in_triangle(w[0], w[1], w[2]),
+        }
+    }
+
+    fn in_triangle(&self, a: (usize, f64), b: (usize, f64), c: (usize, f64)) -> Vec<Lobe> {
+        let (Some(pab), Some(pac)) = (self.plans.get(&(a.0, b.0)), self.plans.get(&(a.0, c.0)))
+        else {
+            return self.vertices[a.0].lobes.clone();
+        };
+        let (va, vb, vc) = (
+            &self.vertices[a.0],
+            &self.vertices[b.0],
+            &self.vertices[c.0],
+        );
+        let total = a.1 * va.volume() + b.1 * vb.volume() + c.1 * vc.volume();
+        // Flows of each plan grouped by source lobe (plans are row-major, so contiguous).
+        let mut by_source_ac: Vec<Vec<(usize, f64)>> = vec![Vec::new(); va.lobes.len()];
+        let mut mass = vec![0.0; va.lobes.len()];
+        for &(i, k, g) in &pac.flows {
+            by_source_ac[i].push((k, g));
+            mass[i] += g;
+        }
+        let ws = [a.1, b.1, c.1];
+        let mut out = Vec::new();
+        for &(i, j, f) in &pab.flows {
+            if mass[i] <= 0.0 {
+                continue;
+            }
+            let (li, lj) = (&va.lobes[i], &vb.lobes[j]);
+            for &(k, g) in &by_source_ac[i] {
+                let lk = &vc.lobes[k];
+                let m = f * g / mass[i];
+                let d = spherical_mean(&[li.dir.vec(), lj.dir.vec(), lk.dir.vec()], &ws);
+                let r2 = ws[0] * li.r2 + ws[1] * lj.r2 + ws[2] * lk.r2;
+                if let Some(d) = Dir::new(d) {
+                    out.push(Lobe::from_volume(d, r2, m * total));
+                }
+            }
+        }
+        out
+    }
+}
+
+/// A rotation or mirror about the Z axis, mapping query frame to data frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Frame {
+    Identity,
+    /// Rotation about Z by this angle (radians).
+    Rotate(f64),
+    /// Mirror across the vertical plane containing azimuth `a` (radians).
+    Mirror(f64),
+}
+
+impl Frame {
+    fn apply(self, d: Dir) -> Dir {
+        match self {
+            Frame::Identity => d,
+            Frame::Rotate(a) => d.rotated_z(a),
+            Frame::Mirror(a) => {
+                let (s, c) = (2.0 * a).sin_cos();
+                let v = d.vec();
+                Dir::from_unit(DVec3::new(c * v.x + s * v.y, s * v.x - c * v.y, v.z))
+            }
+        }
+    }
+    fn inverse(self) -> Frame {
+        match self {
+            Frame::Rotate(a) => Frame::Rotate(-a),
+            f => f,
+        }
+    }
+}
+
+static NEXT_ID: AtomicU64 = AtomicU64::new(1);
+
+/// The data-driven BSDF: every measured component, interpolated at any incident direction.
+#[derive(Debug)]
+pub struct WardModel {
+    pub components: Vec<ComponentModel>,
+    id: u64,
+}
+
+type CacheEntry = (u64, Component, [u64; 3], Arc<Vec<Lobe>>);
+
+thread_local! {
+    /// The last few interpolated lobe sets per thread: evaluating many outgoing directions for
+    /// one incident direction (tensor-tree rows, hemispherical integrals) then interpolates once.
+    static CACHE: RefCell<Vec<CacheEntry>> = const { RefCell::new(Vec::new()) };
+}
+
+impl WardModel {
+    pub fn new(components: Vec<ComponentModel>) -> WardModel {
+        WardModel {
+            components,
+            id: NEXT_ID.fetch_add(1, Ordering::Relaxed),
+        }
+    }
+
+    /// The component model for `c`, if measured.
+    pub fn component(&self, c: Component) -> Option<&ComponentModel> {
+        self.components.iter().find(|m| m.component == c)
+    }
+
+    /// Interpolated lobes (true frame, DSF) for `incident` in component `c`; empty if `c` was
+    /// not measured.
+    pub fn lobes_at(&self, c: Component, incident: Dir) -> Arc<Vec<Lobe>> {
+        let key = [
+            incident.x().to_bits(),
+            incident.y().to_bits(),
+            incident.z().to_bits(),
+        ];
+        if let Some(hit) = CACHE.with(|cache| {
+            cache
+                .borrow()
+                .iter()
+                .find(|e| e.0 == self.id && e.1 == c && e.2 == key)
+                .map(|e| e.3.clone())
+        }) {
+            return hit;
+        }
+        let lobes = match self.component(c) {
+            None => Vec::new(),
+            Some(m) => {
+                let canon = super::uncanonical_dir(incident, c.source);
+                let mut l = m.lobes_at(canon);
+                if c.source == Side::Back {
+                    for x in l.iter_mut() {
+                        x.dir = x.dir.flipped_z();
+                    }
+                }
+                l
+            }
+        };
+        let lobes = Arc::new(lobes);
+        CACHE.with(|cache| {
+            let mut cache = cache.borrow_mut();
+            if cache.len() >= 8 {
+                cache.remove(0);
+            }
+            cache.push((self.id, c, key, lobes.clone()));
+        });
+        lobes
+    }
+
+    /// Floor of component `c` (0 if not measured).
+    pub fn floor(&self, c: Component) -> f64 {
+        self.component(c).map(|m| m.floor).unwrap_or(0.0)
+    }
+
+    /// Sum of interpolated lobe volumes at `incident` (the model's DSF integral over the sphere,
+    /// before clipping to the hemisphere).
+    pub fn volume_at(&self, c: Component, incident: Dir) -> f64 {
+        self.lobes_at(c, incident).iter().map(|l| l.volume()).sum()
+    }
+
+    /// The narrowest lobe of any vertex (FWHM, radians), for choosing an output resolution.
+    pub fn narrowest_fwhm(&self) -> Option<f64> {
+        self.components
+            .iter()
+            .flat_map(|m| m.vertices.iter())
+            .flat_map(|v| v.lobes.iter())
+            .filter(|l| l.volume() > 1e-4)
+            .map(|l| l.fwhm())
+            .min_by(|a, b| a.total_cmp(b))
+    }
+}
+
+impl Bsdf for WardModel {
+    fn eval(&self, incident: Dir, outgoing: Dir) -> f64 {
+        let c = Component::of(incident, outgoing);
+        let Some(m) = self.component(c) else {
+            return 0.0;
+        };
+        let lobes = self.lobes_at(c, incident);
+        let w = outgoing.vec();
+        lobes::dsf_to_bsdf(lobes::dsf(&lobes, w), w).max(m.floor)
+    }
+
+    fn components(&self) -> Vec<Component> {
+        self.components.iter().map(|m| m.component).collect()
+    }
+
+    fn describe(&self) -> String {
+        let parts: Vec<String> = self
+            .components
+            .iter()
+            .map(|m| {
+                format!(
+                    "{} {} x{} ({:?})",
+                    m.component,
+                    m.mesh.kind(),
+                    m.vertices.len(),
+                    m.symmetry
+                )
+            })
+            .collect();
+        format!("Ward data-driven interpolant: {}", parts.join(", "))
+    }
+
+    fn hemispherical(&self, incident: Dir, kind: Hemisphere) -> f64 {
+        crate::bsdf::shirley_chiu::integrate_hemisphere(incident, kind, 128, |o| {
+            self.eval(incident, o)
+        })
+    }
+}
