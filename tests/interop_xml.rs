@@ -1,0 +1,284 @@
+//! LBNL XML interop with RADIANCE: every shipped file loads and evaluates as in
+//! `pyradiance.bsdf` (query Y and direct_hemi, both sides); files goniod writes (Klems and
+//! tensor trees) load in RADIANCE, evaluate there to goniod's values, and pass `checkBSDF`;
+//! read/write round trips keep every element outside `ScatteringData`.
+
+mod common;
+mod interop_xml_support;
+
+use goniod::bsdf::klems::{KlemsBasis, KlemsMatrix};
+use goniod::bsdf::ttree::{Prune, TensorTree, TreeOptions};
+use goniod::bsdf::walter::{WalterModel, WalterParams};
+use goniod::bsdf::{Bsdf, Component, Hemisphere, Side};
+use goniod::formats::xml::{self, dom, BlockData, Metadata, XmlBsdf};
+use interop_xml_support::*;
+use std::path::Path;
+
+/// RADIANCE perturbs values by up to ~3e-4 and stores floats: compare at 1e-3 relative.
+const REL: f64 = 1e-3;
+const ABS: f64 = 1e-6;
+
+fn shipped_files(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "xml"))
+        .collect();
+    v.sort();
+    v
+}
+
+fn check_against_radiance(
+    rad: &common::Radiance,
+    path: &Path,
+    model: &XmlBsdf,
+    seed: u64,
+    tmp: &Path,
+) {
+    let all = standard_queries(seed, 2000, 10);
+    let values_all = radiance_values(rad, path, &all, tmp);
+    // RADIANCE's direct_hemi returns 0 for a rank-3 tree's missing transmission direction even
+    // though its own query answers those pairs by reciprocity (rank 4 it integrates); goniod
+    // integrates what it evaluates.
+    // Those few queries are checked for that known behaviour and left out of the comparison.
+    let mut queries = Vec::new();
+    let mut values = Vec::new();
+    for (q, v) in all.iter().zip(&values_all) {
+        if let Query::Hemi(i, Hemisphere::Transmission) = q {
+            let c = Component::new(i.dir().side(), Hemisphere::Transmission);
+            let tree = matches!(&model.blocks()[0].data, BlockData::Tree(t) if t.rank() == 3);
+            if tree && model.visible(c).is_none() {
+                assert_eq!(*v, 0.0, "RADIANCE now integrates reciprocal trees: {q:?}");
+                assert!(goniod_value(model, q) > 0.0 || model.components().len() < 2);
+                continue;
+            }
+        }
+        queries.push(*q);
+        values.push(*v);
+    }
+    let bad = compare(model, &queries, &values, REL, ABS);
+    let nonzero = queries
+        .iter()
+        .zip(&values)
+        .filter(|(q, v)| !is_hemi(q) && **v > 0.0)
+        .count();
+    assert!(
+        nonzero > 200,
+        "{}: only {nonzero} non-zero values: a vacuous comparison",
+        path.display()
+    );
+    assert!(
+        bad.is_empty(),
+        "{}: {} of {} queries disagree, e.g.\n{}",
+        path.display(),
+        bad.len(),
+        queries.len(),
+        bad.iter().take(12).cloned().collect::<Vec<_>>().join("\n")
+    );
+}
+
+#[test]
+fn shipped_files_load_and_match_radiance() {
+    let Some(dir) = common::shared_xml("shipped_files_load_and_match_radiance") else {
+        return;
+    };
+    let files = shipped_files(&dir);
+    assert!(
+        files.len() >= 4,
+        "expected the shipped XML files in {}",
+        dir.display()
+    );
+    let rad = common::radiance("shipped_files_load_and_match_radiance");
+    for (k, path) in files.iter().enumerate() {
+        let text = std::fs::read_to_string(path).unwrap();
+        let model = xml::read(&text, &path.display().to_string()).unwrap_or_else(|e| panic!("{e}"));
+        assert!(!model.components().is_empty());
+        if let Some(rad) = &rad {
+            let tmp = common::tempdir();
+            check_against_radiance(rad, path, &model, 1000 + k as u64, tmp.path());
+        }
+    }
+}
+
+#[test]
+fn window6_file_keeps_bands_and_thermal_fields() {
+    let Some(dir) = common::shared_xml("window6_file_keeps_bands_and_thermal_fields") else {
+        return;
+    };
+    let path = dir.join("fabric-window6-klems.xml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let model = xml::read(&text, "fabric-window6-klems.xml").unwrap();
+    assert_eq!(model.blocks().len(), 8);
+    assert_eq!(
+        model.blocks().iter().filter(|b| b.band == "Solar").count(),
+        4
+    );
+    assert_eq!(
+        model.material_field("ThermalConductivity").as_deref(),
+        Some("0.15")
+    );
+    assert_eq!(
+        model.material_field("Manufacturer").as_deref(),
+        Some("Nysan")
+    );
+    // Round trip: every element outside ScatteringData survives, and the data too.
+    let again = xml::read(&xml::to_string(&model), "rewritten").unwrap();
+    let skip = |e: &dom::Element| e.local_name() == "ScatteringData";
+    assert_eq!(
+        dom::canonical(&model.document().root, &skip),
+        dom::canonical(&again.document().root, &skip)
+    );
+    for (a, b) in model.blocks().iter().zip(again.blocks()) {
+        let (BlockData::Klems(ma), BlockData::Klems(mb)) = (&a.data, &b.data) else {
+            panic!()
+        };
+        for (x, y) in ma.values().iter().zip(mb.values()) {
+            assert!((x - y).abs() <= 1e-7 * x.abs(), "{x} {y}");
+        }
+    }
+}
+
+#[test]
+fn every_shipped_file_round_trips_as_canonical_xml() {
+    let Some(dir) = common::shared_xml("every_shipped_file_round_trips_as_canonical_xml") else {
+        return;
+    };
+    for path in shipped_files(&dir) {
+        let text = std::fs::read_to_string(&path).unwrap();
+        let a = xml::read(&text, "a").unwrap();
+        let b = xml::read(&xml::to_string(&a), "b").unwrap();
+        let skip = |e: &dom::Element| e.local_name() == "ScatteringData";
+        assert_eq!(
+            dom::canonical(&a.document().root, &skip),
+            dom::canonical(&b.document().root, &skip),
+            "{}",
+            path.display()
+        );
+        assert_eq!(a.blocks().len(), b.blocks().len());
+        for (x, y) in a.blocks().iter().zip(b.blocks()) {
+            if let (BlockData::Tree(tx), BlockData::Tree(ty)) = (&x.data, &y.data) {
+                assert_eq!(tx, ty, "{}", path.display());
+            }
+        }
+    }
+}
+
+fn walter() -> WalterModel {
+    let front = WalterParams {
+        kd: 0.25,
+        ksr: 0.6,
+        f0r: 0.04,
+        alpha_r: 0.25,
+        kst: 0.5,
+        eta_i: 1.0,
+        eta_o: 1.5,
+        f0t: 0.04,
+        alpha_t: 0.3,
+    };
+    let back = WalterParams {
+        kd: 0.1,
+        alpha_r: 0.4,
+        alpha_t: 0.35,
+        ..front
+    };
+    WalterModel {
+        front: Some(front),
+        back: Some(back),
+    }
+}
+
+fn check_bsdf_accepts(rad: &common::Radiance, path: &Path) -> String {
+    let out = rad
+        .cmd("checkBSDF")
+        .arg(path)
+        .output()
+        .expect("run checkBSDF");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(
+        out.status.success(),
+        "checkBSDF rejected {}: {stderr}",
+        path.display()
+    );
+    assert!(
+        !stderr.to_lowercase().contains("error"),
+        "checkBSDF complained: {stderr}"
+    );
+    stdout
+}
+
+#[test]
+fn written_klems_loads_in_radiance_with_the_same_values() {
+    let Some(rad) = common::radiance("written_klems_loads_in_radiance_with_the_same_values") else {
+        return;
+    };
+    let w = walter();
+    let basis = KlemsBasis::full();
+    let comps: Vec<(Component, KlemsMatrix)> = Component::ALL
+        .into_iter()
+        .map(|c| (c, KlemsMatrix::from_fn(&basis, c, |i, o| w.eval(i, o))))
+        .collect();
+    let meta = Metadata {
+        name: "goniod Walter test".into(),
+        manufacturer: "goniod".into(),
+        thickness_mm: Some(1.5),
+        ..Default::default()
+    };
+    let x = XmlBsdf::new_klems(&meta, comps).unwrap();
+    let tmp = common::tempdir();
+    let path = tmp.path().join("walter-klems.xml");
+    std::fs::write(&path, xml::to_string(&x)).unwrap();
+    let back = xml::read(&std::fs::read_to_string(&path).unwrap(), "walter-klems.xml").unwrap();
+    check_against_radiance(&rad, &path, &back, 7, tmp.path());
+    let report = check_bsdf_accepts(&rad, &path);
+    assert!(report.contains("Klems"), "{report}");
+}
+
+#[test]
+fn written_trees_load_in_radiance_with_the_same_values() {
+    let Some(rad) = common::radiance("written_trees_load_in_radiance_with_the_same_values") else {
+        return;
+    };
+    let w = walter();
+    let tmp = common::tempdir();
+    for rank in [3usize, 4] {
+        let opts = TreeOptions {
+            log2_res: if rank == 3 { 5 } else { 4 },
+            supersample: true,
+            prune: Prune::Percentile(90.0),
+        };
+        // Front source only for rank 4 keeps the test quick; rank 3 gets all four.
+        let comps: Vec<Component> = if rank == 3 {
+            Component::ALL.to_vec()
+        } else {
+            vec![
+                Component::new(Side::Front, Hemisphere::Reflection),
+                Component::new(Side::Front, Hemisphere::Transmission),
+            ]
+        };
+        let trees: Vec<(Component, TensorTree)> = comps
+            .into_iter()
+            .map(|c| {
+                let t = if rank == 3 {
+                    TensorTree::from_fn_rank3(c, &opts, |i, o| w.eval(i, o))
+                } else {
+                    TensorTree::from_fn_rank4(c, &opts, |i, o| w.eval(i, o))
+                };
+                (c, t.unwrap())
+            })
+            .collect();
+        let x = XmlBsdf::new_ttree(&Metadata::default(), trees).unwrap();
+        let path = tmp.path().join(format!("walter-t{rank}.xml"));
+        std::fs::write(&path, xml::to_string(&x)).unwrap();
+        let back = xml::read(&std::fs::read_to_string(&path).unwrap(), "t").unwrap();
+        assert_eq!(
+            back.blocks(),
+            x.blocks(),
+            "rank {rank}: write/read changed the trees"
+        );
+        check_against_radiance(&rad, &path, &back, 11 + rank as u64, tmp.path());
+        let report = check_bsdf_accepts(&rad, &path);
+        assert!(report.contains("Tensor_Tree"), "{report}");
+    }
+}

@@ -1,0 +1,157 @@
+//! Helpers for the XML / tensor-tree interop tests: a deterministic RNG, batches of direction
+//! pairs evaluated by RADIANCE (`pyradiance.bsdf`) in one Python process per file, and the
+//! comparison with goniod's own evaluation.
+#![allow(dead_code)]
+
+use crate::common::Radiance;
+use goniod::bsdf::{Angles, Bsdf, Dir, Hemisphere};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// splitmix64: small, deterministic, good enough for test directions.
+pub struct Rng(pub u64);
+
+impl Rng {
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    pub fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Uniform on the whole sphere, as angles in degrees.
+    pub fn sphere(&mut self) -> Angles {
+        let z = 2.0 * self.unit() - 1.0;
+        Angles::new(z.acos().to_degrees(), 360.0 * self.unit())
+    }
+}
+
+/// One query for RADIANCE.
+#[derive(Clone, Copy, Debug)]
+pub enum Query {
+    /// BSDF Y for (incident, outgoing).
+    Eval(Angles, Angles),
+    /// Hemispherical reflectance or transmittance for an incident direction.
+    Hemi(Angles, Hemisphere),
+}
+
+const SCRIPT: &str = r#"
+import sys
+import pyradiance.bsdf as B
+sd = B.load_file(sys.argv[1])
+RF = B.SAMPLE_R | B.SAMPLE_DF | B.SAMPLE_SP
+TF = B.SAMPLE_T | B.SAMPLE_DF | B.SAMPLE_SP
+out = []
+for line in open(sys.argv[2]):
+    w = line.split()
+    if not w:
+        continue
+    if w[0] == 'q':
+        ti, pi, to, po = map(float, w[1:5])
+        out.append(repr(float(B.query(sd, ti, pi, to, po)[1])))
+    else:
+        t, p = float(w[1]), float(w[2])
+        out.append(repr(float(B.direct_hemi(sd, t, p, RF if w[0] == 'r' else TF))))
+open(sys.argv[3], 'w').write('\n'.join(out) + '\n')
+"#;
+
+/// Evaluates the queries in RADIANCE for the file at `xml`, in one Python process.
+pub fn radiance_values(rad: &Radiance, xml: &Path, queries: &[Query], dir: &Path) -> Vec<f64> {
+    let mut text = String::new();
+    for q in queries {
+        match q {
+            Query::Eval(i, o) => {
+                let _ = writeln!(
+                    text,
+                    "q {:.17} {:.17} {:.17} {:.17}",
+                    i.theta, i.phi, o.theta, o.phi
+                );
+            }
+            Query::Hemi(i, k) => {
+                let c = if *k == Hemisphere::Reflection {
+                    'r'
+                } else {
+                    't'
+                };
+                let _ = writeln!(text, "{c} {:.17} {:.17}", i.theta, i.phi);
+            }
+        }
+    }
+    let script = dir.join("query.py");
+    let input = dir.join("queries.txt");
+    let output = dir.join("values.txt");
+    std::fs::write(&script, SCRIPT).unwrap();
+    std::fs::write(&input, text).unwrap();
+    let st = rad
+        .python()
+        .arg(&script)
+        .arg(xml)
+        .arg(&input)
+        .arg(&output)
+        .status()
+        .expect("run python");
+    assert!(st.success(), "pyradiance failed on {}", xml.display());
+    let vals: Vec<f64> = std::fs::read_to_string(&output)
+        .unwrap()
+        .lines()
+        .map(|l| l.trim().parse().unwrap())
+        .collect();
+    assert_eq!(vals.len(), queries.len());
+    vals
+}
+
+/// goniod's value for a query.
+pub fn goniod_value(model: &dyn Bsdf, q: &Query) -> f64 {
+    match q {
+        Query::Eval(i, o) => model.eval(i.dir(), o.dir()),
+        Query::Hemi(i, k) => model.hemispherical(i.dir(), *k),
+    }
+}
+
+/// `n` random pairs over the whole sphere plus, per side, hemispherical queries at normal
+/// incidence and at `n_hemi` random incident directions.
+pub fn standard_queries(seed: u64, n: usize, n_hemi: usize) -> Vec<Query> {
+    let mut rng = Rng(seed);
+    let mut q: Vec<Query> = (0..n)
+        .map(|_| Query::Eval(rng.sphere(), rng.sphere()))
+        .collect();
+    let mut inc = vec![Angles::new(0.0, 0.0), Angles::new(180.0, 0.0)];
+    inc.extend((0..n_hemi).map(|_| rng.sphere()));
+    for i in inc {
+        q.push(Query::Hemi(i, Hemisphere::Reflection));
+        q.push(Query::Hemi(i, Hemisphere::Transmission));
+    }
+    q
+}
+
+/// Compares goniod with RADIANCE: relative tolerance `rel` with an absolute floor `abs`.
+/// Returns a report of the worst mismatches (empty when all agree).
+pub fn compare(
+    model: &dyn Bsdf,
+    queries: &[Query],
+    rad: &[f64],
+    rel: f64,
+    abs: f64,
+) -> Vec<String> {
+    let mut bad = Vec::new();
+    for (q, &r) in queries.iter().zip(rad) {
+        let g = goniod_value(model, q);
+        if (g - r).abs() > rel * g.abs().max(r.abs()) + abs {
+            bad.push(format!("{q:?}: goniod {g:.9e} radiance {r:.9e}"));
+        }
+    }
+    bad
+}
+
+/// Hemispherical queries only.
+pub fn is_hemi(q: &Query) -> bool {
+    matches!(q, Query::Hemi(..))
+}
+
+/// A direction from angles (shorthand).
+pub fn dir(theta: f64, phi: f64) -> Dir {
+    Angles::new(theta, phi).dir()
+}
