@@ -1,1 +1,19 @@
-//! acquisition (shell layer).
+//! Acquisition (shell layer): scan plans and the run engine.
+//!
+//! * [`plan`]: plans as serde data (JSON over the API, TOML from files);
+//! * [`validate`]: field-level violations, checked before anything moves;
+//! * [`path`]: the sweep segments a plan turns into;
+//! * [`kinematics`]: soft limits and motion dynamics, for durations and limit checks;
+//! * [`check`]: the dry-run report `{points, duration_s, bytes, violations}`;
+//! * [`calibration`]: raw counts to BSDF;
+//! * [`peak`]: where the dense patch goes, from the stored coarse samples.
+
+pub mod calibration;
+pub mod check;
+pub mod engine;
+pub mod kinematics;
+pub mod path;
+pub mod peak;
+pub mod plan;
+pub mod state;
+pub mod validate;

@@ -1,0 +1,1083 @@
+//! The run engine: takes scans from the store, one at a time, and measures them on a
+//! [`Goniometer`].
+//!
+//! * One device, one running scan: the engine is a single task; further scans wait in the
+//!   store's FIFO (`queued` in id order).
+//! * Every sweep segment is committed with its samples in one transaction, and that commit is
+//!   the checkpoint. A scan found in a running-like state at start-up (the process died) is
+//!   resumed from its committed segments without operator action; a scan that was `stopping`
+//!   is finished as aborted.
+//! * Pause takes effect at the next segment boundary; abort stops the device at once, drops
+//!   the unfinished segment and keeps everything committed, with the reason.
+//! * Suspenders pause the scan by themselves and resume it on recovery: lamp drift (the lamp
+//!   monitor against the scan's reference), detector saturation, lost communication.
+//! * Progress is counted in samples against a total fixed when the scan was submitted.
+//! * Aborted and failed scans can be continued ([`continue_scan`]) as a new run.
+
+use super::calibration::Calibration;
+use super::check::{check, home_position, segment_time};
+use super::kinematics::InstrumentModel;
+use super::path::{self, BlockLayout, Pass, Segment};
+use super::peak::find_peak;
+use super::plan::{PlanFormat, RangeSetting, ScanPlan};
+use super::state::RunState;
+use super::validate::Violation;
+use crate::bsdf::Hemisphere;
+use crate::device::{
+    AxisPositions, DeviceError, Goniometer, RangeMode, SampleStatus, SweepEvent, SweepPath,
+};
+use crate::store::codec::{StoredSample, FLAG_BLIND, FLAG_SATURATED};
+use crate::store::{NewScan, ScanRecord, ScanSource, SegmentRow, Store, StoreError};
+use serde::{Deserialize, Serialize};
+use std::collections::HashSet;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use thiserror::Error;
+use tokio::sync::{mpsc, watch};
+
+/// Errors of the engine and of scan submission.
+#[derive(Debug, Error)]
+pub enum EngineError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("plan rejected: {}", list(.0))]
+    Invalid(Vec<Violation>),
+    #[error("scan {scan}: stored plan is unreadable: {message}")]
+    BadPlan { scan: i64, message: String },
+    #[error("scan {scan} is {state}; only aborted or failed scans can be continued")]
+    NotContinuable { scan: i64, state: String },
+    #[error("device: {0}")]
+    Device(#[from] DeviceError),
+    #[error("calibration: {0}")]
+    Calibration(#[from] super::calibration::CalibrationError),
+    #[error("{0}")]
+    Run(String),
+}
+
+fn list(v: &[Violation]) -> String {
+    v.iter()
+        .map(|x| x.to_string())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+/// Tuning of suspenders and watchdogs.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct EngineConfig {
+    /// Relative lamp-monitor deviation from the scan's reference that suspends a scan.
+    pub lamp_tolerance: f64,
+    /// Deviation the lamp must come back within before the scan resumes (hysteresis).
+    pub lamp_recover: f64,
+    /// How often a suspended scan probes for recovery.
+    pub suspend_poll: Duration,
+    /// A scan suspended for longer than this fails (with the reason recorded).
+    pub max_suspend: Duration,
+    /// Re-sweeps of one segment that saturated before its saturated samples are kept
+    /// (flagged): a peak brighter than the top range saturates every time.
+    pub saturation_retries: u32,
+    /// Re-sweeps of one segment after communication problems before the scan fails.
+    pub comms_retries: u32,
+    /// Longest silence between two sweep events before the engine treats the link as lost.
+    pub event_timeout: Duration,
+    /// Bound on any single non-sweep device call.
+    pub call_timeout: Duration,
+    /// Operator recorded with new runs.
+    pub operator: Option<String>,
+}
+
+impl Default for EngineConfig {
+    fn default() -> Self {
+        EngineConfig {
+            lamp_tolerance: 0.02,
+            lamp_recover: 0.01,
+            suspend_poll: Duration::from_millis(500),
+            max_suspend: Duration::from_secs(3600),
+            saturation_retries: 1,
+            comms_retries: 5,
+            event_timeout: Duration::from_secs(20),
+            call_timeout: Duration::from_secs(120),
+            operator: None,
+        }
+    }
+}
+
+/// Progress of the running scan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    pub scan: i64,
+    pub state: RunState,
+    /// Samples stored.
+    pub done: u64,
+    /// Samples the scan will have; fixed at submission.
+    pub total: u64,
+    /// Estimated seconds to go.
+    pub eta_s: f64,
+}
+
+/// Operator requests to a running engine.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Command {
+    /// Pause at the next segment boundary.
+    Pause(i64),
+    /// Resume a paused scan.
+    Resume(i64),
+    /// Stop now, keep the data, record why.
+    Abort { scan: i64, reason: String },
+    /// Leave at the next checkpoint; a running scan goes back to the queue and resumes at
+    /// the next start.
+    Shutdown,
+}
+
+/// What a scan's submission stores besides the plan.
+#[derive(Clone, Debug, Default)]
+pub struct Submission {
+    pub material: String,
+    pub operator: Option<String>,
+    pub config_hash: Option<String>,
+    /// Simulator seed or similar key, recorded with the scan.
+    pub seed: Option<i64>,
+}
+
+/// The instrument model and plan a scan was submitted with (kept in the scan's plan JSON so
+/// a resumed run lays out exactly the same segments).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct StoredPlan {
+    plan: ScanPlan,
+    instrument: InstrumentModel,
+}
+
+/// Validates `plan` against `instrument` and queues it. Nothing moves.
+pub async fn submit(
+    store: &Store,
+    plan: &ScanPlan,
+    instrument: &InstrumentModel,
+    sub: &Submission,
+) -> Result<i64, EngineError> {
+    let report = check(plan, instrument);
+    if !report.violations.is_empty() {
+        return Err(EngineError::Invalid(report.violations));
+    }
+    let stored = StoredPlan {
+        plan: plan.clone(),
+        instrument: instrument.clone(),
+    };
+    let id = store
+        .create_scan(&NewScan {
+            material: sub.material.clone(),
+            source: ScanSource::Device,
+            plan_json: serde_json::to_string(&stored).unwrap_or_default(),
+            state: RunState::Queued.as_str().into(),
+            total_samples: report.points,
+            config_hash: sub.config_hash.clone(),
+            operator: sub.operator.clone(),
+            seed: sub.seed,
+        })
+        .await?;
+    Ok(id)
+}
+
+/// The plan a device scan was submitted with. Imported scans hold a bare plan.
+pub fn scan_plan(rec: &ScanRecord) -> Result<(ScanPlan, Option<InstrumentModel>), EngineError> {
+    if let Ok(s) = serde_json::from_str::<StoredPlan>(&rec.plan_json) {
+        return Ok((s.plan, Some(s.instrument)));
+    }
+    ScanPlan::parse(&rec.plan_json, PlanFormat::Json, "stored plan")
+        .map(|p| (p, None))
+        .map_err(|e| EngineError::BadPlan {
+            scan: rec.id,
+            message: e.to_string(),
+        })
+}
+
+/// Puts an aborted or failed scan back in the queue; the engine runs it as a new run that
+/// skips every committed segment.
+pub async fn continue_scan(store: &Store, scan: i64) -> Result<(), EngineError> {
+    let rec = store.scan(scan).await?;
+    let state = RunState::parse(&rec.state);
+    if !state.is_some_and(RunState::continuable) {
+        return Err(EngineError::NotContinuable {
+            scan,
+            state: rec.state,
+        });
+    }
+    store
+        .set_scan_state(scan, RunState::Queued.as_str(), Some("continued"))
+        .await?;
+    Ok(())
+}
+
+/// A handle on a spawned engine.
+pub struct EngineHandle {
+    commands: mpsc::Sender<Command>,
+    progress: watch::Receiver<Option<Progress>>,
+    task: tokio::task::JoinHandle<Result<(), EngineError>>,
+}
+
+impl EngineHandle {
+    /// Sends a command (fails only if the engine has ended).
+    pub async fn send(&self, c: Command) -> Result<(), EngineError> {
+        self.commands
+            .send(c)
+            .await
+            .map_err(|_| EngineError::Run("the engine has stopped".into()))
+    }
+    /// Progress of the running scan, updated at every segment.
+    pub fn progress(&self) -> watch::Receiver<Option<Progress>> {
+        self.progress.clone()
+    }
+    /// Asks the engine to finish its queue and waits for it.
+    pub async fn shutdown(self) -> Result<(), EngineError> {
+        let _ = self.commands.send(Command::Shutdown).await;
+        self.join().await
+    }
+    /// Waits for the engine to end.
+    pub async fn join(self) -> Result<(), EngineError> {
+        self.task
+            .await
+            .map_err(|e| EngineError::Run(format!("engine task panicked: {e}")))?
+    }
+}
+
+/// How the engine ends.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// Return when the queue is empty (the CLI).
+    UntilIdle,
+    /// Wait for new scans until [`Command::Shutdown`] (the daemon).
+    Forever,
+}
+
+/// The engine. Create with [`Engine::new`], then [`Engine::spawn`] or [`Engine::run`].
+pub struct Engine {
+    store: Store,
+    dev: Arc<dyn Goniometer>,
+    cfg: EngineConfig,
+    commands: mpsc::Receiver<Command>,
+    command_tx: mpsc::Sender<Command>,
+    progress: watch::Sender<Option<Progress>>,
+    shutdown: bool,
+}
+
+/// Why a scan stopped running.
+enum Stop {
+    Paused,
+    Shutdown,
+    Aborted(String),
+    Failed(String),
+}
+
+impl From<StoreError> for Stop {
+    fn from(e: StoreError) -> Stop {
+        Stop::Failed(format!("store: {e}"))
+    }
+}
+
+/// A suspender that tripped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Suspender {
+    LampDrift,
+    Saturation,
+    Comms,
+}
+
+impl Suspender {
+    fn kind(self) -> &'static str {
+        match self {
+            Suspender::LampDrift => "lamp_drift",
+            Suspender::Saturation => "saturation",
+            Suspender::Comms => "comms",
+        }
+    }
+}
+
+/// Per-run context.
+struct Ctx {
+    scan: i64,
+    run: i64,
+    plan: ScanPlan,
+    model: InstrumentModel,
+    cal: Calibration,
+    plan_key: u64,
+    total: u64,
+    done: u64,
+    run_started: Instant,
+    done_at_start: u64,
+    remaining_model_s: f64,
+    paused_requested: bool,
+}
+
+/// FNV-1a, for a stable per-plan key the simulator can derive samples from.
+fn fnv(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+impl Engine {
+    pub fn new(store: Store, dev: Arc<dyn Goniometer>, cfg: EngineConfig) -> Engine {
+        let (command_tx, commands) = mpsc::channel(64);
+        let (progress, _) = watch::channel(None);
+        Engine {
+            store,
+            dev,
+            cfg,
+            commands,
+            command_tx,
+            progress,
+            shutdown: false,
+        }
+    }
+
+    /// The device's planning model.
+    pub fn instrument(&self) -> InstrumentModel {
+        InstrumentModel::of_device(self.dev.as_ref())
+    }
+
+    /// Runs the engine on its own task.
+    pub fn spawn(self, mode: Mode) -> EngineHandle {
+        let commands = self.command_tx.clone();
+        let progress = self.progress.subscribe();
+        let task = tokio::spawn(self.run(mode));
+        EngineHandle {
+            commands,
+            progress,
+            task,
+        }
+    }
+
+    /// Recovers scans a dead process left behind, then works through the queue.
+    pub async fn run(mut self, mode: Mode) -> Result<(), EngineError> {
+        self.recover().await?;
+        loop {
+            self.drain_idle_commands().await?;
+            if self.shutdown {
+                return Ok(());
+            }
+            let next = self
+                .store
+                .scans_in_states(&[RunState::Queued.as_str()])
+                .await?
+                .into_iter()
+                .next();
+            match next {
+                Some(rec) => {
+                    let reason = if rec.done_samples > 0 {
+                        "continue"
+                    } else {
+                        "start"
+                    };
+                    self.run_scan(rec, reason).await?;
+                }
+                None if mode == Mode::UntilIdle => return Ok(()),
+                None => {
+                    match tokio::time::timeout(Duration::from_millis(500), self.commands.recv())
+                        .await
+                    {
+                        Ok(Some(c)) => self.idle_command(c).await?,
+                        Ok(None) => return Ok(()),
+                        Err(_) => {}
+                    }
+                }
+            }
+        }
+    }
+
+    /// Resumes every scan a previous process left running; finishes `stopping` ones as aborted.
+    async fn recover(&mut self) -> Result<(), EngineError> {
+        let left: Vec<&str> = RunState::ALL
+            .iter()
+            .filter(|s| s.resumable_after_crash())
+            .map(|s| s.as_str())
+            .collect();
+        for rec in self.store.scans_in_states(&left).await? {
+            if rec.state == RunState::Stopping.as_str() {
+                let why = rec
+                    .state_reason
+                    .clone()
+                    .unwrap_or_else(|| "stopping when the process ended".into());
+                self.store
+                    .set_scan_state(rec.id, RunState::Aborted.as_str(), Some(&why))
+                    .await?;
+                continue;
+            }
+            self.store
+                .begin_interruption(
+                    rec.id,
+                    None,
+                    "restart",
+                    None,
+                    "process ended while the scan was running",
+                )
+                .await?;
+            self.run_scan(rec, "resume after restart").await?;
+            if self.shutdown {
+                break;
+            }
+        }
+        Ok(())
+    }
+
+    async fn drain_idle_commands(&mut self) -> Result<(), EngineError> {
+        while let Ok(c) = self.commands.try_recv() {
+            self.idle_command(c).await?;
+        }
+        Ok(())
+    }
+
+    /// A command that arrives while no scan is running.
+    async fn idle_command(&mut self, c: Command) -> Result<(), EngineError> {
+        match c {
+            Command::Shutdown => self.shutdown = true,
+            Command::Abort { scan, reason } => {
+                let rec = self.store.scan(scan).await?;
+                if let Some(s) = RunState::parse(&rec.state) {
+                    if s.can_go(RunState::Aborted) {
+                        self.store
+                            .set_scan_state(scan, RunState::Aborted.as_str(), Some(&reason))
+                            .await?;
+                    }
+                }
+            }
+            Command::Resume(scan) => {
+                // A scan a previous process left paused goes back to the queue.
+                let rec = self.store.scan(scan).await?;
+                if rec.state == RunState::Paused.as_str() {
+                    self.store
+                        .set_scan_state(scan, RunState::Queued.as_str(), Some("resumed"))
+                        .await?;
+                }
+            }
+            Command::Pause(_) => {}
+        }
+        Ok(())
+    }
+
+    async fn set_state(&self, ctx: &Ctx, s: RunState, why: Option<&str>) -> Result<(), Stop> {
+        self.store.set_scan_state(ctx.scan, s.as_str(), why).await?;
+        self.publish(ctx, s);
+        Ok(())
+    }
+
+    fn publish(&self, ctx: &Ctx, state: RunState) {
+        let elapsed = ctx.run_started.elapsed().as_secs_f64();
+        let measured = ctx.done - ctx.done_at_start;
+        let remaining = ctx.total.saturating_sub(ctx.done) as f64;
+        let eta_s = if measured > 0 && elapsed > 0.0 {
+            remaining * elapsed / measured as f64
+        } else {
+            ctx.remaining_model_s
+        };
+        self.progress.send_replace(Some(Progress {
+            scan: ctx.scan,
+            state,
+            done: ctx.done,
+            total: ctx.total,
+            eta_s,
+        }));
+    }
+
+    /// Runs one scan to its end (done, aborted, failed), or returns with it paused.
+    async fn run_scan(&mut self, rec: ScanRecord, reason: &str) -> Result<(), EngineError> {
+        let scan = rec.id;
+        let identity = serde_json::to_string(&self.dev.identity()).unwrap_or_default();
+        let run = self.store.start_run(scan, reason, Some(&identity)).await?;
+        let (end, why) = match self.prepare_and_measure(&rec, run).await {
+            Ok(()) => (RunState::Done, None),
+            Err(Stop::Paused) => (RunState::Paused, Some("paused by operator".to_string())),
+            Err(Stop::Shutdown) => (
+                RunState::Queued,
+                Some("engine shut down; resumes at the next start".to_string()),
+            ),
+            Err(Stop::Aborted(why)) => (RunState::Aborted, Some(why)),
+            Err(Stop::Failed(why)) => (RunState::Failed, Some(why)),
+        };
+        if end != RunState::Done {
+            self.store
+                .begin_interruption(
+                    scan,
+                    Some(run),
+                    end.as_str(),
+                    None,
+                    why.as_deref().unwrap_or(""),
+                )
+                .await?;
+        }
+        self.store
+            .set_scan_state(scan, end.as_str(), why.as_deref())
+            .await?;
+        self.store
+            .end_run(run, end.as_str(), why.as_deref())
+            .await?;
+        if let Some(mut p) = self.progress.borrow().clone() {
+            p.state = end;
+            self.progress.send_replace(Some(p));
+        }
+        if end == RunState::Paused {
+            tracing::info!(scan, "scan paused");
+        }
+        Ok(())
+    }
+
+    async fn bounded<T>(
+        &self,
+        what: &str,
+        f: impl std::future::Future<Output = Result<T, DeviceError>>,
+    ) -> Result<T, DeviceError> {
+        match tokio::time::timeout(self.cfg.call_timeout, f).await {
+            Ok(r) => r,
+            Err(_) => Err(DeviceError::Timeout {
+                verb: what.to_string(),
+                timeout_ms: self.cfg.call_timeout.as_millis() as u64,
+                attempts: 1,
+            }),
+        }
+    }
+
+    /// Homes, calibrates (or reuses the scan's calibration) and measures what is not stored.
+    async fn prepare_and_measure(&mut self, rec: &ScanRecord, run: i64) -> Result<(), Stop> {
+        let (plan, stored_model) = scan_plan(rec).map_err(|e| Stop::Failed(e.to_string()))?;
+        let model = stored_model.unwrap_or_else(|| self.instrument());
+        self.store
+            .set_scan_state(rec.id, RunState::Running.as_str(), None)
+            .await?;
+        let dev = self.dev.clone();
+        self.bounded("HOME", dev.home())
+            .await
+            .map_err(|e| Stop::Failed(format!("homing failed: {e}")))?;
+        let cal = match rec
+            .calibration_json
+            .as_deref()
+            .and_then(|j| serde_json::from_str::<Calibration>(j).ok())
+        {
+            Some(c) => c,
+            None => {
+                let c = self
+                    .calibrate(&plan, &model)
+                    .await
+                    .map_err(|e| Stop::Failed(format!("calibration failed: {e}")))?;
+                let id = self.dev.identity();
+                self.store
+                    .set_scan_device(
+                        rec.id,
+                        &serde_json::to_string(&id).unwrap_or_default(),
+                        &id.firmware,
+                        &serde_json::to_string(&c).unwrap_or_default(),
+                    )
+                    .await?;
+                c
+            }
+        };
+        let range = match plan.detector.range {
+            RangeSetting::Auto => RangeMode::Auto,
+            RangeSetting::Fixed(r) => RangeMode::Fixed(r),
+        };
+        self.bounded("RANGE", dev.set_range(range))
+            .await
+            .map_err(|e| Stop::Failed(format!("setting the detector range: {e}")))?;
+        self.bounded("SHUTTER", dev.set_shutter(true))
+            .await
+            .map_err(|e| Stop::Failed(format!("opening the shutter: {e}")))?;
+
+        let layouts = path::layout(&plan, &model);
+        let committed: HashSet<u32> = self
+            .store
+            .committed_segments(rec.id)
+            .await?
+            .into_iter()
+            .collect();
+        let total: u64 = layouts.iter().map(|b| b.points()).sum();
+        let mut ctx = Ctx {
+            scan: rec.id,
+            run,
+            plan_key: fnv(serde_json::to_string(&plan).unwrap_or_default().as_bytes()),
+            plan,
+            cal,
+            total: rec.total_samples.max(total),
+            done: rec.done_samples,
+            run_started: Instant::now(),
+            done_at_start: rec.done_samples,
+            remaining_model_s: 0.0,
+            paused_requested: false,
+            model,
+        };
+        ctx.remaining_model_s = self.remaining_estimate(&ctx, &layouts, &committed);
+        self.publish(&ctx, RunState::Running);
+        for b in &layouts {
+            for seg in &b.coarse {
+                if !committed.contains(&seg.index) {
+                    self.segment(&mut ctx, seg).await?;
+                }
+            }
+            if b.peak_rows > 0 {
+                let rows_left =
+                    (0..b.peak_rows).any(|r| !committed.contains(&(b.first_peak_index + r)));
+                if rows_left {
+                    let rows = self.peak_rows(&ctx, b).await?;
+                    for seg in &rows {
+                        if !committed.contains(&seg.index) {
+                            self.segment(&mut ctx, seg).await?;
+                        }
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn remaining_estimate(&self, ctx: &Ctx, layouts: &[BlockLayout], done: &HashSet<u32>) -> f64 {
+        let mut at = home_position();
+        let mut t = 0.0;
+        for b in layouts {
+            for s in b.coarse.iter().filter(|s| !done.contains(&s.index)) {
+                t += segment_time(at, s, &ctx.model);
+                at = s.end();
+            }
+            let rows = b.peak_rows as f64 * b.peak_points_per_row as f64;
+            t += rows / ctx.model.daq_rate();
+        }
+        t
+    }
+
+    /// The dense patch of a block, centred on the peak of its stored coarse samples.
+    async fn peak_rows(&self, ctx: &Ctx, b: &BlockLayout) -> Result<Vec<Segment>, Stop> {
+        let Some(peak) = ctx.plan.peak else {
+            return Ok(Vec::new());
+        };
+        let coarse: Vec<StoredSample> = self
+            .store
+            .segments(ctx.scan, Some(b.block))
+            .await?
+            .into_iter()
+            .filter(|s| s.pass == Pass::Coarse.as_str())
+            .flat_map(|s| s.samples)
+            .collect();
+        let side = path::detector_side(b.incident, b.hemisphere);
+        let in_hemisphere: Vec<StoredSample> = coarse
+            .into_iter()
+            .filter(|s| s.outgoing.dir().side() == side)
+            .collect();
+        let centre =
+            find_peak(&in_hemisphere, 1.5 * ctx.plan.path_spacing_deg).unwrap_or_else(|| {
+                match b.hemisphere {
+                    Hemisphere::Reflection => b.incident.dir().mirrored(),
+                    Hemisphere::Transmission => b.incident.dir().reversed(),
+                }
+            });
+        Ok(path::peak_rows(b, centre, peak.step_deg, &ctx.model))
+    }
+
+    /// Dark readings per range with the shutter closed, then the lamp reference.
+    async fn calibrate(
+        &self,
+        plan: &ScanPlan,
+        model: &InstrumentModel,
+    ) -> Result<Calibration, EngineError> {
+        let dev = self.dev.clone();
+        let det = dev.detector_info();
+        self.bounded("INTEG", dev.set_integration(plan.detector.integration_ms))
+            .await?;
+        self.bounded("SHUTTER", dev.set_shutter(false)).await?;
+        let mut dark = Vec::with_capacity(det.gains.len());
+        for r in 0..det.gains.len().min(model.ranges.max(1) as usize) {
+            self.bounded("RANGE", dev.set_range(RangeMode::Fixed(r as u8)))
+                .await?;
+            let reading = self.bounded("READ", dev.read()).await?;
+            dark.push(reading.counts);
+        }
+        self.bounded("SHUTTER", dev.set_shutter(true)).await?;
+        let lamp = self.bounded("LAMP", dev.lamp()).await?;
+        Ok(Calibration::new(&det, dark, lamp.current_a)?)
+    }
+
+    /// Handles commands that arrive while a segment runs. Returns a stop for an abort.
+    async fn on_command(&mut self, ctx: &mut Ctx, c: Command) -> Result<(), Stop> {
+        match c {
+            Command::Pause(s) if s == ctx.scan => {
+                if !ctx.paused_requested {
+                    ctx.paused_requested = true;
+                    self.set_state(ctx, RunState::Pausing, Some("pause requested"))
+                        .await?;
+                }
+                Ok(())
+            }
+            Command::Abort { scan, reason } if scan == ctx.scan => {
+                self.set_state(ctx, RunState::Stopping, Some(&reason))
+                    .await?;
+                let _ = self.bounded("STOP", self.dev.stop()).await;
+                Err(Stop::Aborted(reason))
+            }
+            Command::Abort { scan, reason } => {
+                // A queued scan can be taken out of the queue while another one runs.
+                if let Ok(rec) = self.store.scan(scan).await {
+                    if RunState::parse(&rec.state).is_some_and(|s| s.can_go(RunState::Aborted)) {
+                        self.store
+                            .set_scan_state(scan, RunState::Aborted.as_str(), Some(&reason))
+                            .await?;
+                    }
+                }
+                Ok(())
+            }
+            Command::Shutdown => {
+                self.shutdown = true;
+                Ok(())
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// Measures and commits one segment, suspending and retrying as the suspenders demand.
+    async fn segment(&mut self, ctx: &mut Ctx, seg: &Segment) -> Result<(), Stop> {
+        let mut saturated_tries = 0u32;
+        let mut comms_tries = 0u32;
+        loop {
+            // Lamp drift suspender: check the monitor before committing time to a sweep.
+            match self.bounded("LAMP", self.dev.lamp()).await {
+                Ok(l) => {
+                    let dev = (l.current_a / ctx.cal.lamp_ref_a - 1.0).abs();
+                    if dev > self.cfg.lamp_tolerance {
+                        let msg = format!(
+                            "lamp monitor {:.4e} A is {:.1}% from the reference {:.4e} A",
+                            l.current_a,
+                            100.0 * dev,
+                            ctx.cal.lamp_ref_a
+                        );
+                        self.suspend(ctx, seg, Suspender::LampDrift, &msg).await?;
+                        continue;
+                    }
+                }
+                Err(e) => {
+                    comms_tries += 1;
+                    self.comms_problem(ctx, seg, &e, comms_tries).await?;
+                    continue;
+                }
+            }
+            match self.sweep(ctx, seg).await? {
+                SweepResult::Complete { samples, lamp_end } => {
+                    let sat = samples.iter().any(|s| s.flags & FLAG_SATURATED != 0);
+                    if sat && saturated_tries < self.cfg.saturation_retries {
+                        saturated_tries += 1;
+                        let n = samples
+                            .iter()
+                            .filter(|s| s.flags & FLAG_SATURATED != 0)
+                            .count();
+                        let msg = format!("{n} saturated samples in segment {}", seg.index);
+                        self.suspend(ctx, seg, Suspender::Saturation, &msg).await?;
+                        continue;
+                    }
+                    let drift = (lamp_end / ctx.cal.lamp_ref_a - 1.0).abs();
+                    if lamp_end.is_finite() && drift > self.cfg.lamp_tolerance {
+                        let msg = format!(
+                            "lamp monitor drifted {:.1}% during segment {}",
+                            100.0 * drift,
+                            seg.index
+                        );
+                        self.suspend(ctx, seg, Suspender::LampDrift, &msg).await?;
+                        continue;
+                    }
+                    self.commit(ctx, seg, &samples, lamp_end).await?;
+                    if self.shutdown {
+                        // Leave cleanly at a checkpoint; the next start resumes here.
+                        return Err(Stop::Shutdown);
+                    }
+                    if ctx.paused_requested {
+                        ctx.paused_requested = false;
+                        self.set_state(ctx, RunState::Paused, Some("paused by operator"))
+                            .await?;
+                        self.paused(ctx).await?;
+                    }
+                    return Ok(());
+                }
+                SweepResult::Incomplete(e) => {
+                    comms_tries += 1;
+                    self.comms_problem(ctx, seg, &e, comms_tries).await?;
+                }
+            }
+        }
+    }
+
+    async fn comms_problem(
+        &mut self,
+        ctx: &mut Ctx,
+        seg: &Segment,
+        e: &DeviceError,
+        tries: u32,
+    ) -> Result<(), Stop> {
+        match e {
+            DeviceError::Device { .. } | DeviceError::Invalid(_) => {
+                Err(Stop::Failed(format!("segment {}: {e}", seg.index)))
+            }
+            _ if tries > self.cfg.comms_retries => Err(Stop::Failed(format!(
+                "segment {}: {e} (after {} attempts)",
+                seg.index, tries
+            ))),
+            _ => {
+                let msg = format!("segment {}: {e}", seg.index);
+                self.suspend(ctx, seg, Suspender::Comms, &msg).await
+            }
+        }
+    }
+
+    /// Waits in `paused` for resume or abort.
+    async fn paused(&mut self, ctx: &mut Ctx) -> Result<(), Stop> {
+        let int = self
+            .store
+            .begin_interruption(ctx.scan, Some(ctx.run), "pause", None, "paused by operator")
+            .await?;
+        loop {
+            match self.commands.recv().await {
+                Some(Command::Resume(s)) if s == ctx.scan => break,
+                Some(Command::Abort { scan, reason }) if scan == ctx.scan => {
+                    self.store.end_interruption(int).await?;
+                    return Err(Stop::Aborted(reason));
+                }
+                Some(Command::Shutdown) => {
+                    self.shutdown = true;
+                    self.store.end_interruption(int).await?;
+                    return Err(Stop::Paused);
+                }
+                Some(c) => self.on_command(ctx, c).await?,
+                None => return Err(Stop::Paused),
+            }
+        }
+        self.store.end_interruption(int).await?;
+        self.set_state(ctx, RunState::Running, None).await
+    }
+
+    /// Suspends the scan until `which` recovers (or the suspension times out or is aborted).
+    async fn suspend(
+        &mut self,
+        ctx: &mut Ctx,
+        seg: &Segment,
+        which: Suspender,
+        msg: &str,
+    ) -> Result<(), Stop> {
+        tracing::warn!(
+            scan = ctx.scan,
+            segment = seg.index,
+            kind = which.kind(),
+            "{msg}"
+        );
+        self.set_state(ctx, RunState::Suspended, Some(msg)).await?;
+        let int = self
+            .store
+            .begin_interruption(ctx.scan, Some(ctx.run), which.kind(), Some(seg.index), msg)
+            .await?;
+        let started = Instant::now();
+        loop {
+            let wait = tokio::time::sleep(self.cfg.suspend_poll);
+            tokio::select! {
+                _ = wait => {}
+                c = self.commands.recv() => {
+                    if let Some(c) = c {
+                        if let Err(stop) = self.on_command(ctx, c).await {
+                            self.store.end_interruption(int).await?;
+                            return Err(stop);
+                        }
+                    }
+                    continue;
+                }
+            }
+            if self.recovered(ctx, seg, which).await {
+                break;
+            }
+            if started.elapsed() > self.cfg.max_suspend {
+                self.store.end_interruption(int).await?;
+                return Err(Stop::Failed(format!(
+                    "suspended for more than {:?} ({msg})",
+                    self.cfg.max_suspend
+                )));
+            }
+        }
+        self.store.end_interruption(int).await?;
+        let next = if ctx.paused_requested {
+            RunState::Pausing
+        } else {
+            RunState::Running
+        };
+        self.set_state(ctx, next, None).await
+    }
+
+    /// One recovery probe.
+    async fn recovered(&self, ctx: &Ctx, seg: &Segment, which: Suspender) -> bool {
+        let dev = self.dev.clone();
+        match which {
+            Suspender::LampDrift => match self.bounded("LAMP", dev.lamp()).await {
+                Ok(l) => (l.current_a / ctx.cal.lamp_ref_a - 1.0).abs() <= self.cfg.lamp_recover,
+                Err(_) => false,
+            },
+            Suspender::Saturation => {
+                let to = seg.start();
+                if self.bounded("MOVE", dev.move_to(to)).await.is_err() {
+                    return false;
+                }
+                matches!(
+                    self.bounded("READ", dev.read()).await,
+                    Ok(r) if r.status != SampleStatus::Saturated
+                )
+            }
+            Suspender::Comms => match self.bounded("STATUS", dev.status()).await {
+                Ok(s) if s.homed => true,
+                Ok(_) => self.bounded("HOME", dev.home()).await.is_ok(),
+                Err(_) => false,
+            },
+        }
+    }
+
+    /// One sweep of a segment; collects and calibrates its samples.
+    async fn sweep(&mut self, ctx: &mut Ctx, seg: &Segment) -> Result<SweepResult, Stop> {
+        let dev = self.dev.clone();
+        let rate = ctx.model.daq_rate();
+        let start: AxisPositions = seg.start();
+        if let Err(e) = self.bounded("MOVE", dev.move_to(start)).await {
+            return Ok(SweepResult::Incomplete(e));
+        }
+        let sweep = SweepPath {
+            plan: fnv(&[ctx.plan_key.to_le_bytes(), (seg.index as u64).to_le_bytes()].concat()),
+            sample: seg.pose(),
+            segments: vec![seg.sweep(rate)],
+            rate_hz: rate,
+        };
+        let mut stream = match self.bounded("SWEEP", dev.sweep(sweep)).await {
+            Ok(s) => s,
+            Err(e) => return Ok(SweepResult::Incomplete(e)),
+        };
+        let mut got: Vec<Option<StoredSample>> = vec![None; seg.points as usize];
+        loop {
+            let ev = tokio::select! {
+                ev = tokio::time::timeout(self.cfg.event_timeout, stream.next()) => ev,
+                c = self.commands.recv() => {
+                    if let Some(c) = c {
+                        self.on_command(ctx, c).await?;
+                    }
+                    continue;
+                }
+            };
+            let ev = match ev {
+                Err(_) => {
+                    let _ = self.bounded("STOP", dev.stop()).await;
+                    return Ok(SweepResult::Incomplete(DeviceError::Timeout {
+                        verb: "SWEEP".into(),
+                        timeout_ms: self.cfg.event_timeout.as_millis() as u64,
+                        attempts: 1,
+                    }));
+                }
+                Ok(None) => return Ok(SweepResult::Incomplete(DeviceError::Closed)),
+                Ok(Some(Err(e))) => return Ok(SweepResult::Incomplete(e)),
+                Ok(Some(Ok(ev))) => ev,
+            };
+            match ev {
+                SweepEvent::Sample(s) => {
+                    let Some(slot) = got.get_mut(s.index as usize) else {
+                        continue; // beyond the planned count: not part of this segment
+                    };
+                    let outgoing = s.outgoing;
+                    let mut flags = 0u8;
+                    match s.status {
+                        SampleStatus::Ok => {}
+                        SampleStatus::Saturated => flags |= FLAG_SATURATED,
+                        SampleStatus::Blind => flags |= FLAG_BLIND,
+                    }
+                    let bsdf = ctx
+                        .cal
+                        .bsdf(s.signal, s.range, outgoing.dir())
+                        .unwrap_or(f64::NAN);
+                    *slot = Some(StoredSample {
+                        seq: s.seq.min(u32::MAX as u64) as u32,
+                        time_s: s.time_s,
+                        outgoing,
+                        raw: s.signal,
+                        range: s.range,
+                        bsdf,
+                        flags,
+                    });
+                }
+                SweepEvent::Gap {
+                    segment,
+                    first,
+                    count,
+                } => {
+                    tracing::warn!(
+                        scan = ctx.scan,
+                        segment = seg.index,
+                        sweep_segment = segment,
+                        first,
+                        count,
+                        "gap in sweep"
+                    );
+                }
+                SweepEvent::Interrupted { reason, .. } => {
+                    let _ = self
+                        .store
+                        .begin_interruption(
+                            ctx.scan,
+                            Some(ctx.run),
+                            "device_reset",
+                            Some(seg.index),
+                            &reason,
+                        )
+                        .await;
+                }
+                SweepEvent::SegmentEnd { .. } => {}
+                SweepEvent::End { lamp_end_a, .. } => {
+                    let missing = got.iter().filter(|s| s.is_none()).count();
+                    if missing > 0 {
+                        return Ok(SweepResult::Incomplete(DeviceError::BadReply {
+                            verb: "SWEEP".into(),
+                            detail: format!(
+                                "segment {}: {missing} of {} samples missing",
+                                seg.index, seg.points
+                            ),
+                        }));
+                    }
+                    return Ok(SweepResult::Complete {
+                        samples: got.into_iter().flatten().collect(),
+                        lamp_end: lamp_end_a,
+                    });
+                }
+            }
+        }
+    }
+
+    async fn commit(
+        &mut self,
+        ctx: &mut Ctx,
+        seg: &Segment,
+        samples: &[StoredSample],
+        lamp: f64,
+    ) -> Result<(), Stop> {
+        let row = SegmentRow {
+            seg_index: seg.index,
+            block: seg.block,
+            pass: seg.pass.as_str(),
+            incident: seg.incident,
+            hemisphere: seg.hemisphere,
+            det_theta: Some(seg.det_theta),
+            det_phi_from: Some(seg.phi_from),
+            det_phi_to: Some(seg.phi_to),
+            points: seg.points,
+            lamp_monitor: lamp.is_finite().then_some(lamp),
+        };
+        self.store
+            .commit_segment(ctx.scan, Some(ctx.run), &row, samples)
+            .await?;
+        ctx.done += samples.len() as u64;
+        let state = if ctx.paused_requested {
+            RunState::Pausing
+        } else {
+            RunState::Running
+        };
+        self.publish(ctx, state);
+        Ok(())
+    }
+}
+
+enum SweepResult {
+    Complete {
+        samples: Vec<StoredSample>,
+        lamp_end: f64,
+    },
+    Incomplete(DeviceError),
+}

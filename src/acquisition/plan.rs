@@ -1,0 +1,288 @@
+//! Scan plans as data: what an operator asks the instrument to measure.
+//!
+//! A plan is plain serde data so that the same value arrives as JSON over the API and as TOML
+//! from a file. It says *what* to measure (incident directions, hemispheres, sampling density,
+//! peak refinement, detector settings), never *how*: the segments the detector sweeps are
+//! derived from it by [`super::path`], and its cost by [`super::check`]. Parsing never
+//! validates; [`super::validate`] does, so that every problem is reported at once with a field
+//! path instead of stopping at the first.
+
+use crate::bsdf::{Angles, Hemisphere};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// A scan plan. The minimal JSON form is
+/// `{"incident": [{"theta": 0, "phi": 0}], "hemispheres": ["reflection"], "path_spacing_deg": 3,
+/// "step_deg": 0.2, "peak": null}`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScanPlan {
+    /// Incident directions (toward the lamp, in the sample frame): a list or a theta x phi grid.
+    pub incident: IncidentSpec,
+    /// Which hemispheres the detector sweeps for every incident direction.
+    pub hemispheres: Vec<Hemisphere>,
+    /// Polar spacing between neighbouring detector paths, degrees (pgII: ~3).
+    pub path_spacing_deg: f64,
+    /// Arc length between samples along a path, degrees (pgII: ~0.2).
+    pub step_deg: f64,
+    /// Dense rescan around the peaks found in the coarse pass; `null`/absent for none.
+    #[serde(default)]
+    pub peak: Option<PeakRefinement>,
+    /// Detector settings.
+    #[serde(default)]
+    pub detector: DetectorSettings,
+    /// Largest outgoing polar angle (from the detector side's normal) the coarse paths reach,
+    /// degrees. Samples beyond ~85 degrees are unreliable (REFERENCE §4), and exactly 90 is
+    /// rejected by `pabopto2bsdf`, so the default stays below.
+    #[serde(default = "default_theta_max")]
+    pub theta_out_max_deg: f64,
+}
+
+fn default_theta_max() -> f64 {
+    85.0
+}
+
+/// Incident directions, either listed or as the product of theta and phi lists.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum IncidentSpec {
+    /// Explicit directions, measured in this order.
+    List(Vec<Angles>),
+    /// Every theta with every phi, theta-major.
+    Grid(IncidentGrid),
+}
+
+/// A theta x phi grid of incident directions.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IncidentGrid {
+    pub theta: Vec<f64>,
+    pub phi: Vec<f64>,
+}
+
+impl IncidentSpec {
+    /// The incident directions in measurement order.
+    pub fn directions(&self) -> Vec<Angles> {
+        match self {
+            IncidentSpec::List(v) => v.clone(),
+            IncidentSpec::Grid(g) => g
+                .theta
+                .iter()
+                .flat_map(|&t| g.phi.iter().map(move |&p| Angles::new(t, p)))
+                .collect(),
+        }
+    }
+
+    /// The field path of direction `index`'s theta or phi, for violations.
+    pub fn field_of(&self, index: usize, which: &str) -> String {
+        match self {
+            IncidentSpec::List(_) => format!("incident[{index}].{which}"),
+            IncidentSpec::Grid(g) => {
+                let n_phi = g.phi.len().max(1);
+                let i = if which == "theta" {
+                    index / n_phi
+                } else {
+                    index % n_phi
+                };
+                format!("incident.{which}[{i}]")
+            }
+        }
+    }
+}
+
+/// The dense patch around each peak: as the pgII does, after the coarse pass the detector
+/// rescans a few degrees around the maximum at a finer step.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PeakRefinement {
+    /// Half width of the patch, degrees.
+    pub radius_deg: f64,
+    /// Row spacing and along-row spacing inside the patch, degrees.
+    pub step_deg: f64,
+}
+
+/// How the detector is read.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectorSettings {
+    /// `"auto"` (autorange over ~7 decades) or a fixed range index.
+    #[serde(default)]
+    pub range: RangeSetting,
+    /// Integration time per sample, milliseconds.
+    #[serde(default = "default_integration_ms")]
+    pub integration_ms: f64,
+}
+
+fn default_integration_ms() -> f64 {
+    1.0
+}
+
+impl Default for DetectorSettings {
+    fn default() -> Self {
+        DetectorSettings {
+            range: RangeSetting::Auto,
+            integration_ms: default_integration_ms(),
+        }
+    }
+}
+
+/// Detector range: autorange, or a fixed index.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum RangeSetting {
+    #[default]
+    Auto,
+    Fixed(u8),
+}
+
+impl Serialize for RangeSetting {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            RangeSetting::Auto => s.serialize_str("auto"),
+            RangeSetting::Fixed(i) => s.serialize_u8(*i),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for RangeSetting {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Name(String),
+            Index(u8),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Name(n) if n.eq_ignore_ascii_case("auto") => Ok(RangeSetting::Auto),
+            Raw::Name(n) => Err(serde::de::Error::custom(format!(
+                "detector range must be \"auto\" or an index 0-255, got {n:?}"
+            ))),
+            Raw::Index(i) => Ok(RangeSetting::Fixed(i)),
+        }
+    }
+}
+
+/// A plan could not be read at all (syntax or shape); field-level problems are
+/// [`super::validate::Violation`]s instead.
+#[derive(Debug, Error)]
+pub enum PlanError {
+    #[error("{origin}: not a valid JSON scan plan: {source}")]
+    Json {
+        origin: String,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("{origin}: not a valid TOML scan plan: {source}")]
+    Toml {
+        origin: String,
+        #[source]
+        source: toml::de::Error,
+    },
+}
+
+/// The text format a plan is written in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PlanFormat {
+    Json,
+    Toml,
+}
+
+impl PlanFormat {
+    /// Guesses from a file name (`.json` / `.toml`), else from the first non-blank character.
+    pub fn detect(name: &str, text: &str) -> PlanFormat {
+        let lower = name.to_ascii_lowercase();
+        if lower.ends_with(".json") {
+            PlanFormat::Json
+        } else if lower.ends_with(".toml") {
+            PlanFormat::Toml
+        } else if text.trim_start().starts_with('{') {
+            PlanFormat::Json
+        } else {
+            PlanFormat::Toml
+        }
+    }
+}
+
+impl ScanPlan {
+    /// Parses plan text; `origin` (a file name, "request body") goes into error messages.
+    pub fn parse(text: &str, format: PlanFormat, origin: &str) -> Result<ScanPlan, PlanError> {
+        match format {
+            PlanFormat::Json => serde_json::from_str(text).map_err(|source| PlanError::Json {
+                origin: origin.to_string(),
+                source,
+            }),
+            PlanFormat::Toml => toml::from_str(text).map_err(|source| PlanError::Toml {
+                origin: origin.to_string(),
+                source,
+            }),
+        }
+    }
+
+    /// The plan as canonical JSON (what the store keeps with the scan).
+    pub fn to_json(&self) -> String {
+        // Serialising plain data with string keys cannot fail.
+        serde_json::to_string(self).unwrap_or_default()
+    }
+
+    /// Every incident direction paired with every hemisphere, in measurement order: the
+    /// (incident, hemisphere) "blocks" that export writes as one file each.
+    pub fn blocks(&self) -> Vec<(Angles, Hemisphere)> {
+        self.incident
+            .directions()
+            .into_iter()
+            .flat_map(|a| self.hemispheres.iter().map(move |&h| (a, h)))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const ISSUE_JSON: &str = r#"{"incident": [{"theta": 0, "phi": 0}, {"theta": 30, "phi": 0}],
+        "hemispheres": ["reflection", "transmission"],
+        "path_spacing_deg": 3.0, "step_deg": 0.2, "peak": {"radius_deg": 5.0, "step_deg": 0.1}}"#;
+
+    #[test]
+    fn issue_json_shape_parses() {
+        let p = ScanPlan::parse(ISSUE_JSON, PlanFormat::Json, "t").unwrap();
+        assert_eq!(p.incident.directions().len(), 2);
+        assert_eq!(p.hemispheres.len(), 2);
+        assert_eq!(p.peak.unwrap().radius_deg, 5.0);
+        assert_eq!(p.detector.range, RangeSetting::Auto);
+        let null_peak = ISSUE_JSON.replace(r#"{"radius_deg": 5.0, "step_deg": 0.1}"#, "null");
+        let p = ScanPlan::parse(&null_peak, PlanFormat::Json, "t").unwrap();
+        assert!(p.peak.is_none());
+    }
+
+    #[test]
+    fn toml_grid_parses_and_json_round_trips() {
+        let text = r#"
+hemispheres = ["reflection"]
+path_spacing_deg = 3.0
+step_deg = 0.5
+[incident]
+theta = [0.0, 30.0, 150.0]
+phi = [0.0, 90.0]
+[detector]
+range = 3
+integration_ms = 2.0
+"#;
+        let p = ScanPlan::parse(text, PlanFormat::Toml, "t.toml").unwrap();
+        let dirs = p.incident.directions();
+        assert_eq!(dirs.len(), 6);
+        assert_eq!(dirs[1], Angles::new(0.0, 90.0));
+        assert_eq!(p.detector.range, RangeSetting::Fixed(3));
+        assert_eq!(p.incident.field_of(5, "theta"), "incident.theta[2]");
+        assert_eq!(p.incident.field_of(5, "phi"), "incident.phi[1]");
+        let back = ScanPlan::parse(&p.to_json(), PlanFormat::Json, "j").unwrap();
+        assert_eq!(back, p);
+    }
+
+    #[test]
+    fn syntax_errors_name_the_origin() {
+        let e = ScanPlan::parse("{\"incident\": 3}", PlanFormat::Json, "plan.json").unwrap_err();
+        assert!(e.to_string().starts_with("plan.json:"), "{e}");
+        let e = ScanPlan::parse("step_deg = ", PlanFormat::Toml, "p.toml").unwrap_err();
+        assert!(e.to_string().contains("p.toml"), "{e}");
+    }
+}

@@ -1,0 +1,413 @@
+//! Scans, their runs and interruptions.
+//!
+//! The store keeps the run engine's state as text (the engine owns the meaning of each name);
+//! the FIFO queue is simply the `queued` scans in id order.
+
+use super::{Store, StoreError, BEGIN_IMMEDIATE};
+use serde::{Deserialize, Serialize};
+use sqlx::Row;
+
+/// Where a scan's samples came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ScanSource {
+    Device,
+    Import,
+}
+
+impl ScanSource {
+    fn as_str(self) -> &'static str {
+        match self {
+            ScanSource::Device => "device",
+            ScanSource::Import => "import",
+        }
+    }
+}
+
+/// What a new scan is made of.
+#[derive(Clone, Debug)]
+pub struct NewScan {
+    pub material: String,
+    pub source: ScanSource,
+    /// The plan as JSON (see `acquisition::plan::ScanPlan::to_json`).
+    pub plan_json: String,
+    pub state: String,
+    pub total_samples: u64,
+    pub config_hash: Option<String>,
+    pub operator: Option<String>,
+    /// Simulator seed or other reproducibility key, if any.
+    pub seed: Option<i64>,
+}
+
+/// A stored scan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ScanRecord {
+    pub id: i64,
+    pub material: String,
+    pub source: String,
+    pub plan_json: String,
+    pub state: String,
+    pub state_reason: Option<String>,
+    pub total_samples: u64,
+    pub done_samples: u64,
+    pub goniod_version: String,
+    pub git_hash: String,
+    pub config_hash: Option<String>,
+    pub device_json: Option<String>,
+    pub device_firmware: Option<String>,
+    pub operator: Option<String>,
+    pub calibration_json: Option<String>,
+    pub seed: Option<i64>,
+    pub created_at: String,
+    pub started_at: Option<String>,
+    pub finished_at: Option<String>,
+}
+
+/// One recorded interruption.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InterruptionRecord {
+    pub id: i64,
+    pub run_id: Option<i64>,
+    pub kind: String,
+    pub seg_index: Option<u32>,
+    pub message: String,
+    pub started_at: String,
+    pub ended_at: Option<String>,
+}
+
+const SCAN_COLUMNS: &str =
+    "s.id, m.name AS material, s.source, s.plan_json, s.state, s.state_reason,
+    s.total_samples, s.done_samples, s.goniod_version, s.git_hash, s.config_hash, s.device_json,
+    s.device_firmware, s.operator, s.calibration_json, s.seed, s.created_at, s.started_at,
+    s.finished_at";
+
+fn scan_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<ScanRecord, sqlx::Error> {
+    Ok(ScanRecord {
+        id: r.try_get("id")?,
+        material: r.try_get("material")?,
+        source: r.try_get("source")?,
+        plan_json: r.try_get("plan_json")?,
+        state: r.try_get("state")?,
+        state_reason: r.try_get("state_reason")?,
+        total_samples: r.try_get::<i64, _>("total_samples")?.max(0) as u64,
+        done_samples: r.try_get::<i64, _>("done_samples")?.max(0) as u64,
+        goniod_version: r.try_get("goniod_version")?,
+        git_hash: r.try_get("git_hash")?,
+        config_hash: r.try_get("config_hash")?,
+        device_json: r.try_get("device_json")?,
+        device_firmware: r.try_get("device_firmware")?,
+        operator: r.try_get("operator")?,
+        calibration_json: r.try_get("calibration_json")?,
+        seed: r.try_get("seed")?,
+        created_at: r.try_get("created_at")?,
+        started_at: r.try_get("started_at")?,
+        finished_at: r.try_get("finished_at")?,
+    })
+}
+
+/// States in which a scan is over (no `finished_at` is set for the others).
+const FINAL_STATES: [&str; 3] = ["done", "aborted", "failed"];
+
+impl Store {
+    /// Creates a scan (and its material if new), recording goniod's version and git hash.
+    pub async fn create_scan(&self, new: &NewScan) -> Result<i64, StoreError> {
+        let material = self.material_id(&new.material).await?;
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO scans (material_id, source, plan_json, state, total_samples, goniod_version,
+                git_hash, config_hash, operator, seed)
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(material)
+        .bind(new.source.as_str())
+        .bind(&new.plan_json)
+        .bind(&new.state)
+        .bind(new.total_samples as i64)
+        .bind(crate::VERSION)
+        .bind(crate::GIT_HASH)
+        .bind(&new.config_hash)
+        .bind(&new.operator)
+        .bind(new.seed)
+        .fetch_one(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(id)
+    }
+
+    /// One scan.
+    pub async fn scan(&self, id: i64) -> Result<ScanRecord, StoreError> {
+        let sql = format!(
+            "SELECT {SCAN_COLUMNS} FROM scans s JOIN materials m ON m.id = s.material_id WHERE s.id = ?"
+        );
+        let row = sqlx::query(sqlx::AssertSqlSafe(sql))
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or(StoreError::NoScan(id))?;
+        Ok(scan_from_row(&row)?)
+    }
+
+    /// Scans whose state is one of `states`, oldest first (the FIFO order of the queue).
+    pub async fn scans_in_states(&self, states: &[&str]) -> Result<Vec<ScanRecord>, StoreError> {
+        let sql = format!(
+            "SELECT {SCAN_COLUMNS} FROM scans s JOIN materials m ON m.id = s.material_id
+             WHERE s.state IN (SELECT value FROM json_each(?)) ORDER BY s.id"
+        );
+        let list = serde_json::to_string(states).unwrap_or_else(|_| "[]".into());
+        let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
+            .bind(list)
+            .fetch_all(&self.pool)
+            .await?;
+        Ok(rows
+            .iter()
+            .map(scan_from_row)
+            .collect::<Result<Vec<_>, _>>()?)
+    }
+
+    /// All scans, oldest first.
+    pub async fn scans(&self) -> Result<Vec<ScanRecord>, StoreError> {
+        let sql = format!(
+            "SELECT {SCAN_COLUMNS} FROM scans s JOIN materials m ON m.id = s.material_id ORDER BY s.id"
+        );
+        let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
+            .fetch_all(&self.pool)
+            .await?;
+        Ok(rows
+            .iter()
+            .map(scan_from_row)
+            .collect::<Result<Vec<_>, _>>()?)
+    }
+
+    /// Sets a scan's state (and why). Entering `running` stamps `started_at` the first time;
+    /// entering a final state stamps `finished_at`.
+    pub async fn set_scan_state(
+        &self,
+        id: i64,
+        state: &str,
+        reason: Option<&str>,
+    ) -> Result<(), StoreError> {
+        let finished = FINAL_STATES.contains(&state);
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        let n = sqlx::query(
+            "UPDATE scans SET state = ?, state_reason = ?,
+                started_at = CASE WHEN ? = 'running' THEN COALESCE(started_at, strftime('%Y-%m-%dT%H:%M:%fZ', 'now')) ELSE started_at END,
+                finished_at = CASE WHEN ? THEN strftime('%Y-%m-%dT%H:%M:%fZ', 'now') ELSE NULL END,
+                updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
+             WHERE id = ?",
+        )
+        .bind(state)
+        .bind(reason)
+        .bind(state)
+        .bind(finished)
+        .bind(id)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        tx.commit().await?;
+        if n == 0 {
+            return Err(StoreError::NoScan(id));
+        }
+        Ok(())
+    }
+
+    /// Records the device identity, firmware and calibration a run uses.
+    pub async fn set_scan_device(
+        &self,
+        id: i64,
+        device_json: &str,
+        firmware: &str,
+        calibration_json: &str,
+    ) -> Result<(), StoreError> {
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        sqlx::query(
+            "UPDATE scans SET device_json = ?, device_firmware = ?, calibration_json = ?,
+                updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now') WHERE id = ?",
+        )
+        .bind(device_json)
+        .bind(firmware)
+        .bind(calibration_json)
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Opens a run of a scan (first start, resume after a crash, continue after an abort).
+    pub async fn start_run(
+        &self,
+        scan: i64,
+        reason: &str,
+        device_json: Option<&str>,
+    ) -> Result<i64, StoreError> {
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO runs (scan_id, reason, device_json) VALUES (?, ?, ?) RETURNING id",
+        )
+        .bind(scan)
+        .bind(reason)
+        .bind(device_json)
+        .fetch_one(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(id)
+    }
+
+    /// Closes a run with the state it ended in.
+    pub async fn end_run(
+        &self,
+        run: i64,
+        end_state: &str,
+        reason: Option<&str>,
+    ) -> Result<(), StoreError> {
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        sqlx::query(
+            "UPDATE runs SET ended_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now'), end_state = ?, end_reason = ?
+             WHERE id = ?",
+        )
+        .bind(end_state)
+        .bind(reason)
+        .bind(run)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Runs of a scan as (id, reason, end_state), oldest first.
+    pub async fn runs(&self, scan: i64) -> Result<Vec<(i64, String, Option<String>)>, StoreError> {
+        let rows =
+            sqlx::query("SELECT id, reason, end_state FROM runs WHERE scan_id = ? ORDER BY id")
+                .bind(scan)
+                .fetch_all(&self.pool)
+                .await?;
+        rows.iter()
+            .map(|r| {
+                Ok((
+                    r.try_get("id")?,
+                    r.try_get("reason")?,
+                    r.try_get("end_state")?,
+                ))
+            })
+            .collect::<Result<Vec<_>, sqlx::Error>>()
+            .map_err(StoreError::from)
+    }
+
+    /// Records the start of an interruption; returns its id for [`Store::end_interruption`].
+    pub async fn begin_interruption(
+        &self,
+        scan: i64,
+        run: Option<i64>,
+        kind: &str,
+        seg_index: Option<u32>,
+        message: &str,
+    ) -> Result<i64, StoreError> {
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO interruptions (scan_id, run_id, kind, seg_index, message)
+             VALUES (?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(scan)
+        .bind(run)
+        .bind(kind)
+        .bind(seg_index.map(i64::from))
+        .bind(message)
+        .fetch_one(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(id)
+    }
+
+    /// Marks an interruption as over.
+    pub async fn end_interruption(&self, id: i64) -> Result<(), StoreError> {
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        sqlx::query(
+            "UPDATE interruptions SET ended_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now') WHERE id = ?",
+        )
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Interruptions of a scan, oldest first.
+    pub async fn interruptions(&self, scan: i64) -> Result<Vec<InterruptionRecord>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT id, run_id, kind, seg_index, message, started_at, ended_at
+             FROM interruptions WHERE scan_id = ? ORDER BY id",
+        )
+        .bind(scan)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(InterruptionRecord {
+                    id: r.try_get("id")?,
+                    run_id: r.try_get("run_id")?,
+                    kind: r.try_get("kind")?,
+                    seg_index: r
+                        .try_get::<Option<i64>, _>("seg_index")?
+                        .map(|v| v.max(0) as u32),
+                    message: r.try_get("message")?,
+                    started_at: r.try_get("started_at")?,
+                    ended_at: r.try_get("ended_at")?,
+                })
+            })
+            .collect::<Result<Vec<_>, sqlx::Error>>()
+            .map_err(StoreError::from)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn new_scan(state: &str) -> NewScan {
+        NewScan {
+            material: "paper".into(),
+            source: ScanSource::Device,
+            plan_json: "{}".into(),
+            state: state.into(),
+            total_samples: 10,
+            config_hash: Some("abc".into()),
+            operator: Some("op".into()),
+            seed: Some(7),
+        }
+    }
+
+    #[tokio::test]
+    async fn scan_lifecycle_and_queue_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Store::open(dir.path().join("g.db")).await.unwrap();
+        let a = s.create_scan(&new_scan("queued")).await.unwrap();
+        let b = s.create_scan(&new_scan("queued")).await.unwrap();
+        let c = s.create_scan(&new_scan("done")).await.unwrap();
+        let q = s.scans_in_states(&["queued"]).await.unwrap();
+        assert_eq!(q.iter().map(|r| r.id).collect::<Vec<_>>(), vec![a, b]);
+        s.set_scan_state(a, "running", None).await.unwrap();
+        let r = s.scan(a).await.unwrap();
+        assert!(r.started_at.is_some() && r.finished_at.is_none());
+        assert_eq!(r.goniod_version, crate::VERSION);
+        assert_eq!(r.git_hash, crate::GIT_HASH);
+        s.set_scan_state(a, "aborted", Some("operator"))
+            .await
+            .unwrap();
+        let r = s.scan(a).await.unwrap();
+        assert_eq!(r.state_reason.as_deref(), Some("operator"));
+        assert!(r.finished_at.is_some());
+        assert!(matches!(s.scan(c + 100).await, Err(StoreError::NoScan(_))));
+        let run = s.start_run(a, "start", None).await.unwrap();
+        let i = s
+            .begin_interruption(a, Some(run), "lamp_drift", Some(3), "lamp 5% low")
+            .await
+            .unwrap();
+        s.end_interruption(i).await.unwrap();
+        s.end_run(run, "aborted", Some("operator")).await.unwrap();
+        let is = s.interruptions(a).await.unwrap();
+        assert_eq!(is.len(), 1);
+        assert_eq!(is[0].seg_index, Some(3));
+        assert!(is[0].ended_at.is_some());
+        assert_eq!(s.runs(a).await.unwrap()[0].2.as_deref(), Some("aborted"));
+    }
+}
