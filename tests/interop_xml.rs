@@ -8,15 +8,10 @@ mod interop_xml_support;
 
 use goniod::bsdf::klems::{KlemsBasis, KlemsMatrix};
 use goniod::bsdf::ttree::{Prune, TensorTree, TreeOptions};
-use goniod::bsdf::walter::{WalterModel, WalterParams};
 use goniod::bsdf::{Bsdf, Component, Hemisphere, Side};
 use goniod::formats::xml::{self, dom, BlockData, Metadata, XmlBsdf};
 use interop_xml_support::*;
 use std::path::Path;
-
-/// RADIANCE perturbs values by up to ~3e-4 and stores floats: compare at 1e-3 relative.
-const REL: f64 = 1e-3;
-const ABS: f64 = 1e-6;
 
 fn shipped_files(dir: &Path) -> Vec<std::path::PathBuf> {
     let mut v: Vec<_> = std::fs::read_dir(dir)
@@ -27,55 +22,6 @@ fn shipped_files(dir: &Path) -> Vec<std::path::PathBuf> {
         .collect();
     v.sort();
     v
-}
-
-fn check_against_radiance(
-    rad: &common::Radiance,
-    path: &Path,
-    model: &XmlBsdf,
-    seed: u64,
-    tmp: &Path,
-) {
-    let all = standard_queries(seed, 2000, 10);
-    let values_all = radiance_values(rad, path, &all, tmp);
-    // RADIANCE's direct_hemi returns 0 for a rank-3 tree's missing transmission direction even
-    // though its own query answers those pairs by reciprocity (rank 4 it integrates); goniod
-    // integrates what it evaluates.
-    // Those few queries are checked for that known behaviour and left out of the comparison.
-    let mut queries = Vec::new();
-    let mut values = Vec::new();
-    for (q, v) in all.iter().zip(&values_all) {
-        if let Query::Hemi(i, Hemisphere::Transmission) = q {
-            let c = Component::new(i.dir().side(), Hemisphere::Transmission);
-            let tree = matches!(&model.blocks()[0].data, BlockData::Tree(t) if t.rank() == 3);
-            if tree && model.visible(c).is_none() {
-                assert_eq!(*v, 0.0, "RADIANCE now integrates reciprocal trees: {q:?}");
-                assert!(goniod_value(model, q) > 0.0 || model.components().len() < 2);
-                continue;
-            }
-        }
-        queries.push(*q);
-        values.push(*v);
-    }
-    let bad = compare(model, &queries, &values, REL, ABS);
-    let nonzero = queries
-        .iter()
-        .zip(&values)
-        .filter(|(q, v)| !is_hemi(q) && **v > 0.0)
-        .count();
-    assert!(
-        nonzero > 200,
-        "{}: only {nonzero} non-zero values: a vacuous comparison",
-        path.display()
-    );
-    assert!(
-        bad.is_empty(),
-        "{}: {} of {} queries disagree, e.g.\n{}",
-        path.display(),
-        bad.len(),
-        queries.len(),
-        bad.iter().take(12).cloned().collect::<Vec<_>>().join("\n")
-    );
 }
 
 #[test]
@@ -162,50 +108,6 @@ fn every_shipped_file_round_trips_as_canonical_xml() {
             }
         }
     }
-}
-
-fn walter() -> WalterModel {
-    let front = WalterParams {
-        kd: 0.25,
-        ksr: 0.6,
-        f0r: 0.04,
-        alpha_r: 0.25,
-        kst: 0.5,
-        eta_i: 1.0,
-        eta_o: 1.5,
-        f0t: 0.04,
-        alpha_t: 0.3,
-    };
-    let back = WalterParams {
-        kd: 0.1,
-        alpha_r: 0.4,
-        alpha_t: 0.35,
-        ..front
-    };
-    WalterModel {
-        front: Some(front),
-        back: Some(back),
-    }
-}
-
-fn check_bsdf_accepts(rad: &common::Radiance, path: &Path) -> String {
-    let out = rad
-        .cmd("checkBSDF")
-        .arg(path)
-        .output()
-        .expect("run checkBSDF");
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(
-        out.status.success(),
-        "checkBSDF rejected {}: {stderr}",
-        path.display()
-    );
-    assert!(
-        !stderr.to_lowercase().contains("error"),
-        "checkBSDF complained: {stderr}"
-    );
-    stdout
 }
 
 #[test]

@@ -4,9 +4,16 @@
 #![allow(dead_code)]
 
 use crate::common::Radiance;
-use goniod::bsdf::{Angles, Bsdf, Dir, Hemisphere};
+use goniod::bsdf::walter::{WalterModel, WalterParams};
+use goniod::bsdf::{Angles, Bsdf, Component, Dir, Hemisphere};
+use goniod::formats::xml::{BlockData, XmlBsdf};
 use std::fmt::Write as _;
 use std::path::Path;
+
+/// RADIANCE perturbs values by up to ~3e-4 and stores floats: compare at 1e-3 relative.
+pub const REL: f64 = 1e-3;
+/// Absolute floor for near-zero values.
+pub const ABS: f64 = 1e-6;
 
 /// splitmix64: small, deterministic, good enough for test directions.
 pub struct Rng(pub u64);
@@ -154,4 +161,96 @@ pub fn is_hemi(q: &Query) -> bool {
 /// A direction from angles (shorthand).
 pub fn dir(theta: f64, phi: f64) -> Dir {
     Angles::new(theta, phi).dir()
+}
+
+/// Compares goniod's evaluation of `model` with RADIANCE's of the file at `path` on 2,000
+/// random pairs over the whole sphere and hemispherical values for both sides; panics with
+/// the worst mismatches.
+pub fn check_against_radiance(rad: &Radiance, path: &Path, model: &XmlBsdf, seed: u64, tmp: &Path) {
+    let all = standard_queries(seed, 2000, 10);
+    let values_all = radiance_values(rad, path, &all, tmp);
+    // RADIANCE's direct_hemi returns 0 for a rank-3 tree's missing transmission direction even
+    // though its own query answers those pairs by reciprocity (rank 4 it integrates); goniod
+    // integrates what it evaluates.
+    // Those few queries are checked for that known behaviour and left out of the comparison.
+    let mut queries = Vec::new();
+    let mut values = Vec::new();
+    for (q, v) in all.iter().zip(&values_all) {
+        if let Query::Hemi(i, Hemisphere::Transmission) = q {
+            let c = Component::new(i.dir().side(), Hemisphere::Transmission);
+            let tree = matches!(&model.blocks()[0].data, BlockData::Tree(t) if t.rank() == 3);
+            if tree && model.visible(c).is_none() {
+                assert_eq!(*v, 0.0, "RADIANCE now integrates reciprocal trees: {q:?}");
+                assert!(goniod_value(model, q) > 0.0 || model.components().len() < 2);
+                continue;
+            }
+        }
+        queries.push(*q);
+        values.push(*v);
+    }
+    let bad = compare(model, &queries, &values, REL, ABS);
+    let nonzero = queries
+        .iter()
+        .zip(&values)
+        .filter(|(q, v)| !is_hemi(q) && **v > 0.0)
+        .count();
+    assert!(
+        nonzero > 200,
+        "{}: only {nonzero} non-zero values: a vacuous comparison",
+        path.display()
+    );
+    assert!(
+        bad.is_empty(),
+        "{}: {} of {} queries disagree, e.g.\n{}",
+        path.display(),
+        bad.len(),
+        queries.len(),
+        bad.iter().take(12).cloned().collect::<Vec<_>>().join("\n")
+    );
+}
+
+/// A Walter model with different parameters on the two sides.
+pub fn walter() -> WalterModel {
+    let front = WalterParams {
+        kd: 0.25,
+        ksr: 0.6,
+        f0r: 0.04,
+        alpha_r: 0.25,
+        kst: 0.5,
+        eta_i: 1.0,
+        eta_o: 1.5,
+        f0t: 0.04,
+        alpha_t: 0.3,
+    };
+    let back = WalterParams {
+        kd: 0.1,
+        alpha_r: 0.4,
+        alpha_t: 0.35,
+        ..front
+    };
+    WalterModel {
+        front: Some(front),
+        back: Some(back),
+    }
+}
+
+/// Runs `checkBSDF` on a file and returns its report, failing on an error.
+pub fn check_bsdf_accepts(rad: &Radiance, path: &Path) -> String {
+    let out = rad
+        .cmd("checkBSDF")
+        .arg(path)
+        .output()
+        .expect("run checkBSDF");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(
+        out.status.success(),
+        "checkBSDF rejected {}: {stderr}",
+        path.display()
+    );
+    assert!(
+        !stderr.to_lowercase().contains("error"),
+        "checkBSDF complained: {stderr}"
+    );
+    stdout
 }
