@@ -10,6 +10,6 @@ fn main() {
         .and_then(|o| String::from_utf8(o.stdout).ok())
         .map(|s| s.trim().to_string())
         .unwrap_or_else(|| "unknown".to_string());
-    println!("cargo:rustc-env=GONIOD_GIT_HASH={hash}");
+    println!("cargo:rustc-env=GONIO_BUILD_GIT_HASH={hash}");
     println!("cargo:rerun-if-changed=.git/HEAD");
 }

@@ -25,4 +25,4 @@ pub mod store;
 /// goniod's version, for provenance records.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");
 /// The git commit goniod was built from ("unknown" outside a checkout).
-pub const GIT_HASH: &str = env!("GONIOD_GIT_HASH");
+pub const GIT_HASH: &str = env!("GONIO_BUILD_GIT_HASH");

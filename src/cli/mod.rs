@@ -16,6 +16,7 @@ mod plan;
 mod query;
 mod scan;
 mod score;
+mod serve;
 
 /// goniod: acquisition, storage and BSDF models for the pgII gonio-photometer.
 #[derive(Parser, Debug)]
@@ -47,6 +48,8 @@ pub enum Command {
     /// Benchmarks (figures go to docs/benchmarks.md).
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Run the daemon: device, run engine, job workers and REST API.
+    Serve(serve::Args),
     /// Print version and build provenance.
     Version,
 }
@@ -86,6 +89,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bench(BenchCommand::Store(a)) => bench_store::run(a),
         Command::Bench(BenchCommand::Walter(a)) => bench_walter::run(a),
         Command::Bench(BenchCommand::Ward(a)) => bench_ward::run(a),
+        Command::Serve(a) => serve::run(a),
         Command::Version => {
             println!("goniod {} ({})", goniod::VERSION, goniod::GIT_HASH);
             Ok(())

@@ -121,3 +121,80 @@ pub fn tempdir() -> tempfile::TempDir {
 pub fn goniod_bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_goniod"))
 }
+
+/// A `goniod serve` process on a loopback port chosen by the OS, in its own working directory.
+/// It is killed when dropped.
+pub struct Daemon {
+    pub child: std::process::Child,
+    pub base: String,
+    pub dir: tempfile::TempDir,
+}
+
+impl Daemon {
+    /// Starts the daemon with extra `GONIOD_*` variables and waits (bounded) for its
+    /// `listening on http://ADDR` line.
+    pub fn start(env: &[(&str, &str)]) -> Daemon {
+        let dir = tempdir();
+        Self::start_in(dir, env)
+    }
+
+    /// As [`Daemon::start`], in an existing directory (to restart on the same database).
+    pub fn start_in(dir: tempfile::TempDir, env: &[(&str, &str)]) -> Daemon {
+        use std::io::BufRead;
+        let mut cmd = Command::new(goniod_bin());
+        cmd.arg("serve")
+            .current_dir(dir.path())
+            .env("GONIOD_LISTEN", "127.0.0.1:0")
+            .env("GONIOD_DEVICE__SPEED", "1000")
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::inherit());
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        let mut child = cmd.spawn().expect("spawn goniod serve");
+        let stdout = child.stdout.take().expect("stdout");
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let mut r = std::io::BufReader::new(stdout);
+            let mut line = String::new();
+            loop {
+                line.clear();
+                match r.read_line(&mut line) {
+                    Ok(0) | Err(_) => break,
+                    Ok(_) => {
+                        if let Some(a) = line.trim().strip_prefix("listening on ") {
+                            let _ = tx.send(a.to_string());
+                        }
+                    }
+                }
+            }
+        });
+        let base = match rx.recv_timeout(std::time::Duration::from_secs(60)) {
+            Ok(b) => b,
+            Err(_) => {
+                let _ = child.kill();
+                panic!("goniod serve did not report its address within 60 s");
+            }
+        };
+        Daemon { child, base, dir }
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{}", self.base, path)
+    }
+
+    /// Stops the process with SIGKILL and hands back its directory (database kept).
+    pub fn kill9(mut self) -> tempfile::TempDir {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        let dir = std::mem::replace(&mut self.dir, tempdir());
+        dir
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
