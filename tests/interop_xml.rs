@@ -184,3 +184,30 @@ fn written_trees_load_in_radiance_with_the_same_values() {
         assert!(report.contains("Tensor_Tree"), "{report}");
     }
 }
+
+#[test]
+fn health_report_matches_checkbsdf_on_sawtooth() {
+    // RADIANCE's own checkBSDF report for this file (sawtooth-checkBSDF.txt): interior
+    // reflection Max. Tot. Dir 69.9%; reciprocity error min 0.0, avg 5.6, max 99.4 %.
+    let Some(dir) = common::shared_xml("health_report_matches_checkbsdf_on_sawtooth") else {
+        return;
+    };
+    let reference = std::fs::read_to_string(dir.join("sawtooth-checkBSDF.txt")).unwrap();
+    assert!(reference.contains("69.9%") && reference.contains("5.6"));
+    let text = std::fs::read_to_string(dir.join("sawtooth-klems.xml")).unwrap();
+    let model = xml::read(&text, "sawtooth-klems.xml").unwrap();
+    let report = goniod::bsdf::health::health(&model);
+    let rf = report
+        .components
+        .iter()
+        .find(|c| c.component == Component::new(Side::Front, Hemisphere::Reflection))
+        .unwrap();
+    assert!((rf.max - 0.699).abs() < 0.0006, "{report}");
+    let r = report.reflection_front.unwrap();
+    assert!(r.min_pct < 0.05, "{report}");
+    assert!((r.avg_pct - 5.6).abs() < 0.5, "{report}");
+    assert!(r.max_pct > 95.0 && r.max_pct <= 100.0, "{report}");
+    // No back-side data: no back reflection pairs.
+    assert!(report.reflection_back.is_none(), "{report}");
+    println!("{report}");
+}

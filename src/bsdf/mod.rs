@@ -6,6 +6,7 @@
 //! simulator measures it and `score` compares two of them.
 
 pub mod geom;
+pub mod health;
 pub mod klems;
 pub mod measured;
 pub mod shirley_chiu;
