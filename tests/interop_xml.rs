@@ -211,3 +211,89 @@ fn health_report_matches_checkbsdf_on_sawtooth() {
     assert!(report.reflection_back.is_none(), "{report}");
     println!("{report}");
 }
+
+/// Directions just either side of every Klems Full ring edge and phi boundary (including the
+/// wrap of patch 0 at ±180/n), on both hemispheres. The offset, 1e-4 degrees, is above the
+/// single-precision rounding of the vectors on RADIANCE's side (~4e-6 degrees) and far below
+/// any patch size.
+fn klems_edge_directions() -> Vec<goniod::bsdf::Angles> {
+    use goniod::bsdf::Angles;
+    let basis = KlemsBasis::full();
+    let eps = 1e-4;
+    let mut v = Vec::new();
+    for (k, r) in basis.rings().iter().enumerate() {
+        let mid = 0.5 * (r.theta_min + r.theta_max);
+        if k > 0 {
+            for p in [0.0, 7.0, 95.0, 181.0, 271.0] {
+                v.push(Angles::new(r.theta_min - eps, p));
+                v.push(Angles::new(r.theta_min + eps, p));
+            }
+        }
+        for j in 0..r.n_phi {
+            let edge = 360.0 * (j as f64 + 0.5) / r.n_phi as f64;
+            v.push(Angles::new(mid, edge - eps));
+            v.push(Angles::new(mid, edge + eps));
+        }
+        v.push(Angles::new(mid, 360.0 - eps));
+        v.push(Angles::new(mid, eps));
+    }
+    let back: Vec<Angles> = v
+        .iter()
+        .map(|a| Angles::new(180.0 - a.theta, a.phi))
+        .collect();
+    v.extend(back);
+    v
+}
+
+#[test]
+fn klems_patch_lookup_agrees_with_radiance_at_edges() {
+    let Some(rad) = common::radiance("klems_patch_lookup_agrees_with_radiance_at_edges") else {
+        return;
+    };
+    use goniod::bsdf::Angles;
+    let basis = KlemsBasis::full();
+    let n = basis.len();
+    let tmp = common::tempdir();
+    // File A: the value names the outgoing patch; file B: the incident patch. Neighbouring
+    // patches differ by 1%, far above RADIANCE's 3e-4 perturbation.
+    for (label, by_outgoing) in [("outgoing", true), ("incident", false)] {
+        let comps: Vec<(Component, KlemsMatrix)> = Component::ALL
+            .into_iter()
+            .map(|c| {
+                let mut vals = vec![0.0; n * n];
+                for o in 0..n {
+                    for i in 0..n {
+                        vals[o * n + i] = 1.01f64.powi(if by_outgoing { o } else { i } as i32);
+                    }
+                }
+                (
+                    c,
+                    KlemsMatrix::new(basis.clone(), basis.clone(), vals).unwrap(),
+                )
+            })
+            .collect();
+        let x = XmlBsdf::new_klems(&Metadata::default(), comps).unwrap();
+        let path = tmp.path().join(format!("edges-{label}.xml"));
+        std::fs::write(&path, xml::to_string(&x)).unwrap();
+        let fixed = [Angles::new(33.0, 17.0), Angles::new(147.0, 211.0)];
+        let mut queries = Vec::new();
+        for e in klems_edge_directions() {
+            for f in fixed {
+                queries.push(if by_outgoing {
+                    Query::Eval(f, e)
+                } else {
+                    Query::Eval(e, f)
+                });
+            }
+        }
+        let values = radiance_values(&rad, &path, &queries, tmp.path());
+        let bad = compare(&x, &queries, &values, REL, 0.0);
+        assert!(
+            bad.is_empty(),
+            "{label} lookup: {} of {} edge queries disagree:\n{}",
+            bad.len(),
+            queries.len(),
+            bad.iter().take(10).cloned().collect::<Vec<_>>().join("\n")
+        );
+    }
+}
