@@ -1,13 +1,164 @@
-//! `goniod fit walter`: fit pab-opto files to the Walter model.
-//!
-//! Owned by the Walter fit (issue 6) work; replace this placeholder with the real command.
+//! `goniod fit walter FILES... --out PARAMS.json [--ttree OUT.xml] [--cal OUT.cal]`: fit pab-opto
+//! files to the Walter model (see `goniod::fit::walter` for the method).
 
-use anyhow::Result;
+use anyhow::{bail, Context, Result};
+use goniod::bsdf::ttree::{TensorTree, TreeOptions};
+use goniod::bsdf::walter::WalterModel;
+use goniod::bsdf::Bsdf;
+use goniod::fit::walter::{fit, FitOptions, Objective, WalterFit};
+use goniod::formats::pabopto::{self, ReadOptions};
+use goniod::formats::xml::{self, Metadata, XmlBsdf};
+use std::io::{BufReader, Write};
+use std::path::{Path, PathBuf};
 
 /// Arguments of `goniod fit walter`.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// pab-opto files, one per incident direction and hemisphere.
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+    /// Where to write PARAMS.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write the fitted model as a TensorTree3 XML that RADIANCE loads.
+    #[arg(long)]
+    pub ttree: Option<PathBuf>,
+    /// Tensor-tree resolution: 2^N cells per dimension (bsdf2ttree -g).
+    #[arg(long, default_value_t = 6)]
+    pub ttree_res: u32,
+    /// Also write a self-contained RADIANCE .cal file with a `walter` function.
+    #[arg(long)]
+    pub cal: Option<PathBuf>,
+    /// Exclude samples whose incident or outgoing theta (either side) exceeds this, degrees.
+    #[arg(long, default_value_t = 85.0)]
+    pub exclude_above: f64,
+    /// Multi-start count of each search.
+    #[arg(long, default_value_t = 4)]
+    pub restarts: usize,
+    /// Seed of the subsamples; results are deterministic for a given seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Objective: Ngan's L2, or L2 on log or cube-root compressed values.
+    #[arg(long, default_value = "l2", value_parser = parse_objective)]
+    pub objective: Objective,
+    /// Refractive index reported for the incident side (only eta_o/eta_i is identifiable).
+    #[arg(long, default_value_t = 1.0)]
+    pub eta_i: f64,
+    /// Apply pabopto2bsdf's -t flip to every file.
+    #[arg(long)]
+    pub flip: bool,
+    /// Keep samples that deviate from the fit by more than 25% (no outlier rejection).
+    #[arg(long)]
+    pub keep_outliers: bool,
+}
 
-pub fn run(_args: Args) -> Result<()> {
-    anyhow::bail!("`goniod fit walter` is not available in this build yet")
+fn parse_objective(s: &str) -> Result<Objective, String> {
+    s.parse()
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let read_opts = ReadOptions {
+        flip: args.flip,
+        ..ReadOptions::default()
+    };
+    let mut sets = Vec::with_capacity(args.files.len());
+    for f in &args.files {
+        let file =
+            std::fs::File::open(f).with_context(|| format!("cannot open {}", f.display()))?;
+        let p = pabopto::read(BufReader::new(file), &f.display().to_string(), &read_opts)?;
+        for w in &p.warnings {
+            eprintln!("warning: {}: {w}", f.display());
+        }
+        sets.push(p.set);
+    }
+    let opts = FitOptions {
+        exclude_above: args.exclude_above,
+        restarts: args.restarts,
+        seed: args.seed,
+        objective: args.objective,
+        eta_i: args.eta_i,
+        reject_outliers: !args.keep_outliers,
+        ..FitOptions::default()
+    };
+    if opts.restarts == 0 {
+        bail!("--restarts must be at least 1");
+    }
+    let result = fit(&sets, &opts)?;
+    write_params(&args.out, &result)?;
+    report(&result, &args.out);
+    let model = result.model();
+    if let Some(cal) = &args.cal {
+        write_cal(cal, &model)?;
+    }
+    if let Some(tt) = &args.ttree {
+        write_ttree(tt, &model, args.ttree_res)?;
+        println!("wrote {}", tt.display());
+    }
+    Ok(())
+}
+
+/// Writes PARAMS.json (pretty, with a trailing newline).
+pub fn write_params(path: &Path, fit: &WalterFit) -> Result<()> {
+    let text = serde_json::to_string_pretty(&fit.params_file())?;
+    std::fs::write(path, text + "\n").with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn report(fit: &WalterFit, out: &Path) {
+    let r = &fit.fit;
+    println!(
+        "wrote {}: {} samples, objective {:.6e} ({}), {:.2} s, converged {}",
+        out.display(),
+        r.samples,
+        r.objective,
+        r.metric,
+        r.seconds,
+        r.converged
+    );
+    for w in &r.warnings {
+        let code = serde_json::to_value(w.code)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_owned))
+            .unwrap_or_default();
+        println!("warning {code}: {}", w.message);
+    }
+}
+
+/// Writes the self-contained .cal file and prints the RADIANCE command that rebuilds the tree.
+pub fn write_cal(path: &Path, model: &WalterModel) -> Result<()> {
+    std::fs::write(path, model.to_cal())
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    let dirs = match (model.front.is_some(), model.back.is_some()) {
+        (true, true) => " +backward",
+        (false, true) => " -forward +backward",
+        _ => "",
+    };
+    println!("wrote {}; rebuild in RADIANCE with:", path.display());
+    println!(
+        "  bsdf2ttree -t3{dirs} -f {} walter > OUT.xml",
+        path.display()
+    );
+    Ok(())
+}
+
+/// Samples the model into a TensorTree3 XML, one tree per component it holds.
+pub fn write_ttree(path: &Path, model: &WalterModel, log2_res: u32) -> Result<()> {
+    let opts = TreeOptions {
+        log2_res,
+        ..TreeOptions::default()
+    };
+    let mut trees = Vec::new();
+    for c in model.components() {
+        let t = TensorTree::from_fn_rank3(c, &opts, |i, o| model.eval(i, o))
+            .with_context(|| format!("building the {c} tree"))?;
+        trees.push((c, t));
+    }
+    if trees.is_empty() {
+        bail!("the fitted model has no component with a nonzero weight; no tree to write");
+    }
+    let x = XmlBsdf::new_ttree(&Metadata::default(), trees)?;
+    let mut f =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    xml::write(&x, &mut f).with_context(|| format!("cannot write {}", path.display()))?;
+    f.flush()?;
+    Ok(())
 }

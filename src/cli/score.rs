@@ -1,13 +1,123 @@
-//! `goniod score`: truth metrics of a model against a reference.
+//! `goniod score TRUTH MODEL --incident "t,p;t,p;..."`: truth metrics of MODEL against TRUTH
+//! (`goniod::fit::metrics`), printed as JSON with exactly the keys `rel_rms`, `log_rms`,
+//! `hemi_abs_err_mean`, `hemi_abs_err_max`.
 //!
-//! Owned by the Walter fit (issue 6) work; replace this placeholder with the real command.
+//! TRUTH and MODEL are any model goniod loads (LBNL XML, Walter JSON or PARAMS.json). TRUTH may
+//! also be a simulator material file of `type = "walter"` (`simulator/materials/*.toml`); the
+//! simulator's composite materials (sums, tilted lobes) need the simulator's own code, which
+//! goniod does not depend on, so they are refused with a message saying so.
 
-use anyhow::Result;
+use anyhow::{bail, Context, Result};
+use goniod::bsdf::walter::{WalterModel, WalterParams};
+use goniod::bsdf::{Angles, Bsdf, Dir};
+use goniod::fit::metrics::{score_report, DEFAULT_GRID};
+use std::path::{Path, PathBuf};
 
 /// Arguments of `goniod score`.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// The reference: a model file, or a simulator material TOML of type "walter".
+    pub truth: PathBuf,
+    /// The model to score.
+    pub model: PathBuf,
+    /// Incident directions as "theta,phi;theta,phi;..." in degrees (theta > 90: back side).
+    #[arg(long, default_value = "0,0;20,0;40,0;60,0")]
+    pub incident: String,
+    /// Shirley-Chiu grid size per hemisphere.
+    #[arg(long, default_value_t = DEFAULT_GRID)]
+    pub grid: usize,
+    /// Also print each incident direction's numbers (to stderr).
+    #[arg(long)]
+    pub per_incident: bool,
+}
 
-pub fn run(_args: Args) -> Result<()> {
-    anyhow::bail!("`goniod score` is not available in this build yet")
+/// Parses "t,p;t,p;..." naming the bad item.
+pub fn parse_incident(s: &str) -> Result<Vec<Dir>> {
+    let mut v = Vec::new();
+    for (k, item) in s.split(';').enumerate() {
+        let item = item.trim();
+        if item.is_empty() {
+            continue;
+        }
+        let parts: Vec<&str> = item.split(',').map(str::trim).collect();
+        if parts.len() != 2 {
+            bail!("--incident item {} `{item}`: expected `theta,phi`", k + 1);
+        }
+        let num = |t: &str, what: &str| -> Result<f64> {
+            let x: f64 = t.parse().with_context(|| {
+                format!(
+                    "--incident item {} `{item}`: {what} `{t}` is not a number",
+                    k + 1
+                )
+            })?;
+            if !x.is_finite() {
+                bail!("--incident item {} `{item}`: {what} is not finite", k + 1);
+            }
+            Ok(x)
+        };
+        let theta = num(parts[0], "theta")?;
+        let phi = num(parts[1], "phi")?;
+        if !(0.0..=180.0).contains(&theta) || theta == 90.0 {
+            bail!(
+                "--incident item {} `{item}`: theta must be in [0, 180] and not 90",
+                k + 1
+            );
+        }
+        v.push(Angles::new(theta, phi).dir());
+    }
+    if v.is_empty() {
+        bail!("--incident: no directions given");
+    }
+    Ok(v)
+}
+
+/// Loads TRUTH: a simulator material TOML of type walter, or any model file.
+fn load_truth(path: &Path) -> Result<Box<dyn Bsdf>> {
+    if path.extension().is_some_and(|e| e == "toml") {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let mut table: toml::Table =
+            toml::from_str(&text).with_context(|| format!("{}: invalid TOML", path.display()))?;
+        let kind = table
+            .remove("type")
+            .and_then(|v| v.as_str().map(str::to_owned))
+            .unwrap_or_default();
+        if kind != "walter" {
+            bail!(
+                "{}: simulator material of type `{kind}` needs gonio-sim to evaluate; \
+                 only type = \"walter\" materials are read directly (or pass a model file)",
+                path.display()
+            );
+        }
+        let p: WalterParams = toml::Value::Table(table)
+            .try_into()
+            .with_context(|| format!("{}: Walter material", path.display()))?;
+        p.validate()
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        return Ok(Box::new(WalterModel::both_sides(p)));
+    }
+    Ok(Box::new(super::load_model(path)?))
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let incident = parse_incident(&args.incident)?;
+    let truth = load_truth(&args.truth)?;
+    let model = super::load_model(&args.model)?;
+    let r = score_report(truth.as_ref(), &model, &incident, args.grid).with_context(|| {
+        format!(
+            "scoring {} against {}",
+            args.model.display(),
+            args.truth.display()
+        )
+    })?;
+    if args.per_incident {
+        for p in &r.per_incident {
+            eprintln!(
+                "theta {:.2} phi {:.2}: rel_rms {:.6} log_rms {:.6} hemi_abs_err R {:.3e} T {:.3e}",
+                p.theta, p.phi, p.rel_rms, p.log_rms, p.hemi_abs_err[0], p.hemi_abs_err[1]
+            );
+        }
+    }
+    println!("{}", serde_json::to_string_pretty(&r.scores)?);
+    Ok(())
 }

@@ -1,1 +1,893 @@
-//! Walter et al. 2007 fit (issue 6).
+//! The Walter et al. 2007 fit (issue 6): measured samples to [`WalterParams`] per source side,
+//! in seconds, reliably at the global minimum, and saying clearly when the model cannot
+//! represent the material.
+//!
+//! # Objective
+//! Ngan et al. 2005's cosine-weighted L2: `E = sqrt(Σ w [(f_meas − f_model) cos θi]² / Σ w)`,
+//! with `w` each sample's solid angle (from its neighbours on the sphere,
+//! [`crate::bsdf::solid_angle`]; pgII sampling is dense on peaks, so unweighted sums would fit
+//! the peak patch only). It weighs squared errors by **cos² θi**; the truth metric `rel_rms`
+//! ([`crate::fit::metrics`]) weighs them by cos θi. The compressed variants
+//! ([`Objective::Log`], [`Objective::Cbrt`]) keep the linear weights a least-squares problem by
+//! linearising the compression about the data: residuals are scaled by `g'(y)` with
+//! `g = log10(y + ε)` or `(y + ε)^(1/3)`, `ε = 0.01/π`, which equals the compressed residual to
+//! first order and stops the peak dominating.
+//!
+//! # Parameters and redundancies (REFERENCE §4)
+//! Only the ratio `eta = eta_o / eta_i` matters, so the fit works with `eta_i = 1` and reports
+//! `eta_o = eta · eta_i` for the `eta_i` the caller gives (default 1). `kst` and `f0t` appear
+//! only as `K = kst (1 − f0t)`: `f0t` is derived from the ratio, `((eta − 1)/(eta + 1))²`, and
+//! `kst = K / (1 − f0t)`. `ksr·F = a + b (1 − w)⁵` with `(a, b) = (ksr f0r, ksr (1 − f0r))`, so
+//! `ksr = a + b` and `f0r = a / (a + b)`. A ratio below 1 transmits nothing in this model, so the
+//! search keeps `eta > 1`.
+//!
+//! # Method
+//! Variable projection: the linear weights `(kd, a, b)` and `K` are solved by exact
+//! non-negative least squares ([`nnls`]) inside every objective evaluation, leaving a 1-D search
+//! in `alpha_r` and a 2-D search in `(alpha_t, eta)` per side ([`component`]): a grid on a
+//! subsample, multi-start bounded local searches, a refinement on all samples, and an honest
+//! convergence test. The geometry is precomputed ([`problem`]); the objective streams it in
+//! parallel. Front and back incidence get separate parameter sets. Samples found to be outliers
+//! are excluded and the side refitted; the report names every problem with a fixed code.
+
+pub mod component;
+pub mod nnls;
+pub mod problem;
+pub mod search;
+pub mod synth;
+
+use crate::bsdf::measured::IncidentSet;
+use crate::bsdf::solid_angle::solid_angle_weights;
+use crate::bsdf::walter::{WalterModel, WalterParams};
+use crate::bsdf::{Dir, Side};
+use crate::fit::metrics::LOG_EPS;
+use component::{fit_reflection, fit_transmission, ComponentFit, ALPHA_MAX, ALPHA_MIN};
+use problem::{refl_profile, refl_residual, trans_profile, trans_residual, ReflPoint, TransPoint};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+use thiserror::Error;
+
+/// Which residual the fit minimises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Objective {
+    /// Ngan et al.'s cosine-weighted L2 on BSDF values.
+    L2,
+    /// L2 on `log10(f + ε)`, linearised about the data.
+    Log,
+    /// L2 on `(f + ε)^(1/3)`, linearised about the data.
+    Cbrt,
+}
+
+impl Objective {
+    /// The metric name written to PARAMS.json.
+    pub fn metric(self) -> &'static str {
+        match self {
+            Objective::L2 => "ngan_l2",
+            Objective::Log => "ngan_log",
+            Objective::Cbrt => "ngan_cbrt",
+        }
+    }
+
+    /// The per-sample factor on the squared residual for measured value `y`.
+    pub fn compression_weight(self, y: f64) -> f64 {
+        let t = y.max(0.0) + LOG_EPS;
+        match self {
+            Objective::L2 => 1.0,
+            Objective::Log => 1.0 / (t * std::f64::consts::LN_10).powi(2),
+            Objective::Cbrt => 1.0 / (9.0 * t.powf(4.0 / 3.0)),
+        }
+    }
+}
+
+impl FromStr for Objective {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "l2" => Ok(Objective::L2),
+            "log" => Ok(Objective::Log),
+            "cbrt" => Ok(Objective::Cbrt),
+            _ => Err(format!(
+                "unknown objective `{s}` (expected l2, log or cbrt)"
+            )),
+        }
+    }
+}
+
+impl fmt::Display for Objective {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Objective::L2 => "l2",
+            Objective::Log => "log",
+            Objective::Cbrt => "cbrt",
+        })
+    }
+}
+
+/// Fit options (CLI: `--exclude-above`, `--restarts`, `--seed`, `--objective`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct FitOptions {
+    /// Samples with incident or outgoing theta (folded to 0..90) above this are unreliable and
+    /// excluded, degrees.
+    pub exclude_above: f64,
+    /// Multi-start count per search.
+    pub restarts: usize,
+    /// Seed of the subsamples (results are deterministic for a given seed).
+    pub seed: u64,
+    pub objective: Objective,
+    /// The incident-side index reported (only the ratio is identifiable).
+    pub eta_i: f64,
+    /// Subsample size of the global grid.
+    pub grid_samples: usize,
+    /// Subsample size of the multi-start local searches.
+    pub refine_samples: usize,
+    /// Detect outliers, exclude them and refit.
+    pub reject_outliers: bool,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        FitOptions {
+            exclude_above: 85.0,
+            restarts: 4,
+            seed: 1,
+            objective: Objective::L2,
+            eta_i: 1.0,
+            grid_samples: 20_000,
+            refine_samples: 100_000,
+            reject_outliers: true,
+        }
+    }
+}
+
+/// Why a fit could not run at all (problems it can report on are warnings instead).
+#[derive(Debug, Error, PartialEq)]
+pub enum FitError {
+    #[error("set {set}: {got} weights for {expected} samples")]
+    WeightCount {
+        set: usize,
+        expected: usize,
+        got: usize,
+    },
+    #[error("set {set} ({incident}): solid-angle weights: {message}")]
+    Weights {
+        set: usize,
+        incident: String,
+        message: String,
+    },
+    #[error("no usable samples: {0}")]
+    NoSamples(String),
+    #[error("option {name}: {message}")]
+    BadOption { name: &'static str, message: String },
+}
+
+/// Fixed warning codes of PARAMS.json.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "SCREAMING_SNAKE_CASE")]
+pub enum WarningCode {
+    /// The eta ratio is within 2% of 1: the transmitted lobe is nearly a delta and alpha_t
+    /// trades off against eta − 1.
+    EtaNearOne,
+    /// Only grazing incident directions (theta ≥ 70) were measured.
+    GrazingOnly,
+    /// Fewer than 3 incident directions on a side.
+    FewIncident,
+    /// A per-incident relative RMS error above 0.2: the model cannot represent the material.
+    ModelMismatch,
+    /// Samples far from the fit were excluded and the side refitted.
+    Outliers,
+    /// A hemisphere has no samples or no signal.
+    EmptyHemisphere,
+    /// No sample falls inside the fitted lobe's core: the peak lies between detector paths.
+    PeakUnresolved,
+    /// The final gradient test failed or the best two restarts disagree.
+    NotConverged,
+    /// A roughness at its bound.
+    AlphaAtBound,
+    /// Samples with non-finite values or weights were skipped.
+    NonFinite,
+}
+
+/// One warning: a fixed code and a sentence naming the problem.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitWarning {
+    pub code: WarningCode,
+    pub message: String,
+}
+
+/// Fit quality of one incident direction (both hemispheres).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PerIncident {
+    pub theta: f64,
+    pub phi: f64,
+    /// `sqrt(Σ w (f_model − f_meas)² / Σ w f_meas²)` over this direction's samples.
+    pub rel_rms: f64,
+}
+
+/// The `fit` object of PARAMS.json.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitReport {
+    /// Samples used (after exclusions).
+    pub samples: usize,
+    pub restarts: usize,
+    pub seconds: f64,
+    /// The final objective `E` (see the module docs) over all sides and hemispheres.
+    pub objective: f64,
+    pub metric: String,
+    pub converged: bool,
+    pub warnings: Vec<FitWarning>,
+    pub per_incident: Vec<PerIncident>,
+}
+
+/// Per-side details for tests and benchmarks (not part of PARAMS.json).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SideDetail {
+    pub side: Side,
+    pub reflection: ComponentFit,
+    pub transmission: ComponentFit,
+    pub outliers: usize,
+}
+
+/// A fit: the model, the report, and the details.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WalterFit {
+    pub front: Option<WalterParams>,
+    pub back: Option<WalterParams>,
+    pub fit: FitReport,
+    pub details: Vec<SideDetail>,
+}
+
+/// PARAMS.json as written (and read back by `formats::model`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ParamsFile {
+    pub model: String,
+    pub front: Option<WalterParams>,
+    pub back: Option<WalterParams>,
+    pub fit: FitReport,
+}
+
+impl WalterFit {
+    pub fn model(&self) -> WalterModel {
+        WalterModel {
+            front: self.front,
+            back: self.back,
+        }
+    }
+    pub fn params_file(&self) -> ParamsFile {
+        ParamsFile {
+            model: "walter".into(),
+            front: self.front,
+            back: self.back,
+            fit: self.fit.clone(),
+        }
+    }
+    pub fn has_warning(&self, code: WarningCode) -> bool {
+        self.fit.warnings.iter().any(|w| w.code == code)
+    }
+    pub fn warning(&self, code: WarningCode) -> Option<&FitWarning> {
+        self.fit.warnings.iter().find(|w| w.code == code)
+    }
+}
+
+/// One incident direction (all sets sharing it).
+#[derive(Clone, Copy, Debug)]
+struct Group {
+    incident: Dir,
+}
+
+/// The prepared samples of one source side.
+#[derive(Clone, Debug, Default)]
+struct SideData {
+    refl: Vec<ReflPoint>,
+    trans: Vec<TransPoint>,
+    /// `(group, start, end)` ranges into `refl` and `trans`.
+    refl_ranges: Vec<(usize, usize, usize)>,
+    trans_ranges: Vec<(usize, usize, usize)>,
+    wsum: f64,
+}
+
+impl SideData {
+    fn len(&self) -> usize {
+        self.refl.len() + self.trans.len()
+    }
+}
+
+/// Samples prepared for fitting: geometry precomputed once, reusable for many evaluations.
+#[derive(Clone, Debug)]
+pub struct Prepared {
+    sides: [SideData; 2],
+    groups: Vec<Group>,
+    opts: FitOptions,
+    nonfinite: usize,
+}
+
+fn side_index(s: Side) -> usize {
+    match s {
+        Side::Front => 0,
+        Side::Back => 1,
+    }
+}
+
+/// Fits `sets`, computing each set's solid-angle weights from its samples' neighbours.
+pub fn fit(sets: &[IncidentSet], opts: &FitOptions) -> Result<WalterFit, FitError> {
+    let weights = weights_for(sets)?;
+    fit_weighted(sets, &weights, opts)
+}
+
+/// Solid-angle weights of each set's outgoing directions.
+pub fn weights_for(sets: &[IncidentSet]) -> Result<Vec<Vec<f64>>, FitError> {
+    sets.iter()
+        .enumerate()
+        .map(|(k, s)| {
+            if s.samples.is_empty() {
+                return Ok(Vec::new());
+            }
+            let dirs: Vec<Dir> = s.samples.iter().map(|x| x.outgoing).collect();
+            solid_angle_weights(&dirs).map_err(|e| FitError::Weights {
+                set: k,
+                incident: s.incident.angles().to_string(),
+                message: e.to_string(),
+            })
+        })
+        .collect()
+}
+
+/// Fits `sets` with explicit per-sample solid-angle weights (`weights[k][j]` for sample `j` of
+/// set `k`).
+pub fn fit_weighted(
+    sets: &[IncidentSet],
+    weights: &[Vec<f64>],
+    opts: &FitOptions,
+) -> Result<WalterFit, FitError> {
+    let start = std::time::Instant::now();
+    let mut prep = Prepared::new(sets, weights, opts)?;
+    let mut fit = prep.fit();
+    fit.fit.seconds = start.elapsed().as_secs_f64();
+    Ok(fit)
+}
+
+fn fold_cos(z: f64) -> f64 {
+    z.abs()
+}
+
+impl Prepared {
+    /// Precomputes the geometry and weights; applies `exclude_above`.
+    pub fn new(
+        sets: &[IncidentSet],
+        weights: &[Vec<f64>],
+        opts: &FitOptions,
+    ) -> Result<Prepared, FitError> {
+        if !(opts.exclude_above > 0.0 && opts.exclude_above <= 90.0) {
+            return Err(FitError::BadOption {
+                name: "exclude-above",
+                message: format!("must be in (0, 90] degrees, got {}", opts.exclude_above),
+            });
+        }
+        if !(opts.eta_i.is_finite() && opts.eta_i > 0.0) {
+            return Err(FitError::BadOption {
+                name: "eta-i",
+                message: format!("must be a positive number, got {}", opts.eta_i),
+            });
+        }
+        if weights.len() != sets.len() {
+            return Err(FitError::WeightCount {
+                set: weights.len().min(sets.len()),
+                expected: sets.len(),
+                got: weights.len(),
+            });
+        }
+        let min_cos = opts.exclude_above.to_radians().cos().max(1e-6);
+        let mut sides = [SideData::default(), SideData::default()];
+        let mut groups: Vec<Group> = Vec::new();
+        let mut nonfinite = 0;
+        for (k, (set, w)) in sets.iter().zip(weights).enumerate() {
+            if w.len() != set.samples.len() {
+                return Err(FitError::WeightCount {
+                    set: k,
+                    expected: set.samples.len(),
+                    got: w.len(),
+                });
+            }
+            let i = set.incident.vec();
+            if fold_cos(i.z) < min_cos || !i.is_finite() {
+                continue;
+            }
+            let g = match groups
+                .iter()
+                .position(|g| g.incident.angle_to(set.incident) < 1e-9)
+            {
+                Some(g) => g,
+                None => {
+                    groups.push(Group {
+                        incident: set.incident,
+                    });
+                    groups.len() - 1
+                }
+            };
+            let sd = &mut sides[side_index(set.incident.side())];
+            let cos2 = i.z * i.z;
+            let (r0, t0) = (sd.refl.len(), sd.trans.len());
+            for (s, &wsa) in set.samples.iter().zip(w) {
+                let o = s.outgoing.vec();
+                if !(s.value.is_finite() && wsa.is_finite() && wsa >= 0.0 && o.is_finite()) {
+                    nonfinite += 1;
+                    continue;
+                }
+                if fold_cos(o.z) < min_cos {
+                    continue;
+                }
+                let wt = wsa * cos2 * opts.objective.compression_weight(s.value);
+                sd.wsum += wsa;
+                if i.z * o.z > 0.0 {
+                    sd.refl.push(ReflPoint::new(i, o, s.value, wt, wsa));
+                } else {
+                    sd.trans.push(TransPoint::new(i, o, s.value, wt, wsa));
+                }
+            }
+            if sd.refl.len() > r0 {
+                sd.refl_ranges.push((g, r0, sd.refl.len()));
+            }
+            if sd.trans.len() > t0 {
+                sd.trans_ranges.push((g, t0, sd.trans.len()));
+            }
+        }
+        let total: usize = sides.iter().map(|s| s.len()).sum();
+        if total == 0 {
+            return Err(FitError::NoSamples(format!(
+                "{} sets, {} samples, none left after excluding theta above {} degrees{}",
+                sets.len(),
+                sets.iter().map(|s| s.samples.len()).sum::<usize>(),
+                opts.exclude_above,
+                if nonfinite > 0 {
+                    format!(" and {nonfinite} non-finite values")
+                } else {
+                    String::new()
+                }
+            )));
+        }
+        Ok(Prepared {
+            sides,
+            groups,
+            opts: opts.clone(),
+            nonfinite,
+        })
+    }
+
+    /// Samples used.
+    pub fn samples(&self) -> usize {
+        self.sides.iter().map(|s| s.len()).sum()
+    }
+
+    /// Whether a side has any samples.
+    pub fn has_side(&self, side: Side) -> bool {
+        self.sides[side_index(side)].len() > 0
+    }
+
+    fn total_wsum(&self) -> f64 {
+        self.sides.iter().map(|s| s.wsum).sum()
+    }
+
+    /// The objective `E` of an explicit model (direct residuals, no re-solve of the linear
+    /// weights). A side without parameters counts as the zero model.
+    pub fn objective(&self, model: &WalterModel) -> f64 {
+        let mut sum = 0.0;
+        for (sd, p) in self.sides.iter().zip([model.front, model.back]) {
+            match p {
+                Some(p) => {
+                    let c = [p.kd, p.ksr * p.f0r, p.ksr * (1.0 - p.f0r)];
+                    sum += refl_residual(&sd.refl, p.alpha_r, c);
+                    let k = p.kst * (1.0 - p.f0t);
+                    sum += trans_residual(&sd.trans, p.alpha_t, p.eta_o / p.eta_i, k);
+                }
+                None => {
+                    sum += sd.refl.iter().map(|q| q.w * q.y * q.y).sum::<f64>();
+                    sum += sd.trans.iter().map(|q| q.w * q.y * q.y).sum::<f64>();
+                }
+            }
+        }
+        (sum / self.total_wsum().max(f64::MIN_POSITIVE)).sqrt()
+    }
+
+    /// The profile (variable-projection) objective `E` of one side at fixed nonlinear
+    /// parameters, with the linear weights solved by NNLS; also the resulting parameters.
+    pub fn profile(&self, side: Side, alpha_r: f64, alpha_t: f64, eta: f64) -> (f64, WalterParams) {
+        let sd = &self.sides[side_index(side)];
+        let (rr, c) = refl_profile(&sd.refl, alpha_r);
+        let (rt, k) = trans_profile(&sd.trans, alpha_t, eta);
+        let p = self.params(c, alpha_r, k, alpha_t, eta);
+        (((rr + rt) / sd.wsum.max(f64::MIN_POSITIVE)).sqrt(), p)
+    }
+
+    fn params(&self, c: [f64; 3], alpha_r: f64, k: f64, alpha_t: f64, eta: f64) -> WalterParams {
+        let ksr = c[1] + c[2];
+        let f0t = ((eta - 1.0) / (eta + 1.0)).powi(2);
+        WalterParams {
+            kd: c[0],
+            ksr,
+            f0r: if ksr > 0.0 { c[1] / ksr } else { 0.0 },
+            alpha_r,
+            kst: k / (1.0 - f0t),
+            eta_i: self.opts.eta_i,
+            eta_o: eta * self.opts.eta_i,
+            f0t,
+            alpha_t,
+        }
+    }
+
+    fn fit_side(&self, s: usize) -> (ComponentFit, ComponentFit) {
+        let sd = &self.sides[s];
+        (
+            fit_reflection(&sd.refl, &self.opts),
+            fit_transmission(&sd.trans, &self.opts),
+        )
+    }
+
+    fn side_params(&self, r: &ComponentFit, t: &ComponentFit) -> WalterParams {
+        let c = [r.linear[0], r.linear[1], r.linear[2]];
+        self.params(
+            c,
+            r.nonlinear[0],
+            t.linear[0],
+            t.nonlinear[0],
+            t.nonlinear[1],
+        )
+    }
+
+    /// Runs the fit (outlier rejection masks samples in place, hence `&mut`).
+    pub fn fit(&mut self) -> WalterFit {
+        let mut details = Vec::new();
+        let mut params: [Option<WalterParams>; 2] = [None, None];
+        for s in 0..2 {
+            if self.sides[s].len() == 0 {
+                continue;
+            }
+            let side = if s == 0 { Side::Front } else { Side::Back };
+            let (mut r, mut t) = self.fit_side(s);
+            let mut outliers = 0;
+            if self.opts.reject_outliers {
+                for _pass in 0..2 {
+                    let p = self.side_params(&r, &t);
+                    let n = self.mask_outliers(s, &p);
+                    if n == 0 {
+                        break;
+                    }
+                    outliers += n;
+                    (r, t) = self.fit_side(s);
+                }
+            }
+            params[s] = Some(self.side_params(&r, &t));
+            details.push(SideDetail {
+                side,
+                reflection: r,
+                transmission: t,
+                outliers,
+            });
+        }
+        let model = WalterModel {
+            front: params[0],
+            back: params[1],
+        };
+        let per_incident = self.per_incident(&model);
+        let converged = details
+            .iter()
+            .all(|d| d.reflection.converged() && d.transmission.converged());
+        let warnings = self.warnings(&details, &params, &per_incident);
+        WalterFit {
+            front: params[0],
+            back: params[1],
+            fit: FitReport {
+                samples: self.samples(),
+                restarts: self.opts.restarts,
+                seconds: 0.0,
+                objective: self.objective(&model),
+                metric: self.opts.objective.metric().into(),
+                converged,
+                warnings,
+                per_incident,
+            },
+            details,
+        }
+    }
+
+    /// Flags samples far from the fit (|y − m| > 25% of m plus 1% of the component's RMS).
+    /// When between 0.5% and 30% of the side's samples are flagged they are outliers: they get
+    /// weight 0 and the count is returned. More than 30% is a model mismatch, not outliers, and
+    /// nothing is masked.
+    fn mask_outliers(&mut self, s: usize, p: &WalterParams) -> usize {
+        let sd = &self.sides[s];
+        let rms = |ys: &mut dyn Iterator<Item = (f64, f64)>| {
+            let (mut a, mut b) = (0.0, 0.0);
+            for (y, w) in ys {
+                a += w * y * y;
+                b += w;
+            }
+            if b > 0.0 {
+                (a / b).sqrt()
+            } else {
+                0.0
+            }
+        };
+        let fr = rms(&mut sd.refl.iter().map(|q| (q.y, q.wsa)));
+        let ft = rms(&mut sd.trans.iter().map(|q| (q.y, q.wsa)));
+        let a2r = p.alpha_r * p.alpha_r;
+        let a2t = p.alpha_t * p.alpha_t;
+        let eta = p.eta_o / p.eta_i;
+        let c = [p.kd, p.ksr * p.f0r, p.ksr * (1.0 - p.f0r)];
+        let k = p.kst * (1.0 - p.f0t);
+        let bad = |y: f64, m: f64, floor: f64| (y - m).abs() > 0.25 * m.abs() + 0.01 * floor;
+        let flag_r: Vec<bool> = sd
+            .refl
+            .iter()
+            .map(|q| {
+                let x = q.row(a2r);
+                q.wsa > 0.0 && bad(q.y, c[0] * x[0] + c[1] * x[1] + c[2] * x[2], fr)
+            })
+            .collect();
+        let flag_t: Vec<bool> = sd
+            .trans
+            .iter()
+            .map(|q| q.wsa > 0.0 && bad(q.y, k * q.lobe(a2t, eta), ft))
+            .collect();
+        let n = flag_r.iter().chain(&flag_t).filter(|&&b| b).count();
+        let frac = n as f64 / sd.len().max(1) as f64;
+        if !(0.005..=0.3).contains(&frac) {
+            return 0;
+        }
+        let sd = &mut self.sides[s];
+        for (q, &f) in sd.refl.iter_mut().zip(&flag_r) {
+            if f {
+                sd.wsum -= q.wsa;
+                q.w = 0.0;
+                q.wsa = 0.0;
+            }
+        }
+        for (q, &f) in sd.trans.iter_mut().zip(&flag_t) {
+            if f {
+                sd.wsum -= q.wsa;
+                q.w = 0.0;
+                q.wsa = 0.0;
+            }
+        }
+        n
+    }
+
+    fn per_incident(&self, model: &WalterModel) -> Vec<PerIncident> {
+        let mut num = vec![0.0; self.groups.len()];
+        let mut den = vec![0.0; self.groups.len()];
+        for (sd, p) in self.sides.iter().zip([model.front, model.back]) {
+            let Some(p) = p else { continue };
+            let a2r = p.alpha_r * p.alpha_r;
+            let a2t = p.alpha_t * p.alpha_t;
+            let eta = p.eta_o / p.eta_i;
+            let c = [p.kd, p.ksr * p.f0r, p.ksr * (1.0 - p.f0r)];
+            let k = p.kst * (1.0 - p.f0t);
+            for &(g, a, b) in &sd.refl_ranges {
+                for q in &sd.refl[a..b] {
+                    let x = q.row(a2r);
+                    let m = c[0] * x[0] + c[1] * x[1] + c[2] * x[2];
+                    num[g] += q.wsa * (m - q.y) * (m - q.y);
+                    den[g] += q.wsa * q.y * q.y;
+                }
+            }
+            for &(g, a, b) in &sd.trans_ranges {
+                for q in &sd.trans[a..b] {
+                    let m = k * q.lobe(a2t, eta);
+                    num[g] += q.wsa * (m - q.y) * (m - q.y);
+                    den[g] += q.wsa * q.y * q.y;
+                }
+            }
+        }
+        self.groups
+            .iter()
+            .enumerate()
+            .map(|(g, gr)| {
+                let a = gr.incident.angles();
+                PerIncident {
+                    theta: a.theta,
+                    phi: a.phi,
+                    rel_rms: if den[g] > 0.0 {
+                        (num[g] / den[g]).sqrt()
+                    } else {
+                        0.0
+                    },
+                }
+            })
+            .collect()
+    }
+
+    fn warnings(
+        &self,
+        details: &[SideDetail],
+        params: &[Option<WalterParams>; 2],
+        per_incident: &[PerIncident],
+    ) -> Vec<FitWarning> {
+        let mut w = Vec::new();
+        let mut push = |code, message: String| w.push(FitWarning { code, message });
+        if self.nonfinite > 0 {
+            push(
+                WarningCode::NonFinite,
+                format!(
+                    "{} samples with non-finite values or weights were skipped",
+                    self.nonfinite
+                ),
+            );
+        }
+        for d in details {
+            let s = side_index(d.side);
+            let sd = &self.sides[s];
+            let name = d.side.as_str();
+            let Some(p) = params[s] else { continue };
+            let mut incident: Vec<usize> = sd
+                .refl_ranges
+                .iter()
+                .chain(&sd.trans_ranges)
+                .map(|r| r.0)
+                .collect();
+            incident.sort();
+            incident.dedup();
+            if incident.len() < 3 {
+                push(
+                    WarningCode::FewIncident,
+                    format!(
+                        "only {} incident direction{} measured on the {name} side: the Fresnel split \
+                         (f0r) and the angular behaviour of the lobes are extrapolated",
+                        incident.len(),
+                        if incident.len() == 1 { "" } else { "s" }
+                    ),
+                );
+            }
+            let min_theta = incident
+                .iter()
+                .map(|&g| {
+                    let t = self.groups[g].incident.angles().theta;
+                    t.min(180.0 - t)
+                })
+                .fold(f64::INFINITY, f64::min);
+            if min_theta >= 70.0 {
+                push(
+                    WarningCode::GrazingOnly,
+                    format!(
+                        "only grazing incidence measured on the {name} side (smallest theta_i \
+                         {min_theta:.1} degrees): the fit is dominated by shadowing and Fresnel terms \
+                         and extrapolates poorly toward normal incidence"
+                    ),
+                );
+            }
+            for (c, kind, n) in [
+                (&d.reflection, "reflection", sd.refl.len()),
+                (&d.transmission, "transmission", sd.trans.len()),
+            ] {
+                if c.empty {
+                    push(
+                        WarningCode::EmptyHemisphere,
+                        if n == 0 {
+                            format!("{name} {kind}: no samples measured; its weights are set to 0")
+                        } else {
+                            format!(
+                                "{name} {kind}: {n} samples but no signal the model can fit; its \
+                                 weights are set to 0 and its shape parameters are not determined"
+                            )
+                        },
+                    );
+                } else if !c.converged() {
+                    let why = if !c.restarts_agree {
+                        format!(
+                            "the best two restarts disagree (objectives {:.6e} and {:.6e})",
+                            c.restarts[0],
+                            c.restarts.get(1).copied().unwrap_or(f64::NAN)
+                        )
+                    } else {
+                        format!(
+                            "the final Newton step {:?} (log parameters) exceeds 1e-3",
+                            c.newton_step
+                        )
+                    };
+                    push(
+                        WarningCode::NotConverged,
+                        format!("{name} {kind} did not converge: {why}"),
+                    );
+                }
+            }
+            if !d.transmission.empty && p.eta_o / p.eta_i < 1.02 {
+                push(
+                    WarningCode::EtaNearOne,
+                    format!(
+                        "{name} transmission: eta ratio {:.4} is within 2% of 1; the lobe is nearly \
+                         undeviated and alpha_t ({:.4}) trades off against eta - 1, only their \
+                         combination is determined",
+                        p.eta_o / p.eta_i,
+                        p.alpha_t
+                    ),
+                );
+            }
+            for (c, a, kind) in [
+                (&d.reflection, p.alpha_r, "alpha_r"),
+                (&d.transmission, p.alpha_t, "alpha_t"),
+            ] {
+                if !c.empty && (a <= ALPHA_MIN * 1.0001 || a >= ALPHA_MAX * 0.9999) {
+                    push(
+                        WarningCode::AlphaAtBound,
+                        format!(
+                            "{name} {kind} = {a:.4} is at its bound [{ALPHA_MIN}, {ALPHA_MAX}]"
+                        ),
+                    );
+                }
+            }
+            // Peak resolution: is any sample's half vector inside the fitted lobe's core?
+            if !d.reflection.empty && p.ksr > 0.0 {
+                let min_h = sd
+                    .refl
+                    .iter()
+                    .filter(|q| q.wsa > 0.0)
+                    .map(|q| q.hz2.sqrt().min(1.0).acos())
+                    .fold(f64::INFINITY, f64::min);
+                if min_h > p.alpha_r {
+                    push(
+                        WarningCode::PeakUnresolved,
+                        format!(
+                            "{name} reflection: the peak falls between measured paths (nearest \
+                             half vector {:.2} degrees from the normal, fitted lobe {:.2} degrees \
+                             wide); alpha_r {:.4} is not determined by the data",
+                            min_h.to_degrees(),
+                            p.alpha_r.atan().to_degrees(),
+                            p.alpha_r
+                        ),
+                    );
+                }
+            }
+            if !d.transmission.empty && p.kst > 0.0 {
+                let eta = p.eta_o / p.eta_i;
+                let min_h = sd
+                    .trans
+                    .iter()
+                    .filter(|q| q.wsa > 0.0)
+                    .map(|q| q.half_cos(eta).min(1.0).acos())
+                    .fold(f64::INFINITY, f64::min);
+                if min_h > p.alpha_t {
+                    push(
+                        WarningCode::PeakUnresolved,
+                        format!(
+                            "{name} transmission: the peak falls between measured paths (nearest \
+                             half vector {:.2} degrees from the normal, fitted lobe {:.2} degrees \
+                             wide); alpha_t {:.4} is not determined by the data",
+                            min_h.to_degrees(),
+                            p.alpha_t.atan().to_degrees(),
+                            p.alpha_t
+                        ),
+                    );
+                }
+            }
+            if d.outliers > 0 {
+                push(
+                    WarningCode::Outliers,
+                    format!(
+                        "{} of {} samples on the {name} side deviate from the fit by more than 25% \
+                         and were excluded before refitting",
+                        d.outliers,
+                        sd.len()
+                    ),
+                );
+            }
+        }
+        if let Some(worst) = per_incident
+            .iter()
+            .filter(|p| p.rel_rms > 0.2)
+            .max_by(|a, b| a.rel_rms.total_cmp(&b.rel_rms))
+        {
+            let n = per_incident.iter().filter(|p| p.rel_rms > 0.2).count();
+            push(
+                WarningCode::ModelMismatch,
+                format!(
+                    "model cannot represent this material: rel_rms {:.2} at theta_i {:.0} phi_i {:.0} \
+                     ({n} of {} incident directions above 0.2)",
+                    worst.rel_rms,
+                    worst.theta,
+                    worst.phi,
+                    per_incident.len()
+                ),
+            );
+        }
+        w
+    }
+}

@@ -1,0 +1,313 @@
+//! The two separable searches of one side: reflection in `ln alpha_r` (1-D) and transmission
+//! in `(ln alpha_t, ln(eta − 1))` (2-D).
+//!
+//! Each runs the same three stages:
+//! 1. a cheap global grid on a small subsample (the profile objective is smooth but can have
+//!    several basins, e.g. a narrow and a broad lobe);
+//! 2. bounded local searches from the grid's best cells (its local minima first, then the best
+//!    remaining cells) on a medium subsample, the multi-start;
+//! 3. a tight bounded refinement of the best on all samples, followed by a finite-difference
+//!    Newton check: the fit only counts as converged when the remaining Newton step is below
+//!    tolerance *and* the best two restarts agree (same point or within 1% in objective).
+//!
+//! Logarithmic coordinates make the bounds scale-free: alpha spans three decades and `eta − 1`
+//! runs from 1e-3 (a nearly undeviated sheet) to 2.
+
+use super::problem::{refl_profile, trans_profile, ReflPoint, TransPoint};
+use super::search::{minimise_1d, nelder_mead_2d, newton_check};
+use super::synth::uniform;
+use super::FitOptions;
+
+/// Roughness bounds. Below ~0.1 degree (0.0017) alpha is below the instrument's resolution.
+pub const ALPHA_MIN: f64 = 0.0015;
+pub const ALPHA_MAX: f64 = 1.0;
+/// Bounds of `eta − 1` (the ratio eta_o / eta_i minus one).
+pub const ETA_M1_MIN: f64 = 1e-3;
+pub const ETA_M1_MAX: f64 = 2.0;
+
+/// The default single-start guess (used by the multi-start comparison and for empty parts).
+pub const DEFAULT_ALPHA: f64 = 0.2;
+pub const DEFAULT_ETA: f64 = 1.5;
+
+const GRID_1D: usize = 48;
+const GRID_A: usize = 24;
+const GRID_E: usize = 16;
+
+/// Outcome of one component's search.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ComponentFit {
+    /// Nonlinear parameters: `[alpha_r]` or `[alpha_t, eta]`.
+    pub nonlinear: Vec<f64>,
+    /// Linear weights: `[kd, ksr·f0r, ksr·(1−f0r)]` or `[K]`.
+    pub linear: Vec<f64>,
+    /// Weighted residual Σ w r² on all samples at the result.
+    pub residual: f64,
+    /// `Σ w y²` on all samples (the residual of the zero model).
+    pub yy: f64,
+    /// Stage-2 objectives of every restart (on the refinement subsample), best first.
+    pub restarts: Vec<f64>,
+    /// The projected Newton step at the result, in search coordinates.
+    pub newton_step: Vec<f64>,
+    pub gradient_ok: bool,
+    pub restarts_agree: bool,
+    /// No samples, or no signal: the linear weights are 0 and the shape is not determined.
+    pub empty: bool,
+    /// Objective evaluations in all stages.
+    pub evals: usize,
+}
+
+impl ComponentFit {
+    pub fn converged(&self) -> bool {
+        self.empty || (self.gradient_ok && self.restarts_agree)
+    }
+}
+
+/// A deterministic subsample of about `target` points (all of them when there are fewer).
+pub fn subsample<P: Copy>(pts: &[P], target: usize, seed: u64, salt: u64) -> Vec<P> {
+    if pts.len() <= target {
+        return pts.to_vec();
+    }
+    let p = target as f64 / pts.len() as f64;
+    pts.iter()
+        .enumerate()
+        .filter(|(k, _)| uniform(seed, salt, *k as u64) < p)
+        .map(|(_, v)| *v)
+        .collect()
+}
+
+fn empty_refl(yy: f64) -> ComponentFit {
+    ComponentFit {
+        nonlinear: vec![DEFAULT_ALPHA],
+        linear: vec![0.0; 3],
+        residual: yy,
+        yy,
+        restarts: Vec::new(),
+        newton_step: vec![0.0],
+        gradient_ok: true,
+        restarts_agree: true,
+        empty: true,
+        evals: 0,
+    }
+}
+
+/// Start indices: grid local minima (best first) for up to half of the restarts, then the best
+/// remaining cells. `neighbours(k)` lists a cell's neighbours.
+fn pick_starts(f: &[f64], restarts: usize, neighbours: impl Fn(usize) -> Vec<usize>) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..f.len()).collect();
+    order.sort_by(|&a, &b| f[a].total_cmp(&f[b]).then(a.cmp(&b)));
+    let minima: Vec<usize> = order
+        .iter()
+        .copied()
+        .filter(|&k| neighbours(k).iter().all(|&n| f[k] <= f[n]))
+        .collect();
+    let n_min = restarts.div_ceil(2).max(1);
+    let mut starts: Vec<usize> = minima.into_iter().take(n_min).collect();
+    for k in order {
+        if starts.len() >= restarts {
+            break;
+        }
+        if !starts.contains(&k) {
+            starts.push(k);
+        }
+    }
+    starts
+}
+
+fn agree(best: (f64, &[f64]), second: (f64, &[f64])) -> bool {
+    let same_point = best
+        .1
+        .iter()
+        .zip(second.1)
+        .all(|(a, b)| (a - b).abs() <= 1e-2);
+    same_point || second.0 - best.0 <= 0.01 * best.0.abs()
+}
+
+/// The reflection search of one side.
+pub fn fit_reflection(pts: &[ReflPoint], opts: &FitOptions) -> ComponentFit {
+    let yy: f64 = pts.iter().map(|p| p.w * p.y * p.y).sum();
+    if pts.is_empty() || !(yy > 0.0) {
+        return empty_refl(yy.max(0.0));
+    }
+    let (lo, hi) = (ALPHA_MIN.ln(), ALPHA_MAX.ln());
+    let grid_pts = subsample(pts, opts.grid_samples, opts.seed, 11);
+    let refine_pts = subsample(pts, opts.refine_samples, opts.seed, 12);
+    let du = (hi - lo) / GRID_1D as f64;
+    let mut evals = 0;
+    let f: Vec<f64> = (0..GRID_1D)
+        .map(|k| refl_profile(&grid_pts, (lo + (k as f64 + 0.5) * du).exp()).0)
+        .collect();
+    evals += GRID_1D;
+    let starts = pick_starts(&f, opts.restarts.max(1), |k| {
+        let mut v = Vec::new();
+        if k > 0 {
+            v.push(k - 1);
+        }
+        if k + 1 < GRID_1D {
+            v.push(k + 1);
+        }
+        v
+    });
+    let mut results: Vec<(f64, f64)> = Vec::new();
+    for s in starts {
+        let u0 = lo + (s as f64 + 0.5) * du;
+        let mut obj = |u: f64| refl_profile(&refine_pts, u.exp()).0;
+        let r = minimise_1d(&mut obj, u0, du, lo, hi, 1e-4, 80);
+        evals += r.evals;
+        results.push((r.f, r.x[0]));
+    }
+    results.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let restarts_agree = results.len() < 2
+        || agree(
+            (results[0].0, &[results[0].1]),
+            (results[1].0, &[results[1].1]),
+        );
+    let mut obj = |u: f64| refl_profile(pts, u.exp()).0;
+    let r = minimise_1d(&mut obj, results[0].1, 2e-3, lo, hi, 1e-8, 80);
+    evals += r.evals;
+    let u = r.x[0];
+    let mut obj2 = |x: [f64; 1]| refl_profile(pts, x[0].exp()).0;
+    let check = newton_check(
+        &mut obj2,
+        [u],
+        r.f,
+        [lo],
+        [hi],
+        1e-4,
+        1e-3,
+        1e-12 * r.f + 1e-14 * yy,
+    );
+    evals += 3;
+    let (res, c) = refl_profile(pts, u.exp());
+    let empty = c.iter().all(|&v| v == 0.0);
+    ComponentFit {
+        nonlinear: vec![u.exp()],
+        linear: c.to_vec(),
+        residual: res,
+        yy,
+        restarts: results.iter().map(|r| r.0).collect(),
+        newton_step: check.step.to_vec(),
+        gradient_ok: check.ok,
+        restarts_agree,
+        empty,
+        evals,
+    }
+}
+
+fn empty_trans(yy: f64) -> ComponentFit {
+    ComponentFit {
+        nonlinear: vec![DEFAULT_ALPHA, DEFAULT_ETA],
+        linear: vec![0.0],
+        residual: yy,
+        yy,
+        restarts: Vec::new(),
+        newton_step: vec![0.0, 0.0],
+        gradient_ok: true,
+        restarts_agree: true,
+        empty: true,
+        evals: 0,
+    }
+}
+
+fn trans_at(pts: &[TransPoint], x: [f64; 2]) -> (f64, f64) {
+    trans_profile(pts, x[0].exp(), 1.0 + x[1].exp())
+}
+
+/// The transmission search of one side.
+pub fn fit_transmission(pts: &[TransPoint], opts: &FitOptions) -> ComponentFit {
+    let yy: f64 = pts.iter().map(|p| p.w * p.y * p.y).sum();
+    if pts.is_empty() || !(yy > 0.0) {
+        return empty_trans(yy.max(0.0));
+    }
+    let lo = [ALPHA_MIN.ln(), ETA_M1_MIN.ln()];
+    let hi = [ALPHA_MAX.ln(), ETA_M1_MAX.ln()];
+    let grid_pts = subsample(pts, opts.grid_samples, opts.seed, 21);
+    let refine_pts = subsample(pts, opts.refine_samples, opts.seed, 22);
+    let d = [
+        (hi[0] - lo[0]) / GRID_A as f64,
+        (hi[1] - lo[1]) / GRID_E as f64,
+    ];
+    let cell = |k: usize| {
+        let (a, e) = (k / GRID_E, k % GRID_E);
+        [
+            lo[0] + (a as f64 + 0.5) * d[0],
+            lo[1] + (e as f64 + 0.5) * d[1],
+        ]
+    };
+    let mut evals = 0;
+    let f: Vec<f64> = (0..GRID_A * GRID_E)
+        .map(|k| trans_at(&grid_pts, cell(k)).0)
+        .collect();
+    evals += f.len();
+    let starts = pick_starts(&f, opts.restarts.max(1), |k| {
+        let (a, e) = ((k / GRID_E) as i64, (k % GRID_E) as i64);
+        let mut v = Vec::new();
+        for da in -1..=1 {
+            for de in -1..=1 {
+                let (na, ne) = (a + da, e + de);
+                if (da, de) != (0, 0)
+                    && (0..GRID_A as i64).contains(&na)
+                    && (0..GRID_E as i64).contains(&ne)
+                {
+                    v.push(na as usize * GRID_E + ne as usize);
+                }
+            }
+        }
+        v
+    });
+    let mut results: Vec<(f64, [f64; 2])> = Vec::new();
+    for s in starts {
+        let mut obj = |x: [f64; 2]| trans_at(&refine_pts, x).0;
+        let r = nelder_mead_2d(
+            &mut obj,
+            cell(s),
+            [0.5 * d[0], 0.5 * d[1]],
+            lo,
+            hi,
+            1e-3,
+            1e-7,
+            150,
+        );
+        evals += r.evals;
+        results.push((r.f, r.x));
+    }
+    results.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let restarts_agree =
+        results.len() < 2 || agree((results[0].0, &results[0].1), (results[1].0, &results[1].1));
+    let mut obj = |x: [f64; 2]| trans_at(pts, x).0;
+    let mut x = results[0].1;
+    let mut fx = f64::INFINITY;
+    let mut check = None;
+    // Nelder–Mead can stall on a curved valley; a fresh simplex at the best point fixes that.
+    for step in [2e-2, 3e-3, 5e-4] {
+        let r = nelder_mead_2d(&mut obj, x, [step, step], lo, hi, 1e-7, 1e-13, 200);
+        evals += r.evals;
+        if r.f <= fx {
+            x = r.x;
+            fx = r.f;
+        }
+        let c = newton_check(&mut obj, x, fx, lo, hi, 1e-4, 1e-3, 1e-12 * fx + 1e-14 * yy);
+        evals += 6;
+        let ok = c.ok;
+        check = Some(c);
+        if ok {
+            break;
+        }
+    }
+    let (res, k) = trans_at(pts, x);
+    let (gradient_ok, newton_step) = match check {
+        Some(c) => (c.ok, c.step.to_vec()),
+        None => (false, vec![f64::INFINITY; 2]),
+    };
+    ComponentFit {
+        nonlinear: vec![x[0].exp(), 1.0 + x[1].exp()],
+        linear: vec![k],
+        residual: res,
+        yy,
+        restarts: results.iter().map(|r| r.0).collect(),
+        newton_step,
+        gradient_ok,
+        restarts_agree,
+        empty: k == 0.0,
+        evals,
+    }
+}
