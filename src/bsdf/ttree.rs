@@ -819,8 +819,8 @@ fn build_local(
         // Leaf grid: row-major, dimension 0 slowest.
         for k in 0..(1usize << nd) {
             let mut c = lo;
-            for i in 0..nd {
-                c[i] += (k >> (nd - 1 - i)) & 1;
+            for (i, x) in c.iter_mut().enumerate().take(nd) {
+                *x += (k >> (nd - 1 - i)) & 1;
             }
             let v = vals[local_index(&c, nd, s)];
             st.add(v as f64);

@@ -850,7 +850,7 @@ mod tests {
         // One value too few.
         let first = text.find("<ScatteringData>").unwrap() + "<ScatteringData>".len();
         let mut t = text.clone();
-        let cut = first + 2 + text[first + 2..].find(|c: char| c == '\t').unwrap();
+        let cut = first + 2 + text[first + 2..].find('\t').unwrap();
         t.replace_range(first..cut + 1, "\n");
         let e = match read(&t, "short.xml") {
             Ok(_) => panic!("short file accepted"),
