@@ -118,3 +118,97 @@ fn info_reports_normal_incidence_json() {
     assert!(r > 0.05 && r < 0.2, "R {r}");
     assert!(t > 0.6 && t < 1.0, "T {t}");
 }
+
+/// `goniod query` on every shared XML file against RADIANCE's own library (`pyradiance`).
+#[test]
+fn query_xml_agrees_with_radiance() {
+    let Some(rad) = common::radiance("query_xml_agrees_with_radiance") else {
+        return;
+    };
+    let Some(dir) = common::shared_xml("query_xml_agrees_with_radiance") else {
+        return;
+    };
+    let script = r#"
+import sys, pyradiance.bsdf as b
+sd = b.load_file(sys.argv[1])
+for line in sys.stdin:
+    f = line.split()
+    if len(f) == 4:
+        print("%.9e" % b.query(sd, *map(float, f))[1])
+"#;
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "xml"))
+        .collect();
+    files.sort();
+    assert!(!files.is_empty());
+    // Deterministic pseudo-random pairs over the whole sphere (theta away from exactly 90).
+    let mut state = 0x9e3779b97f4a7c15u64;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut input = String::new();
+    for _ in 0..400 {
+        let ti = (next() * 2.0 - 1.0).acos().to_degrees().clamp(0.5, 179.5);
+        let to = (next() * 2.0 - 1.0).acos().to_degrees().clamp(0.5, 179.5);
+        if (ti - 90.0).abs() < 0.5 || (to - 90.0).abs() < 0.5 {
+            continue;
+        }
+        input += &format!("{ti} {} {to} {}\n", next() * 360.0, next() * 360.0);
+    }
+    for file in files {
+        let ours = run_query(&file, &input);
+        assert!(
+            ours.status.success(),
+            "{}: {}",
+            file.display(),
+            String::from_utf8_lossy(&ours.stderr)
+        );
+        let mut child = rad
+            .python()
+            .arg("-c")
+            .arg(script)
+            .arg(&file)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap();
+        child
+            .stdin
+            .take()
+            .unwrap()
+            .write_all(input.as_bytes())
+            .unwrap();
+        let theirs = child.wait_with_output().unwrap();
+        assert!(theirs.status.success());
+        let a: Vec<f64> = String::from_utf8_lossy(&ours.stdout)
+            .lines()
+            .map(|l| l.parse().unwrap())
+            .collect();
+        let b: Vec<f64> = String::from_utf8_lossy(&theirs.stdout)
+            .lines()
+            .map(|l| l.parse().unwrap())
+            .collect();
+        assert_eq!(a.len(), b.len(), "{}", file.display());
+        let mut worst = 0.0f64;
+        for (x, y) in a.iter().zip(&b) {
+            let rel = (x - y).abs() / y.abs().max(1e-6);
+            worst = worst.max(rel);
+        }
+        println!(
+            "{}: {} pairs, worst relative difference {worst:.2e}",
+            file.display(),
+            a.len()
+        );
+        assert!(
+            worst <= 1e-3,
+            "{}: worst relative difference {worst}",
+            file.display()
+        );
+    }
+}

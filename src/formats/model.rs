@@ -33,7 +33,7 @@ pub enum ModelError {
 /// A loaded model of any representation.
 pub enum Model {
     Walter(WalterModel),
-    Xml(Box<dyn Bsdf>),
+    Xml(Box<super::xml::XmlBsdf>),
 }
 
 impl Model {
@@ -137,10 +137,9 @@ pub fn parse_model(text: &str, name: &str) -> Result<Model, ModelError> {
     }
 }
 
-fn parse_xml_model(_text: &str, name: &str) -> Result<Model, ModelError> {
-    Err(ModelError::Xml(format!(
-        "{name}: XML models are not readable in this build yet"
-    )))
+fn parse_xml_model(text: &str, name: &str) -> Result<Model, ModelError> {
+    let x = super::xml::read(text, name).map_err(|e| ModelError::Xml(e.to_string()))?;
+    Ok(Model::Xml(Box::new(x)))
 }
 
 #[cfg(test)]
