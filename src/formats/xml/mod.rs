@@ -824,6 +824,33 @@ mod tests {
     }
 
     #[test]
+    fn colour_bands_are_kept_and_visible_is_evaluated() {
+        // A tree file with CIE-u and CIE-v blocks besides Visible (as RADIANCE writes colour
+        // trees), and a comment before the declaration.
+        let c = Component::new(Side::Front, Hemisphere::Reflection);
+        let t = TensorTree::constant(3, 0.25).unwrap();
+        let text = to_string(&XmlBsdf::new_ttree(&Metadata::default(), vec![(c, t)]).unwrap());
+        let start = text.find("\t<WavelengthData>").unwrap();
+        let end = text.find("</WavelengthData>").unwrap() + "</WavelengthData>\n".len();
+        let block = &text[start..end];
+        let u = block
+            .replace(">Visible<", ">CIE-u<")
+            .replace("0.25", "0.19")
+            .replace("2.5e-1", "1.9e-1");
+        let v = block
+            .replace(">Visible<", ">CIE-v<")
+            .replace("2.5e-1", "4.7e-1");
+        let text = format!("<!-- before -->\n{}{u}{v}{}", &text[..end], &text[end..]);
+        let x = read(&text, "colour.xml").unwrap();
+        let bands: Vec<&str> = x.blocks().iter().map(|b| b.band.as_str()).collect();
+        assert_eq!(bands, ["Visible", "CIE-u", "CIE-v"]);
+        let (i, o) = (Angles::new(30.0, 0.0).dir(), Angles::new(40.0, 90.0).dir());
+        assert!((x.eval(i, o) - 0.25).abs() < 1e-7);
+        let again = read(&to_string(&x), "again.xml").unwrap();
+        assert_eq!(again.blocks(), x.blocks());
+    }
+
+    #[test]
     fn malformed_files_name_the_element_and_line() {
         let text = to_string(&small_klems());
         let cases: Vec<(String, &str)> = vec![
