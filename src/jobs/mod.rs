@@ -1,1 +1,6 @@
-//! jobs (shell layer).
+//! Job workers (shell layer): the SQLite queue and the workers that run fits off the async
+//! runtime.
+
+pub mod queue;
+
+pub use queue::{JobView, Outcome, Queue};
