@@ -4,3 +4,6 @@
 pub mod queue;
 
 pub use queue::{JobView, Outcome, Queue};
+pub mod worker;
+
+pub use worker::{spawn_workers, JobError, JobInput, JobRunner, Loader, WorkerConfig, Workers};

@@ -1,0 +1,394 @@
+//! Workers: claim a job, load its scans, run the CPU-bound part on a bounded blocking pool
+//! while a heartbeat renews the lease, and record the outcome.
+//!
+//! Fits never run on the async runtime's threads, so the API stays responsive during a fit;
+//! the pool is bounded by the worker count so two cores are not oversubscribed.
+
+use super::queue::{Outcome, Queue};
+use crate::api::events::{EventHub, EventKind};
+use crate::bsdf::measured::IncidentSet;
+use crate::store::{JobRecord, NewModel, Store};
+use futures::future::BoxFuture;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::{watch, Notify};
+
+/// Why a job run failed, and whether trying again may help.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{message}")]
+pub struct JobError {
+    pub message: String,
+    /// True for transient failures (database busy, I/O); false for bad input or options.
+    pub retry: bool,
+}
+
+impl JobError {
+    pub fn permanent(message: impl Into<String>) -> JobError {
+        JobError {
+            message: message.into(),
+            retry: false,
+        }
+    }
+    pub fn transient(message: impl Into<String>) -> JobError {
+        JobError {
+            message: message.into(),
+            retry: true,
+        }
+    }
+}
+
+/// What a job computes from.
+#[derive(Clone, Debug)]
+pub struct JobInput {
+    pub job: JobRecord,
+    pub options: serde_json::Value,
+    /// The scans' calibrated samples, grouped by incident direction and component.
+    pub sets: Vec<IncidentSet>,
+}
+
+/// Loads the measured sets of the given scans.
+pub type Loader = Arc<
+    dyn Fn(Store, Vec<i64>) -> BoxFuture<'static, Result<Vec<IncidentSet>, JobError>> + Send + Sync,
+>;
+
+/// The CPU-bound part of a job; runs on a blocking thread.
+pub trait JobRunner: Send + Sync + 'static {
+    /// Computes the model for `input`, reporting progress in 0..1.
+    fn compute(
+        &self,
+        input: &JobInput,
+        progress: &(dyn Fn(f64) + Send + Sync),
+    ) -> Result<NewModel, JobError>;
+}
+
+/// Worker settings.
+#[derive(Clone, Debug)]
+pub struct WorkerConfig {
+    pub workers: usize,
+    pub lease_s: f64,
+    pub backoff_s: f64,
+    /// Idle poll interval when no job is claimable (enqueues also wake the workers).
+    pub poll: Duration,
+    /// Prefix of lease owner names; the process id makes them unique per daemon.
+    pub owner_prefix: String,
+}
+
+impl Default for WorkerConfig {
+    fn default() -> Self {
+        WorkerConfig {
+            workers: 2,
+            lease_s: 30.0,
+            backoff_s: 2.0,
+            poll: Duration::from_millis(500),
+            owner_prefix: format!("goniod-{}", std::process::id()),
+        }
+    }
+}
+
+/// Running workers; dropping the shutdown sender (or sending `true`) stops them.
+pub struct Workers {
+    pub handles: Vec<tokio::task::JoinHandle<()>>,
+    pub wake: Arc<Notify>,
+}
+
+/// Starts `cfg.workers` workers.
+pub fn spawn_workers(
+    queue: Queue,
+    runner: Arc<dyn JobRunner>,
+    loader: Loader,
+    events: EventHub,
+    cfg: WorkerConfig,
+    shutdown: watch::Receiver<bool>,
+) -> Workers {
+    let wake = Arc::new(Notify::new());
+    let handles = (0..cfg.workers.max(1))
+        .map(|n| {
+            let owner = format!("{}-w{n}", cfg.owner_prefix);
+            tokio::spawn(worker_loop(
+                queue.clone(),
+                runner.clone(),
+                loader.clone(),
+                events.clone(),
+                cfg.clone(),
+                owner,
+                wake.clone(),
+                shutdown.clone(),
+            ))
+        })
+        .collect();
+    Workers { handles, wake }
+}
+
+#[allow(clippy::too_many_arguments)]
+async fn worker_loop(
+    queue: Queue,
+    runner: Arc<dyn JobRunner>,
+    loader: Loader,
+    events: EventHub,
+    cfg: WorkerConfig,
+    owner: String,
+    wake: Arc<Notify>,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    loop {
+        if *shutdown.borrow() {
+            return;
+        }
+        let job = match queue.claim(&owner, cfg.lease_s).await {
+            Ok(j) => j,
+            Err(e) => {
+                tracing::warn!(%owner, error = %e, "claiming a job failed; retrying");
+                None
+            }
+        };
+        let Some(job) = job else {
+            tokio::select! {
+                _ = wake.notified() => {},
+                _ = tokio::time::sleep(cfg.poll) => {},
+                _ = shutdown.changed() => {},
+            }
+            continue;
+        };
+        let id = job.id;
+        tracing::info!(job = id, kind = %job.kind, %owner, attempt = job.attempts, "job started");
+        publish(&queue, &events, id).await;
+        let outcome = tokio::select! {
+            o = run_one(&queue, &runner, &loader, &events, &cfg, &owner, job) => o,
+            _ = wait_true(&mut shutdown) => {
+                // Shutting down mid-job: give the job back so the next start runs it.
+                if let Err(e) = release(&queue, id, &owner).await {
+                    tracing::warn!(job = id, error = %e, "releasing the job failed; its lease will expire");
+                }
+                tracing::info!(job = id, "job released at shutdown");
+                return;
+            }
+        };
+        match queue.finish(id, &owner, &outcome, cfg.backoff_s).await {
+            Ok(state) => tracing::info!(job = id, %state, "job finished"),
+            Err(e) => tracing::error!(job = id, error = %e, "recording the job outcome failed"),
+        }
+        publish(&queue, &events, id).await;
+    }
+}
+
+async fn wait_true(rx: &mut watch::Receiver<bool>) {
+    while !*rx.borrow() {
+        if rx.changed().await.is_err() {
+            return;
+        }
+    }
+}
+
+async fn publish(queue: &Queue, events: &EventHub, id: i64) {
+    if let Ok(Some(v)) = queue.get(id).await {
+        events.publish(EventKind::Job, &v);
+    }
+}
+
+/// Puts a job we hold back in the queue without counting the attempt.
+async fn release(queue: &Queue, id: i64, owner: &str) -> Result<(), crate::store::StoreError> {
+    let mut tx = queue.store().pool().begin_with("BEGIN IMMEDIATE").await?;
+    sqlx::query(
+        "UPDATE jobs SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL,
+             attempts = MAX(attempts - 1, 0) WHERE id = ? AND lease_owner = ?",
+    )
+    .bind(id)
+    .bind(owner)
+    .execute(&mut *tx)
+    .await?;
+    tx.commit().await?;
+    Ok(())
+}
+
+async fn run_one(
+    queue: &Queue,
+    runner: &Arc<dyn JobRunner>,
+    loader: &Loader,
+    events: &EventHub,
+    cfg: &WorkerConfig,
+    owner: &str,
+    job: JobRecord,
+) -> Outcome {
+    let id = job.id;
+    // Heartbeat: renew the lease at a third of its length while the job runs.
+    let hb_queue = queue.clone();
+    let hb_owner = owner.to_string();
+    let lease_s = cfg.lease_s;
+    let heartbeat = tokio::spawn(async move {
+        let period = Duration::from_secs_f64((lease_s / 3.0).max(0.05));
+        loop {
+            tokio::time::sleep(period).await;
+            match hb_queue.heartbeat(id, &hb_owner, lease_s).await {
+                Ok(true) => {}
+                Ok(false) => return,
+                Err(e) => tracing::warn!(job = id, error = %e, "heartbeat failed"),
+            }
+        }
+    });
+    let outcome = compute(queue, runner, loader, events, owner, job).await;
+    heartbeat.abort();
+    outcome
+}
+
+async fn compute(
+    queue: &Queue,
+    runner: &Arc<dyn JobRunner>,
+    loader: &Loader,
+    events: &EventHub,
+    owner: &str,
+    job: JobRecord,
+) -> Outcome {
+    let id = job.id;
+    let options: serde_json::Value = match serde_json::from_str(&job.options_json) {
+        Ok(v) => v,
+        Err(e) => {
+            return Outcome::Failed {
+                error: format!("options are not valid JSON: {e}"),
+                retry: false,
+            }
+        }
+    };
+    let sets = match loader(queue.store().clone(), job.scan_ids.clone()).await {
+        Ok(s) => s,
+        Err(e) => {
+            return Outcome::Failed {
+                error: e.message,
+                retry: e.retry,
+            }
+        }
+    };
+    let input = JobInput { job, options, sets };
+    let runner = runner.clone();
+    // Progress goes from the blocking thread to the database through a channel.
+    let (ptx, mut prx) = tokio::sync::mpsc::unbounded_channel::<f64>();
+    let task = tokio::task::spawn_blocking(move || {
+        let report = move |p: f64| {
+            let _ = ptx.send(p);
+        };
+        runner.compute(&input, &report)
+    });
+    let q = queue.clone();
+    let ev = events.clone();
+    let own = owner.to_string();
+    let progress = tokio::spawn(async move {
+        while let Some(p) = prx.recv().await {
+            let _ = q.set_progress(id, &own, p).await;
+            publish(&q, &ev, id).await;
+        }
+    });
+    let result = task.await;
+    let _ = progress.await;
+    match result {
+        Ok(Ok(model)) => match queue.store().insert_model(&model).await {
+            Ok(model_id) => Outcome::Done { model_id },
+            Err(e) => Outcome::Failed {
+                error: format!("storing the model failed: {e}"),
+                retry: true,
+            },
+        },
+        Ok(Err(e)) => Outcome::Failed {
+            error: e.message,
+            retry: e.retry,
+        },
+        Err(join) => Outcome::Failed {
+            error: format!("the job's worker thread failed: {join}"),
+            retry: false,
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Mutex;
+
+    struct Recorder {
+        seen: Mutex<Vec<i64>>,
+    }
+
+    impl JobRunner for Recorder {
+        fn compute(
+            &self,
+            input: &JobInput,
+            progress: &(dyn Fn(f64) + Send + Sync),
+        ) -> Result<NewModel, JobError> {
+            self.seen.lock().unwrap().push(input.job.id);
+            progress(0.5);
+            std::thread::sleep(Duration::from_millis(2));
+            if input.job.kind == "bad" {
+                return Err(JobError::permanent("bad kind"));
+            }
+            Ok(NewModel {
+                kind: input.job.kind.clone(),
+                scan_ids: input.job.scan_ids.clone(),
+                ..Default::default()
+            })
+        }
+    }
+
+    fn empty_loader() -> Loader {
+        Arc::new(|_s, _ids| Box::pin(async { Ok(Vec::new()) }))
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn many_jobs_many_workers_each_runs_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path().join("w.db")).await.unwrap();
+        let q = Queue::new(store);
+        let mut ids = Vec::new();
+        for k in 0..40 {
+            let kind = if k % 10 == 3 { "bad" } else { "walter" };
+            ids.push(
+                q.enqueue(kind, &[], &serde_json::json!({}), 1)
+                    .await
+                    .unwrap(),
+            );
+        }
+        let rec = Arc::new(Recorder {
+            seen: Mutex::new(Vec::new()),
+        });
+        let (tx, rx) = watch::channel(false);
+        let cfg = WorkerConfig {
+            workers: 4,
+            poll: Duration::from_millis(10),
+            ..Default::default()
+        };
+        let w = spawn_workers(
+            q.clone(),
+            rec.clone(),
+            empty_loader(),
+            EventHub::default(),
+            cfg,
+            rx,
+        );
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
+        loop {
+            let all = q.list().await.unwrap();
+            if all.iter().all(|j| j.state == "done" || j.state == "failed") {
+                break;
+            }
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "jobs did not finish"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        tx.send(true).unwrap();
+        for h in w.handles {
+            h.await.unwrap();
+        }
+        let mut seen = rec.seen.lock().unwrap().clone();
+        seen.sort();
+        assert_eq!(seen, ids, "every job ran exactly once");
+        let all = q.list().await.unwrap();
+        assert_eq!(all.iter().filter(|j| j.state == "failed").count(), 4);
+        assert!(all
+            .iter()
+            .filter(|j| j.state == "done")
+            .all(|j| j.model.is_some() && j.progress == 1.0));
+        assert!(all
+            .iter()
+            .filter(|j| j.state == "failed")
+            .all(|j| j.error.as_deref() == Some("bad kind")));
+    }
+}
