@@ -35,9 +35,9 @@ impl InstrumentModel {
             kinematics: Kinematics {
                 axes: vec![
                     axis(Axis::SampleTheta, 0.0, 180.0, 30.0, 60.0),
-                    axis(Axis::SamplePhi, -360.0, 720.0, 30.0, 60.0),
+                    axis(Axis::SamplePhi, -360.0, 360.0, 30.0, 60.0),
                     axis(Axis::DetTheta, 0.0, 180.0, 340.0, 1000.0),
-                    axis(Axis::DetPhi, -360.0, 720.0, 340.0, 1000.0),
+                    axis(Axis::DetPhi, -360.0, 360.0, 340.0, 1000.0),
                 ],
                 daq_rate_hz: 1000.0,
                 settle_s: 0.05,

@@ -10,6 +10,7 @@
 
 pub mod calibration;
 pub mod check;
+pub mod connect;
 pub mod engine;
 pub mod kinematics;
 pub mod path;

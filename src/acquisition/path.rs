@@ -11,7 +11,7 @@
 use super::kinematics::InstrumentModel;
 use super::plan::ScanPlan;
 use crate::bsdf::{Angles, Dir, Hemisphere, Side};
-use crate::device::{AxisPositions, DetectorPos, SamplePose, SweepSegment};
+use crate::device::{Axis, AxisPositions, DetectorPos, SamplePose, SweepSegment};
 use serde::{Deserialize, Serialize};
 
 /// Coarse pass or dense peak patch.
@@ -200,6 +200,19 @@ fn ring_arc(det_theta: f64, n: Dir, theta_max: f64) -> Option<(f64, f64)> {
     }
 }
 
+/// Shifts an azimuth interval by whole turns so it fits the detector azimuth soft limits
+/// (the same directions, other axis positions); unchanged if no shift fits.
+fn fit_phi(from: f64, to: f64, instrument: &InstrumentModel) -> (f64, f64) {
+    let lim = instrument.axis(Axis::DetPhi);
+    for shift in [0.0, -360.0, 360.0, -720.0] {
+        let (a, b) = (from + shift, to + shift);
+        if a.min(b) >= lim.min && a.max(b) <= lim.max {
+            return (a, b);
+        }
+    }
+    (from, to)
+}
+
 /// Lays out every block of a (valid) plan. Segment indices run through all blocks in order:
 /// a block's coarse arcs, then its peak rows.
 pub fn layout(plan: &ScanPlan, instrument: &InstrumentModel) -> Vec<BlockLayout> {
@@ -244,6 +257,7 @@ pub fn layout(plan: &ScanPlan, instrument: &InstrumentModel) -> Vec<BlockLayout>
                 let from = wrap_phi(centre - half);
                 (from, from + 2.0 * half, n)
             };
+            let (from, to) = fit_phi(from, to, instrument);
             // Alternate the sweep direction arc by arc (boustrophedon).
             let (from, to) = if coarse.len() % 2 == 0 {
                 (from, to)
@@ -307,7 +321,11 @@ pub fn peak_rows(
             dphi = 360.0 / m as f64;
         }
         let span = dphi * (m.saturating_sub(1)) as f64;
-        let from = wrap_phi(c.phi - span / 2.0);
+        let (from, _) = fit_phi(
+            wrap_phi(c.phi - span / 2.0),
+            wrap_phi(c.phi - span / 2.0) + span,
+            instrument,
+        );
         let (from, to) = if r % 2 == 0 {
             (from, from + span)
         } else {
@@ -355,6 +373,8 @@ mod tests {
                 assert_eq!(s.index, expect);
                 expect += 1;
                 assert_eq!(s.sweep(1000.0).sample_count(1000.0), s.points);
+                assert!(m.kinematics.violation(s.start()).is_none(), "{s:?}");
+                assert!(m.kinematics.violation(s.end()).is_none(), "{s:?}");
                 for k in 0..s.points {
                     let o = s.outgoing(k);
                     assert_eq!(o.side(), side, "{s:?} k={k}");

@@ -1,13 +1,265 @@
-//! `goniod bench store`: SQLite ingest rate.
+//! `goniod bench store`: sample ingest rate into SQLite, and database size per 100,000 samples
+//! against the same samples as pab-opto text.
 //!
-//! Owned by the acquisition (issue 4) work; replace this placeholder with the real command.
+//! Two layouts are measured on fresh database files, both through the real store settings
+//! (WAL, `synchronous=NORMAL`, one `BEGIN IMMEDIATE` transaction per segment, as the engine
+//! commits): the store's per-segment BLOB (`Store::commit_segment`) and batched multi-row
+//! `INSERT`s into a one-row-per-sample table. The store uses the BLOB because this benchmark
+//! favours it; the figures go to the "Store" section of docs/benchmarks.md.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
+use goniod::bsdf::{Angles, Hemisphere};
+use goniod::store::codec::StoredSample;
+use goniod::store::{NewScan, ScanSource, SegmentRow, Store};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// Arguments of `goniod bench store`.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// Samples to ingest per layout.
+    #[arg(long, default_value_t = 1_000_000)]
+    pub samples: u64,
+    /// Samples per segment (one transaction each; a pgII path holds ~1,000-2,000).
+    #[arg(long, default_value_t = 1500)]
+    pub segment: u32,
+    /// Rows per multi-row INSERT statement in the row layout.
+    #[arg(long, default_value_t = 500)]
+    pub batch: usize,
+    /// Directory for the benchmark databases (a temporary one by default).
+    #[arg(long)]
+    pub dir: Option<PathBuf>,
+    /// Append the figures to this Markdown file's "Store" section.
+    #[arg(long, default_value = "docs/benchmarks.md")]
+    pub report: PathBuf,
+    /// Do not write the report file.
+    #[arg(long)]
+    pub no_report: bool,
+}
 
-pub fn run(_args: Args) -> Result<()> {
-    anyhow::bail!("`goniod bench store` is not available in this build yet")
+/// Deterministic, realistic-looking samples: a detector ring with a lobe and noise.
+fn segment_samples(seg: u32, n: u32) -> Vec<StoredSample> {
+    let theta = 1.5 + (seg % 30) as f64 * 3.0;
+    (0..n)
+        .map(|k| {
+            let phi = k as f64 * 360.0 / n as f64;
+            let h = (seg as u64 * 1_000_003 + k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            let noise = (h >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+            let bsdf = 0.3 + 5.0 * (-((phi - 180.0) / 10.0).powi(2)).exp() + 0.01 * noise;
+            StoredSample {
+                seq: k,
+                time_s: seg as f64 * 2.0 + k as f64 * 1e-3,
+                outgoing: Angles::new(theta, phi),
+                raw: 1234.5 + 100.0 * bsdf,
+                range: (2 + (bsdf > 1.0) as u8) as u8,
+                bsdf,
+                flags: 0,
+            }
+        })
+        .collect()
+}
+
+fn pabopto_bytes(samples: &[StoredSample]) -> usize {
+    samples
+        .iter()
+        .map(|s| format!("{} {} {}\n", s.outgoing.theta, s.outgoing.phi, s.bsdf).len())
+        .sum()
+}
+
+fn db_bytes(path: &Path) -> u64 {
+    ["", "-wal", "-shm"]
+        .iter()
+        .map(|suf| {
+            let mut p = path.as_os_str().to_owned();
+            p.push(suf);
+            std::fs::metadata(PathBuf::from(p))
+                .map(|m| m.len())
+                .unwrap_or(0)
+        })
+        .sum()
+}
+
+async fn new_scan(store: &Store, total: u64) -> Result<i64> {
+    Ok(store
+        .create_scan(&NewScan {
+            material: "bench".into(),
+            source: ScanSource::Device,
+            plan_json: "{}".into(),
+            state: "running".into(),
+            total_samples: total,
+            config_hash: None,
+            operator: None,
+            seed: None,
+        })
+        .await?)
+}
+
+struct Figures {
+    rate: f64,
+    bytes_per_100k: f64,
+}
+
+async fn bench_blob(path: &Path, segs: &[Vec<StoredSample>], total: u64) -> Result<Figures> {
+    let store = Store::open(path).await?;
+    let scan = new_scan(&store, total).await?;
+    let t = Instant::now();
+    for (i, s) in segs.iter().enumerate() {
+        let row = SegmentRow {
+            seg_index: i as u32,
+            block: 0,
+            pass: "coarse",
+            incident: Angles::new(0.0, 0.0),
+            hemisphere: Hemisphere::Reflection,
+            det_theta: Some(10.0),
+            det_phi_from: Some(0.0),
+            det_phi_to: Some(360.0),
+            points: s.len() as u32,
+            lamp_monitor: Some(1e-6),
+        };
+        store.commit_segment(scan, None, &row, s).await?;
+    }
+    let secs = t.elapsed().as_secs_f64();
+    sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)")
+        .execute(store.pool())
+        .await?;
+    store.close().await;
+    Ok(Figures {
+        rate: total as f64 / secs,
+        bytes_per_100k: db_bytes(path) as f64 * 1e5 / total as f64,
+    })
+}
+
+async fn bench_rows(
+    path: &Path,
+    segs: &[Vec<StoredSample>],
+    total: u64,
+    batch: usize,
+) -> Result<Figures> {
+    let store = Store::open(path).await?;
+    let scan = new_scan(&store, total).await?;
+    sqlx::query(
+        "CREATE TABLE bench_samples (scan_id INTEGER NOT NULL, seg_index INTEGER NOT NULL,
+            seq INTEGER NOT NULL, time_s REAL, theta REAL NOT NULL, phi REAL NOT NULL, raw REAL,
+            range INTEGER, bsdf REAL NOT NULL, flags INTEGER NOT NULL,
+            PRIMARY KEY (scan_id, seg_index, seq)) WITHOUT ROWID",
+    )
+    .execute(store.pool())
+    .await?;
+    let t = Instant::now();
+    for (i, s) in segs.iter().enumerate() {
+        let mut tx = store.pool().begin_with("BEGIN IMMEDIATE").await?;
+        for chunk in s.chunks(batch.max(1)) {
+            let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+                "INSERT INTO bench_samples (scan_id, seg_index, seq, time_s, theta, phi, raw, range, bsdf, flags) ",
+            );
+            qb.push_values(chunk, |mut b, x| {
+                b.push_bind(scan)
+                    .push_bind(i as i64)
+                    .push_bind(x.seq as i64)
+                    .push_bind(x.time_s)
+                    .push_bind(x.outgoing.theta)
+                    .push_bind(x.outgoing.phi)
+                    .push_bind(x.raw)
+                    .push_bind(x.range as i64)
+                    .push_bind(x.bsdf)
+                    .push_bind(x.flags as i64);
+            });
+            qb.build().execute(&mut *tx).await?;
+        }
+        tx.commit().await?;
+    }
+    let secs = t.elapsed().as_secs_f64();
+    sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)")
+        .execute(store.pool())
+        .await?;
+    store.close().await;
+    Ok(Figures {
+        rate: total as f64 / secs,
+        bytes_per_100k: db_bytes(path) as f64 * 1e5 / total as f64,
+    })
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let tmp;
+    let dir = match &a.dir {
+        Some(d) => {
+            std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
+            d.clone()
+        }
+        None => {
+            tmp = tempfile_dir()?;
+            tmp.clone()
+        }
+    };
+    let per = a.segment.max(1);
+    let n_segs = a.samples.div_ceil(per as u64).max(1) as u32;
+    let segs: Vec<Vec<StoredSample>> = (0..n_segs)
+        .map(|i| {
+            let left = a.samples - i as u64 * per as u64;
+            segment_samples(i, (left.min(per as u64)) as u32)
+        })
+        .collect();
+    let total: u64 = segs.iter().map(|s| s.len() as u64).sum();
+    let text_per_100k =
+        segs.iter().map(|s| pabopto_bytes(s)).sum::<usize>() as f64 * 1e5 / total as f64;
+    let rt = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
+    let (blob, rows) = rt.block_on(async {
+        let b = dir.join("bench-blob.db");
+        let r = dir.join("bench-rows.db");
+        for p in [&b, &r] {
+            for suf in ["", "-wal", "-shm"] {
+                let mut s = p.as_os_str().to_owned();
+                s.push(suf);
+                let _ = std::fs::remove_file(PathBuf::from(s));
+            }
+        }
+        let blob = bench_blob(&b, &segs, total).await?;
+        let rows = bench_rows(&r, &segs, total, a.batch).await?;
+        anyhow::Ok((blob, rows))
+    })?;
+    let cpu = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    let text = format!(
+        "\n## Store\n\n`goniod bench store --samples {} --segment {} --batch {}` ({} segments, \
+         release build, {cpu} CPUs, database on {}).\n\n\
+         | layout | ingest (samples/s) | DB bytes per 100,000 samples |\n|---|---|---|\n\
+         | per-segment BLOB (the store's) | {:.0} | {:.0} |\n\
+         | multi-row INSERT, {} rows/statement | {:.0} | {:.0} |\n\
+         | pab-opto text (theta phi value only) | - | {:.0} |\n\n\
+         Target: >= 500,000 samples/s. One `BEGIN IMMEDIATE` transaction per segment, WAL, \
+         `synchronous=NORMAL`. The BLOB also keeps raw counts, range, time, sequence and flags \
+         that the pab-opto text cannot hold.\n",
+        total,
+        per,
+        a.batch,
+        n_segs,
+        dir.display(),
+        blob.rate,
+        blob.bytes_per_100k,
+        a.batch,
+        rows.rate,
+        rows.bytes_per_100k,
+        text_per_100k
+    );
+    print!("{text}");
+    if !a.no_report {
+        if let Some(parent) = a.report.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent)?;
+        }
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&a.report)
+            .with_context(|| format!("cannot write {}", a.report.display()))?;
+        f.write_all(text.as_bytes())?;
+    }
+    Ok(())
+}
+
+fn tempfile_dir() -> Result<PathBuf> {
+    let d = std::env::temp_dir().join(format!("goniod-bench-store-{}", std::process::id()));
+    std::fs::create_dir_all(&d).with_context(|| format!("cannot create {}", d.display()))?;
+    Ok(d)
 }

@@ -9,6 +9,7 @@
 
 pub mod codec;
 mod jobs;
+pub mod pabopto_io;
 mod scans;
 mod segments;
 

@@ -1,0 +1,355 @@
+//! Moving scans between the store and pab-opto files (REFERENCE §3).
+//!
+//! * Import: each file goes through the core reader ([`crate::formats::pabopto::read`]), which
+//!   validates it, decides its component and calibrates raw Mountain exports. The file becomes
+//!   one block (and one segment) of a new scan. Angles are kept exactly as written whenever the
+//!   file is in plain RADIANCE coordinates (`#upphi 90`, no flip), so export → import is exact.
+//! * Export: one file per (incident direction, hemisphere) block, named only from the block
+//!   (`front-reflection-theta30-phi0.txt`), never from ids or times, with exactly three numbers
+//!   per record. Range, time and sequence stay in the database: `pabopto2bsdf` misreads extra
+//!   columns. Blind and saturated samples are left out (they are not measurements of the
+//!   sample's BSDF), as is anything on the other side of the surface.
+
+use super::codec::{StoredSample, FLAG_BLIND, FLAG_IMPORTED, FLAG_SATURATED};
+use super::{NewScan, ScanSource, SegmentRow, Store, StoreError};
+use crate::bsdf::{Angles, Hemisphere, Side};
+use crate::formats::pabopto::{self, PabOpto, PabOptoError, ReadOptions};
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Errors of import and export.
+#[derive(Debug, Error)]
+pub enum ExchangeError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Format(#[from] PabOptoError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("no files to import")]
+    NoFiles,
+    #[error("scan {scan}: {message}")]
+    Plan { scan: i64, message: String },
+}
+
+/// One (incident direction, hemisphere) block of a scan.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Block {
+    pub incident: Angles,
+    pub hemisphere: Hemisphere,
+}
+
+impl Block {
+    /// The side the source is on.
+    pub fn source(&self) -> Side {
+        if self.incident.theta > 90.0 {
+            Side::Back
+        } else {
+            Side::Front
+        }
+    }
+    /// The side the detector is on.
+    pub fn detector(&self) -> Side {
+        match self.hemisphere {
+            Hemisphere::Reflection => self.source(),
+            Hemisphere::Transmission => self.source().other(),
+        }
+    }
+    /// The export file name: only side, hemisphere, theta and phi.
+    pub fn file_name(&self) -> String {
+        format!(
+            "{}-{}-theta{}-phi{}.txt",
+            self.source().as_str(),
+            self.hemisphere.as_str(),
+            num(self.incident.theta),
+            num(self.incident.phi)
+        )
+    }
+}
+
+/// What an imported scan stores as its plan: where it came from and its blocks.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ImportPlan {
+    pub imported_from: Vec<String>,
+    pub blocks: Vec<Block>,
+    /// The reader's calibration note per file.
+    pub calibration: Vec<String>,
+}
+
+/// Result of an import.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ImportReport {
+    pub scan: i64,
+    pub samples: u64,
+    pub warnings: Vec<String>,
+}
+
+/// Exact angles as written in the file's data lines, when the reader applied no transform
+/// (`#upphi 90`, no flip); `None` when they cannot be recovered one-to-one.
+fn written_angles(text: &str, p: &PabOpto, opts: &ReadOptions) -> Option<Vec<Angles>> {
+    if opts.flip || p.header.upphi != 90.0 {
+        return None;
+    }
+    let mut out = Vec::with_capacity(p.set.samples.len());
+    let mut in_data = false;
+    for line in text.lines() {
+        if !in_data && line.starts_with('#') {
+            continue;
+        }
+        in_data = true;
+        let mut it = line.split_whitespace();
+        let (Some(t), Some(ph)) = (it.next(), it.next()) else {
+            continue;
+        };
+        let (Ok(t), Ok(ph)) = (t.parse::<f64>(), ph.parse::<f64>()) else {
+            return None;
+        };
+        if t == 90.0 {
+            continue; // the reader drops the horizon
+        }
+        out.push(Angles::new(t, ph));
+    }
+    if out.len() != p.set.samples.len() {
+        return None;
+    }
+    // Same points in the same order, or give up.
+    let same = out
+        .iter()
+        .zip(&p.set.samples)
+        .all(|(a, s)| a.dir().angle_to(s.outgoing) < 1e-9);
+    same.then_some(out)
+}
+
+/// Imports pab-opto files as one new scan of `material`.
+pub async fn import(
+    store: &Store,
+    files: &[PathBuf],
+    material: &str,
+    opts: &ReadOptions,
+) -> Result<ImportReport, ExchangeError> {
+    if files.is_empty() {
+        return Err(ExchangeError::NoFiles);
+    }
+    let mut read = Vec::with_capacity(files.len());
+    for f in files {
+        let text = std::fs::read_to_string(f).map_err(|source| ExchangeError::Io {
+            path: f.clone(),
+            source,
+        })?;
+        let name = f.display().to_string();
+        let p = pabopto::read_str(&text, &name, opts)?;
+        let angles = written_angles(&text, &p, opts);
+        read.push((name, p, angles));
+    }
+    let mut plan = ImportPlan {
+        imported_from: Vec::new(),
+        blocks: Vec::new(),
+        calibration: Vec::new(),
+    };
+    let mut warnings = Vec::new();
+    for (name, p, _) in &read {
+        let incident = match (
+            opts.flip,
+            p.header.upphi == 90.0,
+            p.header.incident_as_written(),
+        ) {
+            (false, true, Some(a)) => a,
+            _ => p.set.incident.angles(),
+        };
+        plan.imported_from.push(name.clone());
+        plan.blocks.push(Block {
+            incident,
+            hemisphere: p.set.component.kind,
+        });
+        plan.calibration.push(p.calibration.note());
+        warnings.extend(p.warnings.iter().map(|w| format!("{name}: {w}")));
+    }
+    let total: u64 = read
+        .iter()
+        .map(|(_, p, _)| p.set.samples.len() as u64)
+        .sum();
+    let scan = store
+        .create_scan(&NewScan {
+            material: material.to_string(),
+            source: ScanSource::Import,
+            plan_json: serde_json::to_string(&plan).unwrap_or_default(),
+            state: "running".into(),
+            total_samples: total,
+            config_hash: None,
+            operator: None,
+            seed: None,
+        })
+        .await?;
+    for (i, (_, p, angles)) in read.iter().enumerate() {
+        let samples: Vec<StoredSample> = p
+            .set
+            .samples
+            .iter()
+            .enumerate()
+            .map(|(k, s)| StoredSample {
+                seq: k as u32,
+                time_s: f64::NAN,
+                outgoing: angles
+                    .as_ref()
+                    .map(|a| a[k])
+                    .unwrap_or_else(|| s.outgoing.angles()),
+                raw: f64::NAN,
+                range: u8::MAX,
+                bsdf: s.value,
+                flags: FLAG_IMPORTED,
+            })
+            .collect();
+        let b = plan.blocks[i];
+        let row = SegmentRow {
+            seg_index: i as u32,
+            block: i as u32,
+            pass: "import",
+            incident: b.incident,
+            hemisphere: b.hemisphere,
+            det_theta: None,
+            det_phi_from: None,
+            det_phi_to: None,
+            points: samples.len() as u32,
+            lamp_monitor: None,
+        };
+        store.commit_segment(scan, None, &row, &samples).await?;
+    }
+    store.set_scan_state(scan, "done", Some("imported")).await?;
+    Ok(ImportReport {
+        scan,
+        samples: total,
+        warnings,
+    })
+}
+
+/// What an export wrote.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExportReport {
+    pub files: Vec<(PathBuf, usize)>,
+    /// Samples left out: blind, saturated, not finite, or on the other side of the surface.
+    pub skipped: usize,
+}
+
+/// The blocks of a stored scan, from its plan.
+pub fn blocks_of(scan: i64, plan_json: &str) -> Result<Vec<Block>, ExchangeError> {
+    if let Ok(p) = serde_json::from_str::<ImportPlan>(plan_json) {
+        return Ok(p.blocks);
+    }
+    #[derive(Deserialize)]
+    struct Stored {
+        plan: crate::acquisition::plan::ScanPlan,
+    }
+    let plan = serde_json::from_str::<Stored>(plan_json)
+        .map(|s| s.plan)
+        .or_else(|_| serde_json::from_str::<crate::acquisition::plan::ScanPlan>(plan_json))
+        .map_err(|e| ExchangeError::Plan {
+            scan,
+            message: format!("stored plan is unreadable: {e}"),
+        })?;
+    Ok(plan
+        .blocks()
+        .into_iter()
+        .map(|(incident, hemisphere)| Block {
+            incident,
+            hemisphere,
+        })
+        .collect())
+}
+
+/// Writes one pab-opto file per block of `scan` into `dir` (created if missing).
+pub async fn export(store: &Store, scan: i64, dir: &Path) -> Result<ExportReport, ExchangeError> {
+    let rec = store.scan(scan).await?;
+    let blocks = blocks_of(scan, &rec.plan_json)?;
+    std::fs::create_dir_all(dir).map_err(|source| ExchangeError::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let mut report = ExportReport {
+        files: Vec::new(),
+        skipped: 0,
+    };
+    for (b, block) in blocks.iter().enumerate() {
+        let segs = store.segments(scan, Some(b as u32)).await?;
+        let path = dir.join(block.file_name());
+        let io = |source| ExchangeError::Io {
+            path: path.clone(),
+            source,
+        };
+        let mut out = std::io::BufWriter::new(std::fs::File::create(&path).map_err(io)?);
+        let name: String = rec
+            .material
+            .chars()
+            .map(|c| if c == '"' || c == '\n' { '\'' } else { c })
+            .collect();
+        write!(
+            out,
+            "#sample_name \"{name}\"\n#format: theta phi BSDF\n#upphi 90\n#intheta {}\n#inphi {}\n",
+            num(block.incident.theta),
+            num(block.incident.phi)
+        )
+        .map_err(io)?;
+        let mut written = 0usize;
+        let want = block.detector();
+        for s in segs.iter().flat_map(|s| s.samples.iter()) {
+            let side_ok = match want {
+                Side::Front => s.outgoing.theta < 90.0,
+                Side::Back => s.outgoing.theta > 90.0,
+            };
+            let usable = s.flags & (FLAG_BLIND | FLAG_SATURATED) == 0
+                && s.bsdf.is_finite()
+                && s.outgoing.is_finite()
+                && (0.0..=180.0).contains(&s.outgoing.theta);
+            if !(side_ok && usable) {
+                report.skipped += 1;
+                continue;
+            }
+            writeln!(
+                out,
+                "{} {} {}",
+                num(s.outgoing.theta),
+                num(s.outgoing.phi),
+                num(s.bsdf)
+            )
+            .map_err(io)?;
+            written += 1;
+        }
+        out.flush().map_err(io)?;
+        report.files.push((path, written));
+    }
+    Ok(report)
+}
+
+/// Shortest text that reads back to the same f64; exponent form for tiny and huge magnitudes
+/// (C's `strtod` reads both).
+fn num(v: f64) -> String {
+    let a = v.abs();
+    if v == 0.0 || (1e-5..1e15).contains(&a) {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_come_from_the_block_only() {
+        let b = Block {
+            incident: Angles::new(150.0, 22.5),
+            hemisphere: Hemisphere::Transmission,
+        };
+        assert_eq!(b.file_name(), "back-transmission-theta150-phi22.5.txt");
+        assert_eq!(b.detector(), Side::Front);
+        for v in [0.1 + 0.2, 1e-300, -3.5e-7, 12345.678, 0.0] {
+            assert_eq!(num(v).parse::<f64>().unwrap().to_bits(), v.to_bits());
+        }
+    }
+}
