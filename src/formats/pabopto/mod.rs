@@ -46,7 +46,8 @@
 //! * Raw Mountain exports (`#format: theta phi [uA]`, any bracketed unit) are rejected unless
 //!   [`ReadOptions::raw`] says how to calibrate them: an explicit scale (value × scale = DSF) or
 //!   normalisation so that ∫ DSF dω over the measured hemisphere equals `#front_integral`, the
-//!   integral taken with [`solid_angle_weights`](crate::bsdf::solid_angle::solid_angle_weights).
+//!   integral taken with uncapped [`solid_angle_weights_with`](crate::bsdf::solid_angle::solid_angle_weights_with)
+//!   (each sample stands for its Voronoi cell, so gaps take their neighbours' values).
 //! * A `#datapoints_in_file N` that disagrees with the real count is a [`Warning`].
 //!
 //! # Writing

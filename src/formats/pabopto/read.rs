@@ -4,7 +4,7 @@ use super::error::{ErrorKind, PabOptoError};
 use super::header::{Header, Soft, ValueFormat};
 use crate::bsdf::geom::{Angles, Component, Dir, Hemisphere, Side};
 use crate::bsdf::measured::{IncidentSet, Sample};
-use crate::bsdf::solid_angle::solid_angle_weights;
+use crate::bsdf::solid_angle::{solid_angle_weights_with, SolidAngleOptions};
 use serde::{Deserialize, Serialize};
 use std::io::BufRead;
 
@@ -16,7 +16,9 @@ pub enum RawHandling {
     Reject,
     /// value × scale = DSF.
     Scale(f64),
-    /// Scale so that ∫ DSF dω over the measured samples equals `#front_integral`.
+    /// Scale so that ∫ DSF dω equals `#front_integral`. The integral is Σ DSF_k w_k with
+    /// uncapped solid-angle weights: each sample stands for its Voronoi cell, so gaps in the
+    /// sampling take their nearest samples' values and the weights cover the hemisphere.
     NormaliseToFrontIntegral,
 }
 
@@ -431,7 +433,11 @@ impl DataState {
             ErrorKind::Normalise("the file has no usable #front_integral".to_string())
         })?;
         let dirs: Vec<Dir> = self.samples.iter().map(|s| s.outgoing).collect();
-        let w = solid_angle_weights(&dirs).map_err(|e| ErrorKind::Normalise(e.to_string()))?;
+        // Uncapped weights: `#front_integral` is the instrument's hemispherical value, so gaps
+        // in the sampling (holder, head shadow) count with their nearest samples' values
+        // rather than as zero, and the weights cover the whole hemisphere (2π).
+        let w = solid_angle_weights_with(&dirs, &SolidAngleOptions { cap_factor: None })
+            .map_err(|e| ErrorKind::Normalise(e.to_string()))?;
         let raw_integral: f64 = self.samples.iter().zip(&w).map(|(s, w)| s.value * w).sum();
         let solid_angle: f64 = w.iter().sum();
         if !(raw_integral.is_finite() && raw_integral > 0.0) {
