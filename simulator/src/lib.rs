@@ -1,1 +1,13 @@
-//! gonio-sim: a simulated pgII gonio-photometer that speaks goniod's serial protocol.
+//! gonio-sim: a simulated pgII gonio-photometer speaking goniod's line protocol.
+//!
+//! It reuses only the core's BSDFs (`goniod::bsdf`) and the protocol codec and axis geometry
+//! (`goniod::device::{protocol, geometry}`), so the simulator and the driver cannot disagree
+//! about the wire or the axes. As a library it also gives tests the *true* BSDF of a preset
+//! ([`material::preset`]) and what the instrument makes of it ([`instrument::Instrument::blurred`]).
+
+pub mod device;
+pub mod faults;
+pub mod instrument;
+pub mod material;
+pub mod rng;
+pub mod server;

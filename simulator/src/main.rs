@@ -1,3 +1,118 @@
-fn main() {
-    println!("gonio-sim {}", env!("CARGO_PKG_VERSION"));
+//! `gonio-sim`: serve a simulated pgII on a pseudo-terminal (default) or TCP on loopback.
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use gonio_sim::device::SimConfig;
+use gonio_sim::material;
+use std::path::PathBuf;
+
+/// A simulated pgII gonio-photometer speaking goniod's protocol (docs/protocol.md).
+#[derive(Parser, Debug)]
+#[command(name = "gonio-sim", version, about)]
+struct Args {
+    /// Material: a preset name (diffuse-paper, frosted-glass, clear-glass, redirecting-film,
+    /// mirror) or a .json/.toml/.xml file.
+    #[arg(long, default_value = "diffuse-paper")]
+    material: String,
+    /// TOML configuration file (sections: instrument, kinematics, faults); flags override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Serve TCP on this address (e.g. 127.0.0.1:0) instead of a pty.
+    #[arg(long)]
+    tcp: Option<String>,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Simulated clock speed relative to real time.
+    #[arg(long)]
+    speed: Option<f64>,
+    /// Pace output at this baud rate (0: unpaced).
+    #[arg(long)]
+    baud: Option<u32>,
+    /// Detector aperture radius, degrees.
+    #[arg(long)]
+    aperture: Option<f64>,
+    /// Beam divergence half-angle, degrees.
+    #[arg(long)]
+    divergence: Option<f64>,
+    /// Probability per output line of losing one byte.
+    #[arg(long)]
+    fault_drop: Option<f64>,
+    /// Probability per output line of one garbled byte.
+    #[arg(long)]
+    fault_garble: Option<f64>,
+    /// Probability per reply of a delay of --fault-delay-ms.
+    #[arg(long)]
+    fault_delay: Option<f64>,
+    #[arg(long)]
+    fault_delay_ms: Option<u64>,
+    /// The Nth MOVE stalls.
+    #[arg(long)]
+    fault_stall_move: Option<u64>,
+    /// The Nth MOVE trips a limit switch.
+    #[arg(long)]
+    fault_limit_move: Option<u64>,
+    /// Probability per sweep sample of an over-range spike.
+    #[arg(long)]
+    fault_overrange: Option<f64>,
+    /// The Nth READ reports over-range.
+    #[arg(long)]
+    fault_overrange_read: Option<u64>,
+    /// Lamp drift per hour of device time (fraction).
+    #[arg(long)]
+    fault_lamp_drift: Option<f64>,
+    /// Reset the device after this many sweep samples (once).
+    #[arg(long)]
+    fault_reset_after: Option<u64>,
+}
+
+fn main() -> Result<()> {
+    let a = Args::parse();
+    let mut cfg = match &a.config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read {}", p.display()))?;
+            toml::from_str::<SimConfig>(&text).with_context(|| format!("{}", p.display()))?
+        }
+        None => SimConfig::default(),
+    };
+    macro_rules! set {
+        ($opt:expr, $field:expr) => {
+            if let Some(v) = $opt {
+                $field = v;
+            }
+        };
+    }
+    set!(a.seed, cfg.seed);
+    set!(a.speed, cfg.speed);
+    set!(a.baud, cfg.baud);
+    set!(a.aperture, cfg.instrument.aperture_deg);
+    set!(a.divergence, cfg.instrument.divergence_deg);
+    set!(a.fault_drop, cfg.faults.drop_byte_rate);
+    set!(a.fault_garble, cfg.faults.garble_byte_rate);
+    set!(a.fault_delay, cfg.faults.delay_rate);
+    set!(a.fault_delay_ms, cfg.faults.delay_ms);
+    set!(a.fault_overrange, cfg.faults.overrange_rate);
+    set!(a.fault_lamp_drift, cfg.faults.lamp_drift_per_hour);
+    if a.fault_stall_move.is_some() {
+        cfg.faults.stall_move = a.fault_stall_move;
+    }
+    if a.fault_limit_move.is_some() {
+        cfg.faults.limit_move = a.fault_limit_move;
+    }
+    if a.fault_overrange_read.is_some() {
+        cfg.faults.overrange_read = a.fault_overrange_read;
+    }
+    if a.fault_reset_after.is_some() {
+        cfg.faults.reset_after_samples = a.fault_reset_after;
+    }
+    anyhow::ensure!(
+        cfg.speed.is_finite() && cfg.speed > 0.0,
+        "--speed must be a positive number, got {}",
+        cfg.speed
+    );
+    let m = material::resolve(&a.material).with_context(|| format!("material {:?}", a.material))?;
+    match &a.tcp {
+        Some(addr) => gonio_sim::server::serve_tcp(addr, cfg, m),
+        None => gonio_sim::server::serve_pty(cfg, m),
+    }
 }

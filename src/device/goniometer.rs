@@ -188,7 +188,7 @@ impl SweepSegment {
     /// Both sides compute the count from this one function.
     pub fn sample_count(&self, rate_hz: f64) -> u32 {
         let step = self.speed_deg_s / rate_hz;
-        if !(step > 0.0) || !step.is_finite() {
+        if step.is_nan() || step <= 0.0 || !step.is_finite() {
             return 1;
         }
         (self.length() / step + 1e-9)
@@ -358,6 +358,8 @@ pub enum DeviceError {
     ResetUnrecovered(String),
     #[error("connection closed")]
     Closed,
+    #[error("stopped: {0}")]
+    Stopped(String),
     #[error("invalid request: {0}")]
     Invalid(String),
 }

@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use std::fmt::{self, Write as _};
 
 /// Longest line accepted, terminator included. Bounds memory on both sides.
-pub const MAX_LINE: usize = 200;
+pub const MAX_LINE: usize = 256;
 
 /// Protocol version spoken by this codec (reported by `ID?`).
 pub const PROTOCOL_VERSION: u32 = 1;
@@ -453,7 +453,7 @@ pub fn sanitize_value(v: &str) -> String {
                 '_'
             }
         })
-        .take(60)
+        .take(MAX_LINE / 2)
         .collect();
     if s.is_empty() {
         "-".to_string()
