@@ -212,3 +212,29 @@ for line in sys.stdin:
         );
     }
 }
+
+/// `goniod info` on RADIANCE's saw-tooth file reproduces RADIANCE's own checkBSDF figures.
+#[test]
+fn info_matches_checkbsdf_on_sawtooth() {
+    let Some(dir) = common::shared_xml("info_matches_checkbsdf_on_sawtooth") else {
+        return;
+    };
+    let out = Command::new(common::goniod_bin())
+        .args(["info", "--json"])
+        .arg(dir.join("sawtooth-klems.xml"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["representation"].as_str().unwrap().contains("Klems"));
+    let r = v["normal_incidence"][0]["reflectance"].as_f64().unwrap();
+    assert!((r - 0.62).abs() < 0.01, "R at normal {r}");
+    let max = v["health"]["sides"][0]["max_total"].as_f64().unwrap();
+    assert!((max - 0.699).abs() < 0.001, "max total {max}");
+    let avg = v["health"]["reflection_front"]["avg_pct"].as_f64().unwrap();
+    assert!((avg - 5.6).abs() < 0.05, "reciprocity avg {avg}");
+}

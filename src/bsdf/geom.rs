@@ -148,7 +148,18 @@ impl Angles {
 
 impl fmt::Display for Angles {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "(theta {}, phi {})", self.theta, self.phi)
+        // Three decimals (a milli-degree) is below any instrument's resolution; trailing zeros
+        // and float noise such as 149.99999999999997 are dropped.
+        fn short(x: f64) -> String {
+            let s = format!("{x:.3}");
+            let s = s.trim_end_matches('0').trim_end_matches('.');
+            if s == "-0" {
+                "0".to_string()
+            } else {
+                s.to_string()
+            }
+        }
+        write!(f, "(theta {}, phi {})", short(self.theta), short(self.phi))
     }
 }
 

@@ -34,6 +34,7 @@ struct Info {
     representation: String,
     components: Vec<String>,
     normal_incidence: Vec<NormalIncidence>,
+    health: goniod::bsdf::health::HealthReport,
 }
 
 fn gather(path: &std::path::Path, model: &dyn Bsdf) -> Info {
@@ -53,6 +54,7 @@ fn gather(path: &std::path::Path, model: &dyn Bsdf) -> Info {
         representation: model.describe(),
         components: model.components().iter().map(|c| c.name()).collect(),
         normal_incidence,
+        health: goniod::bsdf::health::health(model),
     }
 }
 
@@ -75,5 +77,6 @@ pub fn run(args: Args) -> Result<()> {
             n.transmittance
         );
     }
+    println!("{}", info.health);
     Ok(())
 }
