@@ -11,6 +11,10 @@
 //!
 //! The core never imports the shell.
 
+// Numeric kernels index several parallel arrays with one loop variable; iterator chains would
+// hide the arithmetic without making it safer.
+#![allow(clippy::needless_range_loop)]
+
 pub mod bsdf;
 pub mod fit;
 pub mod formats;
