@@ -4,6 +4,7 @@
 //! * [`ward`]: the data-driven route (lobes, incident mesh, mass transport).
 //! * [`metrics`]: truth metrics shared by both routes.
 
+pub mod export;
 pub mod metrics;
 pub mod walter;
 pub mod ward;

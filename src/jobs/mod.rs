@@ -1,6 +1,8 @@
 //! Job workers (shell layer): the SQLite queue and the workers that run fits off the async
 //! runtime.
 
+pub mod data;
+pub mod fits;
 pub mod queue;
 
 pub use queue::{JobView, Outcome, Queue};
