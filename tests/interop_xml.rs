@@ -297,3 +297,39 @@ fn klems_patch_lookup_agrees_with_radiance_at_edges() {
         );
     }
 }
+
+#[test]
+fn rows_layout_and_mixed_bases_agree_with_radiance() {
+    // Incident patches on Klems Half (the column basis), outgoing on Klems Full (the row
+    // basis), written as Rows: RADIANCE must read the same values goniod evaluates.
+    let Some(rad) = common::radiance("rows_layout_and_mixed_bases_agree_with_radiance") else {
+        return;
+    };
+    let w = walter();
+    let (ib, ob) = (KlemsBasis::half(), KlemsBasis::full());
+    let comps: Vec<(Component, KlemsMatrix)> = Component::ALL
+        .into_iter()
+        .map(|c| {
+            let mut vals = vec![0.0; ib.len() * ob.len()];
+            for o in 0..ob.len() {
+                for i in 0..ib.len() {
+                    let v = w.eval(
+                        ib.incident_centre(i, c.source),
+                        ob.outgoing_centre(o, c.detector()),
+                    );
+                    vals[o * ib.len() + i] = v + 0.01 * (1.0 + (i % 7) as f64);
+                }
+            }
+            (c, KlemsMatrix::new(ib.clone(), ob.clone(), vals).unwrap())
+        })
+        .collect();
+    let mut x = XmlBsdf::new_klems(&Metadata::default(), comps).unwrap();
+    x.set_klems_layout(xml::Structure::Rows).unwrap();
+    let text = xml::to_string(&x);
+    assert!(text.contains(">Rows<"));
+    let tmp = common::tempdir();
+    let path = tmp.path().join("rows.xml");
+    std::fs::write(&path, &text).unwrap();
+    let back = xml::read(&text, "rows.xml").unwrap();
+    check_against_radiance(&rad, &path, &back, 77, tmp.path());
+}

@@ -642,6 +642,36 @@ impl XmlBsdf {
         XmlBsdf::from_document(doc, "(new)", Some(data))
     }
 
+    /// Switches a Klems file between `Columns` (one text row per outgoing patch, the default)
+    /// and `Rows` (one text row per incident patch) for writing.
+    pub fn set_klems_layout(&mut self, structure: Structure) -> Result<(), XmlError> {
+        if self.structure.is_tree() || structure.is_tree() {
+            return Err(XmlError::Invalid(
+                "only Klems files have a Columns/Rows layout".into(),
+            ));
+        }
+        let path = find_path(
+            &self.doc.root,
+            &[
+                "Optical",
+                "Layer",
+                "DataDefinition",
+                "IncidentDataStructure",
+            ],
+        )
+        .ok_or_else(|| XmlError::Invalid("no IncidentDataStructure".into()))?;
+        let mut e = &mut self.doc.root;
+        for &i in &path {
+            e = match e.children.get_mut(i) {
+                Some(Content::Element(c)) => c,
+                _ => return Err(XmlError::Invalid("no IncidentDataStructure".into())),
+            };
+        }
+        e.children = vec![Content::Text(structure.as_str().to_string())];
+        self.structure = structure;
+        Ok(())
+    }
+
     /// The document (for fields goniod does not interpret).
     pub fn document(&self) -> &Document {
         &self.doc
