@@ -44,13 +44,65 @@ pub fn volume_factor(r2: f64) -> f64 {
     2.0 * PI * r2 * (1.0 - (-2.0 / r2).exp())
 }
 
+/// Fraction of a lobe's sphere integral that falls in its own hemisphere, for a centre at
+/// height `|z|` above the horizon. Volumes are counted in the hemisphere (where the BSDF
+/// lives), so that lobes displaced toward the horizon keep their hemispherical integral:
+/// without this, a broad lobe moving toward grazing would lose volume below the horizon and
+/// interpolated hemispherical integrals would not be the blend of the vertices' ones.
+///
+/// Exact up to quadrature: on the circle `d . w = t` the part above the horizon is
+/// `acos(-t sin(b) / (sqrt(1 - t^2) cos(b))) / pi` for elevation `b`; that is integrated
+/// against `exp((t - 1) / r2)` with Simpson's rule in `s = (1 - t) / r2`.
+pub fn hemisphere_fraction(abs_z: f64, r2: f64) -> f64 {
+    let sb = abs_z.clamp(0.0, 1.0);
+    let cb = (1.0 - sb * sb).sqrt();
+    let elevation = sb.asin();
+    if elevation > 7.0 * r2.sqrt() {
+        return 1.0;
+    }
+    let smax = (2.0 / r2).min(40.0);
+    // Substituting s = smax x^2 crowds the nodes near s = 0, where the visible part of the
+    // circle changes fastest for a centre near the horizon.
+    let n = 256usize;
+    let h = 1.0 / n as f64;
+    let (mut num, mut den) = (0.0, 0.0);
+    for k in 0..=n {
+        let x = k as f64 * h;
+        let sv = smax * x * x;
+        let t = 1.0 - sv * r2;
+        let st = (1.0 - t * t).max(0.0).sqrt();
+        let above = if t * sb >= st * cb {
+            1.0
+        } else if -t * sb >= st * cb {
+            0.0
+        } else {
+            (-t * sb / (st * cb)).clamp(-1.0, 1.0).acos() / PI
+        };
+        let wgt = if k == 0 || k == n {
+            1.0
+        } else if k % 2 == 1 {
+            4.0
+        } else {
+            2.0
+        };
+        let e = (-sv).exp() * x * wgt;
+        num += e * above;
+        den += e;
+    }
+    if den > 0.0 {
+        (num / den).clamp(0.0, 1.0)
+    } else {
+        1.0
+    }
+}
+
 impl Lobe {
-    /// The lobe with the given centre and radius whose sphere integral is `volume`.
+    /// The lobe with the given centre and radius whose hemisphere integral is `volume`.
     pub fn from_volume(dir: Dir, r2: f64, volume: f64) -> Lobe {
         Lobe {
             dir,
             r2,
-            peak: volume / volume_factor(r2),
+            peak: volume / (volume_factor(r2) * hemisphere_fraction(dir.z().abs(), r2)),
         }
     }
     /// DSF contributed toward `w`.
@@ -63,9 +115,9 @@ impl Lobe {
             self.peak * e.exp()
         }
     }
-    /// Integral over the sphere (what transport moves).
+    /// Integral over the lobe's own hemisphere (what transport moves).
     pub fn volume(&self) -> f64 {
-        self.peak * volume_factor(self.r2)
+        self.peak * volume_factor(self.r2) * hemisphere_fraction(self.dir.z().abs(), self.r2)
     }
     /// Full width at half maximum of the lobe, radians.
     pub fn fwhm(&self) -> f64 {
@@ -102,6 +154,12 @@ pub struct LobeOptions {
     pub peak_contrast: f64,
     /// Smallest lobe sigma, degrees (the instrument's angular precision).
     pub min_sigma_deg: f64,
+    /// Largest peak-lobe sigma, degrees: anything broader is background, and letting a
+    /// "peak" grow without bound lets it swallow the diffuse part.
+    pub max_sigma_deg: f64,
+    /// Most background lobes: the merge tolerance grows until the quadtree has at most this
+    /// many leaves, which bounds the transport problems (their cost grows with the square).
+    pub max_background: usize,
 }
 
 impl Default for LobeOptions {
@@ -112,6 +170,8 @@ impl Default for LobeOptions {
             merge_tolerance: 0.12,
             peak_contrast: 0.5,
             min_sigma_deg: 0.05,
+            max_background: 160,
+            max_sigma_deg: 12.0,
         }
     }
 }
@@ -138,8 +198,10 @@ pub struct LobeSet {
     /// Number of those lobes that came from peak fits (they come first in `lobes`).
     pub peaks: usize,
     pub error: FitError,
-    /// Smallest positive measured BSDF worth keeping as a floor (1st percentile of values
-    /// between 1e-8 and 1/pi, as RADIANCE).
+    /// BSDF floor: a quarter of RADIANCE's (the 1st percentile of values between 1e-8 and
+    /// 1/pi). The lobes are smooth and need the floor only where nothing was measured; the
+    /// full percentile sits at the diffuse level of a matte sample, where `max(model, floor)`
+    /// would clip the lobes' ripples and bias hemispherical integrals upward.
     pub floor: f64,
 }
 
@@ -229,8 +291,8 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
     let mut resid = vals.clone();
     let mut lobes: Vec<Lobe> = Vec::new();
     let min_r2 = opts.min_sigma_deg.to_radians().powi(2);
+    let max_r2 = opts.max_sigma_deg.to_radians().powi(2);
     let mut first_amp = 0.0f64;
-    let mut noise = 0.0f64;
     for _ in 0..opts.max_peaks {
         let Some((k, &top)) = resid.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) else {
             break;
@@ -254,36 +316,63 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
         near.select_nth_unstable_by(p10, |a, b| a.total_cmp(b));
         let b0 = near[p10].max(0.0);
         let amp = top - b0;
+        let noise = local_noise(&pts, &resid, d0);
         if amp <= opts.peak_contrast * b0
             || amp <= 4.0 * noise
             || (first_amp > 0.0 && amp < 0.02 * first_amp)
         {
             break;
         }
-        let Some((lobe, b, rms)) = fit_peak(&pts, &resid, d0, top, b0, min_r2) else {
+        let Some((lobe, _b, _rms)) = fit_peak(&pts, &resid, d0, top, b0, min_r2, max_r2) else {
             break;
         };
-        if lobe.peak <= 0.0 || !lobe.peak.is_finite() {
+        // A fit that is not this candidate's peak (too broad, far away, or of another
+        // height) ends the search: what remains is background.
+        let sigma = lobe.r2.sqrt();
+        if !(lobe.peak.is_finite() && lobe.peak > 0.3 * amp && lobe.peak < 3.0 * amp)
+            || lobe.r2 >= 0.999 * max_r2
+            || lobe.dir.vec().dot(d0).clamp(-1.0, 1.0).acos() > (2.0 * sigma).max(1f64.to_radians())
+        {
             break;
         }
         if first_amp == 0.0 {
             first_amp = lobe.peak;
         }
-        noise = noise.max(rms);
-        let _ = b;
         resid
             .par_iter_mut()
             .zip(pts.par_iter())
             .for_each(|(r, &w)| *r -= lobe.value(w));
         lobes.push(lobe);
     }
+    if lobes.len() > 1 {
+        joint_amplitudes(&pts, &vals, &mut lobes);
+        resid.copy_from_slice(&vals);
+        resid
+            .par_iter_mut()
+            .zip(pts.par_iter())
+            .for_each(|(r, &w)| *r -= dsf(&lobes, w));
+    }
     let peaks = lobes.len();
 
     // 2. Background on the grid.
     let mut sum = vec![0.0f64; n * n];
+    let mut sum2 = vec![0.0f64; n * n];
     for (&c, &r) in cells.iter().zip(&resid) {
         sum[c] += r;
+        sum2[c] += r * r;
     }
+    // Standard error of each cell mean: merging tolerates differences the noise explains.
+    let se: Vec<f64> = (0..n * n)
+        .map(|c| {
+            let k = count[c] as f64;
+            if count[c] > 1 {
+                let m = sum[c] / k;
+                ((sum2[c] / k - m * m).max(0.0) / (k - 1.0)).sqrt()
+            } else {
+                0.0
+            }
+        })
+        .collect();
     let mut mean: Vec<Option<f64>> = (0..n * n)
         .map(|c| (count[c] > 0).then(|| sum[c] / count[c] as f64))
         .collect();
@@ -303,22 +392,31 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
             .map(|v| v.max(0.0) * cell_omega)
             .sum()
     };
-    let bg: Vec<f64> = mean.iter().map(|m| m.unwrap_or(0.0).max(0.0)).collect();
+    // Means are not clamped: where the peak lobes overshoot, the negative residual cancels
+    // positive neighbours in the same block instead of being thrown away (which would add
+    // energy). A block whose net integral is negative gives no lobe.
+    let bg: Vec<f64> = mean.iter().map(|m| m.unwrap_or(0.0)).collect();
     let known: Vec<bool> = mean.iter().map(|m| m.is_some()).collect();
     let zsign = detector_sign;
-    for (x0, y0, size) in quadtree_leaves(&bg, &known, n, opts.merge_tolerance) {
+    let mut tol = opts.merge_tolerance;
+    let mut leaves = quadtree_leaves(&bg, &se, &known, n, tol);
+    while leaves.len() > opts.max_background.max(1) && tol < 100.0 {
+        tol *= 1.5;
+        leaves = quadtree_leaves(&bg, &se, &known, n, tol);
+    }
+    for (x0, y0, size) in leaves {
         let mut vol = 0.0;
         let mut centroid = DVec3::ZERO;
         for iy in y0..y0 + size {
             for ix in x0..x0 + size {
                 let v = bg[iy * n + ix];
+                vol += v * cell_omega;
                 if v > 0.0 {
                     let w = from_square(
                         (ix as f64 + 0.5) / n as f64,
                         (iy as f64 + 0.5) / n as f64,
                         zsign,
                     );
-                    vol += v * cell_omega;
                     centroid += v * w;
                 }
             }
@@ -364,6 +462,100 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
     })
 }
 
+/// Refits the heights of overlapping peak lobes together. Each was fitted to what the
+/// previous ones left, so where they overlap their sum overshoots; a joint non-negative least
+/// squares over the samples near any peak, with a plane for the local background, fixes the
+/// heights while keeping the fitted centres and widths.
+fn joint_amplitudes(pts: &[DVec3], vals: &[f64], lobes: &mut Vec<Lobe>) {
+    let k = lobes.len();
+    let d0 = lobes[0].dir.vec();
+    let (e1, e2) = tangent_basis(d0);
+    let zones: Vec<(DVec3, f64)> = lobes
+        .iter()
+        .map(|l| (l.dir.vec(), (2.5 * l.r2.sqrt()).min(0.6).cos()))
+        .collect();
+    let dim = k + 3;
+    let mut active: Vec<bool> = vec![true; k];
+    for _ in 0..k {
+        let mut ata = nalgebra::DMatrix::<f64>::zeros(dim, dim);
+        let mut atb = nalgebra::DVector::<f64>::zeros(dim);
+        let mut row = nalgebra::DVector::<f64>::zeros(dim);
+        let mut used = 0usize;
+        for (w, &y) in pts.iter().zip(vals) {
+            if !zones.iter().any(|(c, cz)| w.dot(*c) > *cz) {
+                continue;
+            }
+            for (j, l) in lobes.iter().enumerate() {
+                row[j] = if active[j] { l.value(*w) / l.peak } else { 0.0 };
+            }
+            row[k] = 1.0;
+            row[k + 1] = w.dot(e1);
+            row[k + 2] = w.dot(e2);
+            ata += &row * row.transpose();
+            atb += &row * y;
+            used += 1;
+        }
+        if used < dim * 4 {
+            return;
+        }
+        for j in 0..k {
+            if !active[j] {
+                ata[(j, j)] = 1.0;
+            }
+        }
+        let Some(x) = ata.clone().lu().solve(&atb) else {
+            return;
+        };
+        let mut worst = None;
+        for j in 0..k {
+            if active[j] && x[j] <= 0.0 {
+                if worst.is_none_or(|w: usize| x[j] < x[w]) {
+                    worst = Some(j);
+                }
+            }
+        }
+        match worst {
+            Some(j) => active[j] = false,
+            None => {
+                for j in 0..k {
+                    if active[j] && x[j].is_finite() {
+                        lobes[j].peak = x[j];
+                    }
+                }
+                let mut j = 0;
+                lobes.retain(|_| {
+                    let keep = active[j];
+                    j += 1;
+                    keep
+                });
+                return;
+            }
+        }
+    }
+}
+
+/// Noise level of the residual near `d0`, from differences of consecutive samples (in file
+/// order) that are neighbours on the sphere (within 0.5 degrees), within 5 degrees of `d0`:
+/// 1.4826 * median |difference| / sqrt 2. Path-ordered files (every pgII export) give many
+/// such pairs; the signal changes little over 0.5 degrees, so this measures the noise and not
+/// the misfit of the lobes found so far. Zero when there are too few pairs.
+fn local_noise(pts: &[DVec3], resid: &[f64], d0: DVec3) -> f64 {
+    let cos_near = 0.5f64.to_radians().cos();
+    let cos_zone = 5f64.to_radians().cos();
+    let mut diffs: Vec<f64> = pts
+        .windows(2)
+        .zip(resid.windows(2))
+        .filter(|(w, _)| w[0].dot(d0) > cos_zone && w[0].dot(w[1]) > cos_near)
+        .map(|(_, r)| (r[1] - r[0]).abs())
+        .collect();
+    if diffs.len() < 10 {
+        return 0.0;
+    }
+    let k = diffs.len() / 2;
+    diffs.select_nth_unstable_by(k, |a, b| a.total_cmp(b));
+    1.4826 * diffs[k] / std::f64::consts::SQRT_2
+}
+
 /// RADIANCE's floor: the 1st percentile of BSDF values between 1e-8 and 1/pi.
 fn floor_of(set: &IncidentSet) -> f64 {
     let mut v: Vec<f64> = set
@@ -377,7 +569,7 @@ fn floor_of(set: &IncidentSet) -> f64 {
     }
     let k = v.len() / 100;
     v.select_nth_unstable_by(k, |a, b| a.total_cmp(b));
-    v[k]
+    0.25 * v[k]
 }
 
 /// Fills empty cells from the mean of their known 8-neighbours, `passes` times.
@@ -411,14 +603,22 @@ fn inpaint(mean: &mut [Option<f64>], n: usize, passes: usize) {
 }
 
 /// Leaves `(x0, y0, size)` of a quadtree over the `n x n` grid: 2x2 blocks of equal-size leaves
-/// merge while their values agree within `tol` (relative to their mean, plus a small absolute
-/// allowance so near-zero regions merge), up to 8x8 cells.
-fn quadtree_leaves(v: &[f64], known: &[bool], n: usize, tol: f64) -> Vec<(usize, usize, usize)> {
+/// merge while their values agree within `tol` of their mean plus three standard errors (so
+/// noise alone does not keep blocks apart) plus a small absolute allowance (so near-zero
+/// regions merge), up to 8x8 cells.
+fn quadtree_leaves(
+    v: &[f64],
+    se: &[f64],
+    known: &[bool],
+    n: usize,
+    tol: f64,
+) -> Vec<(usize, usize, usize)> {
     let vmax = v.iter().cloned().fold(0.0, f64::max);
     let abs_tol = 1e-3 * vmax;
-    // Level 0: each cell is a leaf with its own value.
+    // Level 0: each cell is a leaf with its own value and standard error.
     let mut size = 1;
-    let mut level: Vec<Option<(f64, bool)>> = (0..n * n).map(|c| Some((v[c], known[c]))).collect();
+    let mut level: Vec<Option<(f64, f64, bool)>> =
+        (0..n * n).map(|c| Some((v[c], se[c], known[c]))).collect();
     let mut leaves = Vec::new();
     let mut side = n;
     while side > 1 && size < 8 {
@@ -432,17 +632,20 @@ fn quadtree_leaves(v: &[f64], known: &[bool], n: usize, tol: f64) -> Vec<(usize,
                     level[(2 * by + 1) * side + 2 * bx],
                     level[(2 * by + 1) * side + 2 * bx + 1],
                 ];
-                let merged = if kids.iter().all(|k| matches!(k, Some((_, true)))) {
-                    let vs: Vec<f64> = kids.iter().flatten().map(|k| k.0).collect();
-                    let mx = vs.iter().cloned().fold(f64::MIN, f64::max);
-                    let mn = vs.iter().cloned().fold(f64::MAX, f64::min);
-                    let mean = vs.iter().sum::<f64>() / 4.0;
-                    (mx - mn <= tol * mean + abs_tol).then_some(mean)
+                let merged = if kids.iter().all(|k| matches!(k, Some((_, _, true)))) {
+                    let vs: Vec<(f64, f64)> = kids.iter().flatten().map(|k| (k.0, k.1)).collect();
+                    let mx = vs.iter().map(|x| x.0).fold(f64::MIN, f64::max);
+                    let mn = vs.iter().map(|x| x.0).fold(f64::MAX, f64::min);
+                    let mean = vs.iter().map(|x| x.0).sum::<f64>() / 4.0;
+                    let worst_se = vs.iter().map(|x| x.1).fold(0.0, f64::max);
+                    let block_se = (vs.iter().map(|x| x.1 * x.1).sum::<f64>()).sqrt() / 4.0;
+                    (mx - mn <= tol * mean.abs() + 3.0 * worst_se + abs_tol)
+                        .then_some((mean, block_se))
                 } else {
                     None
                 };
                 match merged {
-                    Some(m) => next[by * half + bx] = Some((m, true)),
+                    Some((m, e)) => next[by * half + bx] = Some((m, e, true)),
                     None => {
                         for (q, k) in kids.iter().enumerate() {
                             if k.is_some() {
@@ -478,6 +681,7 @@ fn fit_peak(
     top: f64,
     b0: f64,
     min_r2: f64,
+    max_r2: f64,
 ) -> Option<(Lobe, f64, f64)> {
     let (e1, e2) = tangent_basis(d0);
     // Initial guess from a log-quadratic fit over the samples above 20% of the peak.
@@ -525,7 +729,7 @@ fn fit_peak(
             }
         }
     }
-    let mut q = [lnp, u0, v0, sigma2.max(min_r2).ln(), b0];
+    let mut q = [lnp, u0, v0, sigma2.clamp(min_r2, max_r2).ln(), b0];
     let mut rms = 0.0;
     for _round in 0..2 {
         let sigma = q[3].exp().sqrt();
@@ -538,7 +742,7 @@ fn fit_peak(
         if idx.len() < 4 {
             break;
         }
-        let (q2, r) = levenberg_marquardt(pts, resid, &idx, d0, e1, e2, q, min_r2);
+        let (q2, r) = levenberg_marquardt(pts, resid, &idx, d0, e1, e2, q, min_r2, max_r2);
         q = q2;
         rms = r;
     }
@@ -569,6 +773,7 @@ fn levenberg_marquardt(
     e2: DVec3,
     mut q: [f64; 5],
     min_r2: f64,
+    max_r2: f64,
 ) -> ([f64; 5], f64) {
     let cost = |q: &[f64; 5]| -> f64 {
         idx.iter()
@@ -612,7 +817,7 @@ fn levenberg_marquardt(
             for k in 0..5 {
                 qn[k] += step[k];
             }
-            qn[3] = qn[3].clamp(ln_min, (0.6f64).ln());
+            qn[3] = qn[3].clamp(ln_min, max_r2.ln());
             let c1 = cost(&qn);
             if c1.is_finite() && c1 < c0 {
                 let rel = (c0 - c1) / c0.max(1e-300);
@@ -649,7 +854,9 @@ mod tests {
             let t = (k as f64 + 0.5) / steps as f64 * PI;
             s += l.peak * ((t.cos() - 1.0) / l.r2).exp() * 2.0 * PI * t.sin() * PI / steps as f64;
         }
-        assert!((s - l.volume()).abs() < 1e-6 * s, "{s} vs {}", l.volume());
+        let v = l.peak * volume_factor(l.r2);
+        assert!((s - v).abs() < 1e-6 * s, "{s} vs {v}");
+        assert!((l.volume() - v).abs() < 1e-9 * v);
     }
 
     #[test]
@@ -663,11 +870,47 @@ mod tests {
     }
 
     #[test]
+    fn hemisphere_fraction_matches_numeric_integral() {
+        for &(elev_deg, sigma_deg) in &[
+            (0.0, 3.0),
+            (3.0, 6.0),
+            (10.0, 5.0),
+            (30.0, 20.0),
+            (20.0, 40.0),
+            (60.0, 10.0),
+        ] {
+            let r2 = (sigma_deg as f64).to_radians().powi(2);
+            let d = crate::bsdf::geom::Angles::new(90.0 - elev_deg, 0.0).dir();
+            let l = Lobe {
+                dir: d,
+                r2,
+                peak: 1.0,
+            };
+            // Integrate over the upper hemisphere on a fine theta-phi grid.
+            let (nt, np) = (600, 1200);
+            let mut s = 0.0;
+            for i in 0..nt {
+                let t = (i as f64 + 0.5) / nt as f64 * PI / 2.0;
+                for j in 0..np {
+                    let p = (j as f64 + 0.5) / np as f64 * 2.0 * PI;
+                    let w = DVec3::new(t.sin() * p.cos(), t.sin() * p.sin(), t.cos());
+                    s += l.value(w) * t.sin() * (PI / 2.0 / nt as f64) * (2.0 * PI / np as f64);
+                }
+            }
+            let v = l.volume();
+            assert!(
+                (v / s - 1.0).abs() < 2e-3,
+                "elev {elev_deg} sigma {sigma_deg}: {v} vs {s}"
+            );
+        }
+    }
+
+    #[test]
     fn quadtree_merges_constant_grid() {
         let n = 16;
         let v = vec![1.0; n * n];
         let k = vec![true; n * n];
-        let leaves = quadtree_leaves(&v, &k, n, 0.1);
+        let leaves = quadtree_leaves(&v, &vec![0.0; n * n], &k, n, 0.1);
         assert_eq!(leaves.len(), 4);
         let area: usize = leaves.iter().map(|l| l.2 * l.2).sum();
         assert_eq!(area, n * n);
