@@ -117,24 +117,40 @@ fn written_klems_loads_in_radiance_with_the_same_values() {
     };
     let w = walter();
     let basis = KlemsBasis::full();
-    let comps: Vec<(Component, KlemsMatrix)> = Component::ALL
-        .into_iter()
-        .map(|c| (c, KlemsMatrix::from_fn(&basis, c, |i, o| w.eval(i, o))))
-        .collect();
     let meta = Metadata {
         name: "goniod Walter test".into(),
         manufacturer: "goniod".into(),
         thickness_mm: Some(1.5),
         ..Default::default()
     };
-    let x = XmlBsdf::new_klems(&meta, comps).unwrap();
     let tmp = common::tempdir();
-    let path = tmp.path().join("walter-klems.xml");
-    std::fs::write(&path, xml::to_string(&x)).unwrap();
-    let back = xml::read(&std::fs::read_to_string(&path).unwrap(), "walter-klems.xml").unwrap();
-    check_against_radiance(&rad, &path, &back, 7, tmp.path());
-    let report = check_bsdf_accepts(&rad, &path);
-    assert!(report.contains("Klems"), "{report}");
+    // All four blocks; then front-source blocks only, so that RADIANCE and goniod both answer
+    // back-source transmission from the front block by reciprocity.
+    let front_only = [
+        Component::new(Side::Front, Hemisphere::Reflection),
+        Component::new(Side::Front, Hemisphere::Transmission),
+    ];
+    for (k, set) in [Component::ALL.as_slice(), front_only.as_slice()]
+        .into_iter()
+        .enumerate()
+    {
+        let comps: Vec<(Component, KlemsMatrix)> = set
+            .iter()
+            // Anisotropic in the outgoing azimuth, so that a reversed lookup would show.
+            .map(|&c| {
+                let f =
+                    |i: goniod::bsdf::Dir, o: goniod::bsdf::Dir| w.eval(i, o) * (1.0 + 0.5 * o.x());
+                (c, KlemsMatrix::from_fn(&basis, c, f))
+            })
+            .collect();
+        let x = XmlBsdf::new_klems(&meta, comps).unwrap();
+        let path = tmp.path().join(format!("walter-klems-{k}.xml"));
+        std::fs::write(&path, xml::to_string(&x)).unwrap();
+        let back = xml::read(&std::fs::read_to_string(&path).unwrap(), "walter-klems.xml").unwrap();
+        check_against_radiance(&rad, &path, &back, 7 + k as u64, tmp.path());
+        let report = check_bsdf_accepts(&rad, &path);
+        assert!(report.contains("Klems"), "{report}");
+    }
 }
 
 #[test]

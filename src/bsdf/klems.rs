@@ -316,6 +316,16 @@ impl KlemsMatrix {
             .sum()
     }
 
+    /// The integral over incident directions of `f(i, outgoing) |cos theta_i|`: what the
+    /// reverse transmission direction integrates to when this matrix answers it by
+    /// reciprocity (the query's incident vector is this matrix's outgoing one).
+    pub fn hemispherical_reverse(&self, outgoing: Dir) -> f64 {
+        let o = self.outgoing_basis.outgoing_patch(outgoing);
+        (0..self.n_incident())
+            .map(|i| self.get(o, i) * self.incident_basis.projected_solid_angle(i))
+            .sum()
+    }
+
     /// The same data answering the reverse direction (reciprocity): incident and outgoing
     /// swap roles.
     pub fn transposed(&self) -> KlemsMatrix {

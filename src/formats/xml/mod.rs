@@ -760,7 +760,7 @@ impl Bsdf for XmlBsdf {
         match self.answering(c) {
             Some((BlockData::Klems(m), false)) => m.hemispherical(incident),
             Some((BlockData::Tree(t), false)) => t.hemispherical(incident),
-            Some((BlockData::Klems(m), true)) => m.transposed().hemispherical(incident),
+            Some((BlockData::Klems(m), true)) => m.hemispherical_reverse(incident),
             Some((BlockData::Tree(t), true)) => {
                 // The stored block's incident side is the query's detector side.
                 t.hemispherical_reverse(incident, c.detector().sign())
