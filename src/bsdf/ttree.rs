@@ -1138,6 +1138,47 @@ mod tests {
     }
 
     #[test]
+    fn reverse_integral_matches_a_dense_sum() {
+        // What a missing back transmission integrates to, answered from the front block.
+        let c = Component::new(Side::Front, Hemisphere::Transmission);
+        let f = |i: Dir, o: Dir| {
+            let d = i.reversed().angle_to(o);
+            0.05 + 3.0 * (-(d * d) / 0.1).exp() * (1.0 + 0.4 * i.x())
+        };
+        let opts = TreeOptions {
+            log2_res: 4,
+            supersample: false,
+            prune: Prune::None,
+        };
+        let q = Angles::new(150.0, 70.0).dir(); // the query's incident, on -Z
+        for rank in [3, 4] {
+            let t = if rank == 3 {
+                TensorTree::from_fn_rank3(c, &opts, f).unwrap()
+            } else {
+                TensorTree::from_fn_rank4(c, &opts, f).unwrap()
+            };
+            let exact = t.hemispherical_reverse(q, 1.0);
+            let n = 400;
+            let mut dense = 0.0;
+            for a in 0..n {
+                for b in 0..n {
+                    let i = square_to_dir_on(
+                        (a as f64 + 0.5) / n as f64,
+                        (b as f64 + 0.5) / n as f64,
+                        1.0,
+                    );
+                    dense += t.eval(i, q);
+                }
+            }
+            dense *= PI / (n * n) as f64;
+            assert!(
+                (exact - dense).abs() < 3e-3 * dense,
+                "rank {rank}: {exact} {dense}"
+            );
+        }
+    }
+
+    #[test]
     fn pruning_keeps_means_and_shrinks() {
         let c = Component::new(Side::Front, Hemisphere::Transmission);
         let f = |i: Dir, o: Dir| {
