@@ -5,8 +5,8 @@
 //! both tree orders (child index vs leaf grid): a mistake in either moves values to the wrong
 //! cells.
 //!
-//! `-t4 -g 5` takes RADIANCE about a minute on two cores, so by default rank 4 uses `-g 4`;
-//! set `GONIOD_SLOW_INTEROP=1` for `-g 5`.
+//! `bsdf2ttree -t4 -g 5` is single-threaded and takes RADIANCE ~30 s of CPU (the largest part
+//! of these tests); set `GONIOD_QUICK_INTEROP=1` to use `-g 4` while iterating.
 
 mod common;
 mod interop_xml_support;
@@ -86,6 +86,6 @@ fn radiance_t3_trees_load_evaluate_and_round_trip() {
 
 #[test]
 fn radiance_t4_trees_load_evaluate_and_round_trip() {
-    let slow = std::env::var("GONIOD_SLOW_INTEROP").is_ok_and(|v| v == "1");
-    check_rank(4, if slow { 5 } else { 4 });
+    let quick = std::env::var("GONIOD_QUICK_INTEROP").is_ok_and(|v| v == "1");
+    check_rank(4, if quick { 4 } else { 5 });
 }
