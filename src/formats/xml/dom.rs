@@ -150,6 +150,10 @@ impl Lines<'_> {
     }
 }
 
+/// Deepest element nesting accepted (BSDF files use about 8); deeper input is refused rather
+/// than risking the stack in recursive walks and drops.
+const MAX_DEPTH: usize = 256;
+
 /// Parses a whole document. Total: every malformed input is an error with a line number.
 pub fn parse(text: &str) -> Result<Document, SyntaxError> {
     let mut reader = Reader::from_str(text);
@@ -190,6 +194,12 @@ pub fn parse(text: &str) -> Result<Document, SyntaxError> {
                         .map_err(|e| err(line, format!("bad attribute {key} in <{name}>: {e}")))?
                         .into_owned();
                     attrs.push((key, val));
+                }
+                if stack.len() >= MAX_DEPTH {
+                    return Err(err(
+                        line,
+                        format!("elements nested deeper than {MAX_DEPTH}"),
+                    ));
                 }
                 if root.is_some() && stack.is_empty() {
                     return Err(err(line, format!("second root element <{name}>")));
@@ -437,6 +447,7 @@ mod tests {
             ("<a>&bogus;</a>", "unknown entity"),
             ("<a x=1></a>", "attribute"),
             ("junk<a></a>", "outside"),
+            (&"<a>".repeat(10_000), "nested deeper"),
         ] {
             let e = parse(text).unwrap_err();
             assert!(e.msg.contains(want), "{text:?}: {}", e.msg);

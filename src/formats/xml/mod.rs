@@ -457,15 +457,14 @@ impl XmlBsdf {
                     let ob = basis_named(&row, blk)?;
                     let vals = parse_numbers(sd, file)?;
                     let (ni, no) = (ib.len(), ob.len());
-                    if vals.len() != ni * no {
+                    if ni.checked_mul(no) != Some(vals.len()) {
                         return Err(field(
                             file,
                             sd,
                             format!(
-                                "{} ({band}): {} values, expected {no} x {ni} = {}",
+                                "{} ({band}): {} values, expected {no} x {ni}",
                                 component.xml_direction(),
                                 vals.len(),
-                                ni * no
                             ),
                         ));
                     }
