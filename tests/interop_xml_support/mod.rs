@@ -125,6 +125,11 @@ pub fn standard_queries(seed: u64, n: usize, n_hemi: usize) -> Vec<Query> {
     let mut q: Vec<Query> = (0..n)
         .map(|_| Query::Eval(rng.sphere(), rng.sphere()))
         .collect();
+    // Exact normal incidence on both sides (a special case of the rank-3 tree lookup).
+    for _ in 0..25 {
+        q.push(Query::Eval(Angles::new(0.0, 0.0), rng.sphere()));
+        q.push(Query::Eval(Angles::new(180.0, 0.0), rng.sphere()));
+    }
     let mut inc = vec![Angles::new(0.0, 0.0), Angles::new(180.0, 0.0)];
     inc.extend((0..n_hemi).map(|_| rng.sphere()));
     for i in inc {
@@ -182,6 +187,16 @@ pub fn check_against_radiance(rad: &Radiance, path: &Path, model: &XmlBsdf, seed
             if tree && model.visible(c).is_none() {
                 assert_eq!(*v, 0.0, "RADIANCE now integrates reciprocal trees: {q:?}");
                 assert!(goniod_value(model, q) > 0.0 || model.components().len() < 2);
+                continue;
+            }
+        }
+        // Exact normal incidence answered by reciprocity puts the normal on the outgoing side,
+        // exactly on the corner of four tree cells: which cell wins depends on the last bit of
+        // the vector's x and y (RADIANCE rounds them differently), so it is not a test.
+        if let Query::Eval(i, o) = q {
+            let c = Component::of(i.dir(), o.dir());
+            let tree = matches!(&model.blocks()[0].data, BlockData::Tree(_));
+            if tree && (i.theta == 0.0 || i.theta == 180.0) && model.visible(c).is_none() {
                 continue;
             }
         }
