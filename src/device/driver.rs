@@ -615,8 +615,13 @@ struct Seg {
     seq_base: u64,
     held: BTreeMap<u32, SampleFrame>,
     end: Option<u32>,
-    /// A resend in flight: (first index, count, reply).
-    resend: Option<(u32, u32, oneshot::Receiver<Outcome>)>,
+    /// A resend in flight: (first index, count, tag, reply deadline, reply).
+    resend: Option<(u32, u32, u32, Instant, oneshot::Receiver<Outcome>)>,
+    /// After a resend was accepted: no new one before this instant, so the resent lines
+    /// have time to arrive.
+    resend_quiet_until: Option<Instant>,
+    /// Last index of the accepted resend.
+    resend_last: Option<u32>,
     /// Reply to the SWEEP request, until it arrives.
     start_reply: Option<oneshot::Receiver<Outcome>>,
 }
@@ -672,6 +677,8 @@ impl SweepRun {
                 held: BTreeMap::new(),
                 end: None,
                 resend: None,
+                resend_quiet_until: None,
+                resend_last: None,
                 start_reply: None,
             };
             self.run_segment(&mut seg).await?;
@@ -704,20 +711,31 @@ impl SweepRun {
         Ok(())
     }
 
-    /// Asks for the samples between `seg.next` and the first held one (or the segment end).
-    async fn request_missing(&mut self, seg: &mut Seg, upto: u32) -> Result<(), DeviceError> {
+    /// Asks for every sample missing between `seg.next` and the last held one (or the segment
+    /// end once the device has finished it), in one request: held samples inside the range come
+    /// again and are dropped as duplicates, which costs bytes but never a round trip per gap.
+    async fn request_missing(&mut self, seg: &mut Seg) -> Result<(), DeviceError> {
+        let upto = if seg.end.is_some() {
+            seg.count
+        } else {
+            seg.held.keys().next_back().copied().unwrap_or(seg.next)
+        };
         if seg.resend.is_some() || upto <= seg.next {
             return Ok(());
         }
+        if seg.resend_quiet_until.is_some_and(|t| Instant::now() < t) {
+            return Ok(());
+        }
         let count = (upto - seg.next).min(4096);
-        let (_, rx) = self
+        let (tag, rx) = self
             .inner
             .send(&Command::Resend {
                 seq: seg.seq_base + seg.next as u64,
                 count,
             })
             .await?;
-        seg.resend = Some((seg.next, count, rx));
+        let deadline = Instant::now() + self.inner.cfg.reply_timeout;
+        seg.resend = Some((seg.next, count, tag, deadline, rx));
         Ok(())
     }
 
@@ -761,9 +779,13 @@ impl SweepRun {
                     None => std::future::pending().await,
                 }
             };
+            // `None`: the reply timed out (a damaged line); `Some(None)`: the link closed.
             let resend_reply = async {
                 match seg.resend.as_mut() {
-                    Some((_, _, rx)) => rx.await.ok(),
+                    Some((_, _, _, deadline, rx)) => tokio::time::timeout_at(*deadline, rx)
+                        .await
+                        .ok()
+                        .map(|r| r.ok()),
                     None => std::future::pending().await,
                 }
             };
@@ -780,16 +802,25 @@ impl SweepRun {
                     }
                 }
                 r = resend_reply => {
-                    let Some((first, count, _)) = seg.resend.take() else { continue };
+                    let Some((first, count, tag, _, _)) = seg.resend.take() else { continue };
                     match r {
-                        Some(Outcome::Ok(_)) => {}
-                        Some(Outcome::Err { code: ErrorCode::Gone, .. }) => {
+                        Some(Some(Outcome::Ok(_))) => {
+                            seg.resend_quiet_until = Some(Instant::now() + self.inner.cfg.reply_timeout);
+                            seg.resend_last = Some(first + count - 1);
+                        }
+                        Some(Some(Outcome::Err { code: ErrorCode::Gone, .. })) => {
                             self.declare_gap(seg, first, count).await?;
                         }
-                        Some(Outcome::Err { code, text }) => {
+                        Some(Some(Outcome::Err { code, text })) => {
                             return Err(DeviceError::Device { verb: "RESEND".into(), code, text });
                         }
-                        None => return Err(DeviceError::Closed),
+                        Some(None) => return Err(DeviceError::Closed),
+                        None => {
+                            // Reply lost: forget the tag and ask again (RESEND is idempotent).
+                            lock(&self.inner.pending).remove(&tag);
+                            self.inner.event(DeviceEvent::Retried { verb: "RESEND".into(), attempt: 2 });
+                            self.request_missing(seg).await?;
+                        }
                     }
                 }
                 f = self.feed.recv() => {
@@ -809,9 +840,13 @@ impl SweepRun {
                                 }
                                 seg.held.insert(s.index, s);
                                 self.flush(seg).await?;
-                                if let Some(&first_held) = seg.held.keys().next() {
-                                    self.request_missing(seg, first_held).await?;
+                                if seg.resend_last.is_some_and(|last| s.index >= last) {
+                                    // The resent range has been through: ask again at once if
+                                    // anything is still missing.
+                                    seg.resend_last = None;
+                                    seg.resend_quiet_until = None;
                                 }
+                                self.request_missing(seg).await?;
                             }
                             // else: a duplicate (resend overlap or resumed segment), dropped.
                         }
@@ -828,14 +863,20 @@ impl SweepRun {
                             }
                             seg.end = Some(count);
                             if seg.next < seg.count {
-                                let upto = seg.held.keys().next().copied().unwrap_or(seg.count);
-                                self.request_missing(seg, upto).await?;
+                                self.request_missing(seg).await?;
                             }
                         }
                         Feed::End { .. } => {}
                         Feed::Throttle => {}
                         Feed::Reset => self.resume_after_reset(seg).await?,
                     }
+                }
+                _ = tokio::time::sleep_until(seg.resend_quiet_until.unwrap_or(deadline)), if seg.resend_quiet_until.is_some() => {
+                    // Resent lines should have arrived by now; whatever is still missing is
+                    // asked for again.
+                    seg.resend_quiet_until = None;
+                    seg.resend_last = None;
+                    self.request_missing(seg).await?;
                 }
                 _ = tokio::time::sleep_until(deadline) => {
                     // Nothing for a while: is the device still sweeping?
@@ -853,8 +894,7 @@ impl SweepRun {
                         seg.end.get_or_insert(seg.count);
                         seg.start_reply = None;
                         if seg.next < seg.count {
-                            let upto = seg.held.keys().next().copied().unwrap_or(seg.count);
-                            self.request_missing(seg, upto).await?;
+                            self.request_missing(seg).await?;
                         }
                     }
                     deadline = Instant::now() + idle;
@@ -895,6 +935,8 @@ impl SweepRun {
         // The reset lost the replay buffer and the sample pose; held samples stay valid
         // (each is a pure function of its index) and re-sent ones will be dropped as duplicates.
         seg.resend = None;
+        seg.resend_quiet_until = None;
+        seg.resend_last = None;
         seg.start_reply = None;
         let here = AxisPositions {
             sample: self.path.sample,
