@@ -89,7 +89,7 @@ fn check_conservation(p: &Plan, a: &[f64], b: &[f64]) {
     }
     assert!(p.flows.iter().all(|f| f.2 > 0.0));
     assert!(
-        p.flows.len() <= a.len() + b.len() - 1,
+        p.flows.len() < a.len() + b.len(),
         "not basic: {} flows",
         p.flows.len()
     );

@@ -1,13 +1,241 @@
-//! `goniod fit ward`: the data-driven route to tensor trees and Klems.
+//! `goniod fit ward FILES... --out OUT.xml [--klems KLEMS.xml] [--rank 3|4|auto]
+//! [--resolution N|auto] [--symmetry I|Q|B|U|A] [--summary S.json]`: the data-driven route
+//! (see `goniod::fit::ward`) from pab-opto files to a tensor tree and a Klems matrix.
 //!
-//! Owned by the Ward route (issue 7) work; replace this placeholder with the real command.
+//! FILES may mix reflection and transmission and both source sides: each file's component
+//! comes from its incident angle and first data point (as `pabopto2bsdf` decides it), and the
+//! route groups them itself.
 
-use anyhow::Result;
+use anyhow::{bail, Context, Result};
+use goniod::bsdf::measured::IncidentSet;
+use goniod::bsdf::ttree::Prune;
+use goniod::fit::ward::{self, output, Symmetry, WardOptions};
+use goniod::formats::pabopto::{self, ReadOptions};
+use goniod::formats::xml::{self, Metadata};
+use rayon::prelude::*;
+use serde::Serialize;
+use std::io::BufReader;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// Arguments of `goniod fit ward`.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// pab-opto files, one per incident direction and hemisphere, in any order.
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+    /// Where to write the tensor-tree XML.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write a Klems Full XML here.
+    #[arg(long)]
+    pub klems: Option<PathBuf>,
+    /// Tree rank: 3 (isotropic), 4 (anisotropic) or auto (3 when every component is isotropic).
+    #[arg(long, default_value = "auto")]
+    pub rank: String,
+    /// log2 cells per side (bsdf2ttree -g), or auto: the smallest resolving the narrowest lobe.
+    #[arg(long, default_value = "6")]
+    pub resolution: String,
+    /// Symmetry as pabopto2bsdf -s: I, Q, B, A, or U (detect from the phi coverage).
+    #[arg(long, default_value = "U")]
+    pub symmetry: String,
+    /// Pruning: `radiance` (rttree_reduce's 90th percentile rule) or `error:REL` (no value
+    /// moves by more than REL relative).
+    #[arg(long, default_value = "radiance")]
+    pub prune: String,
+    /// Stratified samples per side of each Klems patch (incident and outgoing).
+    #[arg(long, default_value_t = 3)]
+    pub klems_strata: usize,
+    /// Write a JSON summary (per-stage seconds, lobes, edges, XML bytes, per-incident errors).
+    #[arg(long)]
+    pub summary: Option<PathBuf>,
+    /// Apply pabopto2bsdf's -t flip to every file.
+    #[arg(long)]
+    pub flip: bool,
+    /// Material name written into the XML.
+    #[arg(long, default_value = "goniod Ward fit")]
+    pub name: String,
+}
 
-pub fn run(_args: Args) -> Result<()> {
-    anyhow::bail!("`goniod fit ward` is not available in this build yet")
+#[derive(Serialize)]
+struct Seconds {
+    read: f64,
+    lobes: f64,
+    mesh: f64,
+    transport: f64,
+    tree: f64,
+    klems: f64,
+    total: f64,
+}
+
+#[derive(Serialize)]
+struct Summary {
+    seconds: Seconds,
+    files: usize,
+    samples: usize,
+    lobes: usize,
+    edges: usize,
+    rank: u32,
+    resolution: u32,
+    resolution_note: String,
+    xml_bytes: usize,
+    klems_bytes: Option<usize>,
+    meshes: Vec<(String, String, String)>,
+    per_incident: Vec<ward::IncidentReport>,
+}
+
+fn parse_prune(s: &str) -> Result<Prune> {
+    let s = s.trim();
+    if s.eq_ignore_ascii_case("radiance") {
+        return Ok(Prune::Percentile(90.0));
+    }
+    if s.eq_ignore_ascii_case("none") {
+        return Ok(Prune::None);
+    }
+    if let Some(r) = s.strip_prefix("error:") {
+        let rel: f64 = r
+            .parse()
+            .with_context(|| format!("--prune error:REL: `{r}` is not a number"))?;
+        if !(rel.is_finite() && rel >= 0.0) {
+            bail!("--prune error:REL must be >= 0, got {rel}");
+        }
+        return Ok(Prune::MaxError { rel, abs: 1e-4 });
+    }
+    bail!("--prune must be `radiance`, `none` or `error:REL`, got `{s}`")
+}
+
+/// Reads every file (in parallel; each is streamed).
+pub fn read_sets(files: &[PathBuf], flip: bool) -> Result<Vec<IncidentSet>> {
+    let opts = ReadOptions {
+        flip,
+        ..ReadOptions::default()
+    };
+    files
+        .par_iter()
+        .map(|f| {
+            let file =
+                std::fs::File::open(f).with_context(|| format!("cannot open {}", f.display()))?;
+            let p = pabopto::read(BufReader::new(file), &f.display().to_string(), &opts)?;
+            for w in &p.warnings {
+                eprintln!("warning: {}: {w}", f.display());
+            }
+            Ok(p.set)
+        })
+        .collect()
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let t_all = Instant::now();
+    let symmetry = Symmetry::parse(&args.symmetry).map_err(anyhow::Error::msg)?;
+    let prune = parse_prune(&args.prune)?;
+    if args.klems_strata == 0 {
+        bail!("--klems-strata must be at least 1");
+    }
+    let t0 = Instant::now();
+    let sets = read_sets(&args.files, args.flip)?;
+    let read_s = t0.elapsed().as_secs_f64();
+    let samples: usize = sets.iter().map(|s| s.samples.len()).sum();
+    let opts = WardOptions {
+        symmetry,
+        ..WardOptions::default()
+    };
+    let (model, report) = ward::fit(&sets, &opts)?;
+    let rank = match args.rank.trim() {
+        "auto" => output::auto_rank(&model),
+        "3" => 3,
+        "4" => 4,
+        other => bail!("--rank must be 3, 4 or auto, got `{other}`"),
+    };
+    let (resolution, note) = match args.resolution.trim() {
+        "auto" => output::auto_resolution(&model, rank),
+        s => {
+            let n: u32 = s
+                .parse()
+                .with_context(|| format!("--resolution must be a number or auto, got `{s}`"))?;
+            let max = if rank == 4 { 8 } else { 10 };
+            if !(1..=max).contains(&n) {
+                bail!("--resolution {n} is outside 1..={max} for rank {rank}");
+            }
+            (n, format!("resolution {n} (given)"))
+        }
+    };
+    println!("{note}");
+    let meta = Metadata {
+        name: args.name.clone(),
+        manufacturer: "goniod".into(),
+        comment: Some(format!(
+            "goniod {} Ward route: {} files, {} lobes, {} edges, rank {rank}, -g {resolution}",
+            goniod::VERSION,
+            args.files.len(),
+            report.lobes,
+            report.edges
+        )),
+        ..Metadata::default()
+    };
+    let t1 = Instant::now();
+    let doc = output::tensor_tree_xml(&model, rank, resolution, prune, &meta)?;
+    let text = xml::to_string(&doc);
+    write(&args.out, &text)?;
+    let tree_s = t1.elapsed().as_secs_f64();
+    println!(
+        "wrote {} ({} bytes, rank {rank}, -g {resolution})",
+        args.out.display(),
+        text.len()
+    );
+    let t2 = Instant::now();
+    let klems_bytes = match &args.klems {
+        Some(path) => {
+            let k = output::klems_xml(&model, args.klems_strata, args.klems_strata, &meta)?;
+            let t = xml::to_string(&k);
+            write(path, &t)?;
+            println!("wrote {} ({} bytes, Klems Full)", path.display(), t.len());
+            Some(t.len())
+        }
+        None => None,
+    };
+    let klems_s = t2.elapsed().as_secs_f64();
+    for (c, sym, mesh) in &report.meshes {
+        println!("{c}: {sym}, {mesh}");
+    }
+    let worst = report
+        .per_incident
+        .iter()
+        .map(|p| p.rel_rms)
+        .fold(0.0, f64::max);
+    println!(
+        "{} files, {samples} samples, {} lobes, {} edges; worst per-incident rel_rms {worst:.4}",
+        args.files.len(),
+        report.lobes,
+        report.edges
+    );
+    if let Some(path) = &args.summary {
+        let s = Summary {
+            seconds: Seconds {
+                read: read_s,
+                lobes: report.seconds_lobes,
+                mesh: report.seconds_mesh,
+                transport: report.seconds_transport,
+                tree: tree_s,
+                klems: klems_s,
+                total: t_all.elapsed().as_secs_f64(),
+            },
+            files: args.files.len(),
+            samples,
+            lobes: report.lobes,
+            edges: report.edges,
+            rank,
+            resolution,
+            resolution_note: note,
+            xml_bytes: text.len(),
+            klems_bytes,
+            meshes: report.meshes.clone(),
+            per_incident: report.per_incident.clone(),
+        };
+        write(path, &(serde_json::to_string_pretty(&s)? + "\n"))?;
+    }
+    Ok(())
+}
+
+fn write(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
 }

@@ -198,7 +198,8 @@ impl ComponentModel {
         report.seconds_mesh += t0.elapsed().as_secs_f64();
         let t1 = Instant::now();
         let edges = mesh.edges();
-        let solved: Vec<Result<((usize, usize), Plan), WardError>> = edges
+        type Planned = Result<((usize, usize), Plan), WardError>;
+        let solved: Vec<Planned> = edges
             .par_iter()
             .map(|&(a, b)| {
                 plan_between(&vertices[a].lobes, &vertices[b].lobes)

@@ -508,10 +508,8 @@ fn joint_amplitudes(pts: &[DVec3], vals: &[f64], lobes: &mut Vec<Lobe>) {
         };
         let mut worst = None;
         for j in 0..k {
-            if active[j] && x[j] <= 0.0 {
-                if worst.is_none_or(|w: usize| x[j] < x[w]) {
-                    worst = Some(j);
-                }
+            if active[j] && x[j] <= 0.0 && worst.is_none_or(|w: usize| x[j] < x[w]) {
+                worst = Some(j);
             }
         }
         match worst {
@@ -879,7 +877,7 @@ mod tests {
             (20.0, 40.0),
             (60.0, 10.0),
         ] {
-            let r2 = (sigma_deg as f64).to_radians().powi(2);
+            let r2 = f64::to_radians(sigma_deg).powi(2);
             let d = crate::bsdf::geom::Angles::new(90.0 - elev_deg, 0.0).dir();
             let l = Lobe {
                 dir: d,

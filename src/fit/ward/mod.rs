@@ -12,11 +12,14 @@
 //! * [`interp`]: displacement interpolation at any incident direction; [`WardModel`]
 //!   implements [`crate::bsdf::Bsdf`], so every output (tensor tree, Klems) is "sample the
 //!   model".
+//! * [`output`]: tensor trees (rank 3/4, chosen or automatic resolution) and Klems Full
+//!   with stratified patch sampling, through the foundation's builders and XML writer.
 //! * [`synth`]: pgII-like synthetic scans from an analytic BSDF, for tests and benchmarks.
 
 pub mod interp;
 pub mod lobes;
 pub mod mesh;
+pub mod output;
 pub mod synth;
 pub mod transport;
 
