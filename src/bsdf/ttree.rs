@@ -21,7 +21,6 @@ use super::geom::{Component, Dir};
 use super::shirley_chiu::{disk_to_square, square_to_dir_on, square_to_disk};
 use rayon::prelude::*;
 use std::f64::consts::PI;
-use std::fmt::Write as _;
 
 /// Why a tree could not be read or built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -302,11 +301,7 @@ impl TensorTree {
     /// same `f32`, so a write/read round trip is exact.
     pub fn write_text(&self, out: &mut String) {
         fn num(out: &mut String, v: f32) {
-            if v == 0.0 {
-                out.push('0');
-            } else {
-                let _ = write!(out, "{v:e}");
-            }
+            write_f32(out, v);
         }
         fn walk(n: &Node, out: &mut String) {
             match n {
@@ -336,6 +331,22 @@ impl TensorTree {
         self.write_text(&mut s);
         s
     }
+}
+
+/// Writes the shortest text that reads back to the same `f32`: plain or exponent notation,
+/// whichever is shorter (`0.17` rather than `1.7e-1`, `1e-5` rather than `0.00001`).
+pub fn write_f32(out: &mut String, v: f32) {
+    if v == 0.0 {
+        out.push('0');
+        return;
+    }
+    let plain = format!("{v}");
+    let exp = format!("{v:e}");
+    out.push_str(if exp.len() < plain.len() {
+        &exp
+    } else {
+        &plain
+    });
 }
 
 /// Sum over the leaves of the slice where the dimensions in `fixed` (a bit mask) are held at
@@ -1059,6 +1070,12 @@ mod tests {
         assert_eq!(t.size(), (15, 22));
         let again = TensorTree::parse(&t.to_text(), 3).unwrap();
         assert_eq!(again, t);
+        for v in [0.17f32, 1e-5, 123456.7, 3.4e38, 1.2e-38, 0.1704696] {
+            let mut s = String::new();
+            write_f32(&mut s, v);
+            assert_eq!(s.parse::<f32>().unwrap(), v, "{s}");
+            assert!(s.len() <= 12, "{s}");
+        }
     }
 
     #[test]

@@ -201,12 +201,7 @@ fn scattering_text(data: &BlockData, structure: Structure) -> String {
         BlockData::Klems(m) => {
             let (ni, no) = (m.n_incident(), m.n_outgoing());
             let num = |s: &mut String, v: f64| {
-                let v = v as f32;
-                if v == 0.0 {
-                    s.push('0');
-                } else {
-                    let _ = write!(s, "{v:e}");
-                }
+                crate::bsdf::ttree::write_f32(s, v as f32);
             };
             if structure == Structure::Rows {
                 for i in 0..ni {
@@ -879,12 +874,19 @@ mod tests {
         assert_eq!(again.blocks(), x.blocks());
     }
 
+    /// `text` with the first ScatteringData value replaced by `with`.
+    fn first_value(text: &str, with: &str) -> String {
+        let start = text.find("<ScatteringData>").unwrap() + "<ScatteringData>\n".len();
+        let end = start + text[start..].find('\t').unwrap();
+        format!("{}{with}{}", &text[..start], &text[end..])
+    }
+
     #[test]
     fn malformed_files_name_the_element_and_line() {
         let text = to_string(&small_klems());
         let cases: Vec<(String, &str)> = vec![
             (text[..text.len() / 2].to_string(), "not closed"),
-            (text.replacen("1.1e-1", "NaN", 1), "not finite"),
+            (first_value(&text, "NaN"), "not finite"),
             (
                 text.replacen(">Columns<", ">Diagonal<", 1),
                 "IncidentDataStructure",
@@ -893,7 +895,7 @@ mod tests {
                 text.replacen("Transmission Back", "Sideways", 1),
                 "WavelengthDataDirection",
             ),
-            (text.replacen("1.1e-1", "1.1e-1x", 1), "not a number"),
+            (first_value(&text, "0.1x"), "not a number"),
         ];
         for (t, want) in cases {
             let e = match read(&t, "bad.xml") {
