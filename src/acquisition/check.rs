@@ -53,7 +53,9 @@ pub fn check(plan: &ScanPlan, instrument: &InstrumentModel) -> PlanReport {
 /// Time the engine spends on one segment coming from axis positions `from`: the move to its
 /// start (all axes at once, plus settling) and the sweep at the DAQ rate.
 pub fn segment_time(from: AxisPositions, seg: &Segment, instrument: &InstrumentModel) -> f64 {
-    instrument.kinematics.move_time(from, seg.start()) + seg.sweep_time(instrument.daq_rate())
+    instrument.kinematics.move_time(from, seg.start())
+        + seg.sweep_time(seg.rate(instrument))
+        + instrument.overhead_s
 }
 
 /// Where the instrument is after homing.

@@ -511,7 +511,10 @@ impl Engine {
         self.store
             .end_run(run, end.as_str(), why.as_deref())
             .await?;
-        if let Some(mut p) = self.progress.borrow().clone() {
+        // Clone first: the watch's read guard must be gone before sending (edition 2021 keeps
+        // temporaries of an `if let` scrutinee alive for the whole block).
+        let last = self.progress.borrow().clone();
+        if let Some(mut p) = last {
             p.state = end;
             self.progress.send_replace(Some(p));
         }
@@ -929,7 +932,7 @@ impl Engine {
     /// One sweep of a segment; collects and calibrates its samples.
     async fn sweep(&mut self, ctx: &mut Ctx, seg: &Segment) -> Result<SweepResult, Stop> {
         let dev = self.dev.clone();
-        let rate = ctx.model.daq_rate();
+        let rate = seg.rate(&ctx.model);
         let start: AxisPositions = seg.start();
         if let Err(e) = self.bounded("MOVE", dev.move_to(start)).await {
             return Ok(SweepResult::Incomplete(e));

@@ -18,6 +18,10 @@ pub struct InstrumentModel {
     pub ranges: u8,
     /// Angular radius around the lamp direction where the head shadows the beam, degrees.
     pub shadow_deg: f64,
+    /// Device time the engine's own commands cost per segment (lamp check, move and sweep
+    /// requests, replies), seconds; measured by [`InstrumentModel::measure`].
+    #[serde(default)]
+    pub overhead_s: f64,
 }
 
 impl InstrumentModel {
@@ -44,6 +48,7 @@ impl InstrumentModel {
             },
             ranges: 8,
             shadow_deg: 2.0,
+            overhead_s: 0.0,
         }
     }
 
@@ -58,7 +63,30 @@ impl InstrumentModel {
             kinematics,
             ranges: det.gains.len().min(u8::MAX as usize) as u8,
             shadow_deg: det.shadow_deg,
+            overhead_s: 0.0,
         }
+    }
+
+    /// The model of a connected device, with the per-segment command overhead measured on the
+    /// device's own clock: the median spacing of consecutive lamp readings is one round trip,
+    /// and a segment costs about three (lamp check, move, sweep) plus the commit.
+    pub async fn measure(dev: &dyn Goniometer) -> InstrumentModel {
+        let mut m = InstrumentModel::of_device(dev);
+        let mut times = Vec::new();
+        for _ in 0..7 {
+            match dev.lamp().await {
+                Ok(l) => times.push(l.time_s),
+                Err(_) => break,
+            }
+        }
+        let mut d: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+        d.sort_by(f64::total_cmp);
+        if let Some(&rtt) = d.get(d.len() / 2) {
+            if rtt.is_finite() && rtt > 0.0 {
+                m.overhead_s = 3.5 * rtt;
+            }
+        }
+        m
     }
 
     /// Limits of one axis; a device that does not report an axis gets an unbounded,

@@ -113,6 +113,18 @@ impl Segment {
             speed_deg_s: if step > 0.0 { step * rate_hz } else { 1.0 },
         }
     }
+    /// The sampling rate of this sweep: the DAQ rate, lowered where the head would otherwise
+    /// have to move faster than the azimuth axis can (small rings near the lamp or the pole).
+    pub fn rate(&self, instrument: &InstrumentModel) -> f64 {
+        let daq = instrument.daq_rate();
+        let vmax = instrument.axis(Axis::DetPhi).vmax;
+        let step = self.phi_step().abs();
+        if vmax > 0.0 && step > 0.0 && step * daq > vmax {
+            vmax / step
+        } else {
+            daq
+        }
+    }
     /// Time the sweep itself takes at `rate_hz`, seconds.
     pub fn sweep_time(&self, rate_hz: f64) -> f64 {
         self.points.saturating_sub(1) as f64 / rate_hz

@@ -9,14 +9,18 @@
 use crate::bsdf::Dir;
 use crate::store::codec::{StoredSample, FLAG_BLIND};
 use glam::DVec3;
+use nalgebra::{Matrix4, Vector4};
 
-/// The peak direction of a set of coarse samples: the value-weighted centroid of the samples
-/// within `radius_deg` of the largest one that reach at least half of it. `None` if no sample
-/// is usable (all blind or non-finite).
+/// The peak direction of a set of coarse samples. `None` if no sample is usable (all blind or
+/// non-finite).
 ///
-/// The largest value picks the lobe; the centroid then places the centre between coarse paths
-/// instead of on the one path that happened to pass closest. Ties go to the earlier sample, so
-/// the result does not depend on anything but the samples and their order.
+/// The largest value picks the lobe. Coarse paths rarely pass through its centre, so the centre
+/// is then estimated from the samples within `radius_deg` of that maximum that reach a fifth
+/// of it: a least-squares fit of an isotropic Gaussian (a paraboloid in log value on the
+/// tangent plane, weighted by value so the noisy tails count less). If the fit is not a
+/// maximum or lands outside the radius, the value-weighted centroid of the samples above half
+/// the maximum is used instead. Ties go to the earlier sample, so the result depends only on
+/// the samples and their order.
 pub fn find_peak(samples: &[StoredSample], radius_deg: f64) -> Option<Dir> {
     let usable = |s: &&StoredSample| s.flags & FLAG_BLIND == 0 && s.bsdf.is_finite();
     let best =
@@ -29,15 +33,64 @@ pub fn find_peak(samples: &[StoredSample], radius_deg: f64) -> Option<Dir> {
             })?;
     let centre = best.outgoing.dir();
     let cos_r = radius_deg.to_radians().cos();
-    let half = best.bsdf / 2.0;
+    let near: Vec<(DVec3, f64)> = samples
+        .iter()
+        .filter(usable)
+        .map(|s| (s.outgoing.dir().vec(), s.bsdf))
+        .filter(|(d, _)| d.dot(centre.vec()) >= cos_r)
+        .collect();
+    gaussian_centre(centre, &near, best.bsdf, radius_deg.to_radians())
+        .or_else(|| centroid(centre, &near, best.bsdf))
+}
+
+/// Tangent basis at `c`.
+fn basis(c: DVec3) -> (DVec3, DVec3) {
+    let helper = if c.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
+    let e1 = c.cross(helper).normalize();
+    (e1, c.cross(e1))
+}
+
+fn gaussian_centre(c: Dir, near: &[(DVec3, f64)], max: f64, radius: f64) -> Option<Dir> {
+    if !(max > 0.0) {
+        return None;
+    }
+    let (e1, e2) = basis(c.vec());
+    let mut ata = Matrix4::<f64>::zeros();
+    let mut aty = Vector4::<f64>::zeros();
+    let mut n = 0;
+    for &(d, v) in near {
+        if v < 0.2 * max || v <= 0.0 {
+            continue;
+        }
+        let w = d.dot(c.vec());
+        let (u, t) = (d.dot(e1).atan2(w), d.dot(e2).atan2(w));
+        let row = Vector4::new(1.0, u, t, u * u + t * t);
+        ata += v * row * row.transpose();
+        aty += v * v.ln() * row;
+        n += 1;
+    }
+    if n < 6 {
+        return None;
+    }
+    let x = ata.lu().solve(&aty)?;
+    if !(x[3] < 0.0) {
+        return None;
+    }
+    let (u0, t0) = (-x[1] / (2.0 * x[3]), -x[2] / (2.0 * x[3]));
+    if !(u0.hypot(t0) <= radius) {
+        return None;
+    }
+    Dir::new(c.vec() + u0.tan() * e1 + t0.tan() * e2)
+}
+
+fn centroid(c: Dir, near: &[(DVec3, f64)], max: f64) -> Option<Dir> {
     let mut sum = DVec3::ZERO;
-    for s in samples.iter().filter(usable) {
-        let d = s.outgoing.dir();
-        if s.bsdf >= half && d.vec().dot(centre.vec()) >= cos_r {
-            sum += d.vec() * s.bsdf;
+    for &(d, v) in near {
+        if v >= max / 2.0 {
+            sum += d * v;
         }
     }
-    Dir::new(sum).or(Some(centre))
+    Dir::new(sum).or(Some(c))
 }
 
 #[cfg(test)]
@@ -71,7 +124,7 @@ mod tests {
         }
         v.push(s(60.0, 0.0, 1e6, FLAG_BLIND));
         let p = find_peak(&v, 4.0).unwrap();
-        assert!(p.angle_to(c).to_degrees() < 0.3, "{:?}", p.angles());
+        assert!(p.angle_to(c).to_degrees() < 0.01, "{:?}", p.angles());
         // Pure function: same input, same answer.
         assert_eq!(find_peak(&v, 4.0), Some(p));
         assert_eq!(find_peak(&[s(1.0, 0.0, 1.0, FLAG_BLIND)], 4.0), None);
