@@ -105,13 +105,26 @@ impl Store {
                 path: path.clone(),
                 source,
             })?;
-        sqlx::migrate!("./migrations")
-            .run(&pool)
-            .await
-            .map_err(|source| StoreError::Migrate {
-                path: path.clone(),
-                source,
-            })?;
+        // SQLite migrations take no lock across processes: when two processes open a fresh
+        // file at once, the slower one can find a table the faster one just created. The
+        // faster one's migration commits atomically, so looking again sees it applied.
+        let migrator = sqlx::migrate!("./migrations");
+        let mut attempt = 0;
+        loop {
+            match migrator.run(&pool).await {
+                Ok(()) => break,
+                Err(_) if attempt < 20 => {
+                    attempt += 1;
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+                Err(source) => {
+                    return Err(StoreError::Migrate {
+                        path: path.clone(),
+                        source,
+                    })
+                }
+            }
+        }
         Ok(Store { pool, path })
     }
 
