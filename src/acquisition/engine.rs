@@ -94,7 +94,7 @@ impl Default for EngineConfig {
             max_suspend: Duration::from_secs(3600),
             saturation_retries: 1,
             comms_retries: 5,
-            event_timeout: Duration::from_secs(20),
+            event_timeout: Duration::from_secs(10),
             call_timeout: Duration::from_secs(120),
             operator: None,
         }
@@ -573,16 +573,9 @@ impl Engine {
                 c
             }
         };
-        let range = match plan.detector.range {
-            RangeSetting::Auto => RangeMode::Auto,
-            RangeSetting::Fixed(r) => RangeMode::Fixed(r),
-        };
-        self.bounded("RANGE", dev.set_range(range))
+        self.apply_settings(&plan)
             .await
-            .map_err(|e| Stop::Failed(format!("setting the detector range: {e}")))?;
-        self.bounded("SHUTTER", dev.set_shutter(true))
-            .await
-            .map_err(|e| Stop::Failed(format!("opening the shutter: {e}")))?;
+            .map_err(|e| Stop::Failed(format!("setting up the detector: {e}")))?;
 
         let layouts = path::layout(&plan, &model);
         let committed: HashSet<u32> = self
@@ -809,14 +802,16 @@ impl Engine {
         tries: u32,
     ) -> Result<(), Stop> {
         match e {
-            DeviceError::Device { .. } | DeviceError::Invalid(_) => {
-                Err(Stop::Failed(format!("segment {}: {e}", seg.index)))
-            }
+            // The device refused the request itself (soft limit, not homed, ...): retrying
+            // the same request cannot help.
+            DeviceError::Device { .. } => Err(Stop::Failed(format!("segment {}: {e}", seg.index))),
             _ if tries > self.cfg.comms_retries => Err(Stop::Failed(format!(
                 "segment {}: {e} (after {} attempts)",
                 seg.index, tries
             ))),
             _ => {
+                // Whatever was in flight is abandoned; make sure no sweep is left running.
+                let _ = self.bounded("STOP", self.dev.stop()).await;
                 let msg = format!("segment {}: {e}", seg.index);
                 self.suspend(ctx, seg, Suspender::Comms, &msg).await
             }
@@ -921,12 +916,29 @@ impl Engine {
                     Ok(r) if r.status != SampleStatus::Saturated
                 )
             }
-            Suspender::Comms => match self.bounded("STATUS", dev.status()).await {
-                Ok(s) if s.homed => true,
-                Ok(_) => self.bounded("HOME", dev.home()).await.is_ok(),
-                Err(_) => false,
-            },
+            Suspender::Comms => {
+                let homed = match self.bounded("STATUS", dev.status()).await {
+                    Ok(s) if s.homed => true,
+                    Ok(_) => self.bounded("HOME", dev.home()).await.is_ok(),
+                    Err(_) => false,
+                };
+                // A device that reset forgot its settings (shutter, range, integration).
+                homed && self.apply_settings(&ctx.plan).await.is_ok()
+            }
         }
+    }
+
+    /// Puts the detector settings of the plan on the device and opens the shutter.
+    async fn apply_settings(&self, plan: &ScanPlan) -> Result<(), DeviceError> {
+        let dev = self.dev.clone();
+        let range = match plan.detector.range {
+            RangeSetting::Auto => RangeMode::Auto,
+            RangeSetting::Fixed(r) => RangeMode::Fixed(r),
+        };
+        self.bounded("INTEG", dev.set_integration(plan.detector.integration_ms))
+            .await?;
+        self.bounded("RANGE", dev.set_range(range)).await?;
+        self.bounded("SHUTTER", dev.set_shutter(true)).await
     }
 
     /// One sweep of a segment; collects and calibrates its samples.
@@ -1012,7 +1024,7 @@ impl Engine {
                     );
                 }
                 SweepEvent::Interrupted { reason, .. } => {
-                    let _ = self
+                    let id = self
                         .store
                         .begin_interruption(
                             ctx.scan,
@@ -1022,6 +1034,17 @@ impl Engine {
                             &reason,
                         )
                         .await;
+                    if let Ok(id) = id {
+                        // An event, not a period: the suspension that follows records the outage.
+                        let _ = self.store.end_interruption(id).await;
+                    }
+                    // The samples after a reset were taken with the device's power-up
+                    // settings: measure the whole segment again once it is set up.
+                    let _ = self.bounded("STOP", dev.stop()).await;
+                    return Ok(SweepResult::Incomplete(DeviceError::Transport(format!(
+                        "device reset during segment {}: {reason}",
+                        seg.index
+                    ))));
                 }
                 SweepEvent::SegmentEnd { .. } => {}
                 SweepEvent::End { lamp_end_a, .. } => {

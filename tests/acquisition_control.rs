@@ -1,0 +1,252 @@
+//! Run control on `gonio-sim` over a pty: pause and resume at segment boundaries, abort that
+//! keeps the data and the reason, continuing an aborted scan as a new run, the FIFO queue, and
+//! each suspender tripping under the simulator's fault injection.
+
+use goniod::acquisition::connect::{connect_serial, sim_next_to, SimProcess};
+use goniod::acquisition::engine::{
+    continue_scan, submit, Command, Engine, EngineConfig, EngineHandle, Mode, Submission,
+};
+use goniod::acquisition::kinematics::InstrumentModel;
+use goniod::acquisition::plan::{PlanFormat, ScanPlan};
+use goniod::device::Goniometer;
+use goniod::store::{ScanRecord, Store};
+use std::path::Path;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+const PLAN: &str = r#"{"incident": [{"theta": 30, "phi": 0}],
+    "hemispheres": ["reflection", "transmission"], "path_spacing_deg": 10, "step_deg": 1.0}"#;
+const SMALL: &str = r#"{"incident": [{"theta": 10, "phi": 0}], "hemispheres": ["reflection"],
+    "path_spacing_deg": 20, "step_deg": 2.0}"#;
+
+struct Bench {
+    store: Store,
+    model: InstrumentModel,
+    dev: Arc<dyn Goniometer>,
+    _sim: SimProcess,
+    _dir: tempfile::TempDir,
+}
+
+async fn bench(extra: &[&str]) -> Bench {
+    let exe = sim_next_to(Path::new(env!("CARGO_BIN_EXE_goniod")));
+    assert!(
+        exe.exists(),
+        "gonio-sim not found at {}: run `cargo build -p gonio-sim`",
+        exe.display()
+    );
+    let mut args: Vec<String> = [
+        "--material",
+        "frosted-glass",
+        "--seed",
+        "3",
+        "--speed",
+        "40",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let sim = SimProcess::spawn(&exe, &args).unwrap();
+    let dev: Arc<dyn Goniometer> = Arc::new(connect_serial(&sim.pty, 115200).await.unwrap());
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(dir.path().join("control.db")).await.unwrap();
+    let model = InstrumentModel::of_device(dev.as_ref());
+    Bench {
+        store,
+        model,
+        dev,
+        _sim: sim,
+        _dir: dir,
+    }
+}
+
+impl Bench {
+    async fn submit(&self, plan: &str) -> i64 {
+        let plan = ScanPlan::parse(plan, PlanFormat::Json, "test").unwrap();
+        submit(
+            &self.store,
+            &plan,
+            &self.model,
+            &Submission {
+                material: "glass".into(),
+                ..Default::default()
+            },
+        )
+        .await
+        .unwrap()
+    }
+
+    fn engine(&self) -> EngineHandle {
+        let cfg = EngineConfig {
+            suspend_poll: Duration::from_millis(100),
+            event_timeout: Duration::from_secs(5),
+            ..EngineConfig::default()
+        };
+        Engine::new(self.store.clone(), self.dev.clone(), cfg).spawn(Mode::Forever)
+    }
+
+    /// Waits (bounded) until `pred` holds for the scan.
+    async fn wait(&self, scan: i64, what: &str, pred: impl Fn(&ScanRecord) -> bool) -> ScanRecord {
+        let t = Instant::now();
+        loop {
+            let r = self.store.scan(scan).await.unwrap();
+            if pred(&r) {
+                return r;
+            }
+            assert!(
+                t.elapsed() < Duration::from_secs(60),
+                "scan {scan}: timed out waiting for {what}; now {} ({:?}) {}/{}",
+                r.state,
+                r.state_reason,
+                r.done_samples,
+                r.total_samples
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pause_resume_abort_continue_and_fifo_queue() {
+    let b = bench(&[]).await;
+    let a = b.submit(PLAN).await;
+    let second = b.submit(SMALL).await;
+    let h = b.engine();
+
+    b.wait(a, "first samples", |r| r.done_samples > 0).await;
+    h.send(Command::Pause(a)).await.unwrap();
+    let paused = b.wait(a, "paused", |r| r.state == "paused").await;
+    // Paused at a segment boundary: the counter equals the committed samples and stays put.
+    assert_eq!(paused.done_samples, b.store.sample_count(a).await.unwrap());
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    assert_eq!(
+        b.store.scan(a).await.unwrap().done_samples,
+        paused.done_samples
+    );
+    // One device, one running scan: the second one waits in the queue.
+    assert_eq!(b.store.scan(second).await.unwrap().state, "queued");
+
+    h.send(Command::Resume(a)).await.unwrap();
+    b.wait(a, "progress after resume", |r| {
+        r.state == "running" && r.done_samples > paused.done_samples
+    })
+    .await;
+    h.send(Command::Abort {
+        scan: a,
+        reason: "operator: lamp change".into(),
+    })
+    .await
+    .unwrap();
+    let aborted = b.wait(a, "aborted", |r| r.state == "aborted").await;
+    assert_eq!(
+        aborted.state_reason.as_deref(),
+        Some("operator: lamp change")
+    );
+    assert!(aborted.done_samples > 0 && aborted.done_samples < aborted.total_samples);
+    assert_eq!(aborted.done_samples, b.store.sample_count(a).await.unwrap());
+    let kept = b.store.committed_segments(a).await.unwrap();
+
+    // FIFO: the queued scan runs next.
+    b.wait(second, "second scan done", |r| r.state == "done")
+        .await;
+
+    // Continue the aborted scan as a new run: committed segments are kept, the rest measured.
+    continue_scan(&b.store, a).await.unwrap();
+    let done = b
+        .wait(a, "continued scan done", |r| r.state == "done")
+        .await;
+    assert_eq!(done.done_samples, done.total_samples);
+    assert_eq!(b.store.sample_count(a).await.unwrap(), done.total_samples);
+    let segs = b.store.segments(a, None).await.unwrap();
+    let runs = b.store.runs(a).await.unwrap();
+    assert_eq!(runs.len(), 2);
+    assert_eq!(runs[0].2.as_deref(), Some("aborted"));
+    assert_eq!(
+        (runs[1].1.as_str(), runs[1].2.as_deref()),
+        ("continue", Some("done"))
+    );
+    for s in &segs {
+        let first = s.run_id == Some(runs[0].0);
+        assert_eq!(
+            first,
+            kept.contains(&s.seg_index),
+            "segment {}",
+            s.seg_index
+        );
+    }
+    let ints = b.store.interruptions(a).await.unwrap();
+    assert!(ints
+        .iter()
+        .any(|i| i.kind == "pause" && i.ended_at.is_some()));
+    assert!(ints.iter().any(|i| i.kind == "aborted"));
+    // A finished scan cannot be continued.
+    assert!(continue_scan(&b.store, a).await.is_err());
+    h.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn saturation_suspends_and_recovers() {
+    let b = bench(&["--fault-overrange", "0.0005"]).await;
+    let a = b.submit(PLAN).await;
+    let h = b.engine();
+    let r = b.wait(a, "done", |r| r.state == "done").await;
+    assert_eq!(r.done_samples, r.total_samples);
+    let ints = b.store.interruptions(a).await.unwrap();
+    let sat: Vec<_> = ints.iter().filter(|i| i.kind == "saturation").collect();
+    assert!(!sat.is_empty(), "{ints:?}");
+    assert!(sat.iter().all(|i| i.ended_at.is_some()));
+    h.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lost_communication_suspends_and_recovers_after_a_device_reset() {
+    let b = bench(&["--fault-reset-after", "1500"]).await;
+    let a = b.submit(PLAN).await;
+    let h = b.engine();
+    let r = b.wait(a, "done", |r| r.state == "done").await;
+    assert_eq!(r.done_samples, r.total_samples);
+    // Every segment complete: the one cut by the reset was measured again from its start.
+    for s in b.store.segments(a, None).await.unwrap() {
+        assert_eq!(s.samples.len() as u32, s.points);
+        assert!(s.samples.iter().enumerate().all(|(k, x)| x.seq == k as u32));
+    }
+    let ints = b.store.interruptions(a).await.unwrap();
+    assert!(ints.iter().any(|i| i.kind == "device_reset"), "{ints:?}");
+    let comms: Vec<_> = ints.iter().filter(|i| i.kind == "comms").collect();
+    assert!(!comms.is_empty() && comms.iter().all(|i| i.ended_at.is_some()));
+    h.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lamp_drift_suspends_the_scan() {
+    // 300 %/h of device time: past the 2 % tolerance within a few device minutes.
+    let b = bench(&["--fault-lamp-drift", "3.0"]).await;
+    let a = b.submit(PLAN).await;
+    let h = b.engine();
+    let r = b.wait(a, "suspended", |r| r.state == "suspended").await;
+    assert!(
+        r.state_reason
+            .as_deref()
+            .unwrap_or("")
+            .contains("lamp monitor"),
+        "{r:?}"
+    );
+    // Nothing is committed while suspended.
+    let n = r.done_samples;
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    assert_eq!(b.store.scan(a).await.unwrap().done_samples, n);
+    let ints = b.store.interruptions(a).await.unwrap();
+    assert!(ints
+        .iter()
+        .any(|i| i.kind == "lamp_drift" && i.ended_at.is_none()));
+    // The simulator's drift never reverses, so the way out here is an abort.
+    h.send(Command::Abort {
+        scan: a,
+        reason: "lamp replaced".into(),
+    })
+    .await
+    .unwrap();
+    let r = b.wait(a, "aborted", |r| r.state == "aborted").await;
+    assert_eq!(r.state_reason.as_deref(), Some("lamp replaced"));
+    h.shutdown().await.unwrap();
+}
