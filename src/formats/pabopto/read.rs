@@ -792,6 +792,33 @@ mod tests {
         assert_eq!(p.header.data_points, total);
     }
 
+    /// Throughput, not a timed assertion: `cargo test --release --lib
+    /// formats::pabopto::read::tests::bench -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn bench_read_throughput() {
+        let total = 1_000_000;
+        let mut text = Vec::new();
+        Generated {
+            next: 0,
+            total,
+            pending: Vec::new(),
+            pos: 0,
+        }
+        .read_to_end(&mut text)
+        .unwrap();
+        let t = std::time::Instant::now();
+        let p = read(&text[..], "gen", &OPTS).unwrap();
+        let dt = t.elapsed().as_secs_f64();
+        println!(
+            "read {} DSF points ({} MB) in {:.0} ms: {:.1} M points/s",
+            p.set.len(),
+            text.len() / 1_000_000,
+            dt * 1e3,
+            p.set.len() as f64 / dt / 1e6
+        );
+    }
+
     #[test]
     fn io_errors_are_reported_with_the_line() {
         struct Failing(usize);
