@@ -102,10 +102,13 @@ fn write_lines<W: Write>(mut w: W, rx: mpsc::Receiver<Vec<u8>>, cfg: &SimConfig)
         if byte_time > 0.0 {
             // The line is busy until the previous bytes are out; this line then takes its
             // own byte times.
+            // `line_free` advances by exact byte times, so an oversleep is caught up on the
+            // next lines instead of lowering the rate; only an idle line (more than 5 ms
+            // behind) restarts the schedule.
             let now = Instant::now();
             if line_free > now {
                 std::thread::sleep(line_free - now);
-            } else {
+            } else if now - line_free > Duration::from_millis(5) {
                 line_free = now;
             }
             line_free += Duration::from_secs_f64(byte_time * line.len() as f64);
