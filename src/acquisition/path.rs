@@ -248,9 +248,10 @@ pub fn layout(plan: &ScanPlan, instrument: &InstrumentModel) -> Vec<BlockLayout>
         let n_lab = pose.to_lab(normal);
         let mut coarse = Vec::new();
         let mut k = 0u32;
-        while spacing > 0.0 && step > 0.0 {
+        let sane = spacing > 0.0 && step > 0.0;
+        loop {
             let t = spacing * (k as f64 + 0.5);
-            if t >= 180.0 {
+            if !sane || t >= 180.0 {
                 break;
             }
             k += 1;

@@ -51,7 +51,7 @@ fn basis(c: DVec3) -> (DVec3, DVec3) {
 }
 
 fn gaussian_centre(c: Dir, near: &[(DVec3, f64)], max: f64, radius: f64) -> Option<Dir> {
-    if !(max > 0.0) {
+    if max.is_nan() || max <= 0.0 {
         return None;
     }
     let (e1, e2) = basis(c.vec());
@@ -73,11 +73,12 @@ fn gaussian_centre(c: Dir, near: &[(DVec3, f64)], max: f64, radius: f64) -> Opti
         return None;
     }
     let x = ata.lu().solve(&aty)?;
-    if !(x[3] < 0.0) {
+    if x[3].is_nan() || x[3] >= 0.0 {
         return None;
     }
     let (u0, t0) = (-x[1] / (2.0 * x[3]), -x[2] / (2.0 * x[3]));
-    if !(u0.hypot(t0) <= radius) {
+    let off = u0.hypot(t0);
+    if off.is_nan() || off > radius {
         return None;
     }
     Dir::new(c.vec() + u0.tan() * e1 + t0.tan() * e2)

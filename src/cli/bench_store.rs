@@ -52,7 +52,7 @@ fn segment_samples(seg: u32, n: u32) -> Vec<StoredSample> {
                 time_s: seg as f64 * 2.0 + k as f64 * 1e-3,
                 outgoing: Angles::new(theta, phi),
                 raw: 1234.5 + 100.0 * bsdf,
-                range: (2 + (bsdf > 1.0) as u8) as u8,
+                range: 2 + (bsdf > 1.0) as u8,
                 bsdf,
                 flags: 0,
             }
