@@ -6,18 +6,30 @@
 //! `GET /api/openapi.json`.
 
 pub mod auth;
+pub mod device;
 pub mod error;
 pub mod events;
 pub mod health;
+pub mod jobs;
+pub mod models;
+pub mod plans;
+pub mod scans;
 
+use crate::acquisition::engine::{EngineHandle, Progress};
+use crate::acquisition::kinematics::InstrumentModel;
+use crate::acquisition::state::RunState;
 use crate::config::Config;
+use crate::device::Goniometer;
+use crate::jobs::Queue;
+use crate::store::Store;
 use axum::extract::{DefaultBodyLimit, FromRef};
-use axum::routing::get;
+use axum::routing::{get, post};
 use axum::{Json, Router};
 use error::{ApiError, BODY_LIMIT};
 use events::EventHub;
 use std::sync::Arc;
 use std::time::Instant;
+use tokio::sync::{watch, Notify};
 use utoipa::OpenApi;
 
 /// Shared handles every handler may use.
@@ -26,6 +38,28 @@ pub struct AppState {
     pub config: Arc<Config>,
     pub events: EventHub,
     pub started: Instant,
+    pub store: Store,
+    pub queue: Queue,
+    /// The instrument; `None` when it could not be reached (see `device_error`).
+    pub device: Option<Arc<dyn Goniometer>>,
+    pub device_error: Option<String>,
+    /// The run engine; `None` without a device.
+    pub engine: Option<Arc<EngineHandle>>,
+    pub engine_progress: Option<watch::Receiver<Option<Progress>>>,
+    /// What plans are checked and costed against.
+    pub instrument: InstrumentModel,
+    /// Wakes idle job workers when a job is queued.
+    pub wake_workers: Arc<Notify>,
+}
+
+impl AppState {
+    /// True while the engine is measuring a scan (the device is busy).
+    pub async fn scan_running(&self) -> bool {
+        match self.store.scans_in_states(&[RunState::Running.as_str(), RunState::Pausing.as_str(), RunState::Stopping.as_str()]).await {
+            Ok(v) => !v.is_empty(),
+            Err(_) => false,
+        }
+    }
 }
 
 impl FromRef<AppState> for EventHub {
@@ -41,8 +75,13 @@ impl FromRef<AppState> for EventHub {
         title = "goniod",
         description = "REST API of goniod, the pgII gonio-photometer daemon"
     ),
-    paths(health::health, events::events),
-    components(schemas(health::Health, error::ErrorBody))
+    paths(health::health, events::events, device::get_device, device::home, device::stop,
+        plans::check_plan, scans::create, scans::list, scans::get, scans::pause, scans::resume,
+        scans::abort, scans::interruptions, scans::files, scans::file, jobs::create, jobs::list,
+        jobs::get, models::list, models::get, models::xml),
+    components(schemas(health::Health, error::ErrorBody, device::DeviceView, scans::NewScanBody,
+        scans::Created, scans::ProgressView, scans::ScanView, scans::AbortBody, scans::FileEntry,
+        jobs::NewJobBody, crate::jobs::JobView, models::ModelView))
 )]
 pub struct ApiDoc;
 
@@ -60,6 +99,23 @@ pub fn router(state: AppState) -> Router {
         .route("/api/health", get(health::health))
         .route("/api/openapi.json", get(openapi))
         .route("/api/events", get(events::events))
+        .route("/api/device", get(device::get_device))
+        .route("/api/device/home", post(device::home))
+        .route("/api/device/stop", post(device::stop))
+        .route("/api/plans/check", post(plans::check_plan))
+        .route("/api/scans", post(scans::create).get(scans::list))
+        .route("/api/scans/{id}", get(scans::get))
+        .route("/api/scans/{id}/pause", post(scans::pause))
+        .route("/api/scans/{id}/resume", post(scans::resume))
+        .route("/api/scans/{id}/abort", post(scans::abort))
+        .route("/api/scans/{id}/interruptions", get(scans::interruptions))
+        .route("/api/scans/{id}/files", get(scans::files))
+        .route("/api/scans/{id}/files/{name}", get(scans::file))
+        .route("/api/jobs", post(jobs::create).get(jobs::list))
+        .route("/api/jobs/{id}", get(jobs::get))
+        .route("/api/models", get(models::list))
+        .route("/api/models/{id}", get(models::get))
+        .route("/api/models/{id}/xml", get(models::xml))
         .fallback(not_found)
         .layer(axum::middleware::from_fn_with_state(
             state.clone(),

@@ -1,14 +1,30 @@
 //! `goniod serve`: the daemon. Device, run engine, job workers and REST API in one process.
 //!
-//! With no configuration it uses the compiled-in defaults: a simulated pgII spawned beside
-//! this executable and an SQLite file under `./data/`.
+//! With no configuration it uses the compiled-in defaults: a simulated pgII (the `gonio-sim`
+//! binary beside this executable, reached over a real pseudo-terminal through the same serial
+//! driver as hardware) and an SQLite file under `./data/`.
+//!
+//! Shutdown on SIGINT/SIGTERM is graceful: the HTTP server stops accepting, the engine leaves
+//! at the next checkpoint (a running scan is resumed at the next start), and running jobs are
+//! released back to the queue.
 
 use anyhow::{Context, Result};
+use goniod::acquisition::connect::{connect_serial, sim_next_to, SimProcess};
+use goniod::acquisition::engine::{Engine, EngineConfig, EngineHandle, Mode};
+use goniod::acquisition::kinematics::InstrumentModel;
+use goniod::api::events::{EventHub, EventKind};
 use goniod::api::{self, AppState};
-use goniod::config::{Config, LogFormat};
+use goniod::config::{Config, DeviceKind, LogFormat};
+use goniod::device::driver::{Driver, DriverConfig};
+use goniod::device::transport::TcpTransport;
+use goniod::device::Goniometer;
+use goniod::jobs::fits::FitRunner;
+use goniod::jobs::{self, Loader, Queue, WorkerConfig};
+use goniod::store::Store;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
+use tokio::sync::watch;
 
 /// Arguments of `goniod serve`.
 #[derive(clap::Args, Debug)]
@@ -59,22 +75,166 @@ pub fn run(args: Args) -> Result<()> {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .worker_threads(2)
-        .thread_name("goniod-api")
+        .thread_name("goniod")
         .build()
         .context("cannot start the async runtime")?;
-    rt.block_on(serve(config))
+    let result = rt.block_on(serve(config));
+    // Abandon anything still blocked (a serial read on a dead device) instead of waiting forever.
+    rt.shutdown_timeout(Duration::from_secs(5));
+    result
+}
+
+/// The device, and the simulator process behind it when simulated.
+async fn open_device(config: &Config) -> Result<(Arc<dyn Goniometer>, Option<SimProcess>)> {
+    let d = &config.device;
+    match d.kind {
+        DeviceKind::Simulated => {
+            let exe = std::env::current_exe().context("cannot locate the goniod executable")?;
+            let sim_exe = sim_next_to(&exe);
+            let args = vec![
+                "--material".to_string(),
+                d.material.clone(),
+                "--seed".to_string(),
+                d.seed.to_string(),
+                "--speed".to_string(),
+                d.speed.to_string(),
+            ];
+            let sim = SimProcess::spawn(&sim_exe, &args)
+                .with_context(|| format!("device.kind = simulated: starting {}", sim_exe.display()))?;
+            let driver = connect_serial(&sim.pty, d.baud)
+                .await
+                .with_context(|| format!("simulated device on {}", sim.pty))?;
+            tracing::info!(pty = %sim.pty, material = %d.material, seed = d.seed, speed = d.speed, "simulated pgII started");
+            Ok((Arc::new(driver), Some(sim)))
+        }
+        DeviceKind::Serial => {
+            let driver = connect_serial(&d.port, d.baud)
+                .await
+                .with_context(|| format!("device.port = {}", d.port))?;
+            Ok((Arc::new(driver), None))
+        }
+        DeviceKind::Tcp => {
+            let t = TcpTransport {
+                addr: d.address.clone(),
+            };
+            let driver = Driver::connect(Box::new(t), DriverConfig::default())
+                .await
+                .with_context(|| format!("device.address = {}", d.address))?;
+            Ok((Arc::new(driver), None))
+        }
+    }
+}
+
+/// Publishes a `scan` event at every engine progress update.
+fn bridge_progress(state: AppState, mut rx: watch::Receiver<Option<goniod::acquisition::engine::Progress>>) {
+    tokio::spawn(async move {
+        let mut last = (0i64, String::new(), u64::MAX);
+        while rx.changed().await.is_ok() {
+            let p = rx.borrow().clone();
+            let Some(p) = p else { continue };
+            let key = (p.scan, p.state.as_str().to_string(), p.done);
+            if key == last {
+                continue;
+            }
+            last = key;
+            if let Ok(rec) = state.store.scan(p.scan).await {
+                let v = api::scans::view(&state, rec).await;
+                state.events.publish(EventKind::Scan, &v);
+            }
+        }
+    });
+}
+
+/// Publishes a `device` event whenever the device reports one.
+fn bridge_device(state: AppState, dev: Arc<dyn Goniometer>) {
+    let mut rx = dev.subscribe();
+    tokio::spawn(async move {
+        loop {
+            match rx.recv().await {
+                Ok(ev) => {
+                    tracing::debug!(?ev, "device event");
+                    let v = api::device::view(&state).await;
+                    state.events.publish(EventKind::Device, &v);
+                }
+                Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => continue,
+                Err(_) => return,
+            }
+        }
+    });
 }
 
 async fn serve(config: Config) -> Result<()> {
+    let store = Store::open(&config.database)
+        .await
+        .with_context(|| format!("database = {}", config.database.display()))?;
+    let queue = Queue::new(store.clone());
+    let requeued = queue.requeue_expired().await?;
+    if requeued > 0 {
+        tracing::warn!(requeued, "jobs whose lease expired while goniod was down are queued again");
+    }
+    let events = EventHub::default();
+
+    let (device, sim, device_error) = match open_device(&config).await {
+        Ok((d, s)) => (Some(d), s, None),
+        Err(e) => {
+            tracing::error!(error = %format!("{e:#}"), "the device is not available; the API runs without it");
+            (None, None, Some(format!("{e:#}")))
+        }
+    };
+    let instrument = device
+        .as_deref()
+        .map(InstrumentModel::of_device)
+        .unwrap_or_else(InstrumentModel::nominal);
+    let engine: Option<Arc<EngineHandle>> = device.clone().map(|dev| {
+        let cfg = EngineConfig {
+            operator: std::env::var("USER").ok(),
+            ..EngineConfig::default()
+        };
+        Arc::new(Engine::new(store.clone(), dev, cfg).spawn(Mode::Forever))
+    });
+
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let loader: Loader = Arc::new(|store: Store, ids: Vec<i64>| {
+        Box::pin(async move { jobs::data::load_sets(&store, &ids).await })
+    });
+    let runner = Arc::new(FitRunner {
+        config_hash: Some(config.provenance_hash()),
+    });
+    let workers = jobs::spawn_workers(
+        queue.clone(),
+        runner,
+        loader,
+        events.clone(),
+        WorkerConfig {
+            workers: config.jobs.workers,
+            ..WorkerConfig::default()
+        },
+        stop_rx,
+    );
+
     let listener = tokio::net::TcpListener::bind(config.listen)
         .await
         .with_context(|| format!("cannot listen on {} (key `listen`)", config.listen))?;
     let addr = listener.local_addr()?;
     let state = AppState {
         config: Arc::new(config),
-        events: Default::default(),
+        events,
         started: Instant::now(),
+        store: store.clone(),
+        queue,
+        device: device.clone(),
+        device_error,
+        engine_progress: engine.as_ref().map(|e| e.progress()),
+        engine: engine.clone(),
+        instrument,
+        wake_workers: workers.wake.clone(),
     };
+    if let Some(rx) = state.engine_progress.clone() {
+        bridge_progress(state.clone(), rx);
+    }
+    if let Some(dev) = device.clone() {
+        bridge_device(state.clone(), dev);
+    }
     let app = api::router(state);
     // Tests and scripts read this exact line to find a port chosen by the OS.
     println!("listening on http://{addr}");
@@ -83,6 +243,31 @@ async fn serve(config: Config) -> Result<()> {
         .with_graceful_shutdown(shutdown_signal())
         .await
         .context("server failed")?;
+
+    // Jobs go back to the queue; the engine leaves at its next checkpoint.
+    let _ = stop_tx.send(true);
+    for h in workers.handles {
+        let _ = tokio::time::timeout(Duration::from_secs(10), h).await;
+    }
+    if let Some(e) = engine {
+        match Arc::try_unwrap(e) {
+            Ok(handle) => {
+                match tokio::time::timeout(Duration::from_secs(120), handle.shutdown()).await {
+                    Ok(Ok(())) => tracing::info!("run engine stopped at a checkpoint"),
+                    Ok(Err(err)) => tracing::warn!(error = %err, "run engine ended with an error"),
+                    Err(_) => tracing::warn!("run engine did not stop within 120 s"),
+                }
+            }
+            Err(shared) => {
+                let _ = shared.send(goniod::acquisition::engine::Command::Shutdown).await;
+                tokio::time::sleep(Duration::from_secs(2)).await;
+            }
+        }
+    }
+    drop(sim);
+    if tokio::time::timeout(Duration::from_secs(5), store.close()).await.is_err() {
+        tracing::warn!("database connections still busy after 5 s; closing anyway");
+    }
     tracing::info!("stopped");
     Ok(())
 }

@@ -1,0 +1,118 @@
+//! `GET /api/device`, `POST /api/device/home`, `POST /api/device/stop`.
+
+use super::error::ApiError;
+use super::AppState;
+use crate::device::Goniometer;
+use axum::extract::State;
+use axum::Json;
+use serde::Serialize;
+use std::sync::Arc;
+use utoipa::ToSchema;
+
+/// The instrument as the API shows it.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct DeviceView {
+    /// True when the driver answers.
+    pub connected: bool,
+    /// `idle`, `moving`, `not-homed` or `disconnected`.
+    pub state: String,
+    #[schema(value_type = Object)]
+    pub identity: Option<serde_json::Value>,
+    /// Axis positions, degrees.
+    #[schema(value_type = Object)]
+    pub positions: Option<serde_json::Value>,
+    /// Detector range mode (`Auto` or `{"Fixed": n}`).
+    #[schema(value_type = Object)]
+    pub detector_range: Option<serde_json::Value>,
+    pub shutter_open: Option<bool>,
+    /// Lamp monitor current, amperes.
+    pub lamp_a: Option<f64>,
+    /// Why the device is not available, when it is not.
+    pub error: Option<String>,
+}
+
+fn device(state: &AppState) -> Result<Arc<dyn Goniometer>, ApiError> {
+    state
+        .device
+        .clone()
+        .ok_or_else(|| ApiError::Unavailable(state.device_error.as_deref().unwrap_or("no device").to_string()))
+}
+
+/// Reads identity, status and lamp; a failing device yields `connected: false` and the error.
+pub async fn view(state: &AppState) -> DeviceView {
+    let Some(dev) = state.device.clone() else {
+        return DeviceView {
+            connected: false,
+            state: "disconnected".into(),
+            identity: None,
+            positions: None,
+            detector_range: None,
+            shutter_open: None,
+            lamp_a: None,
+            error: state.device_error.clone(),
+        };
+    };
+    let identity = serde_json::to_value(dev.identity()).ok();
+    match dev.status().await {
+        Ok(st) => {
+            let lamp = dev.lamp().await.ok().map(|l| l.current_a);
+            DeviceView {
+                connected: true,
+                state: if st.moving {
+                    "moving"
+                } else if !st.homed {
+                    "not-homed"
+                } else {
+                    "idle"
+                }
+                .into(),
+                identity,
+                positions: serde_json::to_value(st.positions).ok(),
+                detector_range: serde_json::to_value(st.range).ok(),
+                shutter_open: Some(st.shutter_open),
+                lamp_a: lamp,
+                error: None,
+            }
+        }
+        Err(e) => DeviceView {
+            connected: false,
+            state: "disconnected".into(),
+            identity,
+            positions: None,
+            detector_range: None,
+            shutter_open: None,
+            lamp_a: None,
+            error: Some(e.to_string()),
+        },
+    }
+}
+
+#[utoipa::path(get, path = "/api/device", tag = "device",
+    responses((status = 200, body = DeviceView)))]
+pub async fn get_device(State(state): State<AppState>) -> Json<DeviceView> {
+    Json(view(&state).await)
+}
+
+#[utoipa::path(post, path = "/api/device/home", tag = "device",
+    responses((status = 200, body = DeviceView), (status = 409, body = super::error::ErrorBody),
+        (status = 503, body = super::error::ErrorBody)))]
+pub async fn home(State(state): State<AppState>) -> Result<Json<DeviceView>, ApiError> {
+    if state.scan_running().await {
+        return Err(ApiError::Conflict("a scan is running; pause or abort it before homing".into()));
+    }
+    let dev = device(&state)?;
+    dev.home().await.map_err(|e| ApiError::Unavailable(format!("home failed: {e}")))?;
+    let v = view(&state).await;
+    state.events.publish(super::events::EventKind::Device, &v);
+    Ok(Json(v))
+}
+
+#[utoipa::path(post, path = "/api/device/stop", tag = "device",
+    responses((status = 200, body = DeviceView), (status = 503, body = super::error::ErrorBody)))]
+pub async fn stop(State(state): State<AppState>) -> Result<Json<DeviceView>, ApiError> {
+    let dev = device(&state)?;
+    dev.stop().await.map_err(|e| ApiError::Unavailable(format!("stop failed: {e}")))?;
+    let v = view(&state).await;
+    state.events.publish(super::events::EventKind::Device, &v);
+    Ok(Json(v))
+}

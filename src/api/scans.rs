@@ -1,0 +1,422 @@
+//! Scans: create, list, follow, pause/resume/abort, interruptions and pab-opto files.
+
+use super::error::{ApiError, ApiJson};
+use super::events::EventKind;
+use super::AppState;
+use crate::acquisition::check::check;
+use crate::acquisition::engine::{self, Command, EngineError, Submission};
+use crate::acquisition::plan::ScanPlan;
+use crate::acquisition::state::RunState;
+use crate::store::{InterruptionRecord, ScanRecord, StoreError};
+use axum::extract::{Path, State};
+use axum::http::{header, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+/// `POST /api/scans` body.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct NewScanBody {
+    /// Free-text sample label. The simulated device's BSDF comes from `[device] material`.
+    pub material: String,
+    /// The scan plan, as `POST /api/plans/check` takes it.
+    #[schema(value_type = Object)]
+    pub plan: ScanPlan,
+    /// Who runs the scan (provenance).
+    #[serde(default)]
+    pub operator: Option<String>,
+}
+
+/// `201` body of a creation.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Created {
+    pub id: i64,
+}
+
+/// Progress in samples.
+#[derive(Debug, Serialize, ToSchema, Clone, Copy)]
+pub struct ProgressView {
+    pub done: u64,
+    pub total: u64,
+    /// Estimated seconds to go (0 when over).
+    pub eta_s: f64,
+}
+
+/// A scan as the API shows it.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ScanView {
+    pub id: i64,
+    pub material: String,
+    /// queued, running, pausing, paused, suspended, stopping, done, aborted or failed.
+    pub state: String,
+    pub state_reason: Option<String>,
+    pub progress: ProgressView,
+    /// `device` or `import`.
+    pub source: String,
+    pub created_at: String,
+    pub started_at: Option<String>,
+    pub finished_at: Option<String>,
+    #[schema(value_type = Object)]
+    pub provenance: serde_json::Value,
+}
+
+/// `POST /api/scans/{id}/abort` body (optional).
+#[derive(Debug, Default, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AbortBody {
+    #[serde(default)]
+    pub reason: Option<String>,
+}
+
+/// One pab-opto file of a scan.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct FileEntry {
+    pub name: String,
+    pub bytes: u64,
+}
+
+pub(crate) fn parse_id(kind: &str, raw: &str) -> Result<i64, ApiError> {
+    raw.parse::<i64>()
+        .ok()
+        .filter(|id| *id > 0)
+        .ok_or_else(|| ApiError::NotFound(format!("no {kind} {raw:?}")))
+}
+
+fn store_error(e: StoreError) -> ApiError {
+    match e {
+        StoreError::NoScan(id) => ApiError::NotFound(format!("no scan {id}")),
+        other => ApiError::internal(other),
+    }
+}
+
+async fn record(state: &AppState, id: i64) -> Result<ScanRecord, ApiError> {
+    state.store.scan(id).await.map_err(store_error)
+}
+
+/// Builds the view; the running scan's ETA comes from the engine, others' from the plan.
+pub async fn view(state: &AppState, rec: ScanRecord) -> ScanView {
+    let live = state
+        .engine_progress
+        .as_ref()
+        .and_then(|rx| rx.borrow().clone())
+        .filter(|p| p.scan == rec.id);
+    let final_state = RunState::parse(&rec.state).is_some_and(|s| s.is_final());
+    let progress = match live {
+        Some(p) if !final_state => ProgressView {
+            done: p.done,
+            total: p.total,
+            eta_s: p.eta_s.max(0.0),
+        },
+        _ => {
+            let eta_s = if final_state || rec.total_samples == 0 {
+                0.0
+            } else {
+                engine::scan_plan(&rec)
+                    .ok()
+                    .map(|(plan, inst)| {
+                        let inst = inst.unwrap_or_else(|| state.instrument.clone());
+                        let left = 1.0 - rec.done_samples as f64 / rec.total_samples as f64;
+                        check(&plan, &inst).duration_s * left.clamp(0.0, 1.0)
+                    })
+                    .unwrap_or(0.0)
+            };
+            ProgressView {
+                done: rec.done_samples,
+                total: rec.total_samples,
+                eta_s,
+            }
+        }
+    };
+    let device: serde_json::Value = rec
+        .device_json
+        .as_deref()
+        .and_then(|d| serde_json::from_str(d).ok())
+        .unwrap_or(serde_json::Value::Null);
+    ScanView {
+        id: rec.id,
+        material: rec.material,
+        state: rec.state,
+        state_reason: rec.state_reason,
+        progress,
+        source: rec.source,
+        created_at: rec.created_at,
+        started_at: rec.started_at,
+        finished_at: rec.finished_at,
+        provenance: serde_json::json!({
+            "goniod_version": rec.goniod_version,
+            "git_hash": rec.git_hash,
+            "config_hash": rec.config_hash,
+            "device": device,
+            "firmware": rec.device_firmware,
+            "operator": rec.operator,
+            "seed": rec.seed,
+            "calibration": rec.calibration_json.as_deref().and_then(|c| serde_json::from_str::<serde_json::Value>(c).ok()),
+        }),
+    }
+}
+
+#[utoipa::path(post, path = "/api/scans", tag = "scans", request_body = NewScanBody,
+    responses((status = 201, body = Created), (status = 400, body = super::error::ErrorBody),
+        (status = 413, body = super::error::ErrorBody), (status = 422, body = super::error::ErrorBody)))]
+pub async fn create(
+    State(state): State<AppState>,
+    ApiJson(body): ApiJson<NewScanBody>,
+) -> Result<(StatusCode, Json<Created>), ApiError> {
+    let material = body.material.trim();
+    if material.is_empty() || material.len() > 200 {
+        return Err(ApiError::validation("material", "must be 1 to 200 characters"));
+    }
+    let sub = Submission {
+        material: material.to_string(),
+        operator: body.operator.clone(),
+        config_hash: Some(state.config.provenance_hash()),
+        seed: Some(state.config.device.seed as i64),
+    };
+    let id = engine::submit(&state.store, &body.plan, &state.instrument, &sub)
+        .await
+        .map_err(|e| match e {
+            EngineError::Invalid(v) => {
+                let field = v.first().map(|x| format!("plan.{}", x.field));
+                let message = v
+                    .iter()
+                    .map(|x| format!("plan.{}: {}", x.field, x.message))
+                    .collect::<Vec<_>>()
+                    .join("; ");
+                ApiError::Validation { message, field }
+            }
+            other => ApiError::internal(other),
+        })?;
+    if let Ok(rec) = state.store.scan(id).await {
+        let v = view(&state, rec).await;
+        state.events.publish(EventKind::Scan, &v);
+    }
+    Ok((StatusCode::CREATED, Json(Created { id })))
+}
+
+#[utoipa::path(get, path = "/api/scans", tag = "scans", responses((status = 200, body = [ScanView])))]
+pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<ScanView>>, ApiError> {
+    let recs = state.store.scans().await.map_err(store_error)?;
+    let mut out = Vec::with_capacity(recs.len());
+    for r in recs {
+        out.push(view(&state, r).await);
+    }
+    Ok(Json(out))
+}
+
+#[utoipa::path(get, path = "/api/scans/{id}", tag = "scans",
+    params(("id" = i64, Path, description = "Scan id")),
+    responses((status = 200, body = ScanView), (status = 404, body = super::error::ErrorBody)))]
+pub async fn get(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<ScanView>, ApiError> {
+    let id = parse_id("scan", &id)?;
+    let rec = record(&state, id).await?;
+    Ok(Json(view(&state, rec).await))
+}
+
+async fn command(state: &AppState, c: Command) -> Result<(), ApiError> {
+    match &state.engine {
+        Some(tx) => tx
+            .send(c)
+            .await
+            .map_err(|_| ApiError::Unavailable("the run engine has stopped".into())),
+        None => Err(ApiError::Unavailable(
+            "no run engine: the device is not connected".into(),
+        )),
+    }
+}
+
+async fn after(state: &AppState, id: i64) -> Result<Json<ScanView>, ApiError> {
+    // Give the engine a moment to act, so the answer usually shows the new state.
+    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    let v = view(state, record(state, id).await?).await;
+    state.events.publish(EventKind::Scan, &v);
+    Ok(Json(v))
+}
+
+fn current(rec: &ScanRecord) -> Result<RunState, ApiError> {
+    RunState::parse(&rec.state)
+        .ok_or_else(|| ApiError::internal(format!("scan {} has unknown state {}", rec.id, rec.state)))
+}
+
+#[utoipa::path(post, path = "/api/scans/{id}/pause", tag = "scans",
+    params(("id" = i64, Path, description = "Scan id")),
+    responses((status = 200, body = ScanView), (status = 404, body = super::error::ErrorBody),
+        (status = 409, body = super::error::ErrorBody)))]
+pub async fn pause(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<ScanView>, ApiError> {
+    let id = parse_id("scan", &id)?;
+    let s = current(&record(&state, id).await?)?;
+    if !matches!(s, RunState::Running | RunState::Suspended) {
+        return Err(ApiError::Conflict(format!("scan {id} is {s}; only a running scan can be paused")));
+    }
+    command(&state, Command::Pause(id)).await?;
+    after(&state, id).await
+}
+
+#[utoipa::path(post, path = "/api/scans/{id}/resume", tag = "scans",
+    params(("id" = i64, Path, description = "Scan id")),
+    responses((status = 200, body = ScanView), (status = 404, body = super::error::ErrorBody),
+        (status = 409, body = super::error::ErrorBody)))]
+pub async fn resume(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<ScanView>, ApiError> {
+    let id = parse_id("scan", &id)?;
+    let s = current(&record(&state, id).await?)?;
+    match s {
+        RunState::Paused | RunState::Pausing | RunState::Suspended => {
+            command(&state, Command::Resume(id)).await?
+        }
+        // An aborted or failed scan continues as a new run of the same scan.
+        RunState::Aborted | RunState::Failed => engine::continue_scan(&state.store, id)
+            .await
+            .map_err(|e| ApiError::Conflict(e.to_string()))?,
+        other => {
+            return Err(ApiError::Conflict(format!(
+                "scan {id} is {other}; only a paused, suspended, aborted or failed scan can be resumed"
+            )))
+        }
+    }
+    after(&state, id).await
+}
+
+#[utoipa::path(post, path = "/api/scans/{id}/abort", tag = "scans",
+    params(("id" = i64, Path, description = "Scan id")),
+    request_body(content = Option<AbortBody>, description = "optional `{\"reason\": ...}`"),
+    responses((status = 200, body = ScanView), (status = 404, body = super::error::ErrorBody),
+        (status = 409, body = super::error::ErrorBody)))]
+pub async fn abort(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    body: axum::body::Bytes,
+) -> Result<Json<ScanView>, ApiError> {
+    // The body is optional: none, or `{"reason": "..."}`.
+    let body: AbortBody = if body.iter().all(|b| b.is_ascii_whitespace()) {
+        AbortBody::default()
+    } else {
+        serde_json::from_slice(&body).map_err(|e| {
+            if e.is_data() {
+                ApiError::validation("reason", e.to_string())
+            } else {
+                ApiError::Malformed(format!("invalid JSON: {e}"))
+            }
+        })?
+    };
+    let id = parse_id("scan", &id)?;
+    let s = current(&record(&state, id).await?)?;
+    if !s.can_go(RunState::Aborted) && !s.can_go(RunState::Stopping) {
+        return Err(ApiError::Conflict(format!("scan {id} is {s}; it cannot be aborted")));
+    }
+    let reason = body
+        .reason
+        .filter(|r| !r.trim().is_empty())
+        .unwrap_or_else(|| "aborted by the operator".into());
+    command(&state, Command::Abort { scan: id, reason }).await?;
+    after(&state, id).await
+}
+
+#[utoipa::path(get, path = "/api/scans/{id}/interruptions", tag = "scans",
+    params(("id" = i64, Path, description = "Scan id")),
+    responses((status = 200, description = "interruptions of the scan, oldest first", body = [Object]),
+        (status = 404, body = super::error::ErrorBody)))]
+pub async fn interruptions(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<Vec<InterruptionRecord>>, ApiError> {
+    let id = parse_id("scan", &id)?;
+    record(&state, id).await?;
+    Ok(Json(state.store.interruptions(id).await.map_err(store_error)?))
+}
+
+/// Exports the scan into a fresh temporary directory and reads the files back.
+async fn exported(state: &AppState, id: i64) -> Result<Vec<(String, Vec<u8>)>, ApiError> {
+    record(state, id).await?;
+    let dir = tempfile::tempdir().map_err(ApiError::internal)?;
+    crate::store::pabopto_io::export(&state.store, id, dir.path())
+        .await
+        .map_err(|e| ApiError::Conflict(format!("scan {id} cannot be exported: {e}")))?;
+    let mut files = Vec::new();
+    let mut rd = tokio::fs::read_dir(dir.path()).await.map_err(ApiError::internal)?;
+    while let Some(e) = rd.next_entry().await.map_err(ApiError::internal)? {
+        let name = e.file_name().to_string_lossy().to_string();
+        let bytes = tokio::fs::read(e.path()).await.map_err(ApiError::internal)?;
+        files.push((name, bytes));
+    }
+    files.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(files)
+}
+
+/// File names the API serves: letters, digits, `.`, `_` and `-` only.
+pub fn valid_file_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= 200
+        && !name.starts_with('.')
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'))
+}
+
+#[utoipa::path(get, path = "/api/scans/{id}/files", tag = "scans",
+    params(("id" = i64, Path, description = "Scan id")),
+    responses((status = 200, body = [FileEntry]), (status = 404, body = super::error::ErrorBody)))]
+pub async fn files(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<Vec<FileEntry>>, ApiError> {
+    let id = parse_id("scan", &id)?;
+    Ok(Json(
+        exported(&state, id)
+            .await?
+            .into_iter()
+            .map(|(name, b)| FileEntry {
+                name,
+                bytes: b.len() as u64,
+            })
+            .collect(),
+    ))
+}
+
+#[utoipa::path(get, path = "/api/scans/{id}/files/{name}", tag = "scans",
+    params(("id" = i64, Path, description = "Scan id"), ("name" = String, Path, description = "File name from /files")),
+    responses((status = 200, description = "a pab-opto file", content_type = "text/plain"),
+        (status = 404, body = super::error::ErrorBody)))]
+pub async fn file(
+    State(state): State<AppState>,
+    Path((id, name)): Path<(String, String)>,
+) -> Result<Response, ApiError> {
+    let id = parse_id("scan", &id)?;
+    if !valid_file_name(&name) {
+        return Err(ApiError::NotFound(format!("no file {name:?}")));
+    }
+    let files = exported(&state, id).await?;
+    let Some((_, bytes)) = files.into_iter().find(|(n, _)| *n == name) else {
+        return Err(ApiError::NotFound(format!("scan {id} has no file {name:?}")));
+    };
+    Ok((
+        [
+            (header::CONTENT_TYPE, "text/plain; charset=utf-8".to_string()),
+            (header::CONTENT_DISPOSITION, format!("attachment; filename=\"{name}\"")),
+        ],
+        bytes,
+    )
+        .into_response())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::valid_file_name;
+
+    #[test]
+    fn file_names_cannot_escape() {
+        assert!(valid_file_name("front-reflection_t30_p0.txt"));
+        for bad in ["", "../etc/passwd", "a/b", ".hidden", "a\\b", "a b", "%2e%2e"] {
+            assert!(!valid_file_name(bad), "{bad}");
+        }
+    }
+}
