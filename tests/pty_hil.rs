@@ -1,5 +1,6 @@
 //! Hardware in the loop: the driver and `gonio-sim` over a real pseudo-terminal.
 
+mod common;
 mod hil_support;
 
 use gonio_sim::instrument::{Instrument, InstrumentConfig};
@@ -239,4 +240,94 @@ async fn pty_stop_ends_a_sweep_cleanly() {
     for (k, s) in samples.iter().enumerate() {
         assert_eq!(s.seq, k as u64);
     }
+}
+
+/// Any LBNL XML file is a material: the simulator evaluates it through the core's reader, and
+/// a calibrated single read matches the blurred XML BSDF.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hil_xml_material_reads_back_calibrated() {
+    let Some(dir) = common::shared_xml("hil_xml_material_reads_back_calibrated") else {
+        return;
+    };
+    let xml = dir.join("fabric-klems-measured.xml");
+    let xml_s = xml.to_string_lossy().to_string();
+    let sim = spawn(&["--material", &xml_s, "--speed", "1000", "--seed", "9"]);
+    let d = connect(&sim, DriverConfig::default()).await;
+    d.home().await.unwrap();
+    let cal = Calibration {
+        info: d.detector_info(),
+        dark: measure_dark(&d, 1000.0).await.unwrap(),
+        lamp_a: d.lamp().await.unwrap().current_a,
+    };
+    let m = gonio_sim::material::Material::load(&xml).unwrap();
+    let inst = Instrument::new(InstrumentConfig::default());
+    d.set_integration(1000.0).await.unwrap();
+    // Transmission through the fabric at two geometries, and one reflection.
+    for (st, dt, dp) in [(20.0, 180.0, 0.0), (40.0, 170.0, 90.0), (30.0, 50.0, 180.0)] {
+        let p = d.move_to(pos(st, 0.0, dt, dp)).await.unwrap();
+        let r = d.read().await.unwrap();
+        let o = p.outgoing();
+        let f = cal.bsdf(r.counts, r.range, o).unwrap();
+        let truth = inst.blurred(&m, p.incident(), o);
+        println!(
+            "{p:?}: measured {f:.5}, blurred XML {truth:.5}, range {}",
+            r.range
+        );
+        assert!(truth > 1e-4, "geometry chosen where the fabric has signal");
+        // A 1 s read averages 1000 DAQ periods: noise ~0.1 %, so 1 % is a tight check.
+        assert!(
+            (f - truth).abs() <= 0.01 * truth + 1e-5,
+            "{p:?}: measured {f}, blurred XML {truth}"
+        );
+    }
+}
+
+/// The same protocol over TCP on loopback (`gonio-sim --tcp`).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hil_tcp_transport_speaks_the_same_protocol() {
+    use std::io::{BufRead, BufReader};
+    let mut child = std::process::Command::new(sim_binary())
+        .args(["--tcp", "127.0.0.1:0", "--speed", "1000"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    struct Kill(std::process::Child);
+    impl Drop for Kill {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let _guard = Kill(child);
+    let addr = line.trim().strip_prefix("tcp ").unwrap().to_string();
+    let t = goniod::device::transport::TcpTransport { addr };
+    let d = tokio::time::timeout(
+        BOUND,
+        goniod::device::Driver::connect(Box::new(t), DriverConfig::default()),
+    )
+    .await
+    .unwrap()
+    .unwrap();
+    d.home().await.unwrap();
+    let path = SweepPath {
+        plan: 2,
+        sample: SamplePose {
+            theta: 10.0,
+            phi: 0.0,
+        },
+        segments: fan(&[180.0, 177.0], 20.0, 60.0, 100.0),
+        rate_hz: 1000.0,
+    };
+    let n: u64 = path
+        .segments
+        .iter()
+        .map(|s| s.sample_count(1000.0) as u64)
+        .sum();
+    let (samples, _, err) = collect(d.sweep(path).await.unwrap()).await;
+    assert!(err.is_none(), "{err:?}");
+    assert_complete(&samples, n);
 }

@@ -187,15 +187,17 @@ fn load_xml(path: &Path) -> Result<Material, MaterialError> {
         path: name.clone(),
         source,
     })?;
-    xml_bsdf(&text)
+    xml_bsdf(&text, &name)
         .map(|b| Material::Loaded(b, name.clone()))
         .map_err(|detail| MaterialError::Parse { path: name, detail })
 }
 
-/// The core's LBNL XML reader. Kept behind one function so the simulator does not depend on
-/// the reader's internals.
-fn xml_bsdf(_text: &str) -> Result<Arc<dyn Bsdf>, String> {
-    Err("LBNL XML materials need goniod::formats::xml::read, not available in this build".into())
+/// The core's LBNL XML reader (Klems or tensor tree, evaluated by the core). Kept behind one
+/// function so the simulator does not depend on the reader's internals.
+fn xml_bsdf(text: &str, name: &str) -> Result<Arc<dyn Bsdf>, String> {
+    goniod::formats::xml::read(text, name)
+        .map(|b| Arc::new(b) as Arc<dyn Bsdf>)
+        .map_err(|e| e.to_string())
 }
 
 impl Bsdf for Material {
@@ -323,6 +325,21 @@ mod tests {
         let i2 = Angles::new(40.0, 0.0).dir();
         let c2 = l.centre(i2).rotated_z(90f64.to_radians());
         assert!(c2.angle_to(c) > 0.1);
+    }
+
+    #[test]
+    fn xml_materials_load_through_the_core_reader_and_errors_name_the_file() {
+        let dir = std::env::temp_dir().join(format!("gonio-sim-xml-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let bad = dir.join("broken.xml");
+        std::fs::write(&bad, "<WindowElement><Optical>").unwrap();
+        let e = Material::load(&bad).unwrap_err().to_string();
+        assert!(e.contains("broken.xml"), "{e}");
+        let spec = dir.join("m.json");
+        std::fs::write(&spec, r#"{"type":"xml","path":"missing.xml"}"#).unwrap();
+        let e = Material::load(&spec).unwrap_err().to_string();
+        assert!(e.contains("missing.xml"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
