@@ -312,7 +312,11 @@ pub fn run(args: Args) -> Result<()> {
         let body = format!(
             "{t}\nCommand: `goniod bench device --baud {} --seconds {}{}` (release build), \
              machine: {machine}, {cores} cores. The simulator runs its clock at 1000x so its \
-             1 kHz DAQ outruns the line and throttles (back-pressure, `! THROTTLE`).\n",
+             1 kHz DAQ outruns the line and throttles (back-pressure, `! THROTTLE`). \
+             CPU per sample is goniod's whole process (user + system, `getrusage`); on a paced \
+             line every sample arrives alone and costs a few thread wake-ups, so the unpaced \
+             row shows the driver's marginal cost per sample. Other builds shared the machine \
+             during the run.\n",
             args.baud
                 .iter()
                 .map(|b| b.to_string())
