@@ -90,14 +90,15 @@ async fn pty_home_move_read_and_refusals() {
 /// within the device's own noise model.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pty_sweep_is_complete_and_calibrates_to_the_blurred_material() {
-    let sim = spawn(&[
-        "--material",
-        "frosted-glass",
-        "--speed",
-        "1000",
-        "--seed",
-        "11",
-    ]);
+    // Near the specular/transmitted peaks, 3 degrees apart.
+    calibrated_sweep("frosted-glass", "11", &[180.0, 177.0, 174.0, 171.0]).await;
+    // Anisotropic: the lobe is bent out of the plane of incidence; paths all round.
+    let all_round: Vec<f64> = (0..12).map(|k| 30.0 * k as f64).collect();
+    calibrated_sweep("redirecting-film", "12", &all_round).await;
+}
+
+async fn calibrated_sweep(material: &str, seed: &str, phis: &[f64]) {
+    let sim = spawn(&["--material", material, "--speed", "1000", "--seed", seed]);
     let d = connect(&sim, DriverConfig::default()).await;
     d.home().await.unwrap();
     let info = d.detector_info();
@@ -116,7 +117,7 @@ async fn pty_sweep_is_complete_and_calibrates_to_the_blurred_material() {
     let path = SweepPath {
         plan: 42,
         sample,
-        segments: fan(&[180.0, 177.0, 174.0, 171.0], 5.0, 175.0, 200.0),
+        segments: fan(phis, 5.0, 180.0, 200.0),
         rate_hz: 1000.0,
     };
     let expected: u64 = path
@@ -132,11 +133,11 @@ async fn pty_sweep_is_complete_and_calibrates_to_the_blurred_material() {
         .iter()
         .filter(|e| matches!(e, SweepEvent::SegmentEnd { .. }))
         .collect();
-    assert_eq!(ends.len(), 4);
+    assert_eq!(ends.len(), phis.len());
     assert!(matches!(events.last(), Some(SweepEvent::End { samples: n, .. }) if *n == expected));
     assert!(!events.iter().any(|e| matches!(e, SweepEvent::Gap { .. })));
 
-    let m = preset("frosted-glass").unwrap();
+    let m = preset(material).unwrap();
     let inst = Instrument::new(InstrumentConfig::default());
     let incident: Dir = sample.incident();
     let mut z = Vec::new();
@@ -158,7 +159,7 @@ async fn pty_sweep_is_complete_and_calibrates_to_the_blurred_material() {
     let mean = z.iter().sum::<f64>() / z.len() as f64;
     let within = z.iter().filter(|v| v.abs() < 4.0).count() as f64 / z.len() as f64;
     println!(
-        "z: n={} mean={mean:.4} |z|<4: {:.4} ranges {ranges:?}",
+        "{material}: z n={} mean={mean:.4} |z|<4: {:.4} ranges {ranges:?}",
         z.len(),
         within
     );
