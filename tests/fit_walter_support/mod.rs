@@ -32,7 +32,10 @@ pub fn params(
 pub fn materials() -> Vec<(&'static str, WalterParams)> {
     vec![
         ("rough-glass", params(0.05, 0.8, 0.05, 0.3, 0.6, 1.5, 0.35)),
-        ("smooth-glass", params(0.02, 1.0, 0.04, 0.03, 0.9, 1.5, 0.05)),
+        (
+            "smooth-glass",
+            params(0.02, 1.0, 0.04, 0.03, 0.9, 1.5, 0.05),
+        ),
         ("thin-sheet", params(0.1, 0.5, 0.1, 0.1, 0.8, 1.05, 0.2)),
         ("high-index", params(0.2, 0.4, 0.2, 0.15, 0.5, 2.5, 0.15)),
         ("paper", params(0.7, 0.1, 0.04, 0.5, 0.05, 1.3, 0.6)),

@@ -14,7 +14,7 @@
 //! runs from 1e-3 (a nearly undeviated sheet) to 2.
 
 use super::problem::{refl_profile, trans_profile, ReflPoint, TransPoint};
-use super::search::{minimise_1d, nelder_mead_2d, newton_check};
+use super::search::{minimise_1d, nelder_mead_2d, newton_polish};
 use super::synth::uniform;
 use super::FitOptions;
 
@@ -29,9 +29,9 @@ pub const ETA_M1_MAX: f64 = 2.0;
 pub const DEFAULT_ALPHA: f64 = 0.2;
 pub const DEFAULT_ETA: f64 = 1.5;
 
-const GRID_1D: usize = 48;
-const GRID_A: usize = 24;
-const GRID_E: usize = 16;
+const GRID_1D: usize = 32;
+const GRID_A: usize = 16;
+const GRID_E: usize = 12;
 
 /// Outcome of one component's search.
 #[derive(Clone, Debug, PartialEq)]
@@ -44,6 +44,9 @@ pub struct ComponentFit {
     pub residual: f64,
     /// `Σ w y²` on all samples (the residual of the zero model).
     pub yy: f64,
+    /// The multi-start points from the grid, in natural parameters (`[alpha_r]` or
+    /// `[alpha_t, eta]`), as the benchmark's peer needs them.
+    pub starts: Vec<Vec<f64>>,
     /// Stage-2 objectives of every restart (on the refinement subsample), best first.
     pub restarts: Vec<f64>,
     /// The projected Newton step at the result, in search coordinates.
@@ -60,6 +63,13 @@ impl ComponentFit {
     pub fn converged(&self) -> bool {
         self.empty || (self.gradient_ok && self.restarts_agree)
     }
+}
+
+/// The final-gradient test: the projected Newton step is below 1e-3 in every log parameter
+/// (0.1% in alpha and in eta − 1). The polish itself iterates to 1e-8 (or to the objective's
+/// rounding level), so the reported minimum is as low as the data allow.
+fn converged_step(step: &[f64]) -> bool {
+    step.iter().all(|s| s.abs() <= 1e-3)
 }
 
 /// A deterministic subsample of about `target` points (all of them when there are fewer).
@@ -81,6 +91,7 @@ fn empty_refl(yy: f64) -> ComponentFit {
         linear: vec![0.0; 3],
         residual: yy,
         yy,
+        starts: Vec::new(),
         restarts: Vec::new(),
         newton_step: vec![0.0],
         gradient_ok: true,
@@ -148,6 +159,10 @@ pub fn fit_reflection(pts: &[ReflPoint], opts: &FitOptions) -> ComponentFit {
         v
     });
     let mut results: Vec<(f64, f64)> = Vec::new();
+    let start_points: Vec<Vec<f64>> = starts
+        .iter()
+        .map(|&s| vec![(lo + (s as f64 + 0.5) * du).exp()])
+        .collect();
     for s in starts {
         let u0 = lo + (s as f64 + 0.5) * du;
         let mut obj = |u: f64| refl_profile(&refine_pts, u.exp()).0;
@@ -161,22 +176,44 @@ pub fn fit_reflection(pts: &[ReflPoint], opts: &FitOptions) -> ComponentFit {
             (results[0].0, &[results[0].1]),
             (results[1].0, &[results[1].1]),
         );
-    let mut obj = |u: f64| refl_profile(pts, u.exp()).0;
-    let r = minimise_1d(&mut obj, results[0].1, 2e-3, lo, hi, 1e-8, 80);
-    evals += r.evals;
-    let u = r.x[0];
-    let mut obj2 = |x: [f64; 1]| refl_profile(pts, x[0].exp()).0;
-    let check = newton_check(
-        &mut obj2,
-        [u],
-        r.f,
+    // Stage 3 on all samples: Newton polish, with Brent as the fallback.
+    let mut obj = |x: [f64; 1]| refl_profile(pts, x[0].exp()).0;
+    let u0 = results[0].1;
+    let f0 = obj([u0]);
+    evals += 1;
+    let (mut r, mut check) = newton_polish(
+        &mut obj,
+        [u0],
+        f0,
         [lo],
         [hi],
         1e-4,
         1e-3,
-        1e-12 * r.f + 1e-14 * yy,
+        1e-12,
+        1e-14 * yy,
+        8,
     );
-    evals += 3;
+    evals += r.evals;
+    if !converged_step(&check.step) {
+        let mut obj1 = |u: f64| refl_profile(pts, u.exp()).0;
+        let b = minimise_1d(&mut obj1, r.x[0], 2e-3, lo, hi, 1e-8, 80);
+        evals += b.evals;
+        let (r2, c2) = newton_polish(
+            &mut obj,
+            b.x,
+            b.f,
+            [lo],
+            [hi],
+            1e-4,
+            1e-3,
+            1e-12,
+            1e-14 * yy,
+            4,
+        );
+        evals += r2.evals;
+        (r, check) = (r2, c2);
+    }
+    let u = r.x[0];
     let (res, c) = refl_profile(pts, u.exp());
     let empty = c.iter().all(|&v| v == 0.0);
     ComponentFit {
@@ -184,9 +221,10 @@ pub fn fit_reflection(pts: &[ReflPoint], opts: &FitOptions) -> ComponentFit {
         linear: c.to_vec(),
         residual: res,
         yy,
+        starts: start_points,
         restarts: results.iter().map(|r| r.0).collect(),
         newton_step: check.step.to_vec(),
-        gradient_ok: check.ok,
+        gradient_ok: check.ok || converged_step(&check.step),
         restarts_agree,
         empty,
         evals,
@@ -199,6 +237,7 @@ fn empty_trans(yy: f64) -> ComponentFit {
         linear: vec![0.0],
         residual: yy,
         yy,
+        starts: Vec::new(),
         restarts: Vec::new(),
         newton_step: vec![0.0, 0.0],
         gradient_ok: true,
@@ -255,6 +294,13 @@ pub fn fit_transmission(pts: &[TransPoint], opts: &FitOptions) -> ComponentFit {
         v
     });
     let mut results: Vec<(f64, [f64; 2])> = Vec::new();
+    let start_points: Vec<Vec<f64>> = starts
+        .iter()
+        .map(|&s| {
+            let c = cell(s);
+            vec![c[0].exp(), 1.0 + c[1].exp()]
+        })
+        .collect();
     for s in starts {
         let mut obj = |x: [f64; 2]| trans_at(&refine_pts, x).0;
         let r = nelder_mead_2d(
@@ -263,9 +309,9 @@ pub fn fit_transmission(pts: &[TransPoint], opts: &FitOptions) -> ComponentFit {
             [0.5 * d[0], 0.5 * d[1]],
             lo,
             hi,
-            1e-3,
+            2e-3,
             1e-7,
-            150,
+            120,
         );
         evals += r.evals;
         results.push((r.f, r.x));
@@ -273,29 +319,31 @@ pub fn fit_transmission(pts: &[TransPoint], opts: &FitOptions) -> ComponentFit {
     results.sort_by(|a, b| a.0.total_cmp(&b.0));
     let restarts_agree =
         results.len() < 2 || agree((results[0].0, &results[0].1), (results[1].0, &results[1].1));
+    // Stage 3 on all samples: Newton polish; Nelder–Mead then Newton again as the fallback
+    // (a fresh simplex at the best point also gets past a stall on a curved valley).
     let mut obj = |x: [f64; 2]| trans_at(pts, x).0;
-    let mut x = results[0].1;
-    let mut fx = f64::INFINITY;
-    let mut check = None;
-    // Nelder–Mead can stall on a curved valley; a fresh simplex at the best point fixes that.
-    for step in [2e-2, 3e-3, 5e-4] {
-        let r = nelder_mead_2d(&mut obj, x, [step, step], lo, hi, 1e-7, 1e-13, 200);
-        evals += r.evals;
-        if r.f <= fx {
-            x = r.x;
-            fx = r.f;
-        }
-        let c = newton_check(&mut obj, x, fx, lo, hi, 1e-4, 1e-3, 1e-12 * fx + 1e-14 * yy);
-        evals += 6;
-        let ok = c.ok;
-        check = Some(c);
-        if ok {
+    let x0 = results[0].1;
+    let f0 = obj(x0);
+    evals += 1;
+    let (mut r, mut check) =
+        newton_polish(&mut obj, x0, f0, lo, hi, 1e-4, 1e-8, 1e-15, 1e-16 * yy, 8);
+    evals += r.evals;
+    for step in [2e-2, 3e-3] {
+        if converged_step(&check.step) {
             break;
         }
+        let n = nelder_mead_2d(&mut obj, r.x, [step, step], lo, hi, 1e-7, 1e-13, 200);
+        evals += n.evals;
+        let (x, fx) = if n.f <= r.f { (n.x, n.f) } else { (r.x, r.f) };
+        let (r2, c2) = newton_polish(&mut obj, x, fx, lo, hi, 1e-4, 1e-8, 1e-15, 1e-16 * yy, 4);
+        evals += r2.evals;
+        (r, check) = (r2, c2);
     }
+    let x = r.x;
+    let check = Some(check);
     let (res, k) = trans_at(pts, x);
     let (gradient_ok, newton_step) = match check {
-        Some(c) => (c.ok, c.step.to_vec()),
+        Some(c) => (c.ok || converged_step(&c.step), c.step.to_vec()),
         None => (false, vec![f64::INFINITY; 2]),
     };
     ComponentFit {
@@ -303,6 +351,7 @@ pub fn fit_transmission(pts: &[TransPoint], opts: &FitOptions) -> ComponentFit {
         linear: vec![k],
         residual: res,
         yy,
+        starts: start_points,
         restarts: results.iter().map(|r| r.0).collect(),
         newton_step,
         gradient_ok,

@@ -41,12 +41,16 @@ use crate::bsdf::solid_angle::solid_angle_weights;
 use crate::bsdf::walter::{WalterModel, WalterParams};
 use crate::bsdf::{Dir, Side};
 use crate::fit::metrics::LOG_EPS;
-use component::{fit_reflection, fit_transmission, ComponentFit, ALPHA_MAX, ALPHA_MIN};
+use component::{fit_reflection, fit_transmission, ComponentFit, ALPHA_MAX, ALPHA_MIN, ETA_M1_MAX};
 use problem::{refl_profile, refl_residual, trans_profile, trans_residual, ReflPoint, TransPoint};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
 use thiserror::Error;
+
+/// A per-incident relative RMS error above this is a model mismatch (3% noise gives ~0.03).
+pub const MISMATCH_RMS: f64 = 0.2;
 
 /// Which residual the fit minimises.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -134,8 +138,8 @@ impl Default for FitOptions {
             seed: 1,
             objective: Objective::L2,
             eta_i: 1.0,
-            grid_samples: 20_000,
-            refine_samples: 100_000,
+            grid_samples: 10_000,
+            refine_samples: 25_000,
             reject_outliers: true,
         }
     }
@@ -185,6 +189,8 @@ pub enum WarningCode {
     NotConverged,
     /// A roughness at its bound.
     AlphaAtBound,
+    /// The eta ratio at its upper bound (3).
+    EtaAtBound,
     /// Samples with non-finite values or weights were skipped.
     NonFinite,
 }
@@ -546,7 +552,10 @@ impl Prepared {
             let (mut r, mut t) = self.fit_side(s);
             let mut outliers = 0;
             if self.opts.reject_outliers {
-                for _pass in 0..2 {
+                // Each pass flags against a robust noise scale, so a fit still biased by the
+                // outliers flags only the gross ones and the cleaner refit the rest.
+                let saved = self.sides[s].clone();
+                for _pass in 0..3 {
                     let p = self.side_params(&r, &t);
                     let n = self.mask_outliers(s, &p);
                     if n == 0 {
@@ -554,6 +563,31 @@ impl Prepared {
                     }
                     outliers += n;
                     (r, t) = self.fit_side(s);
+                }
+                // Rejection is only trusted when the model then represents what is left; if
+                // not, this is a model mismatch, not outliers: restore everything.
+                if outliers > 0 {
+                    let p = self.side_params(&r, &t);
+                    let model = if s == 0 {
+                        WalterModel {
+                            front: Some(p),
+                            back: None,
+                        }
+                    } else {
+                        WalterModel {
+                            front: None,
+                            back: Some(p),
+                        }
+                    };
+                    if self
+                        .per_incident(&model)
+                        .iter()
+                        .any(|x| x.rel_rms > MISMATCH_RMS)
+                    {
+                        self.sides[s] = saved;
+                        outliers = 0;
+                        (r, t) = self.fit_side(s);
+                    }
                 }
             }
             params[s] = Some(self.side_params(&r, &t));
@@ -590,10 +624,12 @@ impl Prepared {
         }
     }
 
-    /// Flags samples far from the fit (|y − m| > 25% of m plus 1% of the component's RMS).
-    /// When between 0.5% and 30% of the side's samples are flagged they are outliers: they get
-    /// weight 0 and the count is returned. More than 30% is a model mismatch, not outliers, and
-    /// nothing is masked.
+    /// Flags samples far from the fit. The relative residual `r = (y − m)/(|m| + floor)`
+    /// (floor: 1% of the component's RMS value) is compared with its median over the side; the
+    /// robust noise scale is 1.4826 × the median absolute deviation. A sample is flagged when it
+    /// deviates by more than max(6 σ, 0.1). Flagged samples get weight 0 and the count is
+    /// returned, unless more than 25% are flagged: that is not a few outliers but a model that
+    /// does not fit, and nothing is masked.
     fn mask_outliers(&mut self, s: usize, p: &WalterParams) -> usize {
         let sd = &self.sides[s];
         let rms = |ys: &mut dyn Iterator<Item = (f64, f64)>| {
@@ -608,41 +644,64 @@ impl Prepared {
                 0.0
             }
         };
-        let fr = rms(&mut sd.refl.iter().map(|q| (q.y, q.wsa)));
-        let ft = rms(&mut sd.trans.iter().map(|q| (q.y, q.wsa)));
+        let fr = 0.01 * rms(&mut sd.refl.iter().map(|q| (q.y, q.wsa)));
+        let ft = 0.01 * rms(&mut sd.trans.iter().map(|q| (q.y, q.wsa)));
         let a2r = p.alpha_r * p.alpha_r;
         let a2t = p.alpha_t * p.alpha_t;
         let eta = p.eta_o / p.eta_i;
         let c = [p.kd, p.ksr * p.f0r, p.ksr * (1.0 - p.f0r)];
         let k = p.kst * (1.0 - p.f0t);
-        let bad = |y: f64, m: f64, floor: f64| (y - m).abs() > 0.25 * m.abs() + 0.01 * floor;
-        let flag_r: Vec<bool> = sd
+        // Relative residuals; NaN marks samples already excluded.
+        let mut rel: Vec<f64> = sd
             .refl
-            .iter()
+            .par_iter()
             .map(|q| {
                 let x = q.row(a2r);
-                q.wsa > 0.0 && bad(q.y, c[0] * x[0] + c[1] * x[1] + c[2] * x[2], fr)
+                let m = c[0] * x[0] + c[1] * x[1] + c[2] * x[2];
+                if q.wsa > 0.0 {
+                    (q.y - m) / (m.abs() + fr)
+                } else {
+                    f64::NAN
+                }
             })
             .collect();
-        let flag_t: Vec<bool> = sd
-            .trans
+        rel.par_extend(sd.trans.par_iter().map(|q| {
+            let m = k * q.lobe(a2t, eta);
+            if q.wsa > 0.0 {
+                (q.y - m) / (m.abs() + ft)
+            } else {
+                f64::NAN
+            }
+        }));
+        let mut live: Vec<f64> = rel.iter().copied().filter(|v| v.is_finite()).collect();
+        if live.len() < 20 {
+            return 0;
+        }
+        let mid = live.len() / 2;
+        let med = *live.select_nth_unstable_by(mid, f64::total_cmp).1;
+        for v in live.iter_mut() {
+            *v = (*v - med).abs();
+        }
+        let mad = *live.select_nth_unstable_by(mid, f64::total_cmp).1;
+        let limit = (6.0 * 1.4826 * mad).max(0.1);
+        let flags: Vec<bool> = rel
             .iter()
-            .map(|q| q.wsa > 0.0 && bad(q.y, k * q.lobe(a2t, eta), ft))
+            .map(|v| v.is_finite() && (v - med).abs() > limit)
             .collect();
-        let n = flag_r.iter().chain(&flag_t).filter(|&&b| b).count();
-        let frac = n as f64 / sd.len().max(1) as f64;
-        if !(0.005..=0.3).contains(&frac) {
+        let n = flags.iter().filter(|&&b| b).count();
+        if n as f64 > 0.25 * live.len() as f64 {
             return 0;
         }
         let sd = &mut self.sides[s];
-        for (q, &f) in sd.refl.iter_mut().zip(&flag_r) {
+        let nr = sd.refl.len();
+        for (q, &f) in sd.refl.iter_mut().zip(&flags[..nr]) {
             if f {
                 sd.wsum -= q.wsa;
                 q.w = 0.0;
                 q.wsa = 0.0;
             }
         }
-        for (q, &f) in sd.trans.iter_mut().zip(&flag_t) {
+        for (q, &f) in sd.trans.iter_mut().zip(&flags[nr..]) {
             if f {
                 sd.wsum -= q.wsa;
                 q.w = 0.0;
@@ -814,14 +873,25 @@ impl Prepared {
                     );
                 }
             }
+            if !d.transmission.empty && p.eta_o / p.eta_i >= 1.0 + ETA_M1_MAX * 0.9999 {
+                push(
+                    WarningCode::EtaAtBound,
+                    format!(
+                        "{name} transmission: eta ratio {:.4} is at its upper bound {}; the \
+                         transmitted light does not look refracted",
+                        p.eta_o / p.eta_i,
+                        1.0 + ETA_M1_MAX
+                    ),
+                );
+            }
             // Peak resolution: is any sample's half vector inside the fitted lobe's core?
             if !d.reflection.empty && p.ksr > 0.0 {
                 let min_h = sd
                     .refl
-                    .iter()
+                    .par_iter()
                     .filter(|q| q.wsa > 0.0)
                     .map(|q| q.hz2.sqrt().min(1.0).acos())
-                    .fold(f64::INFINITY, f64::min);
+                    .reduce(|| f64::INFINITY, f64::min);
                 if min_h > p.alpha_r {
                     push(
                         WarningCode::PeakUnresolved,
@@ -840,10 +910,10 @@ impl Prepared {
                 let eta = p.eta_o / p.eta_i;
                 let min_h = sd
                     .trans
-                    .iter()
+                    .par_iter()
                     .filter(|q| q.wsa > 0.0)
                     .map(|q| q.half_cos(eta).min(1.0).acos())
-                    .fold(f64::INFINITY, f64::min);
+                    .reduce(|| f64::INFINITY, f64::min);
                 if min_h > p.alpha_t {
                     push(
                         WarningCode::PeakUnresolved,
@@ -862,8 +932,8 @@ impl Prepared {
                 push(
                     WarningCode::Outliers,
                     format!(
-                        "{} of {} samples on the {name} side deviate from the fit by more than 25% \
-                         and were excluded before refitting",
+                        "{} of {} samples on the {name} side deviate from the fit far beyond the \
+                         noise (6 robust standard deviations) and were excluded before refitting",
                         d.outliers,
                         sd.len()
                     ),
@@ -872,10 +942,13 @@ impl Prepared {
         }
         if let Some(worst) = per_incident
             .iter()
-            .filter(|p| p.rel_rms > 0.2)
+            .filter(|p| p.rel_rms > MISMATCH_RMS)
             .max_by(|a, b| a.rel_rms.total_cmp(&b.rel_rms))
         {
-            let n = per_incident.iter().filter(|p| p.rel_rms > 0.2).count();
+            let n = per_incident
+                .iter()
+                .filter(|p| p.rel_rms > MISMATCH_RMS)
+                .count();
             push(
                 WarningCode::ModelMismatch,
                 format!(

@@ -403,6 +403,76 @@ pub fn newton_check<const N: usize>(
     }
 }
 
+/// Projected Newton iterations from `x0` (value `f0`) with finite-difference derivatives and a
+/// backtracking line search, until [`newton_check`] passes or `max_iter` iterations. Near a
+/// minimum this converges quadratically, so the all-samples stage needs a handful of Newton
+/// steps instead of a full simplex search. Returns the point, whether the check passed, the
+/// last check and the evaluations spent. When the Hessian is not positive definite or no step
+/// decreases the objective, it stops early and reports the check as failed so the caller can
+/// fall back to a derivative-free search.
+pub fn newton_polish<const N: usize>(
+    f: &mut impl FnMut([f64; N]) -> f64,
+    x0: [f64; N],
+    f0: f64,
+    lo: [f64; N],
+    hi: [f64; N],
+    h: f64,
+    tol: f64,
+    ftol_rel: f64,
+    ftol_abs: f64,
+    max_iter: usize,
+) -> (Local<N>, NewtonCheck<N>) {
+    let mut evals = 0usize;
+    let mut ev = |p: [f64; N], evals: &mut usize| {
+        *evals += 1;
+        let v = f(p);
+        if v.is_finite() {
+            v
+        } else {
+            f64::INFINITY
+        }
+    };
+    let (mut x, mut fx) = (x0, f0);
+    let mut check;
+    let mut iter = 0;
+    loop {
+        check = newton_check(
+            &mut |p| ev(p, &mut evals),
+            x,
+            fx,
+            lo,
+            hi,
+            h,
+            tol,
+            ftol_rel * fx + ftol_abs,
+        );
+        if check.ok || iter >= max_iter || check.step.iter().any(|s| !s.is_finite()) {
+            break;
+        }
+        iter += 1;
+        let mut t = 1.0;
+        let mut accepted = false;
+        for _ in 0..6 {
+            let mut xn = x;
+            for k in 0..N {
+                xn[k] = clamp(x[k] + t * check.step[k], lo[k], hi[k]);
+            }
+            let fnew = ev(xn, &mut evals);
+            if fnew <= fx {
+                x = xn;
+                fx = fnew;
+                accepted = true;
+                break;
+            }
+            t *= 0.5;
+        }
+        if !accepted {
+            break;
+        }
+    }
+    (Local { x, f: fx, evals }, check)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
