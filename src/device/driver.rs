@@ -550,7 +550,13 @@ impl Goniometer for Driver {
                 let result = run.run(lamp_start).await;
                 *lock(&inner.sweep_feed) = None;
                 if let Err(e) = result {
-                    let _ = out_tx.send(Err(e)).await;
+                    if out_tx.is_closed() {
+                        // Nobody listens any more: do not leave the head sweeping.
+                        let q = inner.quick();
+                        let _ = inner.request(Command::Stop, q).await;
+                    } else {
+                        let _ = out_tx.send(Err(e)).await;
+                    }
                 }
             });
             Ok(SweepStream::new(out_rx))

@@ -135,6 +135,8 @@ pub struct DetectorInfo {
 pub struct DeviceStatus {
     pub positions: AxisPositions,
     pub homed: bool,
+    /// The head is moving in a sweep. (`MOVE` and `HOME` resolve only when the motion is done,
+    /// so point-to-point motion is never seen here.)
     pub moving: bool,
     pub shutter_open: bool,
     pub range: RangeMode,
@@ -282,7 +284,7 @@ pub enum SweepEvent {
     },
 }
 
-/// A running sweep. Dropping it does not stop the device: call [`Goniometer::stop`].
+/// A running sweep. Dropping it makes the driver send `STOP` at the next sample it would deliver.
 pub struct SweepStream {
     rx: mpsc::Receiver<Result<SweepEvent, DeviceError>>,
 }

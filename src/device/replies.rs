@@ -110,7 +110,8 @@ pub fn status(f: &[Field]) -> Result<(DeviceStatus, bool), DecodeError> {
         DeviceStatus {
             positions: positions(f)?,
             homed: flag(f, "homed")?,
-            moving: false,
+            // MOVE and HOME reply when done, so a status reply can only see sweep motion.
+            moving: flag(f, "sweeping")?,
             shutter_open: field(f, "shutter")? == "open",
             range,
             integration_ms: field_f64(f, "int")?,
