@@ -3,7 +3,7 @@
 //! * goniod writes three files (a Walter reflection lobe over a diffuse floor, sampled on
 //!   pgII-like rings, front reflection at incident theta 0, 30 and 60); `pabopto2bsdf` accepts
 //!   them (exit 0, a non-empty SIR file) and `bsdf2ttree -g 4` turns the result into a tensor tree.
-//!   In RADIANCE's own library the tree's peak is at the mirror direction and its values are those
+//!   The same sets written as DSF give the same result. In RADIANCE's own library the tree's peak is at the mirror direction and its values are those
 //!   of the sampled model, which checks the writer's coordinates end to end.
 //! * `pabopto2bsdf` refuses a single file: asserted, so the multi-file requirement is on record.
 //! * The same measurements in instrument coordinates (`#upphi 0`, flipped to the back side)
@@ -15,7 +15,9 @@ mod common;
 use goniod::bsdf::geom::{Angles, Component, Dir, Hemisphere, Side};
 use goniod::bsdf::measured::{IncidentSet, Sample};
 use goniod::bsdf::walter::WalterParams;
-use goniod::formats::pabopto::{read_str, write, RawHandling, ReadOptions, WriteHeader};
+use goniod::formats::pabopto::{
+    read_str, write, RawHandling, ReadOptions, WriteFormat, WriteHeader,
+};
 use std::path::{Path, PathBuf};
 
 fn model() -> WalterParams {
@@ -216,6 +218,33 @@ fn pabopto2bsdf_accepts_goniod_files() {
         let want = p.eval_vec(i.vec(), o.vec());
         println!("{r:?}: RADIANCE {:.4} model {want:.4}", got[k]);
     }
+    // The same sets written as DSF (BSDF x |cos theta_out|) give RADIANCE the same BSDF: the
+    // writer's DSF and RADIANCE's reading of it agree.
+    let dsf_files: Vec<PathBuf> = sets
+        .iter()
+        .enumerate()
+        .map(|(k, s)| {
+            let path = dir.path().join(format!("dsf_{k}.txt"));
+            let mut buf = Vec::new();
+            let h = WriteHeader {
+                sample_name: None,
+                format: WriteFormat::Dsf,
+            };
+            write(s, &h, &mut buf).unwrap();
+            std::fs::write(&path, buf).unwrap();
+            path
+        })
+        .collect();
+    let (ok, sir_dsf, err) = pabopto2bsdf(&rad, &[], &dsf_files);
+    assert!(ok, "pabopto2bsdf failed on DSF files: {err}");
+    let got_dsf = query(&rad, &ttree(&rad, dir.path(), &sir_dsf, "dsf"), &rows);
+    for (a, b) in got.iter().zip(&got_dsf) {
+        assert!(
+            (a - b).abs() <= 1e-3 * a.abs().max(b.abs()),
+            "BSDF file {a}, DSF file {b}"
+        );
+    }
+
     for ti in 0..2 {
         let (mirror, retro, side) = (got[3 * ti], got[3 * ti + 1], got[3 * ti + 2]);
         assert!(
