@@ -2,13 +2,15 @@
 //!
 //! * goniod writes three files (a Walter reflection lobe over a diffuse floor, sampled on
 //!   pgII-like rings, front reflection at incident theta 0, 30 and 60); `pabopto2bsdf` accepts
-//!   them (exit 0, a non-empty SIR file) and `bsdf2ttree -g 4` turns the result into a tensor tree.
-//!   The same sets written as DSF give the same result. In RADIANCE's own library the tree's peak is at the mirror direction and its values are those
-//!   of the sampled model, which checks the writer's coordinates end to end.
+//!   them (exit 0, a non-empty SIR file) and `bsdf2ttree -g 4` turns the result into a tensor
+//!   tree. The same sets written as DSF give the same tree values. In RADIANCE's own library the
+//!   tree peaks at the mirror direction and, away from the peak (which RADIANCE's lobes
+//!   flatten), is within 25% of the sampled model: the writer's coordinates hold end to end.
 //! * `pabopto2bsdf` refuses a single file: asserted, so the multi-file requirement is on record.
-//! * The same measurements in instrument coordinates (`#upphi 0`, flipped to the back side)
+//! * The same measurements in instrument coordinates (`#upphi 30`, flipped to the back side)
 //!   given to `pabopto2bsdf -t` produce the same BSDF as goniod's reading of them (flip +
-//!   upphi), written back in plain coordinates: goniod's transform is RADIANCE's.
+//!   upphi), written back in plain coordinates: goniod's transform is RADIANCE's. Two negative
+//!   controls (phi not mirrored, upphi with the wrong sign) show the comparison can fail.
 
 mod common;
 
