@@ -26,7 +26,7 @@ fn path(plan: u64) -> SweepPath {
             .map(|&phi| SweepSegment {
                 from: DetectorPos { theta: 5.0, phi },
                 to: DetectorPos { theta: 175.0, phi },
-                speed_deg_s: 200.0,
+                speed_deg_s: 150.0,
             })
             .collect(),
         rate_hz: 1000.0,

@@ -117,7 +117,7 @@ async fn calibrated_sweep(material: &str, seed: &str, phis: &[f64]) {
     let path = SweepPath {
         plan: 42,
         sample,
-        segments: fan(phis, 5.0, 180.0, 200.0),
+        segments: fan(phis, 5.0, 180.0, 150.0),
         rate_hz: 1000.0,
     };
     let expected: u64 = path

@@ -483,6 +483,11 @@ impl Device {
             ))
         } else if c.path.speed_deg_s.is_nan() || c.path.speed_deg_s <= 0.0 {
             Some((ErrorCode::BadArgument, "v must be > 0".to_string()))
+        } else if !self.speed_ok(&c) {
+            Some((
+                ErrorCode::BadArgument,
+                "v exceeds an axis' vmax (LIMITS?)".to_string(),
+            ))
         } else if !ends_ok {
             Some((
                 ErrorCode::SoftLimit,
@@ -516,6 +521,21 @@ impl Device {
         self.ok(tag, vec![f("n", count as f64), f("lamp", lamp)]);
         let dev = Arc::clone(self);
         std::thread::spawn(move || dev.sweep(c, count));
+    }
+
+    /// Whether each detector axis' share of the sweep speed is within its `vmax`.
+    fn speed_ok(&self, c: &SweepCmd) -> bool {
+        let len = c.path.length();
+        if len == 0.0 {
+            return true;
+        }
+        let k = &self.cfg.kinematics;
+        let share = |ax: Axis, d: f64| {
+            k.axis(ax)
+                .is_none_or(|l| c.path.speed_deg_s * d.abs() / len <= l.vmax)
+        };
+        share(Axis::DetTheta, c.path.to.theta - c.path.from.theta)
+            && share(Axis::DetPhi, c.path.to.phi - c.path.from.phi)
     }
 
     /// The sweep generator: one sample per DAQ period at positions fixed by the index.
