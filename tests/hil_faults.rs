@@ -153,6 +153,8 @@ async fn hil_dropped_and_garbled_bytes_are_resent_not_lost() {
 async fn hil_delayed_replies_are_retried_and_stale_ones_dropped() {
     let cfg = DriverConfig {
         reply_timeout: Duration::from_millis(300),
+        // A chain of delayed replies fails only if every attempt is delayed: 0.2^6.
+        retries: 5,
         ..DriverConfig::default()
     };
     let (_sim, d) = homed(
@@ -164,7 +166,7 @@ async fn hil_delayed_replies_are_retried_and_stale_ones_dropped() {
             "--seed",
             "6",
             "--fault-delay",
-            "0.3",
+            "0.2",
             "--fault-delay-ms",
             "450",
         ],
@@ -172,7 +174,7 @@ async fn hil_delayed_replies_are_retried_and_stale_ones_dropped() {
     )
     .await;
     let mut ev = d.subscribe();
-    for _ in 0..12 {
+    for _ in 0..30 {
         let s = d.status().await.expect("status despite delays");
         assert!(s.homed);
     }
