@@ -513,6 +513,53 @@ mod tests {
         assert!(free[3000] > 100.0 * median);
     }
 
+    /// Many small awkward configurations: clusters, near-duplicates, lines, horizon rings, grids.
+    /// Uncapped weights always partition the hemisphere exactly; capped ones never exceed it.
+    #[test]
+    fn awkward_configurations_partition_the_hemisphere() {
+        let mut rng = Rng(99);
+        for case in 0..300 {
+            let n = 1 + (rng.next() * 200.0) as usize;
+            let mut dirs: Vec<Dir> = Vec::with_capacity(n);
+            for k in 0..n {
+                let d = match case % 6 {
+                    // A tight cluster.
+                    0 => Angles::new(40.0 + 1e-6 * rng.next(), 10.0 + 1e-6 * rng.next()).dir(),
+                    // Exact and near duplicates.
+                    1 => {
+                        if k > 0 && rng.next() < 0.5 {
+                            dirs[k - 1]
+                        } else {
+                            rng.hemi()
+                        }
+                    }
+                    // Points on one meridian (collinear after projection).
+                    2 => Angles::new(90.0 * rng.next(), 30.0).dir(),
+                    // The horizon ring only.
+                    3 => Angles::new(90.0, 360.0 * rng.next()).dir(),
+                    // A coarse grid including the pole and the horizon.
+                    4 => Angles::new(15.0 * (k % 7) as f64, 45.0 * ((k / 7) % 8) as f64).dir(),
+                    _ => rng.hemi(),
+                };
+                dirs.push(d);
+            }
+            let free =
+                solid_angle_weights_with(&dirs, &SolidAngleOptions { cap_factor: None }).unwrap();
+            assert!(
+                free.iter().all(|w| w.is_finite() && *w >= 0.0),
+                "case {case}"
+            );
+            assert!(
+                (sum(&free) - 2.0 * PI).abs() < 1e-6,
+                "case {case}: {} points sum to {}",
+                n,
+                sum(&free)
+            );
+            let capped = solid_angle_weights(&dirs).unwrap();
+            assert!(sum(&capped) <= 2.0 * PI + 1e-6, "case {case}");
+        }
+    }
+
     #[test]
     fn disk_clip_is_exact() {
         // A big square around the disk: the intersection is the disk.
