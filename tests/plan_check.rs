@@ -38,7 +38,7 @@ fn the_issue_json_and_a_toml_plan_pass() {
     assert_eq!(code, 0, "{v}");
     assert!(v["points"].as_u64().unwrap() > 100_000);
     assert!(v["duration_s"].as_f64().unwrap() > 100.0);
-    assert!(v["bytes"].as_u64().unwrap() > v["points"].as_u64().unwrap() * 40);
+    assert!(v["bytes"].as_u64().unwrap() > v["points"].as_u64().unwrap() * 30);
     assert_eq!(v["violations"], serde_json::json!([]));
 
     let null_peak = write(

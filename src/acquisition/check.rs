@@ -9,12 +9,15 @@ use super::path::{self, BlockLayout, Segment};
 use super::plan::ScanPlan;
 use super::validate::{validate, Violation};
 use crate::device::AxisPositions;
-use crate::store::codec::RECORD_BYTES;
 use serde::{Deserialize, Serialize};
 
 /// Bytes the store spends per segment beyond its samples (row, key, page slack), measured
 /// on `goniod bench store` databases.
 pub const SEGMENT_OVERHEAD_BYTES: u64 = 200;
+
+/// Database bytes per sample: the deflated, byte-transposed segment BLOB measured 33.9 bytes
+/// per sample on gonio-sim scans (frosted glass, 12,926 samples), rounded up.
+pub const BYTES_PER_SAMPLE: u64 = 36;
 
 /// What `plan check` reports.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -45,7 +48,7 @@ pub fn check(plan: &ScanPlan, instrument: &InstrumentModel) -> PlanReport {
     PlanReport {
         points,
         duration_s: duration(plan, &layouts, instrument),
-        bytes: points * RECORD_BYTES as u64 + segments * SEGMENT_OVERHEAD_BYTES,
+        bytes: points * BYTES_PER_SAMPLE + segments * SEGMENT_OVERHEAD_BYTES,
         violations,
     }
 }
@@ -110,7 +113,7 @@ mod tests {
         );
         // At 1 kHz the samples alone take points/1000 seconds.
         assert!(r.duration_s > r.points as f64 / 1000.0, "{r:?}");
-        assert!(r.bytes > r.points * RECORD_BYTES as u64);
+        assert!(r.bytes > r.points * BYTES_PER_SAMPLE);
         let json = serde_json::to_value(&r).unwrap();
         for k in ["points", "duration_s", "bytes", "violations"] {
             assert!(json.get(k).is_some());

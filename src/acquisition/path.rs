@@ -120,7 +120,8 @@ impl Segment {
         let vmax = instrument.axis(Axis::DetPhi).vmax;
         let step = self.phi_step().abs();
         if vmax > 0.0 && step > 0.0 && step * daq > vmax {
-            vmax / step
+            // A hair under the limit, so rounding never asks the device for more than vmax.
+            vmax / step * (1.0 - 1e-6)
         } else {
             daq
         }
