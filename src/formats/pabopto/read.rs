@@ -77,6 +77,8 @@ pub enum Warning {
     DatapointsMismatch { declared: u64, actual: u64 },
     /// Points at an outgoing theta of exactly 90 (the horizon) were dropped.
     DroppedHorizon { count: usize, first_line: u64 },
+    /// A raw-calibration option was given for a file that is already DSF/BSDF; it was not used.
+    CalibrationIgnored,
     /// A Mountain key whose value is not a number was ignored.
     UnparsableKey {
         line: u64,
@@ -95,6 +97,11 @@ impl std::fmt::Display for Warning {
             Warning::DroppedHorizon { count, first_line } => write!(
                 f,
                 "dropped {count} data point(s) at outgoing theta 90 (first on line {first_line})"
+            ),
+            Warning::CalibrationIgnored => write!(
+                f,
+                "the file holds calibrated DSF/BSDF values; the raw scale/normalise option was \
+                 not used"
             ),
             Warning::UnparsableKey { line, key, text } => {
                 write!(f, "line {line}: #{key} `{text}` is not a number; ignored")
@@ -395,6 +402,10 @@ impl DataState {
             (Conversion::Dsf { .. }, _) => Calibration::AsMeasured,
             (Conversion::Deferred, _) => self.normalise(&header)?,
         };
+        let raw_file = matches!(header.format, Some(ValueFormat::Raw { .. }));
+        if !raw_file && opts.raw != RawHandling::Reject {
+            warnings.push(Warning::CalibrationIgnored);
+        }
         header.data_points = self.samples.len();
         header.negative_values = self.negative;
         if let Some(declared) = header.datapoints_in_file {
@@ -579,6 +590,15 @@ mod tests {
         let t = "#format: theta phi DSF\n#intheta 0\n#inphi 0\n60 0 0.5\n";
         let p = read_str(t, "x", &OPTS).unwrap();
         assert!((p.set.samples[0].value - 1.0).abs() < 1e-12);
+        // A scale given for a calibrated file is not applied, and the result says so.
+        let scaled = ReadOptions {
+            flip: false,
+            raw: RawHandling::Scale(3.0),
+        };
+        let p = read_str(t, "x", &scaled).unwrap();
+        assert!((p.set.samples[0].value - 1.0).abs() < 1e-12);
+        assert_eq!(p.calibration, Calibration::AsMeasured);
+        assert_eq!(p.warnings, vec![Warning::CalibrationIgnored]);
         let t = "#format: theta phi BSDF\n#colorimetry: CIE-XYZ\n#intheta 0\n#inphi 0\n60 0 0.1 0.2 0.3\n";
         let p = read_str(t, "x", &OPTS).unwrap();
         assert_eq!(p.set.samples[0].value, 0.2);
