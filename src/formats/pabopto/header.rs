@@ -164,7 +164,7 @@ impl Header {
                 self.intheta = Some(header_number(key, "theta", value, 0)?);
                 self.inphi = Some(header_number(key, "phi", value, 1)?);
             }
-            "front_integral" => match first_word(value).parse::<f64>() {
+            "front_integral" => match unquoted(first_word(value)).parse::<f64>() {
                 Ok(v) if v.is_finite() => self.front_integral = Some(v),
                 _ => {
                     self.front_integral = None;
@@ -174,7 +174,7 @@ impl Header {
                     });
                 }
             },
-            "datapoints_in_file" => match first_word(value).parse::<u64>() {
+            "datapoints_in_file" => match unquoted(first_word(value)).parse::<u64>() {
                 Ok(v) => self.datapoints_in_file = Some(v),
                 Err(_) => {
                     self.datapoints_in_file = None;
@@ -202,6 +202,11 @@ fn split_key(rest: &str) -> (&str, &str) {
 
 fn first_word(value: &str) -> &str {
     value.split_ascii_whitespace().next().unwrap_or("")
+}
+
+/// Mountain quotes some values (`"0.53"`); its own keys are read through the quotes.
+fn unquoted(word: &str) -> &str {
+    word.trim_matches('"')
 }
 
 /// `"text"` → `text` (up to the closing quote, as RADIANCE's `%[^"]`); an unquoted name is
@@ -356,6 +361,11 @@ mod tests {
                 .sample_name
                 .as_deref(),
             Some("open")
+        );
+        let h = apply(&["front_integral \"0.53\"", "datapoints_in_file\t\"12\""]).unwrap();
+        assert_eq!(
+            (h.front_integral, h.datapoints_in_file),
+            (Some(0.53), Some(12))
         );
         let mut h = Header::default();
         assert!(matches!(
