@@ -1,13 +1,206 @@
-//! `goniod bench ward`: Ward route speed and accuracy.
+//! `goniod bench ward`: inputs and truth metrics for the Ward-route benchmark against
+//! RADIANCE (`bench/ward_vs_radiance.sh` runs both routes on the same files and times them).
 //!
-//! Owned by the Ward route (issue 7) work; replace this placeholder with the real command.
+//! * `goniod bench ward generate --case iso|aniso --dir DIR`: writes pgII-like synthetic
+//!   pab-opto files of the case's analytic truth (one measured component, since
+//!   `pabopto2bsdf` takes one set at a time).
+//! * `goniod bench ward score --case iso|aniso XML...`: truth metrics (`goniod::fit::metrics`)
+//!   of each XML at the measured incident directions and at unmeasured ones between them.
 
-use anyhow::Result;
+use anyhow::{bail, Context, Result};
+use goniod::bsdf::{Angles, Bsdf, Component, Dir, Hemisphere, Side};
+use goniod::fit::metrics;
+use goniod::fit::ward::synth::{scan, PeakBsdf, ScanPlan};
+use goniod::formats::pabopto::{self, WriteHeader};
+use goniod::formats::xml;
+use std::path::PathBuf;
 
 /// Arguments of `goniod bench ward`.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    #[command(subcommand)]
+    pub action: Action,
+}
 
-pub fn run(_args: Args) -> Result<()> {
-    anyhow::bail!("`goniod bench ward` is not available in this build yet")
+#[derive(clap::Subcommand, Debug)]
+pub enum Action {
+    /// Write the case's synthetic pab-opto files.
+    Generate {
+        /// `iso` (6 incidences, ~80k points each) or `aniso` (25 incidences).
+        #[arg(long)]
+        case: String,
+        #[arg(long)]
+        dir: PathBuf,
+        /// Along-path step, degrees (smaller: more points).
+        #[arg(long)]
+        step: Option<f64>,
+    },
+    /// Truth metrics of XML files against the case's truth.
+    Score {
+        #[arg(long)]
+        case: String,
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
+}
+
+/// A benchmark case: its truth, component, measured incidences and sampling.
+struct Case {
+    truth: PeakBsdf,
+    component: Component,
+    measured: Vec<Angles>,
+    unmeasured: Vec<Angles>,
+    plan: ScanPlan,
+    patch: (f64, f64),
+}
+
+fn case(name: &str, step: Option<f64>) -> Result<Case> {
+    Ok(match name {
+        // A frosted-glass-like transmitter with RADIANCE's failure peak (REFERENCE §5:
+        // sigma 8 degrees, 5.1/sr).
+        "iso" => Case {
+            truth: PeakBsdf {
+                kd: 0.05,
+                peak: 5.1,
+                sigma_deg: 8.0,
+                elongation: 1.0,
+                kind: Hemisphere::Transmission,
+                redirect_deg: 0.0,
+            },
+            component: Component::new(Side::Front, Hemisphere::Transmission),
+            measured: [0.0, 15.0, 30.0, 45.0, 60.0, 75.0]
+                .iter()
+                .map(|&t| Angles::new(t, 0.0))
+                .collect(),
+            unmeasured: [7.5, 22.5, 37.5, 52.5, 67.5]
+                .iter()
+                .map(|&t| Angles::new(t, 90.0))
+                .collect(),
+            plan: ScanPlan {
+                step_deg: step.unwrap_or(0.15),
+                noise: 0.03,
+                additive_noise: 1e-4,
+                blind_deg: 3.0,
+                ..ScanPlan::default()
+            },
+            patch: (9.0, 0.1),
+        },
+        // A redirecting, elongated reflection lobe (daylight-redirecting film-like).
+        "aniso" => {
+            let mut measured = vec![Angles::new(0.0, 0.0)];
+            for &t in &[20.0, 40.0, 60.0] {
+                for k in 0..8 {
+                    measured.push(Angles::new(t, 45.0 * k as f64));
+                }
+            }
+            Case {
+                truth: PeakBsdf {
+                    kd: 0.1,
+                    peak: 6.0,
+                    sigma_deg: 5.0,
+                    elongation: 2.0,
+                    kind: Hemisphere::Reflection,
+                    redirect_deg: 15.0,
+                },
+                component: Component::new(Side::Front, Hemisphere::Reflection),
+                measured,
+                unmeasured: vec![
+                    Angles::new(10.0, 22.5),
+                    Angles::new(30.0, 67.5),
+                    Angles::new(50.0, 202.5),
+                    Angles::new(30.0, 292.5),
+                ],
+                plan: ScanPlan {
+                    step_deg: step.unwrap_or(0.6),
+                    noise: 0.03,
+                    additive_noise: 1e-4,
+                    blind_deg: 3.0,
+                    ..ScanPlan::default()
+                },
+                patch: (6.0, 0.25),
+            }
+        }
+        other => bail!("unknown case `{other}`: use iso or aniso"),
+    })
+}
+
+pub fn run(args: Args) -> Result<()> {
+    match args.action {
+        Action::Generate {
+            case: name,
+            dir,
+            step,
+        } => {
+            let c = case(&name, step)?;
+            std::fs::create_dir_all(&dir)
+                .with_context(|| format!("cannot create {}", dir.display()))?;
+            let mut total = 0;
+            for (k, a) in c.measured.iter().enumerate() {
+                let inc = a.dir();
+                let mut plan = c.plan.clone();
+                plan.seed = 1000 + k as u64;
+                plan.patch = Some((c.truth.peak_dir(inc), c.patch.0, c.patch.1));
+                let mut set = scan(&c.truth, inc, c.component, &plan);
+                // pabopto2bsdf aborts on an outgoing theta of exactly 90; synth never makes one.
+                set.label = Some(format!("bench-{name}"));
+                let path = dir.join(format!("{name}_{k:02}.txt"));
+                let mut f = std::io::BufWriter::new(
+                    std::fs::File::create(&path)
+                        .with_context(|| format!("cannot write {}", path.display()))?,
+                );
+                pabopto::write(&set, &WriteHeader::default(), &mut f)?;
+                total += set.samples.len();
+            }
+            println!(
+                "wrote {} files, {} points ({} per file) to {}",
+                c.measured.len(),
+                total,
+                total / c.measured.len().max(1),
+                dir.display()
+            );
+            Ok(())
+        }
+        Action::Score { case: name, files } => {
+            let c = case(&name, None)?;
+            let measured: Vec<Dir> = c.measured.iter().map(|a| a.dir()).collect();
+            let unmeasured: Vec<Dir> = c.unmeasured.iter().map(|a| a.dir()).collect();
+            let mut out = serde_json::Map::new();
+            for f in &files {
+                let text = std::fs::read_to_string(f)
+                    .with_context(|| format!("cannot read {}", f.display()))?;
+                let model = xml::read(&text, &f.display().to_string())?;
+                let m = metrics::score(&c.truth, &model, &measured, metrics::DEFAULT_GRID)?;
+                let u = metrics::score(&c.truth, &model, &unmeasured, metrics::DEFAULT_GRID)?;
+                // Peak height at a measured incidence: the model's value at the truth's peak.
+                let inc = c.measured[2].dir();
+                let pd = c.truth.peak_dir(inc);
+                let peak_model = model.eval(inc, pd);
+                let peak_truth = c.truth.eval(inc, pd);
+                out.insert(
+                    f.display().to_string(),
+                    serde_json::json!({
+                        "measured": m,
+                        "unmeasured": u,
+                        "bytes": text.len(),
+                        "peak": {"model": peak_model, "truth": peak_truth},
+                    }),
+                );
+            }
+            println!("{}", serde_json::to_string_pretty(&out)?);
+            Ok(())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cases_exist() {
+        assert_eq!(case("iso", None).unwrap().measured.len(), 6);
+        assert_eq!(case("aniso", None).unwrap().measured.len(), 25);
+        assert!(case("x", None).is_err());
+        let _ = Bsdf::components(&case("iso", None).unwrap().truth);
+    }
 }

@@ -390,7 +390,98 @@ pub struct WardModel {
     id: u64,
 }
 
-type CacheEntry = (u64, Component, [u64; 3], Arc<Vec<Lobe>>);
+type CacheEntry = (u64, Component, [u64; 3], Arc<LobeField>);
+
+/// Exponent below which a lobe's contribution is dropped (e^-20 ~ 2e-9 of its peak).
+const CUTOFF: f64 = -20.0;
+
+/// The interpolated lobes of one incident direction, with a spatial index for evaluation.
+///
+/// An interpolated set holds hundreds of lobes, and a tensor tree evaluates it at thousands
+/// of outgoing directions; most lobes are negligible at any one of them. The outgoing
+/// hemisphere's equal-area square is cut into `BUCKETS x BUCKETS` cells, and each cell lists
+/// the lobes that reach it above [`CUTOFF`], so an evaluation visits only those.
+#[derive(Debug)]
+pub struct LobeField {
+    pub lobes: Vec<Lobe>,
+    zsign: f64,
+    buckets: Vec<Vec<u32>>,
+}
+
+const BUCKETS: usize = 16;
+
+impl LobeField {
+    pub fn new(lobes: Vec<Lobe>) -> LobeField {
+        let up = lobes.iter().filter(|l| l.dir.z() >= 0.0).count();
+        let zsign = if 2 * up >= lobes.len() { 1.0 } else { -1.0 };
+        if lobes.len() < 48 {
+            return LobeField {
+                lobes,
+                zsign,
+                buckets: Vec::new(),
+            };
+        }
+        let n = BUCKETS;
+        let reach: Vec<f64> = lobes
+            .iter()
+            .map(|l| (1.0 + CUTOFF * l.r2).clamp(-1.0, 1.0).acos())
+            .collect();
+        let mut buckets = vec![Vec::new(); n * n];
+        for iy in 0..n {
+            for ix in 0..n {
+                let f = |a: f64, b: f64| lobes::from_square(a / n as f64, b / n as f64, zsign);
+                let c = f(ix as f64 + 0.5, iy as f64 + 0.5);
+                // The cell's angular radius: farthest corner or edge midpoint from the centre.
+                let mut rho = 0.0f64;
+                for (a, b) in [
+                    (0.0, 0.0),
+                    (1.0, 0.0),
+                    (0.0, 1.0),
+                    (1.0, 1.0),
+                    (0.5, 0.0),
+                    (0.0, 0.5),
+                    (1.0, 0.5),
+                    (0.5, 1.0),
+                ] {
+                    let p = f(ix as f64 + a, iy as f64 + b);
+                    rho = rho.max(c.dot(p).clamp(-1.0, 1.0).acos());
+                }
+                let list = &mut buckets[iy * n + ix];
+                for (k, l) in lobes.iter().enumerate() {
+                    let ang = l.dir.vec().dot(c).clamp(-1.0, 1.0).acos();
+                    if ang <= rho * 1.05 + reach[k] {
+                        list.push(k as u32);
+                    }
+                }
+            }
+        }
+        LobeField {
+            lobes,
+            zsign,
+            buckets,
+        }
+    }
+
+    /// DSF toward `w`.
+    pub fn dsf(&self, w: DVec3) -> f64 {
+        if self.buckets.is_empty() || w.z * self.zsign < 0.0 {
+            return lobes::dsf(&self.lobes, w);
+        }
+        let n = BUCKETS;
+        let (sx, sy) = lobes::to_square(w);
+        let ix = ((sx * n as f64) as usize).min(n - 1);
+        let iy = ((sy * n as f64) as usize).min(n - 1);
+        let mut s = 0.0;
+        for &k in &self.buckets[iy * n + ix] {
+            let l = &self.lobes[k as usize];
+            let e = (l.dir.vec().dot(w) - 1.0) / l.r2;
+            if e > CUTOFF {
+                s += l.peak * e.exp();
+            }
+        }
+        s
+    }
+}
 
 thread_local! {
     /// The last few interpolated lobe sets per thread: evaluating many outgoing directions for
@@ -413,7 +504,7 @@ impl WardModel {
 
     /// Interpolated lobes (true frame, DSF) for `incident` in component `c`; empty if `c` was
     /// not measured.
-    pub fn lobes_at(&self, c: Component, incident: Dir) -> Arc<Vec<Lobe>> {
+    pub fn lobes_at(&self, c: Component, incident: Dir) -> Arc<LobeField> {
         let key = [
             incident.x().to_bits(),
             incident.y().to_bits(),
@@ -441,7 +532,7 @@ impl WardModel {
                 l
             }
         };
-        let lobes = Arc::new(lobes);
+        let lobes = Arc::new(LobeField::new(lobes));
         CACHE.with(|cache| {
             let mut cache = cache.borrow_mut();
             if cache.len() >= 8 {
@@ -460,7 +551,11 @@ impl WardModel {
     /// Sum of interpolated lobe volumes at `incident` (the model's DSF integral over the sphere,
     /// before clipping to the hemisphere).
     pub fn volume_at(&self, c: Component, incident: Dir) -> f64 {
-        self.lobes_at(c, incident).iter().map(|l| l.volume()).sum()
+        self.lobes_at(c, incident)
+            .lobes
+            .iter()
+            .map(|l| l.volume())
+            .sum()
     }
 
     /// The narrowest lobe of any vertex (FWHM, radians), for choosing an output resolution.
@@ -481,9 +576,9 @@ impl Bsdf for WardModel {
         let Some(m) = self.component(c) else {
             return 0.0;
         };
-        let lobes = self.lobes_at(c, incident);
+        let field = self.lobes_at(c, incident);
         let w = outgoing.vec();
-        lobes::dsf_to_bsdf(lobes::dsf(&lobes, w), w).max(m.floor)
+        lobes::dsf_to_bsdf(field.dsf(w), w).max(m.floor)
     }
 
     fn components(&self) -> Vec<Component> {
@@ -511,5 +606,35 @@ impl Bsdf for WardModel {
         crate::bsdf::shirley_chiu::integrate_hemisphere(incident, kind, 128, |o| {
             self.eval(incident, o)
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bsdf::geom::Angles;
+
+    #[test]
+    fn indexed_field_matches_the_plain_sum() {
+        let mut lobes = Vec::new();
+        for k in 0..200 {
+            let t = (k * 37 % 85) as f64;
+            let p = (k * 53 % 360) as f64;
+            let s = 0.5 + (k % 13) as f64;
+            lobes.push(Lobe {
+                dir: Angles::new(t, p).dir(),
+                r2: s.to_radians().powi(2),
+                peak: 1.0 + (k % 7) as f64,
+            });
+        }
+        let f = LobeField::new(lobes.clone());
+        assert!(!f.buckets.is_empty());
+        for k in 0..2000 {
+            let w = Angles::new((k * 7 % 900) as f64 / 10.0, (k * 131 % 3600) as f64 / 10.0)
+                .dir()
+                .vec();
+            let (a, b) = (f.dsf(w), lobes::dsf(&lobes, w));
+            assert!((a - b).abs() <= 1e-7 * b.max(1e-3), "{w:?}: {a} vs {b}");
+        }
     }
 }

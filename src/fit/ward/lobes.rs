@@ -214,13 +214,13 @@ impl LobeSet {
 
 /// Lambert azimuthal (equal-area) then Shirley-Chiu: a point on `[0,1]^2` where equal areas
 /// are equal solid angles (the hemisphere is 2 pi).
-fn to_square(w: DVec3) -> (f64, f64) {
+pub(crate) fn to_square(w: DVec3) -> (f64, f64) {
     let s = (1.0 + w.z.abs()).sqrt();
     shirley_chiu::disk_to_square((w.x / s).clamp(-1.0, 1.0), (w.y / s).clamp(-1.0, 1.0))
 }
 
 /// Inverse of [`to_square`] in the hemisphere of sign `zsign`.
-fn from_square(sx: f64, sy: f64, zsign: f64) -> DVec3 {
+pub(crate) fn from_square(sx: f64, sy: f64, zsign: f64) -> DVec3 {
     let (x, y) = shirley_chiu::square_to_disk(sx, sy);
     let rho2 = (x * x + y * y).min(1.0);
     // |z| = 1 - rho^2 for the Lambert map with radius 1 at the horizon.
