@@ -250,3 +250,40 @@ async fn lamp_drift_suspends_the_scan() {
     assert_eq!(r.state_reason.as_deref(), Some("lamp replaced"));
     h.shutdown().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn forced_abort_reaches_a_running_engine_and_frees_a_stuck_scan() {
+    let b = bench(&[]).await;
+    let a = b.submit(PLAN).await;
+    let h = b.engine();
+    b.wait(a, "first samples", |r| r.done_samples > 0).await;
+    // As `goniod scan abort` does from another process: through the database only.
+    goniod::acquisition::engine::force_stop(&b.store, a, "forced by operator")
+        .await
+        .unwrap();
+    let r = b.wait(a, "aborted", |r| r.state == "aborted").await;
+    assert_eq!(r.state_reason.as_deref(), Some("forced by operator"));
+    // The engine noticed at its next checkpoint and stopped measuring.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let n = b.store.sample_count(a).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(b.store.sample_count(a).await.unwrap(), n);
+    assert!(n < r.total_samples);
+    h.shutdown().await.unwrap();
+
+    // A scan stuck in `stopping` with no engine at all is freed too.
+    let stuck = b.submit(SMALL).await;
+    b.store
+        .set_scan_state(stuck, "stopping", None)
+        .await
+        .unwrap();
+    let to = goniod::acquisition::engine::force_stop(&b.store, stuck, "stuck")
+        .await
+        .unwrap();
+    assert_eq!(to.as_str(), "aborted");
+    assert!(
+        goniod::acquisition::engine::force_stop(&b.store, stuck, "again")
+            .await
+            .is_err()
+    );
+}

@@ -206,6 +206,27 @@ pub async fn continue_scan(store: &Store, scan: i64) -> Result<(), EngineError> 
     Ok(())
 }
 
+/// The way out of a stuck state: moves a scan that is not over (queued, running, pausing,
+/// paused, suspended, stopping) to where [`RunState::force`] lands, with the reason recorded.
+/// An engine working on the scan (in this or another process) stops at its next checkpoint.
+pub async fn force_stop(store: &Store, scan: i64, reason: &str) -> Result<RunState, EngineError> {
+    let rec = store.scan(scan).await?;
+    let state = RunState::parse(&rec.state).unwrap_or(RunState::Failed);
+    if state.is_final() {
+        return Err(EngineError::Run(format!(
+            "scan {scan} is already {state}; nothing to stop"
+        )));
+    }
+    let to = state.force();
+    store
+        .begin_interruption(scan, None, "forced", None, reason)
+        .await?;
+    store
+        .set_scan_state(scan, to.as_str(), Some(reason))
+        .await?;
+    Ok(to)
+}
+
 /// A handle on a spawned engine.
 pub struct EngineHandle {
     commands: mpsc::Sender<Command>,
@@ -1090,6 +1111,16 @@ impl Engine {
             .commit_segment(ctx.scan, Some(ctx.run), &row, samples)
             .await?;
         ctx.done += samples.len() as u64;
+        // Another process (`goniod scan abort`) may have forced the scan out of its state:
+        // honour it at this checkpoint.
+        let now = self.store.scan(ctx.scan).await?;
+        if now.state == RunState::Aborted.as_str() || now.state == RunState::Failed.as_str() {
+            let _ = self.bounded("STOP", self.dev.stop()).await;
+            return Err(Stop::Aborted(
+                now.state_reason
+                    .unwrap_or_else(|| "aborted from another process".into()),
+            ));
+        }
         let state = if ctx.paused_requested {
             RunState::Pausing
         } else {

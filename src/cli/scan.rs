@@ -6,7 +6,9 @@
 
 use anyhow::{bail, Context, Result};
 use goniod::acquisition::connect::{connect_serial, sim_next_to, SimProcess};
-use goniod::acquisition::engine::{continue_scan, submit, Engine, EngineConfig, Mode, Submission};
+use goniod::acquisition::engine::{
+    continue_scan, force_stop, submit, Engine, EngineConfig, Mode, Submission,
+};
 use goniod::acquisition::kinematics::InstrumentModel;
 use goniod::acquisition::plan::{PlanFormat, ScanPlan};
 use goniod::device::Goniometer;
@@ -30,6 +32,10 @@ pub enum ScanCommand {
     Resume(DeviceArgs),
     /// Put an aborted or failed scan back in the queue as a new run.
     Continue(ScanIdArgs),
+    /// Abort a scan from outside its engine (also the way out of a stuck `pausing` or
+    /// `stopping`): the data is kept, the reason recorded, a running engine stops at its next
+    /// checkpoint.
+    Abort(AbortArgs),
     /// List the scans in the database.
     List(DbArgs),
     /// Print the instrument model (kinematics, ranges) a device reports, as JSON.
@@ -46,6 +52,16 @@ pub struct DbArgs {
 #[derive(clap::Args, Debug)]
 pub struct ScanIdArgs {
     pub scan: i64,
+    #[command(flatten)]
+    pub db: DbArgs,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct AbortArgs {
+    pub scan: i64,
+    /// Why (recorded with the scan).
+    #[arg(long, default_value = "aborted by operator")]
+    pub reason: String,
     #[command(flatten)]
     pub db: DbArgs,
 }
@@ -104,6 +120,12 @@ pub fn run(args: Args) -> Result<()> {
                 let store = Store::open(&a.db.database).await?;
                 continue_scan(&store, a.scan).await?;
                 println!("scan {} queued to continue", a.scan);
+                Ok(())
+            }
+            ScanCommand::Abort(a) => {
+                let store = Store::open(&a.db.database).await?;
+                let to = force_stop(&store, a.scan, &a.reason).await?;
+                println!("scan {} {to}", a.scan);
                 Ok(())
             }
             ScanCommand::List(a) => {
