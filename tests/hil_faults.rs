@@ -44,6 +44,7 @@ async fn homed(args: &[&str], cfg: DriverConfig) -> (Sim, Driver) {
     let sim = spawn(args);
     let d = connect(&sim, cfg).await;
     d.home().await.expect("home");
+    d.set_shutter(true).await.expect("shutter");
     (sim, d)
 }
 
@@ -103,7 +104,10 @@ async fn hil_reset_mid_sweep_recovers_and_resumes_exactly() {
         dev_events.contains(&DeviceEvent::Reset { recovered: true }),
         "{dev_events:?}"
     );
-    assert!(d.status().await.unwrap().homed);
+    let st = d.status().await.unwrap();
+    assert!(st.homed && st.shutter_open, "settings not restored: {st:?}");
+    // The data are real signal, not dark: the diffuse paper is far above the dark floor.
+    assert!(samples.iter().filter(|s| s.range > 0).count() > samples.len() / 2);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -332,3 +332,42 @@ async fn hil_tcp_transport_speaks_the_same_protocol() {
     assert!(err.is_none(), "{err:?}");
     assert_complete(&samples, n);
 }
+
+/// The in-memory transport runs the same driver against an in-process simulator.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hil_memory_transport_runs_in_process() {
+    let (t, peer) = goniod::device::MemoryTransport::pair();
+    let cfg = gonio_sim::device::SimConfig {
+        speed: 1000.0,
+        ..Default::default()
+    };
+    gonio_sim::server::serve_memory(peer, cfg, preset("clear-glass").unwrap());
+    let d = goniod::device::Driver::connect(Box::new(t), DriverConfig::default())
+        .await
+        .unwrap();
+    d.home().await.unwrap();
+    // The device powers up with the shutter closed.
+    d.set_shutter(true).await.unwrap();
+    let path = SweepPath {
+        plan: 3,
+        sample: SamplePose {
+            theta: 0.0,
+            phi: 0.0,
+        },
+        segments: fan(&[0.0], 170.0, 180.0, 10.0),
+        rate_hz: 1000.0,
+    };
+    let n = path.segments[0].sample_count(1000.0) as u64;
+    let (samples, _, err) = collect(d.sweep(path).await.unwrap()).await;
+    assert!(err.is_none(), "{err:?}");
+    assert_complete(&samples, n);
+    // Clear glass: the straight-through peak is by far the brightest sample.
+    let peak = samples
+        .iter()
+        .max_by(|a, b| {
+            (a.signal * 10f64.powi(a.range as i32))
+                .total_cmp(&(b.signal * 10f64.powi(b.range as i32)))
+        })
+        .unwrap();
+    assert!(peak.detector.theta > 179.0, "{:?}", peak.detector);
+}

@@ -176,3 +176,58 @@ pub fn serve_tcp(addr: &str, cfg: SimConfig, material: Material) -> anyhow::Resu
     }
     Ok(())
 }
+
+/// Blocking reads from the driver side of a [`MemoryTransport`](goniod::device::MemoryTransport).
+struct PeerReader {
+    rx: tokio::sync::mpsc::Receiver<Vec<u8>>,
+    pending: Vec<u8>,
+}
+
+impl Read for PeerReader {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        if self.pending.is_empty() {
+            match self.rx.blocking_recv() {
+                Some(b) => self.pending = b,
+                None => return Ok(0),
+            }
+        }
+        let n = buf.len().min(self.pending.len());
+        buf[..n].copy_from_slice(&self.pending[..n]);
+        self.pending.drain(..n);
+        Ok(n)
+    }
+}
+
+/// Blocking writes to the driver side of a memory transport.
+struct PeerWriter {
+    tx: tokio::sync::mpsc::Sender<Result<Vec<u8>, String>>,
+}
+
+impl Write for PeerWriter {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.tx
+            .blocking_send(Ok(buf.to_vec()))
+            .map_err(|_| std::io::Error::new(ErrorKind::BrokenPipe, "driver gone"))?;
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+/// Serves the simulator in-process over a memory transport, on its own threads (call it from
+/// outside async code or from `spawn_blocking`; it returns at once). For tests and demos that
+/// need no pty.
+pub fn serve_memory(
+    peer: goniod::device::transport::MemoryPeer,
+    cfg: SimConfig,
+    material: Material,
+) {
+    std::thread::spawn(move || {
+        let reader = PeerReader {
+            rx: peer.rx,
+            pending: Vec::new(),
+        };
+        serve(reader, PeerWriter { tx: peer.tx }, cfg, material);
+    });
+}

@@ -79,6 +79,16 @@ struct Inner {
     positions: Mutex<AxisPositions>,
     /// Bumped after each recovery attempt, with its success.
     recovered: watch::Sender<(u64, bool)>,
+    /// Detector settings made through the driver, re-applied after a reset.
+    settings: Mutex<Settings>,
+}
+
+/// Settings a reset loses and recovery restores.
+#[derive(Clone, Copy, Debug, Default)]
+struct Settings {
+    shutter_open: Option<bool>,
+    range: Option<RangeMode>,
+    integration_ms: Option<f64>,
 }
 
 /// The driver. Cheap to share: wrap it in an `Arc` (it is `Send + Sync`).
@@ -142,6 +152,7 @@ impl Driver {
             }),
             positions: Mutex::new(AxisPositions::from_array([0.0; 4])),
             recovered,
+            settings: Mutex::new(Settings::default()),
         });
         tokio::spawn(reader(Arc::clone(&inner), link));
         inner.initialise().await?;
@@ -384,7 +395,20 @@ impl Inner {
                     id.serial
                 )));
             }
-            self.home().await
+            self.home().await?;
+            // The reset closed the shutter and reset range and integration: restore them.
+            let st = *lock(&self.settings);
+            let q = self.quick();
+            if let Some(open) = st.shutter_open {
+                self.request(Command::Shutter(open), q).await?;
+            }
+            if let Some(r) = st.range {
+                self.request(Command::Range(r), q).await?;
+            }
+            if let Some(ms) = st.integration_ms {
+                self.request(Command::Integration(ms), q).await?;
+            }
+            Ok(())
         }
         .await;
         let ok = result.is_ok();
@@ -476,20 +500,18 @@ impl Goniometer for Driver {
     fn set_shutter(&self, open: bool) -> BoxFuture<'_, Result<(), DeviceError>> {
         Box::pin(async move {
             let q = self.inner.quick();
-            self.inner
-                .request(Command::Shutter(open), q)
-                .await
-                .map(|_| ())
+            self.inner.request(Command::Shutter(open), q).await?;
+            lock(&self.inner.settings).shutter_open = Some(open);
+            Ok(())
         })
     }
 
     fn set_range(&self, mode: RangeMode) -> BoxFuture<'_, Result<(), DeviceError>> {
         Box::pin(async move {
             let q = self.inner.quick();
-            self.inner
-                .request(Command::Range(mode), q)
-                .await
-                .map(|_| ())
+            self.inner.request(Command::Range(mode), q).await?;
+            lock(&self.inner.settings).range = Some(mode);
+            Ok(())
         })
     }
 
@@ -499,10 +521,9 @@ impl Goniometer for Driver {
                 return Err(DeviceError::Invalid(format!("integration time {ms} ms")));
             }
             let q = self.inner.quick();
-            self.inner
-                .request(Command::Integration(ms), q)
-                .await
-                .map(|_| ())
+            self.inner.request(Command::Integration(ms), q).await?;
+            lock(&self.inner.settings).integration_ms = Some(ms);
+            Ok(())
         })
     }
 
