@@ -114,6 +114,11 @@ async fn pause_resume_abort_continue_and_fifo_queue() {
     let h = b.engine();
 
     b.wait(a, "first samples", |r| r.done_samples > 0).await;
+    // Progress is in samples against a total known from the start.
+    let total = b.store.scan(a).await.unwrap().total_samples;
+    let p = h.progress().borrow().clone().expect("progress published");
+    assert_eq!((p.scan, p.total), (a, total));
+    assert!(p.done > 0 && p.done <= p.total && p.eta_s.is_finite() && p.eta_s >= 0.0);
     h.send(Command::Pause(a)).await.unwrap();
     let paused = b.wait(a, "paused", |r| r.state == "paused").await;
     // Paused at a segment boundary: the counter equals the committed samples and stays put.

@@ -568,7 +568,7 @@ impl Engine {
             .set_scan_state(rec.id, RunState::Running.as_str(), None)
             .await?;
         let dev = self.dev.clone();
-        self.bounded("HOME", dev.home())
+        self.home(&dev)
             .await
             .map_err(|e| Stop::Failed(format!("homing failed: {e}")))?;
         let cal = match rec
@@ -684,6 +684,26 @@ impl Engine {
                 }
             });
         Ok(path::peak_rows(b, centre, peak.step_deg, &ctx.model))
+    }
+
+    /// Homes, first stopping whatever the previous scan (or a dead process) left moving: a
+    /// device still finishing an aborted sweep answers `busy` for a moment.
+    async fn home(&self, dev: &Arc<dyn Goniometer>) -> Result<(), DeviceError> {
+        let _ = self.bounded("STOP", dev.stop()).await;
+        let mut attempt = 0;
+        loop {
+            match self.bounded("HOME", dev.home()).await {
+                Err(e)
+                    if e.code() == Some(crate::device::goniometer::ErrorCode::Busy)
+                        && attempt < 10 =>
+                {
+                    attempt += 1;
+                    let _ = self.bounded("STOP", dev.stop()).await;
+                    tokio::time::sleep(Duration::from_millis(200)).await;
+                }
+                r => return r,
+            }
+        }
     }
 
     /// Dark readings per range with the shutter closed, then the lamp reference.
