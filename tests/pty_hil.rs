@@ -371,3 +371,44 @@ async fn hil_memory_transport_runs_in_process() {
         .unwrap();
     assert!(peak.detector.theta > 179.0, "{:?}", peak.detector);
 }
+
+/// At 115200 baud the line carries ~230 samples/s, below the 1 kHz DAQ: the device slows the
+/// sweep and says so, and still every sample arrives once, in order.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pty_back_pressure_slows_the_sweep_and_loses_nothing() {
+    let sim = spawn(&[
+        "--material",
+        "diffuse-paper",
+        "--speed",
+        "1000",
+        "--baud",
+        "115200",
+    ]);
+    let d = connect(&sim, DriverConfig::default()).await;
+    d.home().await.unwrap();
+    d.set_shutter(true).await.unwrap();
+    let mut ev = d.subscribe();
+    let path = SweepPath {
+        plan: 4,
+        sample: SamplePose {
+            theta: 45.0,
+            phi: 0.0,
+        },
+        segments: fan(&[180.0], 10.0, 40.0, 100.0),
+        rate_hz: 1000.0,
+    };
+    let n = path.segments[0].sample_count(1000.0) as u64;
+    let t = std::time::Instant::now();
+    let (samples, _, err) = collect(d.sweep(path).await.unwrap()).await;
+    assert!(err.is_none(), "{err:?}");
+    assert_complete(&samples, n);
+    let events = drain(&mut ev);
+    assert!(
+        events
+            .iter()
+            .any(|e| matches!(e, goniod::device::DeviceEvent::Throttled { .. })),
+        "{events:?}"
+    );
+    // 301 lines of ~50 bytes at 11520 bytes/s cannot take less than ~1.3 s.
+    assert!(t.elapsed().as_secs_f64() > 1.0, "{:?}", t.elapsed());
+}
