@@ -1,0 +1,340 @@
+//! The simulated controller: state, one handler per verb, and the sweep generator.
+//!
+//! Requests arrive from the line reader ([`crate::server`]) on a channel and are handled one at
+//! a time on the device thread; a sweep runs on its own thread so `STOP`, `STATUS?` and
+//! `RESEND` are served while it streams. All output goes through one bounded channel to the
+//! paced line writer: when it is full the sweep thread blocks, which is the device slowing the
+//! head (back-pressure), announced once per segment with `! THROTTLE`. Nothing is dropped.
+//!
+//! This module holds the state, the dispatch and the one-line verbs (`STOP`, `LAMP?`,
+//! `SHUTTER`, `RANGE`, `INT`, `CRC`); the others live by concern: [`query`] (`ID?`, `DET?`,
+//! `STATUS?`), [`motion`] (`HOME`, `MOVE`), [`detector`] (`READ`) and [`sweep`] (`SWEEP`,
+//! `RESEND`).
+
+mod detector;
+mod motion;
+mod query;
+mod sweep;
+
+use crate::faults::FaultConfig;
+use crate::instrument::{Instrument, InstrumentConfig};
+use crate::material::Material;
+use goniod::device::geometry::{Axis, AxisPositions, DetectorPos, SamplePose};
+use goniod::device::goniometer::{AxisLimits, Kinematics, RangeMode, SampleStatus};
+use goniod::device::protocol::{
+    encode, sanitize_text, Command, ErrorCode, Event, Field, Frame, Outcome,
+};
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+/// Everything configurable about the simulator (`gonio-sim --config FILE`, flags override).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimConfig {
+    /// Seed of every random decision (noise, faults).
+    pub seed: u64,
+    /// Simulated clock speed relative to real time (motion, DAQ), e.g. 1000.
+    pub speed: f64,
+    /// Line pacing in baud (10 bit times per byte); 0 disables pacing.
+    pub baud: u32,
+    /// Sweep output buffer, lines. When full the sweep slows.
+    pub buffer_lines: usize,
+    /// Samples kept for `RESEND`.
+    pub replay_samples: usize,
+    pub instrument: InstrumentConfig,
+    pub kinematics: Kinematics,
+    pub faults: FaultConfig,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        let ax = |axis, min, max, vmax, amax| AxisLimits {
+            axis,
+            min,
+            max,
+            vmax,
+            amax,
+        };
+        SimConfig {
+            seed: 1,
+            speed: 1.0,
+            baud: 0,
+            buffer_lines: 256,
+            replay_samples: 8192,
+            instrument: InstrumentConfig::default(),
+            kinematics: Kinematics {
+                axes: vec![
+                    ax(Axis::SampleTheta, 0.0, 180.0, 30.0, 60.0),
+                    ax(Axis::SamplePhi, -360.0, 360.0, 30.0, 60.0),
+                    ax(Axis::DetTheta, 0.0, 180.0, 170.0, 400.0),
+                    ax(Axis::DetPhi, -360.0, 360.0, 90.0, 200.0),
+                ],
+                daq_rate_hz: 1000.0,
+                settle_s: 0.05,
+            },
+            faults: FaultConfig::default(),
+        }
+    }
+}
+
+/// Where every axis goes on `HOME`.
+pub const HOME: AxisPositions = AxisPositions {
+    sample: SamplePose {
+        theta: 0.0,
+        phi: 0.0,
+    },
+    detector: DetectorPos {
+        theta: 90.0,
+        phi: 0.0,
+    },
+};
+
+struct State {
+    homed: bool,
+    positions: AxisPositions,
+    shutter_open: bool,
+    range: RangeMode,
+    integration_ms: f64,
+    sweeping: bool,
+    moves: u64,
+    reads: u64,
+    replies: u64,
+}
+
+/// The simulated controller, shared by the device thread and the sweep thread.
+pub struct Device {
+    cfg: SimConfig,
+    material: Material,
+    inst: Instrument,
+    state: Mutex<State>,
+    stop: AtomicBool,
+    crc: AtomicBool,
+    /// Bumped by every reset: a sweep of an older generation stops at once.
+    generation: AtomicU64,
+    samples_total: AtomicU64,
+    reset_done: AtomicBool,
+    replay: Mutex<VecDeque<(u64, Vec<u8>)>>,
+    out: SyncSender<Vec<u8>>,
+    boot: Instant,
+}
+
+impl Device {
+    /// A powered-up device writing its output lines to `out`.
+    pub fn new(cfg: SimConfig, material: Material, out: SyncSender<Vec<u8>>) -> Arc<Device> {
+        let inst = Instrument::new(cfg.instrument.clone());
+        Arc::new(Device {
+            cfg,
+            material,
+            inst,
+            state: Mutex::new(State {
+                homed: false,
+                positions: HOME,
+                shutter_open: false,
+                range: RangeMode::Auto,
+                integration_ms: 10.0,
+                sweeping: false,
+                moves: 0,
+                reads: 0,
+                replies: 0,
+            }),
+            stop: AtomicBool::new(false),
+            crc: AtomicBool::new(false),
+            generation: AtomicU64::new(0),
+            samples_total: AtomicU64::new(0),
+            reset_done: AtomicBool::new(false),
+            replay: Mutex::new(VecDeque::new()),
+            out,
+            boot: Instant::now(),
+        })
+    }
+
+    fn st(&self) -> MutexGuard<'_, State> {
+        // A poisoned lock only means a thread panicked mid-update; the state is still usable.
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Device clock, seconds since power-up, at the simulated speed.
+    pub fn clock(&self) -> f64 {
+        self.boot.elapsed().as_secs_f64() * self.cfg.speed
+    }
+
+    /// Lamp monitor current now (with the drift fault, if any).
+    pub fn lamp_now(&self) -> f64 {
+        self.cfg.instrument.lamp_a
+            * (1.0 + self.cfg.faults.lamp_drift_per_hour * self.clock() / 3600.0)
+    }
+
+    /// Whether CRC suffixes are on.
+    pub fn crc(&self) -> bool {
+        self.crc.load(Ordering::SeqCst)
+    }
+
+    /// Queues one frame for the writer (blocking when the buffer is full).
+    pub fn send(&self, f: &Frame) {
+        let _ = self.out.send(encode(f, self.crc()).into_bytes());
+    }
+
+    /// Asks a running move or sweep to stop (called by the reader as soon as `STOP` arrives).
+    pub fn request_stop(&self) {
+        self.stop.store(true, Ordering::SeqCst);
+    }
+
+    /// Replies to tag 0 when a line could not be decoded.
+    pub fn reply_err(&self, tag: u32, code: ErrorCode, text: &str) {
+        self.reply(
+            tag,
+            Outcome::Err {
+                code,
+                text: sanitize_text(text),
+            },
+        );
+    }
+
+    fn reply(&self, tag: u32, outcome: Outcome) {
+        let n = {
+            let mut s = self.st();
+            s.replies += 1;
+            s.replies
+        };
+        if self.cfg.faults.delays(self.cfg.seed, n) {
+            std::thread::sleep(Duration::from_millis(self.cfg.faults.delay_ms));
+        }
+        self.send(&Frame::Reply { tag, outcome });
+    }
+
+    fn ok(&self, tag: u32, fields: Vec<Field>) {
+        self.reply(tag, Outcome::Ok(fields));
+    }
+
+    /// Sleeps `sim_s` seconds of device time; false if a stop or reset cut it short.
+    fn wait(&self, sim_s: f64, generation: u64) -> bool {
+        let end = Instant::now() + Duration::from_secs_f64((sim_s / self.cfg.speed).max(0.0));
+        loop {
+            if self.stop.load(Ordering::SeqCst)
+                || self.generation.load(Ordering::SeqCst) != generation
+            {
+                return false;
+            }
+            let now = Instant::now();
+            if now >= end {
+                return true;
+            }
+            std::thread::sleep((end - now).min(Duration::from_millis(5)));
+        }
+    }
+
+    /// The device thread: handles requests in order until the channel closes.
+    pub fn run(self: &Arc<Self>, rx: Receiver<(u32, Command)>) {
+        self.send(&Frame::Event(Event::Reset));
+        while let Ok((tag, cmd)) = rx.recv() {
+            self.handle(tag, cmd);
+        }
+    }
+
+    fn handle(self: &Arc<Self>, tag: u32, cmd: Command) {
+        if !matches!(cmd, Command::Stop | Command::Sweep(_)) {
+            self.stop.store(false, Ordering::SeqCst);
+        }
+        match cmd {
+            Command::Identify => self.ok(tag, self.identity_fields()),
+            Command::Limits => self.ok(tag, limits_fields(&self.cfg.kinematics)),
+            Command::Detector => self.ok(tag, self.detector_fields()),
+            Command::Status => self.ok(tag, self.status_fields()),
+            Command::Home => self.home(tag),
+            Command::Move(p) => self.move_to(tag, p),
+            Command::Stop => {
+                self.stop.store(true, Ordering::SeqCst);
+                self.ok(tag, vec![]);
+            }
+            Command::Lamp => {
+                let fields = vec![f("a", self.lamp_now()), f("t", self.clock())];
+                self.ok(tag, fields)
+            }
+            Command::Shutter(open) => {
+                self.st().shutter_open = open;
+                self.ok(tag, vec![]);
+            }
+            Command::Range(mode) => match mode {
+                RangeMode::Fixed(r) if r >= self.cfg.instrument.ranges => self.reply_err(
+                    tag,
+                    ErrorCode::BadArgument,
+                    &format!("range {r} > {}", self.cfg.instrument.ranges - 1),
+                ),
+                _ => {
+                    self.st().range = mode;
+                    self.ok(tag, vec![]);
+                }
+            },
+            Command::Integration(ms) => {
+                if (0.1..=10_000.0).contains(&ms) {
+                    self.st().integration_ms = ms;
+                    self.ok(tag, vec![]);
+                } else {
+                    self.reply_err(tag, ErrorCode::BadArgument, "ms outside [0.1, 10000]");
+                }
+            }
+            Command::Read => self.read(tag),
+            Command::Sweep(c) => self.start_sweep(tag, c),
+            Command::Resend { seq, count } => self.resend(tag, seq, count),
+            Command::Crc(on) => {
+                self.crc.store(on, Ordering::SeqCst);
+                self.ok(tag, vec![]);
+            }
+        }
+    }
+
+    /// A power cycle: un-homed, CRC off, shutter closed, any sweep abandoned.
+    fn reset(&self) {
+        self.generation.fetch_add(1, Ordering::SeqCst);
+        self.crc.store(false, Ordering::SeqCst);
+        {
+            let mut st = self.st();
+            st.homed = false;
+            st.sweeping = false;
+            st.shutter_open = false;
+            st.range = RangeMode::Auto;
+        }
+        self.replay
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clear();
+        self.send(&Frame::Event(Event::Reset));
+    }
+}
+
+fn f(k: &str, v: f64) -> Field {
+    (k.to_string(), format!("{v}"))
+}
+
+fn s(k: &str, v: &str) -> Field {
+    (k.to_string(), goniod::device::protocol::sanitize_value(v))
+}
+
+fn status_code(st: SampleStatus) -> &'static str {
+    match st {
+        SampleStatus::Ok => "o",
+        SampleStatus::Saturated => "s",
+        SampleStatus::Blind => "b",
+    }
+}
+
+/// `LIMITS?` reply: `st=min,max,vmax,amax` per axis, the DAQ rate and the settle time.
+pub fn limits_fields(k: &Kinematics) -> Vec<Field> {
+    let mut v: Vec<Field> = k
+        .axes
+        .iter()
+        .map(|l| {
+            (
+                l.axis.code().to_string(),
+                format!("{},{},{},{}", l.min, l.max, l.vmax, l.amax),
+            )
+        })
+        .collect();
+    v.push(f("rate", k.daq_rate_hz));
+    v.push(f("settle", k.settle_s));
+    v
+}

@@ -1,0 +1,238 @@
+//! Streaming sweeps: `SWEEP` (validation and the generator thread) and `RESEND` (the replay
+//! buffer).
+
+use super::{f, Device};
+use goniod::device::geometry::{Axis, AxisPositions, DetectorPos};
+use goniod::device::goniometer::{RangeMode, SampleStatus};
+use goniod::device::protocol::{encode, ErrorCode, Event, Frame, SampleFrame, SweepCmd};
+use std::sync::atomic::Ordering;
+use std::sync::mpsc::TrySendError;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+impl Device {
+    pub(super) fn start_sweep(self: &Arc<Self>, tag: u32, c: SweepCmd) {
+        let det = self.cfg.kinematics.clone();
+        let ends_ok = [c.path.from, c.path.to].iter().all(|d| {
+            let mut p = self.st().positions;
+            p.detector = *d;
+            det.violation(p).is_none()
+        });
+        let count = c.path.sample_count(c.rate_hz);
+        let err = if !(c.rate_hz > 0.0 && c.rate_hz <= self.cfg.instrument.daq_rate_hz) {
+            Some((
+                ErrorCode::BadArgument,
+                "rate outside (0, daq rate]".to_string(),
+            ))
+        } else if c.path.speed_deg_s.is_nan() || c.path.speed_deg_s <= 0.0 {
+            Some((ErrorCode::BadArgument, "v must be > 0".to_string()))
+        } else if !self.speed_ok(&c) {
+            Some((
+                ErrorCode::BadArgument,
+                "v exceeds an axis' vmax (LIMITS?)".to_string(),
+            ))
+        } else if !ends_ok {
+            Some((
+                ErrorCode::SoftLimit,
+                "segment outside detector limits".to_string(),
+            ))
+        } else if c.start > count {
+            Some((
+                ErrorCode::BadArgument,
+                format!("start {} > count {count}", c.start),
+            ))
+        } else {
+            None
+        };
+        if let Some((code, text)) = err {
+            return self.reply_err(tag, code, &text);
+        }
+        {
+            let mut st = self.st();
+            if !st.homed {
+                drop(st);
+                return self.reply_err(tag, ErrorCode::NotHomed, "home first");
+            }
+            if st.sweeping {
+                drop(st);
+                return self.reply_err(tag, ErrorCode::Busy, "sweep running");
+            }
+            st.sweeping = true;
+        }
+        self.stop.store(false, Ordering::SeqCst);
+        let lamp = self.lamp_now();
+        self.ok(tag, vec![f("n", count as f64), f("lamp", lamp)]);
+        let dev = Arc::clone(self);
+        std::thread::spawn(move || dev.sweep(c, count));
+    }
+
+    /// Whether each detector axis' share of the sweep speed is within its `vmax`.
+    pub(super) fn speed_ok(&self, c: &SweepCmd) -> bool {
+        let len = c.path.length();
+        if len == 0.0 {
+            return true;
+        }
+        let k = &self.cfg.kinematics;
+        let share = |ax: Axis, d: f64| {
+            k.axis(ax)
+                .is_none_or(|l| c.path.speed_deg_s * d.abs() / len <= l.vmax)
+        };
+        share(Axis::DetTheta, c.path.to.theta - c.path.from.theta)
+            && share(Axis::DetPhi, c.path.to.phi - c.path.from.phi)
+    }
+
+    /// The sweep generator: one sample per DAQ period at positions fixed by the index.
+    pub(super) fn sweep(&self, c: SweepCmd, count: u32) {
+        let g = self.generation.load(Ordering::SeqCst);
+        let pose = self.st().positions.sample;
+        let det_from = self.st().positions.detector;
+        let seed = self.cfg.seed;
+        let fixed = match self.st().range {
+            RangeMode::Auto => None,
+            RangeMode::Fixed(r) => Some(r),
+        };
+        let shutter = self.st().shutter_open;
+        // Run-up: move the head to the segment start (samples are taken at constant speed).
+        let mut here = self.st().positions;
+        here.detector = c.path.from;
+        let from = AxisPositions {
+            sample: pose,
+            detector: det_from,
+        };
+        if !self.wait(self.cfg.kinematics.move_time(from, here), g) {
+            return self.end_sweep(c, c.start, g);
+        }
+        let period = 1.0 / (c.rate_hz * self.cfg.speed);
+        let t0 = Instant::now();
+        let mut throttled = false;
+        let mut idx = c.start;
+        while idx < count {
+            if self.stop.load(Ordering::SeqCst) || self.generation.load(Ordering::SeqCst) != g {
+                break;
+            }
+            let due = t0 + Duration::from_secs_f64(period * (idx - c.start) as f64);
+            let now = Instant::now();
+            if due > now + Duration::from_millis(1) {
+                std::thread::sleep(due - now);
+            }
+            if let Some(n) = self.cfg.faults.reset_after_samples {
+                if self.samples_total.load(Ordering::SeqCst) >= n
+                    && !self.reset_done.swap(true, Ordering::SeqCst)
+                {
+                    self.reset();
+                    return;
+                }
+            }
+            let p = c.path.position(idx, c.rate_hz);
+            let dt = (p.theta * 1000.0).round() as i32;
+            let dp = (p.phi * 1000.0).round() as i32;
+            // Evaluate at the quantised position the frame reports, so a reader can recompute
+            // the exact expected value.
+            let q = DetectorPos {
+                theta: dt as f64 / 1000.0,
+                phi: dp as f64 / 1000.0,
+            };
+            let key = [seed, c.plan, c.segment as u64, idx as u64];
+            let mut r = self.inst.reading(
+                &self.material,
+                pose,
+                q,
+                self.lamp_now(),
+                shutter,
+                fixed,
+                1.0,
+                &key,
+            );
+            if self.cfg.faults.spikes(seed, &key) {
+                r.counts = self.cfg.instrument.full_scale;
+                r.range = self.cfg.instrument.ranges.saturating_sub(1);
+                r.status = SampleStatus::Saturated;
+            }
+            let seq = c.seq0 + (idx - c.start) as u64;
+            let frame = SampleFrame {
+                seq,
+                segment: c.segment,
+                index: idx,
+                time_us: (self.clock() * 1e6) as u64,
+                det_theta_mdeg: dt,
+                det_phi_mdeg: dp,
+                centicounts: (r.counts * 100.0).round().clamp(0.0, u32::MAX as f64) as u32,
+                range: r.range,
+                status: r.status,
+            };
+            let line = encode(&Frame::Sample(frame), self.crc()).into_bytes();
+            {
+                let mut rp = self.replay.lock().unwrap_or_else(|e| e.into_inner());
+                rp.push_back((seq, line.clone()));
+                while rp.len() > self.cfg.replay_samples {
+                    rp.pop_front();
+                }
+            }
+            match self.out.try_send(line) {
+                Ok(()) => {}
+                Err(TrySendError::Full(line)) => {
+                    // Buffer full: the head waits for the line (the sweep slows), never drops.
+                    if self.out.send(line).is_err() {
+                        return;
+                    }
+                    if !throttled {
+                        throttled = true;
+                        self.send(&Frame::Event(Event::Throttle { segment: c.segment }));
+                    }
+                }
+                Err(TrySendError::Disconnected(_)) => return,
+            }
+            self.samples_total.fetch_add(1, Ordering::SeqCst);
+            idx += 1;
+        }
+        self.end_sweep(c, idx, g);
+    }
+
+    pub(super) fn end_sweep(&self, c: SweepCmd, produced: u32, g: u64) {
+        if self.generation.load(Ordering::SeqCst) != g {
+            return;
+        }
+        {
+            let mut st = self.st();
+            st.sweeping = false;
+            st.positions.detector = c.path.position(produced.saturating_sub(1), c.rate_hz);
+        }
+        self.send(&Frame::Event(Event::SweepEnd {
+            plan: c.plan,
+            segment: c.segment,
+            count: produced,
+        }));
+    }
+
+    pub(super) fn resend(&self, tag: u32, seq: u64, count: u32) {
+        if count > 4096 {
+            return self.reply_err(tag, ErrorCode::BadArgument, "count > 4096");
+        }
+        let lines: Option<Vec<Vec<u8>>> = {
+            let rp = self.replay.lock().unwrap_or_else(|e| e.into_inner());
+            let first = rp.front().map(|(s, _)| *s);
+            match first {
+                Some(first) if seq >= first => {
+                    let off = (seq - first) as usize;
+                    let v: Vec<Vec<u8>> = rp
+                        .iter()
+                        .skip(off)
+                        .take(count as usize)
+                        .map(|(_, l)| l.clone())
+                        .collect();
+                    (v.len() == count as usize).then_some(v)
+                }
+                _ => None,
+            }
+        };
+        match lines {
+            Some(lines) => {
+                self.ok(tag, vec![f("n", count as f64)]);
+                for l in lines {
+                    let _ = self.out.send(l);
+                }
+            }
+            None => self.reply_err(tag, ErrorCode::Gone, "samples not in replay buffer"),
+        }
+    }
+}
