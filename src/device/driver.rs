@@ -529,10 +529,15 @@ impl Goniometer for Driver {
 
     fn read(&self) -> BoxFuture<'_, Result<Reading, DeviceError>> {
         Box::pin(async move {
-            // The integration time bounds how long the device may take.
-            let int_ms = match self.inner.status().await {
-                Ok((s, _)) => s.integration_ms,
-                Err(_) => 10_000.0,
+            // The integration time bounds how long the device may take: the one this driver
+            // set, else the device's (one more round trip).
+            let known = lock(&self.inner.settings).integration_ms;
+            let int_ms = match known {
+                Some(ms) => ms,
+                None => match self.inner.status().await {
+                    Ok((s, _)) => s.integration_ms,
+                    Err(_) => 10_000.0,
+                },
             };
             let wait = self.inner.quick() + Duration::from_secs_f64(int_ms.clamp(0.0, 1e7) / 1e3);
             let f = self.inner.request(Command::Read, wait).await?;
