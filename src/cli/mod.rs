@@ -17,6 +17,7 @@ mod query;
 mod scan;
 mod score;
 mod serve;
+mod status;
 
 /// goniod: acquisition, storage and BSDF models for the pgII gonio-photometer.
 #[derive(Parser, Debug)]
@@ -50,6 +51,8 @@ pub enum Command {
     Bench(BenchCommand),
     /// Run the daemon: device, run engine, job workers and REST API.
     Serve(serve::Args),
+    /// Ask a running daemon for its health, device, scans and jobs.
+    Status(status::Args),
     /// Print version and build provenance.
     Version,
 }
@@ -90,6 +93,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bench(BenchCommand::Walter(a)) => bench_walter::run(a),
         Command::Bench(BenchCommand::Ward(a)) => bench_ward::run(a),
         Command::Serve(a) => serve::run(a),
+        Command::Status(a) => status::run(a),
         Command::Version => {
             println!("goniod {} ({})", goniod::VERSION, goniod::GIT_HASH);
             Ok(())

@@ -99,8 +99,9 @@ async fn open_device(config: &Config) -> Result<(Arc<dyn Goniometer>, Option<Sim
                 "--speed".to_string(),
                 d.speed.to_string(),
             ];
-            let sim = SimProcess::spawn(&sim_exe, &args)
-                .with_context(|| format!("device.kind = simulated: starting {}", sim_exe.display()))?;
+            let sim = SimProcess::spawn(&sim_exe, &args).with_context(|| {
+                format!("device.kind = simulated: starting {}", sim_exe.display())
+            })?;
             let driver = connect_serial(&sim.pty, d.baud)
                 .await
                 .with_context(|| format!("simulated device on {}", sim.pty))?;
@@ -126,7 +127,10 @@ async fn open_device(config: &Config) -> Result<(Arc<dyn Goniometer>, Option<Sim
 }
 
 /// Publishes a `scan` event at every engine progress update.
-fn bridge_progress(state: AppState, mut rx: watch::Receiver<Option<goniod::acquisition::engine::Progress>>) {
+fn bridge_progress(
+    state: AppState,
+    mut rx: watch::Receiver<Option<goniod::acquisition::engine::Progress>>,
+) {
     tokio::spawn(async move {
         let mut last = (0i64, String::new(), u64::MAX);
         while rx.changed().await.is_ok() {
@@ -170,7 +174,10 @@ async fn serve(config: Config) -> Result<()> {
     let queue = Queue::new(store.clone());
     let requeued = queue.requeue_expired().await?;
     if requeued > 0 {
-        tracing::warn!(requeued, "jobs whose lease expired while goniod was down are queued again");
+        tracing::warn!(
+            requeued,
+            "jobs whose lease expired while goniod was down are queued again"
+        );
     }
     let events = EventHub::default();
 
@@ -259,13 +266,18 @@ async fn serve(config: Config) -> Result<()> {
                 }
             }
             Err(shared) => {
-                let _ = shared.send(goniod::acquisition::engine::Command::Shutdown).await;
+                let _ = shared
+                    .send(goniod::acquisition::engine::Command::Shutdown)
+                    .await;
                 tokio::time::sleep(Duration::from_secs(2)).await;
             }
         }
     }
     drop(sim);
-    if tokio::time::timeout(Duration::from_secs(5), store.close()).await.is_err() {
+    if tokio::time::timeout(Duration::from_secs(5), store.close())
+        .await
+        .is_err()
+    {
         tracing::warn!("database connections still busy after 5 s; closing anyway");
     }
     tracing::info!("stopped");
