@@ -54,6 +54,11 @@ pub struct DeviceConfig {
 #[serde(deny_unknown_fields)]
 pub struct JobsConfig {
     pub workers: usize,
+    /// Seconds a worker's claim on a job lasts without a heartbeat; after a crash the job is
+    /// requeued once it has expired.
+    pub lease_s: f64,
+    /// Runs of a job before it fails for good (retries back off exponentially).
+    pub max_attempts: i64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -132,6 +137,18 @@ impl Config {
             return bad(
                 "jobs.workers",
                 format!("must be 1..=64, got {}", self.jobs.workers),
+            );
+        }
+        if !(self.jobs.lease_s.is_finite() && self.jobs.lease_s >= 1.0) {
+            return bad(
+                "jobs.lease_s",
+                format!("must be >= 1 second, got {}", self.jobs.lease_s),
+            );
+        }
+        if !(1..=100).contains(&self.jobs.max_attempts) {
+            return bad(
+                "jobs.max_attempts",
+                format!("must be 1..=100, got {}", self.jobs.max_attempts),
             );
         }
         if self.device.baud == 0 {

@@ -406,3 +406,111 @@ fn hostile_input_gets_4xx_and_changes_nothing() {
         assert_eq!((count("scans").await, count("jobs").await), before);
     });
 }
+
+/// `kill -9` of the daemon while a job runs: at the next start the expired lease is requeued
+/// and the job finishes, counted as a second attempt.
+#[test]
+fn job_survives_kill_9() {
+    let env = [("GONIOD_JOBS__LEASE_S", "2")];
+    let d = Daemon::start(&env);
+    let base = d.base.clone();
+    let runtime = rt();
+    let job = runtime.block_on(async {
+        let c = reqwest::Client::new();
+        let r = c
+            .post(format!("{base}/api/scans"))
+            .json(&json!({"material": "m", "plan": small_plan()}))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), StatusCode::CREATED);
+        let start = Instant::now();
+        loop {
+            let s: Value = c
+                .get(format!("{base}/api/scans/1"))
+                .send()
+                .await
+                .unwrap()
+                .json()
+                .await
+                .unwrap();
+            if s["state"] == "done" {
+                break;
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(180),
+                "scan not done: {s}"
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        // A job big enough to be caught running: fine tree, many restarts.
+        let r = c
+            .post(format!("{base}/api/jobs"))
+            .json(
+                &json!({"scan": 1, "kind": "walter", "options": {"restarts": 16, "ttree-res": 7}}),
+            )
+            .send()
+            .await
+            .unwrap();
+        let job = r.json::<Value>().await.unwrap()["id"].as_i64().unwrap();
+        loop {
+            let j: Value = c
+                .get(format!("{base}/api/jobs/{job}"))
+                .send()
+                .await
+                .unwrap()
+                .json()
+                .await
+                .unwrap();
+            if j["state"] == "running" {
+                break;
+            }
+            assert_eq!(j["state"], "queued", "{j}");
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        job
+    });
+    let dir = d.kill9();
+    let d = Daemon::start_in(dir, &env);
+    let base = d.base.clone();
+    runtime.block_on(async {
+        let c = reqwest::Client::new();
+        let start = Instant::now();
+        let j = loop {
+            let j: Value = c
+                .get(format!("{base}/api/jobs/{job}"))
+                .send()
+                .await
+                .unwrap()
+                .json()
+                .await
+                .unwrap();
+            if j["state"] == "done" || j["state"] == "failed" {
+                break j;
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(300),
+                "job not finished after restart: {j}"
+            );
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        };
+        assert_eq!(j["state"], "done", "{j}");
+        assert_eq!(
+            j["attempts"], 2,
+            "the killed run counts as one attempt: {j}"
+        );
+        let models: Vec<Value> = c
+            .get(format!("{base}/api/models"))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        assert_eq!(
+            models.len(),
+            1,
+            "exactly one model, no duplicate from the killed run"
+        );
+    });
+}

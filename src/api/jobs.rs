@@ -44,7 +44,10 @@ pub async fn create(
         (None, Some(v)) if !v.is_empty() => v,
         (None, Some(_)) => return Err(ApiError::validation("scans", "must not be empty")),
         (Some(_), Some(_)) => {
-            return Err(ApiError::validation("scan", "give `scan` or `scans`, not both"))
+            return Err(ApiError::validation(
+                "scan",
+                "give `scan` or `scans`, not both",
+            ))
         }
         (None, None) => return Err(ApiError::validation("scan", "missing `scan` (or `scans`)")),
     };
@@ -55,7 +58,11 @@ pub async fn create(
         .map_err(|(field, message)| ApiError::validation(field, message))?;
     for (k, id) in scans.iter().enumerate() {
         if state.store.scan(*id).await.is_err() {
-            let field = if body.scan.is_some() { "scan".to_string() } else { format!("scans[{k}]") };
+            let field = if body.scan.is_some() {
+                "scan".to_string()
+            } else {
+                format!("scans[{k}]")
+            };
             return Err(ApiError::Validation {
                 message: format!("no scan {id}"),
                 field: Some(field),
@@ -64,7 +71,12 @@ pub async fn create(
     }
     let id = state
         .queue
-        .enqueue(&body.kind, &scans, &body.options, 3)
+        .enqueue(
+            &body.kind,
+            &scans,
+            &body.options,
+            state.config.jobs.max_attempts,
+        )
         .await
         .map_err(ApiError::internal)?;
     state.wake_workers.notify_waiters();

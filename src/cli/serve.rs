@@ -214,6 +214,7 @@ async fn serve(config: Config) -> Result<()> {
         events.clone(),
         WorkerConfig {
             workers: config.jobs.workers,
+            lease_s: config.jobs.lease_s,
             ..WorkerConfig::default()
         },
         stop_rx,
