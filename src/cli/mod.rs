@@ -3,6 +3,7 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod bench_api;
 mod bench_device;
 mod bench_store;
 mod bench_walter;
@@ -67,6 +68,8 @@ pub enum FitCommand {
 
 #[derive(Subcommand, Debug)]
 pub enum BenchCommand {
+    /// The daemon under load: concurrent status readers during a scan and a fit.
+    Api(bench_api::Args),
     /// Driver throughput through a pseudo-terminal.
     Device(bench_device::Args),
     /// SQLite sample ingest.
@@ -88,6 +91,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Import(a) => import::run(a),
         Command::Export(a) => export::run(a),
         Command::Scan(a) => scan::run(a),
+        Command::Bench(BenchCommand::Api(a)) => bench_api::run(a),
         Command::Bench(BenchCommand::Device(a)) => bench_device::run(a),
         Command::Bench(BenchCommand::Store(a)) => bench_store::run(a),
         Command::Bench(BenchCommand::Walter(a)) => bench_walter::run(a),
