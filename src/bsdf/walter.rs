@@ -282,6 +282,14 @@ impl Bsdf for WalterModel {
     fn describe(&self) -> String {
         "Walter et al. 2007 microfacet model".to_string()
     }
+
+    /// A 512 x 512 Shirley-Chiu grid (cells of ~0.35 degree near the normal), fine enough for
+    /// the narrowest lobes the fit allows; the diffuse part is exact on any grid.
+    fn hemispherical(&self, incident: Dir, kind: Hemisphere) -> f64 {
+        crate::bsdf::shirley_chiu::integrate_hemisphere(incident, kind, 512, |o| {
+            self.eval(incident, o)
+        })
+    }
 }
 
 #[cfg(test)]
@@ -343,6 +351,27 @@ mod tests {
         let straight = p.eval_vec(i, DVec3::NEG_Z);
         let off = p.eval_vec(i, Angles::new(150.0, 0.0).dir().vec());
         assert!(straight > off && straight.is_finite());
+    }
+
+    #[test]
+    fn hemispherical_conserves_energy_for_a_smooth_mirror() {
+        // A smooth, fully reflecting lobe: close to 1 at normal incidence, never above it.
+        let p = WalterParams {
+            kd: 0.0,
+            ksr: 1.0,
+            f0r: 1.0,
+            alpha_r: 0.02,
+            kst: 0.0,
+            eta_i: 1.0,
+            eta_o: 1.5,
+            f0t: 0.04,
+            alpha_t: 0.2,
+        };
+        let m = WalterModel::both_sides(p);
+        let r = m.hemispherical(Dir::FRONT_NORMAL, Hemisphere::Reflection);
+        assert!(r > 0.97 && r < 1.01, "{r}");
+        let r = m.hemispherical(Dir::BACK_NORMAL, Hemisphere::Reflection);
+        assert!(r > 0.97 && r < 1.01, "{r}");
     }
 
     #[test]
