@@ -504,7 +504,10 @@ impl Engine {
     async fn run_scan(&mut self, rec: ScanRecord, reason: &str) -> Result<(), EngineError> {
         let scan = rec.id;
         let identity = serde_json::to_string(&self.dev.identity()).unwrap_or_default();
-        let run = self.store.start_run(scan, reason, Some(&identity)).await?;
+        let run = self
+            .store
+            .start_run_by(scan, reason, Some(&identity), self.cfg.operator.as_deref())
+            .await?;
         let (end, why) = match self.prepare_and_measure(&rec, run).await {
             Ok(()) => (RunState::Done, None),
             Err(Stop::Paused) => (RunState::Paused, Some("paused by operator".to_string())),

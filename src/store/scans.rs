@@ -240,13 +240,25 @@ impl Store {
         reason: &str,
         device_json: Option<&str>,
     ) -> Result<i64, StoreError> {
+        self.start_run_by(scan, reason, device_json, None).await
+    }
+
+    /// [`Store::start_run`] recording the operator too.
+    pub async fn start_run_by(
+        &self,
+        scan: i64,
+        reason: &str,
+        device_json: Option<&str>,
+        operator: Option<&str>,
+    ) -> Result<i64, StoreError> {
         let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
         let id: i64 = sqlx::query_scalar(
-            "INSERT INTO runs (scan_id, reason, device_json) VALUES (?, ?, ?) RETURNING id",
+            "INSERT INTO runs (scan_id, reason, device_json, operator) VALUES (?, ?, ?, ?) RETURNING id",
         )
         .bind(scan)
         .bind(reason)
         .bind(device_json)
+        .bind(operator)
         .fetch_one(&mut *tx)
         .await?;
         tx.commit().await?;
