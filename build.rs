@@ -13,4 +13,6 @@ fn main() {
     println!("cargo:rustc-env=GONIO_BUILD_GIT_HASH={hash}");
     println!("cargo:rerun-if-changed=.git/HEAD");
     println!("cargo:rerun-if-changed=.git/logs/HEAD");
+    // sqlx::migrate!() embeds migrations/ at build time: a new file must trigger a rebuild.
+    println!("cargo:rerun-if-changed=migrations");
 }

@@ -187,8 +187,7 @@ impl Daemon {
     pub fn kill9(mut self) -> tempfile::TempDir {
         let _ = self.child.kill();
         let _ = self.child.wait();
-        let dir = std::mem::replace(&mut self.dir, tempdir());
-        dir
+        std::mem::replace(&mut self.dir, tempdir())
     }
 }
 
