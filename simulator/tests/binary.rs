@@ -1,0 +1,42 @@
+//! The `gonio-sim` binary as goniod starts it: it announces its pseudo-terminal on the first
+//! line of stdout, and refuses a material it does not know with a clear error.
+//!
+//! (Having an integration test here also makes `cargo test --workspace` build the binary,
+//! which the root package's hardware-in-the-loop tests spawn.)
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+#[test]
+fn announces_its_pty() {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_gonio-sim"))
+        .args(["--material", "clear-glass", "--seed", "3"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn gonio-sim");
+    let out = child.stdout.take().expect("stdout");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut line = String::new();
+        let _ = BufReader::new(out).read_line(&mut line);
+        let _ = tx.send(line);
+    });
+    let line = rx.recv_timeout(Duration::from_secs(20)).unwrap_or_default();
+    let _ = child.kill();
+    let _ = child.wait();
+    let path = line.trim().strip_prefix("pty ").unwrap_or_else(|| panic!("first line {line:?}"));
+    assert!(path.starts_with("/dev/"), "{path}");
+}
+
+#[test]
+fn unknown_material_is_an_error() {
+    let out = Command::new(env!("CARGO_BIN_EXE_gonio-sim"))
+        .args(["--material", "no-such-material"])
+        .output()
+        .expect("run gonio-sim");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no-such-material"), "{err}");
+}
