@@ -422,9 +422,13 @@ impl LobeField {
             };
         }
         let n = BUCKETS;
-        let reach: Vec<f64> = lobes
+        let reach: Vec<(f64, f64, f64)> = lobes
             .iter()
-            .map(|l| (1.0 + CUTOFF * l.r2).clamp(-1.0, 1.0).acos())
+            .map(|l| {
+                let a = (1.0 + CUTOFF * l.r2).clamp(-1.0, 1.0).acos();
+                let (s, c) = a.sin_cos();
+                (s, c, a)
+            })
             .collect();
         let mut buckets = vec![Vec::new(); n * n];
         for iy in 0..n {
@@ -447,9 +451,14 @@ impl LobeField {
                     rho = rho.max(c.dot(p).clamp(-1.0, 1.0).acos());
                 }
                 let list = &mut buckets[iy * n + ix];
+                let (sr, cr) = (rho * 1.05).min(std::f64::consts::PI).sin_cos();
                 for (k, l) in lobes.iter().enumerate() {
-                    let ang = l.dir.vec().dot(c).clamp(-1.0, 1.0).acos();
-                    if ang <= rho * 1.05 + reach[k] {
+                    // angle <= rho + reach  <=>  cos(angle) >= cos(rho + reach), when the sum
+                    // is below pi (otherwise every direction is within reach).
+                    let (sk, ck, ak) = reach[k];
+                    let cos_sum = cr * ck - sr * sk;
+                    let sum_below_pi = (rho * 1.05) + ak < std::f64::consts::PI;
+                    if !sum_below_pi || l.dir.vec().dot(c) >= cos_sum {
                         list.push(k as u32);
                     }
                 }

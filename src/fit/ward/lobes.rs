@@ -54,6 +54,65 @@ pub fn volume_factor(r2: f64) -> f64 {
 /// `acos(-t sin(b) / (sqrt(1 - t^2) cos(b))) / pi` for elevation `b`; that is integrated
 /// against `exp((t - 1) / r2)` with Simpson's rule in `s = (1 - t) / r2`.
 pub fn hemisphere_fraction(abs_z: f64, r2: f64) -> f64 {
+    let elevation = abs_z.clamp(0.0, 1.0).asin();
+    let sigma = r2.sqrt();
+    if elevation > 7.0 * sigma {
+        return 1.0;
+    }
+    fraction_table().lookup(elevation, sigma)
+}
+
+/// [`hemisphere_fraction_exact`] tabulated on (elevation, ln sigma) and interpolated
+/// bilinearly: interpolation creates thousands of lobes per incident direction, and the
+/// quadrature per lobe dominated the cost of writing a tree.
+struct FractionTable {
+    values: Vec<f64>,
+}
+
+const FT_ELEV: usize = 256;
+const FT_SIG: usize = 160;
+const FT_LN_MIN: f64 = -9.0; // sigma ~ 0.007 degrees
+const FT_LN_MAX: f64 = 0.5; // sigma ~ 95 degrees
+
+impl FractionTable {
+    fn build() -> FractionTable {
+        let mut values = vec![0.0; FT_ELEV * FT_SIG];
+        for j in 0..FT_SIG {
+            let ls = FT_LN_MIN + (FT_LN_MAX - FT_LN_MIN) * j as f64 / (FT_SIG - 1) as f64;
+            let sigma = ls.exp();
+            for i in 0..FT_ELEV {
+                // Elevation in units of sigma, 0..7 (beyond 7 sigma the fraction is 1).
+                let e = 7.0 * i as f64 / (FT_ELEV - 1) as f64 * sigma;
+                let z = e.min(std::f64::consts::FRAC_PI_2).sin();
+                values[j * FT_ELEV + i] = hemisphere_fraction_exact(z, sigma * sigma);
+            }
+        }
+        FractionTable { values }
+    }
+    fn lookup(&self, elevation: f64, sigma: f64) -> f64 {
+        let ls = sigma.ln().clamp(FT_LN_MIN, FT_LN_MAX);
+        let fj = (ls - FT_LN_MIN) / (FT_LN_MAX - FT_LN_MIN) * (FT_SIG - 1) as f64;
+        let j0 = (fj.floor() as usize).min(FT_SIG - 2);
+        let tj = fj - j0 as f64;
+        let at = |j: usize| {
+            let sig = (FT_LN_MIN + (FT_LN_MAX - FT_LN_MIN) * j as f64 / (FT_SIG - 1) as f64).exp();
+            let fi = (elevation / sig / 7.0 * (FT_ELEV - 1) as f64).min((FT_ELEV - 1) as f64);
+            let i0 = (fi.floor() as usize).min(FT_ELEV - 2);
+            let ti = fi - i0 as f64;
+            let row = &self.values[j * FT_ELEV..(j + 1) * FT_ELEV];
+            row[i0] * (1.0 - ti) + row[i0 + 1] * ti
+        };
+        (at(j0) * (1.0 - tj) + at(j0 + 1) * tj).clamp(0.0, 1.0)
+    }
+}
+
+fn fraction_table() -> &'static FractionTable {
+    static TABLE: std::sync::OnceLock<FractionTable> = std::sync::OnceLock::new();
+    TABLE.get_or_init(FractionTable::build)
+}
+
+/// The exact (quadrature) form of [`hemisphere_fraction`].
+pub fn hemisphere_fraction_exact(abs_z: f64, r2: f64) -> f64 {
     let sb = abs_z.clamp(0.0, 1.0);
     let cb = (1.0 - sb * sb).sqrt();
     let elevation = sb.asin();
@@ -900,6 +959,18 @@ mod tests {
                 (v / s - 1.0).abs() < 2e-3,
                 "elev {elev_deg} sigma {sigma_deg}: {v} vs {s}"
             );
+        }
+    }
+
+    #[test]
+    fn tabulated_fraction_matches_quadrature() {
+        for i in 0..40 {
+            for j in 0..30 {
+                let z = (i as f64 / 40.0).powi(2);
+                let r2 = (0.02 + j as f64 * 0.7).to_radians().powi(2);
+                let (a, b) = (hemisphere_fraction(z, r2), hemisphere_fraction_exact(z, r2));
+                assert!((a - b).abs() < 2e-3, "z {z} r2 {r2}: {a} vs {b}");
+            }
         }
     }
 
