@@ -552,12 +552,13 @@ impl Prepared {
             let (mut r, mut t) = self.fit_side(s);
             let mut outliers = 0;
             if self.opts.reject_outliers {
-                // Each pass flags against a robust noise scale, so a fit still biased by the
-                // outliers flags only the gross ones and the cleaner refit the rest.
+                // Each pass flags against a robust noise scale and a falling floor (200%, 100%,
+                // 25%): a fit still biased by the outliers flags only the gross ones, and each
+                // cleaner refit the rest.
                 let saved = self.sides[s].clone();
-                for _pass in 0..3 {
+                for floor in [2.0, 1.0, 0.25] {
                     let p = self.side_params(&r, &t);
-                    let n = self.mask_outliers(s, &p);
+                    let n = self.mask_outliers(s, &p, floor);
                     if n == 0 {
                         break;
                     }
@@ -579,10 +580,12 @@ impl Prepared {
                             back: Some(p),
                         }
                     };
-                    if self
-                        .per_incident(&model)
-                        .iter()
-                        .any(|x| x.rel_rms > MISMATCH_RMS)
+                    let too_many = outliers as f64 > 0.15 * saved.len() as f64;
+                    if too_many
+                        || self
+                            .per_incident(&model)
+                            .iter()
+                            .any(|x| x.rel_rms > MISMATCH_RMS)
                     {
                         self.sides[s] = saved;
                         outliers = 0;
@@ -627,10 +630,10 @@ impl Prepared {
     /// Flags samples far from the fit. The relative residual `r = (y − m)/(|m| + floor)`
     /// (floor: 1% of the component's RMS value) is compared with its median over the side; the
     /// robust noise scale is 1.4826 × the median absolute deviation. A sample is flagged when it
-    /// deviates by more than max(6 σ, 0.1). Flagged samples get weight 0 and the count is
+    /// deviates by more than max(6 σ, `floor`) (σ from samples where the model is above the floor). Flagged samples get weight 0 and the count is
     /// returned, unless more than 25% are flagged: that is not a few outliers but a model that
     /// does not fit, and nothing is masked.
-    fn mask_outliers(&mut self, s: usize, p: &WalterParams) -> usize {
+    fn mask_outliers(&mut self, s: usize, p: &WalterParams, floor: f64) -> usize {
         let sd = &self.sides[s];
         let rms = |ys: &mut dyn Iterator<Item = (f64, f64)>| {
             let (mut a, mut b) = (0.0, 0.0);
@@ -673,7 +676,22 @@ impl Prepared {
                 f64::NAN
             }
         }));
-        let mut live: Vec<f64> = rel.iter().copied().filter(|v| v.is_finite()).collect();
+        // The noise scale comes from samples where the model is not negligible: where both the
+        // model and the data are ~0 the residual is exactly 0 and would make the MAD vanish.
+        let mut sig: Vec<f64> = sd
+            .refl
+            .iter()
+            .map(|q| {
+                let x = q.row(a2r);
+                c[0] * x[0] + c[1] * x[1] + c[2] * x[2] > fr
+            })
+            .chain(sd.trans.iter().map(|q| k * q.lobe(a2t, eta) > ft))
+            .zip(&rel)
+            .filter(|(big, v)| *big && v.is_finite())
+            .map(|(_, v)| *v)
+            .collect();
+        let live_count = rel.iter().filter(|v| v.is_finite()).count();
+        let mut live = std::mem::take(&mut sig);
         if live.len() < 20 {
             return 0;
         }
@@ -683,13 +701,14 @@ impl Prepared {
             *v = (*v - med).abs();
         }
         let mad = *live.select_nth_unstable_by(mid, f64::total_cmp).1;
-        let limit = (6.0 * 1.4826 * mad).max(0.1);
+        let limit = (6.0 * 1.4826 * mad).max(floor);
         let flags: Vec<bool> = rel
             .iter()
             .map(|v| v.is_finite() && (v - med).abs() > limit)
             .collect();
         let n = flags.iter().filter(|&&b| b).count();
-        if n as f64 > 0.25 * live.len() as f64 {
+        // A handful among many is not worth a refit; more than a quarter is a mismatch.
+        if (n as f64) < 1e-4 * live_count as f64 || n as f64 > 0.25 * live_count as f64 {
             return 0;
         }
         let sd = &mut self.sides[s];
