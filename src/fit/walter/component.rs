@@ -136,7 +136,7 @@ fn agree(best: (f64, &[f64]), second: (f64, &[f64])) -> bool {
 /// The reflection search of one side.
 pub fn fit_reflection(pts: &[ReflPoint], opts: &FitOptions) -> ComponentFit {
     let yy: f64 = pts.iter().map(|p| p.w * p.y * p.y).sum();
-    if pts.is_empty() || !(yy > 0.0) {
+    if pts.is_empty() || yy.is_nan() || yy <= 0.0 {
         return empty_refl(yy.max(0.0));
     }
     let (lo, hi) = (ALPHA_MIN.ln(), ALPHA_MAX.ln());
@@ -254,7 +254,7 @@ fn trans_at(pts: &[TransPoint], x: [f64; 2]) -> (f64, f64) {
 /// The transmission search of one side.
 pub fn fit_transmission(pts: &[TransPoint], opts: &FitOptions) -> ComponentFit {
     let yy: f64 = pts.iter().map(|p| p.w * p.y * p.y).sum();
-    if pts.is_empty() || !(yy > 0.0) {
+    if pts.is_empty() || yy.is_nan() || yy <= 0.0 {
         return empty_trans(yy.max(0.0));
     }
     let lo = [ALPHA_MIN.ln(), ETA_M1_MIN.ln()];

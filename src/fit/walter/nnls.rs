@@ -122,7 +122,7 @@ impl<const N: usize> Normal<N> {
             let mut feasible = true;
             for (p, &a) in idx.iter().enumerate() {
                 let v = m[p][3] / m[p][p];
-                if !(v >= 0.0) || !v.is_finite() {
+                if !v.is_finite() || v < 0.0 {
                     feasible = false;
                 }
                 c[a] = v;

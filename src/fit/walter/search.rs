@@ -185,6 +185,9 @@ fn brent(
 /// Nelder–Mead in two dimensions inside the box `[lo, hi]`; every trial vertex is projected
 /// into the box before it is evaluated. Stops when the simplex is smaller than `xtol` in every
 /// coordinate and its values agree to `ftol` (relative), or after `max_evals`.
+// Bounds, tolerances and budgets are separate numbers on purpose (no options struct for
+// three internal call sites).
+#[allow(clippy::too_many_arguments)]
 pub fn nelder_mead_2d(
     f: &mut impl FnMut([f64; 2]) -> f64,
     x0: [f64; 2],
@@ -313,6 +316,9 @@ pub struct NewtonCheck<const N: usize> {
 /// Newton step. `h` is the difference step in the search coordinates; `fx = f(x)`. The test
 /// passes when the step is below `tol` in every free coordinate, or when the remaining possible
 /// decrease `½ gᵀH⁻¹g` is below `ftol_abs` (the objective's rounding level).
+// Bounds, tolerances and budgets are separate numbers on purpose (no options struct for
+// three internal call sites).
+#[allow(clippy::too_many_arguments)]
 pub fn newton_check<const N: usize>(
     f: &mut impl FnMut([f64; N]) -> f64,
     x: [f64; N],
@@ -410,6 +416,9 @@ pub fn newton_check<const N: usize>(
 /// last check and the evaluations spent. When the Hessian is not positive definite or no step
 /// decreases the objective, it stops early and reports the check as failed so the caller can
 /// fall back to a derivative-free search.
+// Bounds, tolerances and budgets are separate numbers on purpose (no options struct for
+// three internal call sites).
+#[allow(clippy::too_many_arguments)]
 pub fn newton_polish<const N: usize>(
     f: &mut impl FnMut([f64; N]) -> f64,
     x0: [f64; N],
