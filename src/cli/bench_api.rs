@@ -135,11 +135,14 @@ fn measure(addr: SocketAddr, a: &Args) -> Result<()> {
         addr,
         "POST",
         "/api/jobs",
-        Some(r#"{"scan": 1, "kind": "walter", "options": {"restarts": 16, "ttree-res": 7}}"#),
+        Some(r#"{"scan": 1, "kind": "walter", "options": {"restarts": 32, "ttree-res": 7}}"#),
     )?;
     if st != 201 {
         bail!("creating the job failed: HTTP {st} {b}");
     }
+    // Let the fit get going, then measure with the fit alone.
+    std::thread::sleep(Duration::from_secs(1));
+    let fit_only = sample_rate(addr, a.seconds)?;
     let stop = Arc::new(AtomicBool::new(false));
     let lat = Arc::new(Mutex::new(Vec::<f64>::new()));
     let errors = Arc::new(Mutex::new(0usize));
@@ -177,7 +180,12 @@ fn measure(addr: SocketAddr, a: &Args) -> Result<()> {
     let errs = *errors.lock().unwrap_or_else(|e| e.into_inner());
     println!("readers: {}  requests: {n}  errors: {errs}", a.readers);
     println!("status latency under load: p50 {p50:.1} ms  p99 {p99:.1} ms");
-    println!("scan sample rate: quiet {quiet:.0}/s  with {} readers + fit job {loaded:.0}/s  (ratio {:.2})", a.readers, loaded / quiet);
+    println!(
+        "scan sample rate: quiet {quiet:.0}/s  fit job alone {fit_only:.0}/s (ratio {:.2})  {} readers + fit job {loaded:.0}/s (ratio {:.2})",
+        fit_only / quiet,
+        a.readers,
+        loaded / quiet
+    );
     println!(
         "fit job during the load phase: state {} progress {}",
         job["state"], job["progress"]

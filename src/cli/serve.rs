@@ -72,6 +72,11 @@ async fn shutdown_signal() {
 pub fn run(args: Args) -> Result<()> {
     let config = Config::load(args.config.as_deref())?;
     init_tracing(config.log_format);
+    // The fits' data-parallel threads run at background priority (see jobs::worker).
+    let _ = rayon::ThreadPoolBuilder::new()
+        .thread_name(|i| format!("goniod-fit-{i}"))
+        .start_handler(|_| goniod::jobs::worker::lower_thread_priority())
+        .build_global();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .worker_threads(2)

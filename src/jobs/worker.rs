@@ -171,6 +171,17 @@ async fn worker_loop(
     }
 }
 
+/// Lowers the calling thread's scheduling priority (Linux: per-thread nice 10). Fits are
+/// batch work; on two cores the run engine and the API must not wait behind them.
+pub fn lower_thread_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: gettid and setpriority have no memory-safety preconditions; failure is harmless.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        let _ = libc::setpriority(libc::PRIO_PROCESS, tid, 10);
+    }
+}
+
 async fn wait_true(rx: &mut watch::Receiver<bool>) {
     while !*rx.borrow() {
         if rx.changed().await.is_err() {
@@ -261,12 +272,34 @@ async fn compute(
     let runner = runner.clone();
     // Progress goes from the blocking thread to the database through a channel.
     let (ptx, mut prx) = tokio::sync::mpsc::unbounded_channel::<f64>();
-    let task = tokio::task::spawn_blocking(move || {
-        let report = move |p: f64| {
-            let _ = ptx.send(p);
+    // A thread of its own (not the runtime's blocking pool, whose threads also serve device
+    // I/O) at background priority, so acquisition and the API keep their share of the cores.
+    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
+    let spawned = std::thread::Builder::new()
+        .name(format!("goniod-job-{id}"))
+        .spawn(move || {
+            lower_thread_priority();
+            let report = move |p: f64| {
+                let _ = ptx.send(p);
+            };
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                runner.compute(&input, &report)
+            }));
+            let _ = done_tx.send(r);
+        });
+    if let Err(e) = spawned {
+        return Outcome::Failed {
+            error: format!("cannot start a job thread: {e}"),
+            retry: true,
         };
-        runner.compute(&input, &report)
-    });
+    }
+    let task = async move {
+        match done_rx.await {
+            Ok(Ok(r)) => Ok(r),
+            Ok(Err(_)) => Err("the job panicked".to_string()),
+            Err(_) => Err("the job thread ended without a result".to_string()),
+        }
+    };
     let q = queue.clone();
     let ev = events.clone();
     let own = owner.to_string();
@@ -290,8 +323,8 @@ async fn compute(
             error: e.message,
             retry: e.retry,
         },
-        Err(join) => Outcome::Failed {
-            error: format!("the job's worker thread failed: {join}"),
+        Err(why) => Outcome::Failed {
+            error: format!("the job's worker thread failed: {why}"),
             retry: false,
         },
     }
