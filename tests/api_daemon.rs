@@ -19,10 +19,10 @@ fn rt() -> tokio::runtime::Runtime {
         .unwrap()
 }
 
-/// A small plan: one incidence, reflection, coarse paths, a peak patch.
+/// A small plan: three incidences, reflection, coarse paths, a peak patch.
 fn small_plan() -> Value {
     json!({
-        "incident": [{"theta": 20, "phi": 0}],
+        "incident": [{"theta": 0, "phi": 0}, {"theta": 20, "phi": 0}, {"theta": 40, "phi": 0}],
         "hemispheres": ["reflection"],
         "path_spacing_deg": 6.0,
         "step_deg": 0.5,
@@ -171,7 +171,7 @@ fn scan_follow_export_import_fit() {
             .await
             .unwrap();
         let files = files.as_array().unwrap().clone();
-        assert_eq!(files.len(), 1, "{files:?}");
+        assert_eq!(files.len(), 3, "{files:?}");
         let export_dir = dir.join("export");
         std::fs::create_dir_all(&export_dir).unwrap();
         let mut paths = Vec::new();
@@ -263,6 +263,63 @@ fn scan_follow_export_import_fit() {
             &text[..200.min(text.len())]
         );
         goniod::formats::xml::read(&text, "model.xml").expect("the model's XML reads back");
+
+        // A Ward job on the same scan: a tensor tree with the route's summary.
+        let r = c
+            .post(format!("{base}/api/jobs"))
+            .json(&json!({"scan": 1, "kind": "ward", "options": {"rank": 3, "resolution": 4}}))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), StatusCode::CREATED);
+        let job = r.json::<Value>().await.unwrap()["id"].as_i64().unwrap();
+        let start = Instant::now();
+        let job = loop {
+            let j: Value = c
+                .get(format!("{base}/api/jobs/{job}"))
+                .send()
+                .await
+                .unwrap()
+                .json()
+                .await
+                .unwrap();
+            if j["state"] == "done" || j["state"] == "failed" {
+                break j;
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(300),
+                "ward job did not finish: {j}"
+            );
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        };
+        assert_eq!(job["state"], "done", "{job}");
+        let model = job["model"].as_i64().unwrap();
+        let m: Value = c
+            .get(format!("{base}/api/models/{model}"))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        assert_eq!(m["kind"], "ward");
+        assert!(m["summary"]["lobes"].as_u64().unwrap() > 0, "{m}");
+        let text = c
+            .get(format!("{base}/api/models/{model}/xml"))
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap();
+        let x =
+            goniod::formats::xml::read(&text, "ward.xml").expect("the Ward model's XML reads back");
+        use goniod::bsdf::Bsdf;
+        let r = x.hemispherical(
+            goniod::bsdf::Dir::FRONT_NORMAL,
+            goniod::bsdf::Hemisphere::Reflection,
+        );
+        assert!(r > 0.0 && r < 1.0, "hemispherical reflectance {r}");
     });
 }
 

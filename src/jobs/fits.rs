@@ -72,6 +72,89 @@ impl WalterJobOptions {
     }
 }
 
+/// Options of a `ward` job: the flags of `goniod fit ward` (`rank`: "3" | "4" | "auto",
+/// `resolution`: N | "auto", `symmetry`: I|Q|B|U|A, `prune`: radiance | none | error:REL).
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct WardJobOptions {
+    pub rank: Option<serde_json::Value>,
+    pub resolution: Option<serde_json::Value>,
+    pub symmetry: Option<String>,
+    pub prune: Option<String>,
+}
+
+/// What a checked `ward` job will do.
+struct WardPlan {
+    rank: Option<u32>,
+    resolution: Option<u32>,
+    symmetry: Option<crate::fit::ward::Symmetry>,
+    prune: crate::bsdf::ttree::Prune,
+}
+
+fn text_of(v: &serde_json::Value) -> String {
+    match v {
+        serde_json::Value::String(s) => s.trim().to_string(),
+        other => other.to_string(),
+    }
+}
+
+impl WardJobOptions {
+    fn plan(&self) -> Result<WardPlan, (String, String)> {
+        use crate::bsdf::ttree::Prune;
+        let rank = match self.rank.as_ref().map(text_of).as_deref() {
+            None | Some("auto") => None,
+            Some("3") => Some(3),
+            Some("4") => Some(4),
+            Some(o) => {
+                return Err((
+                    "options.rank".into(),
+                    format!("must be 3, 4 or \"auto\", got {o}"),
+                ))
+            }
+        };
+        let resolution = match self.resolution.as_ref().map(text_of).as_deref() {
+            None => Some(6),
+            Some("auto") => None,
+            Some(s) => match s.parse::<u32>() {
+                Ok(n) if (1..=8).contains(&n) => Some(n),
+                _ => {
+                    return Err((
+                        "options.resolution".into(),
+                        format!("must be 1..=8 or \"auto\", got {s}"),
+                    ))
+                }
+            },
+        };
+        let symmetry = match &self.symmetry {
+            None => None,
+            Some(s) => Some(
+                crate::fit::ward::Symmetry::parse(s)
+                    .map_err(|e| ("options.symmetry".to_string(), e.to_string()))?,
+            )
+            .flatten(),
+        };
+        let prune = match self.prune.as_deref().map(str::trim) {
+            None | Some("radiance") => Prune::Percentile(90.0),
+            Some("none") => Prune::None,
+            Some(p) => match p.strip_prefix("error:").and_then(|r| r.parse::<f64>().ok()) {
+                Some(rel) if rel.is_finite() && rel >= 0.0 => Prune::MaxError { rel, abs: 1e-4 },
+                _ => {
+                    return Err((
+                        "options.prune".into(),
+                        format!("must be radiance, none or error:REL, got {p}"),
+                    ))
+                }
+            },
+        };
+        Ok(WardPlan {
+            rank,
+            resolution,
+            symmetry,
+            prune,
+        })
+    }
+}
+
 /// Checks a job's kind and options before it is queued; `Err((field, message))`.
 pub fn validate_options(kind: &str, options: &serde_json::Value) -> Result<(), (String, String)> {
     if !options.is_object() {
@@ -83,7 +166,12 @@ pub fn validate_options(kind: &str, options: &serde_json::Value) -> Result<(), (
                 .map_err(|e| ("options".to_string(), e.to_string()))?;
             o.check()
         }
-        "ward" | "compare" => Ok(()),
+        "ward" => {
+            let o: WardJobOptions = serde_json::from_value(options.clone())
+                .map_err(|e| ("options".to_string(), e.to_string()))?;
+            o.plan().map(|_| ())
+        }
+        "compare" => Ok(()),
         other => Err((
             "kind".into(),
             format!("unknown job kind {other:?}; expected one of {KINDS:?}"),
@@ -147,6 +235,80 @@ impl FitRunner {
     }
 }
 
+impl FitRunner {
+    fn ward(
+        &self,
+        input: &JobInput,
+        progress: &(dyn Fn(f64) + Send + Sync),
+    ) -> Result<NewModel, JobError> {
+        use crate::fit::ward::{self, output, WardOptions};
+        let opts: WardJobOptions = serde_json::from_value(input.options.clone())
+            .map_err(|e| JobError::permanent(format!("options: {e}")))?;
+        let plan = opts
+            .plan()
+            .map_err(|(f, m)| JobError::permanent(format!("{f}: {m}")))?;
+        let started = Instant::now();
+        progress(0.05);
+        let wopts = WardOptions {
+            symmetry: plan.symmetry,
+            ..WardOptions::default()
+        };
+        let (model, report) = ward::fit(&input.sets, &wopts)
+            .map_err(|e| JobError::permanent(format!("Ward route: {e}")))?;
+        progress(0.4);
+        let rank = plan.rank.unwrap_or_else(|| output::auto_rank(&model));
+        let (resolution, note) = match plan.resolution {
+            Some(n) => (n, format!("resolution {n} (given)")),
+            None => output::auto_resolution(&model, rank),
+        };
+        let meta = Metadata {
+            name: input
+                .sets
+                .first()
+                .and_then(|s| s.label.clone())
+                .unwrap_or_default(),
+            manufacturer: "goniod".into(),
+            comment: Some(format!(
+                "goniod {} Ward route: {} lobes, {} edges, rank {rank}, -g {resolution}",
+                crate::VERSION,
+                report.lobes,
+                report.edges
+            )),
+            ..Metadata::default()
+        };
+        let doc = output::tensor_tree_xml(&model, rank, resolution, plan.prune, &meta)
+            .map_err(|e| JobError::permanent(format!("tensor tree: {e}")))?;
+        let xml = crate::formats::xml::to_string(&doc);
+        progress(0.95);
+        let summary = serde_json::json!({
+            "rank": rank,
+            "resolution": resolution,
+            "resolution_note": note,
+            "lobes": report.lobes,
+            "edges": report.edges,
+            "xml_bytes": xml.len(),
+            "seconds": {
+                "lobes": report.seconds_lobes,
+                "mesh": report.seconds_mesh,
+                "transport": report.seconds_transport,
+                "total": started.elapsed().as_secs_f64(),
+            },
+            "meshes": report.meshes,
+        });
+        let metrics = serde_json::json!({ "per_incident": report.per_incident });
+        Ok(NewModel {
+            kind: "ward".into(),
+            scan_ids: input.job.scan_ids.clone(),
+            params_json: None,
+            summary_json: Some(summary.to_string()),
+            xml: Some(xml.into_bytes()),
+            metrics_json: Some(metrics.to_string()),
+            seconds: Some(started.elapsed().as_secs_f64()),
+            config_hash: self.config_hash.clone(),
+        })
+    }
+}
+
 impl JobRunner for FitRunner {
     fn compute(
         &self,
@@ -155,7 +317,8 @@ impl JobRunner for FitRunner {
     ) -> Result<NewModel, JobError> {
         match input.job.kind.as_str() {
             "walter" => self.walter(input, progress),
-            k @ ("ward" | "compare") => Err(JobError::permanent(format!(
+            "ward" => self.ward(input, progress),
+            k @ "compare" => Err(JobError::permanent(format!(
                 "job kind {k:?} is not available in this build yet"
             ))),
             other => Err(JobError::permanent(format!("unknown job kind {other:?}"))),
@@ -179,6 +342,13 @@ mod tests {
         assert!(e.1.contains("restart"), "{e:?}");
         let e = validate_options("walter", &serde_json::json!({"restarts": 0})).unwrap_err();
         assert_eq!(e.0, "options.restarts");
+        assert!(validate_options(
+            "ward",
+            &serde_json::json!({"rank": 3, "resolution": "auto", "prune": "error:0.05"})
+        )
+        .is_ok());
+        let e = validate_options("ward", &serde_json::json!({"rank": 5})).unwrap_err();
+        assert_eq!(e.0, "options.rank");
         let e = validate_options("fancy", &serde_json::json!({})).unwrap_err();
         assert_eq!(e.0, "kind");
         assert!(validate_options("walter", &serde_json::json!([1])).is_err());
