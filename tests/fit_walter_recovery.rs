@@ -22,7 +22,10 @@ fn noise_free_scans_give_the_true_parameters() {
             "{name}: {} samples, {:.2} s, worst {which} {:.2e}, converged {}, warnings {:?}",
             fit.fit.samples, fit.fit.seconds, err, fit.fit.converged, fit.fit.warnings
         );
-        assert!(err < 0.01, "{name}: {which} off by {err:.3e}\ntruth {truth:?}\nfit {p:?}");
+        assert!(
+            err < 0.01,
+            "{name}: {which} off by {err:.3e}\ntruth {truth:?}\nfit {p:?}"
+        );
         assert!(fit.fit.converged, "{name}: {:?}", fit.details);
         assert_eq!(p.eta_i, 1.0);
         let eta = p.eta_o;

@@ -26,7 +26,10 @@ fn announces_its_pty() {
     let line = rx.recv_timeout(Duration::from_secs(20)).unwrap_or_default();
     let _ = child.kill();
     let _ = child.wait();
-    let path = line.trim().strip_prefix("pty ").unwrap_or_else(|| panic!("first line {line:?}"));
+    let path = line
+        .trim()
+        .strip_prefix("pty ")
+        .unwrap_or_else(|| panic!("first line {line:?}"));
     assert!(path.starts_with("/dev/"), "{path}");
 }
 

@@ -32,10 +32,15 @@ pub struct DeviceView {
 }
 
 fn device(state: &AppState) -> Result<Arc<dyn Goniometer>, ApiError> {
-    state
-        .device
-        .clone()
-        .ok_or_else(|| ApiError::Unavailable(state.device_error.as_deref().unwrap_or("no device").to_string()))
+    state.device.clone().ok_or_else(|| {
+        ApiError::Unavailable(
+            state
+                .device_error
+                .as_deref()
+                .unwrap_or("no device")
+                .to_string(),
+        )
+    })
 }
 
 /// Reads identity, status and lamp; a failing device yields `connected: false` and the error.
@@ -98,10 +103,14 @@ pub async fn get_device(State(state): State<AppState>) -> Json<DeviceView> {
         (status = 503, body = super::error::ErrorBody)))]
 pub async fn home(State(state): State<AppState>) -> Result<Json<DeviceView>, ApiError> {
     if state.scan_running().await {
-        return Err(ApiError::Conflict("a scan is running; pause or abort it before homing".into()));
+        return Err(ApiError::Conflict(
+            "a scan is running; pause or abort it before homing".into(),
+        ));
     }
     let dev = device(&state)?;
-    dev.home().await.map_err(|e| ApiError::Unavailable(format!("home failed: {e}")))?;
+    dev.home()
+        .await
+        .map_err(|e| ApiError::Unavailable(format!("home failed: {e}")))?;
     let v = view(&state).await;
     state.events.publish(super::events::EventKind::Device, &v);
     Ok(Json(v))
@@ -111,7 +120,9 @@ pub async fn home(State(state): State<AppState>) -> Result<Json<DeviceView>, Api
     responses((status = 200, body = DeviceView), (status = 503, body = super::error::ErrorBody)))]
 pub async fn stop(State(state): State<AppState>) -> Result<Json<DeviceView>, ApiError> {
     let dev = device(&state)?;
-    dev.stop().await.map_err(|e| ApiError::Unavailable(format!("stop failed: {e}")))?;
+    dev.stop()
+        .await
+        .map_err(|e| ApiError::Unavailable(format!("stop failed: {e}")))?;
     let v = view(&state).await;
     state.events.publish(super::events::EventKind::Device, &v);
     Ok(Json(v))

@@ -55,7 +55,15 @@ pub struct AppState {
 impl AppState {
     /// True while the engine is measuring a scan (the device is busy).
     pub async fn scan_running(&self) -> bool {
-        match self.store.scans_in_states(&[RunState::Running.as_str(), RunState::Pausing.as_str(), RunState::Stopping.as_str()]).await {
+        match self
+            .store
+            .scans_in_states(&[
+                RunState::Running.as_str(),
+                RunState::Pausing.as_str(),
+                RunState::Stopping.as_str(),
+            ])
+            .await
+        {
             Ok(v) => !v.is_empty(),
             Err(_) => false,
         }
@@ -75,13 +83,43 @@ impl FromRef<AppState> for EventHub {
         title = "goniod",
         description = "REST API of goniod, the pgII gonio-photometer daemon"
     ),
-    paths(health::health, events::events, device::get_device, device::home, device::stop,
-        plans::check_plan, scans::create, scans::list, scans::get, scans::pause, scans::resume,
-        scans::abort, scans::interruptions, scans::files, scans::file, jobs::create, jobs::list,
-        jobs::get, models::list, models::get, models::xml),
-    components(schemas(health::Health, error::ErrorBody, device::DeviceView, scans::NewScanBody,
-        scans::Created, scans::ProgressView, scans::ScanView, scans::AbortBody, scans::FileEntry,
-        jobs::NewJobBody, crate::jobs::JobView, models::ModelView))
+    paths(
+        health::health,
+        events::events,
+        device::get_device,
+        device::home,
+        device::stop,
+        plans::check_plan,
+        scans::create,
+        scans::list,
+        scans::get,
+        scans::pause,
+        scans::resume,
+        scans::abort,
+        scans::interruptions,
+        scans::files,
+        scans::file,
+        jobs::create,
+        jobs::list,
+        jobs::get,
+        models::list,
+        models::get,
+        models::xml
+    ),
+    components(schemas(
+        health::Health,
+        error::ErrorBody,
+        device::DeviceView,
+        scans::NewScanBody,
+        scans::Created,
+        scans::ProgressView,
+        scans::ScanView,
+        scans::AbortBody,
+        scans::FileEntry,
+        jobs::NewJobBody,
+        crate::jobs::JobView,
+        models::ModelView
+    ))
 )]
 pub struct ApiDoc;
 

@@ -111,7 +111,10 @@ pub async fn get(
     params(("id" = i64, Path, description = "Model id")),
     responses((status = 200, description = "LBNL XML BSDF", content_type = "application/xml"),
         (status = 404, body = super::error::ErrorBody)))]
-pub async fn xml(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+pub async fn xml(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
     let id = parse_id("model", &id)?;
     let xml = state
         .store
@@ -122,7 +125,10 @@ pub async fn xml(State(state): State<AppState>, Path(id): Path<String>) -> Resul
     Ok((
         [
             (header::CONTENT_TYPE, "application/xml".to_string()),
-            (header::CONTENT_DISPOSITION, format!("attachment; filename=\"model-{id}.xml\"")),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"model-{id}.xml\""),
+            ),
         ],
         xml,
     )

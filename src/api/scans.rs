@@ -166,7 +166,10 @@ pub async fn create(
 ) -> Result<(StatusCode, Json<Created>), ApiError> {
     let material = body.material.trim();
     if material.is_empty() || material.len() > 200 {
-        return Err(ApiError::validation("material", "must be 1 to 200 characters"));
+        return Err(ApiError::validation(
+            "material",
+            "must be 1 to 200 characters",
+        ));
     }
     let sub = Submission {
         material: material.to_string(),
@@ -238,8 +241,9 @@ async fn after(state: &AppState, id: i64) -> Result<Json<ScanView>, ApiError> {
 }
 
 fn current(rec: &ScanRecord) -> Result<RunState, ApiError> {
-    RunState::parse(&rec.state)
-        .ok_or_else(|| ApiError::internal(format!("scan {} has unknown state {}", rec.id, rec.state)))
+    RunState::parse(&rec.state).ok_or_else(|| {
+        ApiError::internal(format!("scan {} has unknown state {}", rec.id, rec.state))
+    })
 }
 
 #[utoipa::path(post, path = "/api/scans/{id}/pause", tag = "scans",
@@ -253,7 +257,9 @@ pub async fn pause(
     let id = parse_id("scan", &id)?;
     let s = current(&record(&state, id).await?)?;
     if !matches!(s, RunState::Running | RunState::Suspended) {
-        return Err(ApiError::Conflict(format!("scan {id} is {s}; only a running scan can be paused")));
+        return Err(ApiError::Conflict(format!(
+            "scan {id} is {s}; only a running scan can be paused"
+        )));
     }
     command(&state, Command::Pause(id)).await?;
     after(&state, id).await
@@ -279,8 +285,8 @@ pub async fn resume(
             .map_err(|e| ApiError::Conflict(e.to_string()))?,
         other => {
             return Err(ApiError::Conflict(format!(
-                "scan {id} is {other}; only a paused, suspended, aborted or failed scan can be resumed"
-            )))
+            "scan {id} is {other}; only a paused, suspended, aborted or failed scan can be resumed"
+        )))
         }
     }
     after(&state, id).await
@@ -311,7 +317,9 @@ pub async fn abort(
     let id = parse_id("scan", &id)?;
     let s = current(&record(&state, id).await?)?;
     if !s.can_go(RunState::Aborted) && !s.can_go(RunState::Stopping) {
-        return Err(ApiError::Conflict(format!("scan {id} is {s}; it cannot be aborted")));
+        return Err(ApiError::Conflict(format!(
+            "scan {id} is {s}; it cannot be aborted"
+        )));
     }
     let reason = body
         .reason
@@ -331,7 +339,9 @@ pub async fn interruptions(
 ) -> Result<Json<Vec<InterruptionRecord>>, ApiError> {
     let id = parse_id("scan", &id)?;
     record(&state, id).await?;
-    Ok(Json(state.store.interruptions(id).await.map_err(store_error)?))
+    Ok(Json(
+        state.store.interruptions(id).await.map_err(store_error)?,
+    ))
 }
 
 /// Exports the scan into a fresh temporary directory and reads the files back.
@@ -342,10 +352,14 @@ async fn exported(state: &AppState, id: i64) -> Result<Vec<(String, Vec<u8>)>, A
         .await
         .map_err(|e| ApiError::Conflict(format!("scan {id} cannot be exported: {e}")))?;
     let mut files = Vec::new();
-    let mut rd = tokio::fs::read_dir(dir.path()).await.map_err(ApiError::internal)?;
+    let mut rd = tokio::fs::read_dir(dir.path())
+        .await
+        .map_err(ApiError::internal)?;
     while let Some(e) = rd.next_entry().await.map_err(ApiError::internal)? {
         let name = e.file_name().to_string_lossy().to_string();
-        let bytes = tokio::fs::read(e.path()).await.map_err(ApiError::internal)?;
+        let bytes = tokio::fs::read(e.path())
+            .await
+            .map_err(ApiError::internal)?;
         files.push((name, bytes));
     }
     files.sort_by(|a, b| a.0.cmp(&b.0));
@@ -396,12 +410,20 @@ pub async fn file(
     }
     let files = exported(&state, id).await?;
     let Some((_, bytes)) = files.into_iter().find(|(n, _)| *n == name) else {
-        return Err(ApiError::NotFound(format!("scan {id} has no file {name:?}")));
+        return Err(ApiError::NotFound(format!(
+            "scan {id} has no file {name:?}"
+        )));
     };
     Ok((
         [
-            (header::CONTENT_TYPE, "text/plain; charset=utf-8".to_string()),
-            (header::CONTENT_DISPOSITION, format!("attachment; filename=\"{name}\"")),
+            (
+                header::CONTENT_TYPE,
+                "text/plain; charset=utf-8".to_string(),
+            ),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{name}\""),
+            ),
         ],
         bytes,
     )
@@ -415,7 +437,15 @@ mod tests {
     #[test]
     fn file_names_cannot_escape() {
         assert!(valid_file_name("front-reflection_t30_p0.txt"));
-        for bad in ["", "../etc/passwd", "a/b", ".hidden", "a\\b", "a b", "%2e%2e"] {
+        for bad in [
+            "",
+            "../etc/passwd",
+            "a/b",
+            ".hidden",
+            "a\\b",
+            "a b",
+            "%2e%2e",
+        ] {
             assert!(!valid_file_name(bad), "{bad}");
         }
     }
