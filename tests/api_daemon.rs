@@ -73,6 +73,29 @@ async fn wait_event(
     }
 }
 
+/// Polls a job until it is `done` or `failed` (bounded) and returns its last state.
+async fn wait_job(c: &reqwest::Client, base: &str, job: i64) -> Value {
+    let start = Instant::now();
+    loop {
+        let j: Value = c
+            .get(format!("{base}/api/jobs/{job}"))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        if j["state"] == "done" || j["state"] == "failed" {
+            return j;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "job did not finish: {j}"
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
 #[test]
 fn scan_follow_export_import_fit() {
     let d = Daemon::start(&[]);
@@ -214,25 +237,7 @@ fn scan_follow_export_import_fit() {
             .unwrap();
         assert_eq!(r.status(), StatusCode::CREATED);
         let job = r.json::<Value>().await.unwrap()["id"].as_i64().unwrap();
-        let start = Instant::now();
-        let job = loop {
-            let j: Value = c
-                .get(format!("{base}/api/jobs/{job}"))
-                .send()
-                .await
-                .unwrap()
-                .json()
-                .await
-                .unwrap();
-            if j["state"] == "done" || j["state"] == "failed" {
-                break j;
-            }
-            assert!(
-                start.elapsed() < Duration::from_secs(300),
-                "job did not finish: {j}"
-            );
-            tokio::time::sleep(Duration::from_millis(200)).await;
-        };
+        let job = wait_job(&c, &base, job).await;
         assert_eq!(job["state"], "done", "{job}");
         let model = job["model"].as_i64().unwrap();
         let m: Value = c
@@ -273,25 +278,7 @@ fn scan_follow_export_import_fit() {
             .unwrap();
         assert_eq!(r.status(), StatusCode::CREATED);
         let job = r.json::<Value>().await.unwrap()["id"].as_i64().unwrap();
-        let start = Instant::now();
-        let job = loop {
-            let j: Value = c
-                .get(format!("{base}/api/jobs/{job}"))
-                .send()
-                .await
-                .unwrap()
-                .json()
-                .await
-                .unwrap();
-            if j["state"] == "done" || j["state"] == "failed" {
-                break j;
-            }
-            assert!(
-                start.elapsed() < Duration::from_secs(300),
-                "ward job did not finish: {j}"
-            );
-            tokio::time::sleep(Duration::from_millis(200)).await;
-        };
+        let job = wait_job(&c, &base, job).await;
         assert_eq!(job["state"], "done", "{job}");
         let model = job["model"].as_i64().unwrap();
         let m: Value = c
