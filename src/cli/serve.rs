@@ -172,6 +172,25 @@ fn bridge_device(state: AppState, dev: Arc<dyn Goniometer>) {
     });
 }
 
+/// Owns the acquisition runtime and shuts it down without blocking when dropped, which is
+/// the only way a runtime may end inside another runtime's task (early returns included).
+struct AcquisitionRuntime(Option<tokio::runtime::Runtime>);
+
+impl AcquisitionRuntime {
+    fn rt(&self) -> &tokio::runtime::Runtime {
+        // Present from construction until drop.
+        self.0.as_ref().expect("acquisition runtime present")
+    }
+}
+
+impl Drop for AcquisitionRuntime {
+    fn drop(&mut self) {
+        if let Some(rt) = self.0.take() {
+            rt.shutdown_background();
+        }
+    }
+}
+
 async fn serve(config: Config) -> Result<()> {
     let store = Store::open(&config.database)
         .await
@@ -186,7 +205,23 @@ async fn serve(config: Config) -> Result<()> {
     }
     let events = EventHub::default();
 
-    let (device, sim, device_error) = match open_device(&config).await {
+    // Acquisition gets a runtime (and OS thread) of its own: the driver's I/O tasks and the run
+    // engine are spawned there, so 200 API readers on the main runtime cannot delay a sweep.
+    let acq = AcquisitionRuntime(Some(
+        tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .thread_name("goniod-acquisition")
+            .enable_all()
+            .build()
+            .context("cannot start the acquisition runtime")?,
+    ));
+    let acq_rt = acq.rt();
+    let dev_config = config.clone();
+    let opened = acq_rt
+        .spawn(async move { open_device(&dev_config).await })
+        .await
+        .context("the device task failed")?;
+    let (device, sim, device_error) = match opened {
         Ok((d, s)) => (Some(d), s, None),
         Err(e) => {
             tracing::error!(error = %format!("{e:#}"), "the device is not available; the API runs without it");
@@ -202,6 +237,7 @@ async fn serve(config: Config) -> Result<()> {
             operator: std::env::var("USER").ok(),
             ..EngineConfig::default()
         };
+        let _in_acquisition = acq_rt.enter();
         Arc::new(Engine::new(store.clone(), dev, cfg).spawn(Mode::Forever))
     });
 
@@ -280,6 +316,7 @@ async fn serve(config: Config) -> Result<()> {
         }
     }
     drop(sim);
+    drop(acq);
     if tokio::time::timeout(Duration::from_secs(5), store.close())
         .await
         .is_err()
