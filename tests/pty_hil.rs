@@ -260,7 +260,7 @@ async fn hil_xml_material_reads_back_calibrated() {
         dark: measure_dark(&d, 1000.0).await.unwrap(),
         lamp_a: d.lamp().await.unwrap().current_a,
     };
-    let m = gonio_sim::material::Material::load(&xml).unwrap();
+    let m = gonio_sim::material::load(&xml).unwrap();
     let inst = Instrument::new(InstrumentConfig::default());
     d.set_integration(1000.0).await.unwrap();
     // Transmission through the fabric at two geometries, and one reflection.

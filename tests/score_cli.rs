@@ -72,18 +72,39 @@ fn different_models_and_a_simulator_material() {
     let h = v["hemi_abs_err_max"].as_f64().unwrap();
     assert!((h - 0.1).abs() < 1e-9, "{h}");
 
-    let sim = Path::new(env!("CARGO_MANIFEST_DIR")).join("simulator/materials");
-    let frosted = sim.join("frosted-glass.toml");
-    if frosted.exists() {
-        let o = score(&[frosted.as_os_str(), a.as_os_str()]);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Simulator materials as truth: files, composite ones included, and preset names.
+    let sim = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/materials");
+    for m in [
+        "frosted-glass.toml",
+        "clear-glass.toml",
+        "redirecting-film.toml",
+    ] {
+        let o = score(&[
+            sim.join(m).as_os_str(),
+            a.as_os_str(),
+            "--grid".as_ref(),
+            "16".as_ref(),
+        ]);
+        assert!(
+            o.status.success(),
+            "{m}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
     }
-    let clear = sim.join("clear-glass.toml");
-    if clear.exists() {
-        let o = score(&[clear.as_os_str(), a.as_os_str()]);
-        assert!(!o.status.success());
-        assert!(String::from_utf8_lossy(&o.stderr).contains("needs gonio-sim"));
-    }
+    let o = score(&[
+        "mirror".as_ref(),
+        a.as_os_str(),
+        "--grid".as_ref(),
+        "16".as_ref(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = score(&["velvet".as_ref(), a.as_os_str()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("velvet") && err.contains("frosted-glass"),
+        "{err}"
+    );
 }
 
 #[test]

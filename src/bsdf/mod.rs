@@ -9,6 +9,7 @@ pub mod geom;
 pub mod health;
 pub mod klems;
 pub mod measured;
+pub mod redirecting;
 pub mod shirley_chiu;
 pub mod solid_angle;
 pub mod ttree;

@@ -113,3 +113,53 @@ pub fn load_model(path: &std::path::Path) -> Result<goniod::formats::model::Mode
     let name = path.display().to_string();
     Ok(goniod::formats::model::parse_model(&text, &name)?)
 }
+
+/// Reads a truth material: a simulator preset name (`frosted-glass`, ...), a material
+/// description (TOML, or JSON with a `type` tag, as the simulator reads them) or any model file
+/// (LBNL XML, Walter JSON, PARAMS.json). Errors name the file.
+pub fn load_material(path: &std::path::Path) -> Result<goniod::formats::material::Material> {
+    use anyhow::Context;
+    use goniod::formats::material::{preset, preset_text, Material, MaterialError};
+    let name = path.display().to_string();
+    if preset_text(&name).is_some() {
+        return Ok(preset(&name)?);
+    }
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    let text = std::fs::read_to_string(path).with_context(|| {
+        format!(
+            "cannot read material file {name} (nor is it a preset name: {})",
+            goniod::formats::material::PRESET_NAMES.join(", ")
+        )
+    })?;
+    let is_spec = ext == "toml"
+        || (ext == "json"
+            && serde_json::from_str::<serde_json::Value>(&text)
+                .ok()
+                .is_some_and(|v| v.get("type").is_some()));
+    if !is_spec {
+        let model = goniod::formats::model::parse_model(&text, &name)?;
+        return Ok(Material::Loaded(std::sync::Arc::new(model), name));
+    }
+    let base = path
+        .parent()
+        .unwrap_or(std::path::Path::new("."))
+        .to_path_buf();
+    Ok(Material::from_text(
+        &text,
+        &ext,
+        &name,
+        &mut |rel: &str| {
+            let p = base.join(rel);
+            std::fs::read_to_string(&p)
+                .map(|t| (t, p.display().to_string()))
+                .map_err(|e| MaterialError::Io {
+                    path: p.display().to_string(),
+                    detail: e.to_string(),
+                })
+        },
+    )?)
+}

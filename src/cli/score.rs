@@ -3,12 +3,11 @@
 //! `hemi_abs_err_mean`, `hemi_abs_err_max`.
 //!
 //! TRUTH and MODEL are any model goniod loads (LBNL XML, Walter JSON or PARAMS.json). TRUTH may
-//! also be a simulator material file of `type = "walter"` (`simulator/materials/*.toml`); the
-//! simulator's composite materials (sums, tilted lobes) need the simulator's own code, which
-//! goniod does not depend on, so they are refused with a message saying so.
+//! also be a simulator preset name (`frosted-glass`, ...) or a material file (JSON/TOML, e.g.
+//! `config/materials/*.toml`): the core's `formats::material` evaluates exactly what the
+//! simulator measures.
 
 use anyhow::{bail, Context, Result};
-use goniod::bsdf::walter::{WalterModel, WalterParams};
 use goniod::bsdf::{Angles, Bsdf, Dir};
 use goniod::fit::metrics::{score_report, DEFAULT_GRID};
 use std::path::{Path, PathBuf};
@@ -71,32 +70,10 @@ pub fn parse_incident(s: &str) -> Result<Vec<Dir>> {
     Ok(v)
 }
 
-/// Loads TRUTH: a simulator material TOML of type walter, or any model file.
+/// Loads TRUTH: a simulator preset name, a material file (JSON/TOML, as the simulator reads
+/// them), or any model file.
 fn load_truth(path: &Path) -> Result<Box<dyn Bsdf>> {
-    if path.extension().is_some_and(|e| e == "toml") {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
-        let mut table: toml::Table =
-            toml::from_str(&text).with_context(|| format!("{}: invalid TOML", path.display()))?;
-        let kind = table
-            .remove("type")
-            .and_then(|v| v.as_str().map(str::to_owned))
-            .unwrap_or_default();
-        if kind != "walter" {
-            bail!(
-                "{}: simulator material of type `{kind}` needs gonio-sim to evaluate; \
-                 only type = \"walter\" materials are read directly (or pass a model file)",
-                path.display()
-            );
-        }
-        let p: WalterParams = toml::Value::Table(table)
-            .try_into()
-            .with_context(|| format!("{}: Walter material", path.display()))?;
-        p.validate()
-            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        return Ok(Box::new(WalterModel::both_sides(p)));
-    }
-    Ok(Box::new(super::load_model(path)?))
+    Ok(Box::new(super::load_material(path)?))
 }
 
 pub fn run(args: Args) -> Result<()> {
