@@ -6,13 +6,16 @@
 //! `GET /api/openapi.json`.
 
 pub mod auth;
+pub mod console;
 pub mod device;
 pub mod error;
 pub mod events;
 pub mod health;
 pub mod jobs;
 pub mod models;
+pub mod plan_text;
 pub mod plans;
+pub mod samples;
 pub mod scans;
 
 use crate::acquisition::engine::{EngineHandle, Progress};
@@ -90,6 +93,8 @@ impl FromRef<AppState> for EventHub {
         device::home,
         device::stop,
         plans::check_plan,
+        plan_text::parse_plan,
+        samples::samples,
         scans::create,
         scans::list,
         scans::get,
@@ -118,7 +123,9 @@ impl FromRef<AppState> for EventHub {
         scans::FileEntry,
         jobs::NewJobBody,
         crate::jobs::JobView,
-        models::ModelView
+        models::ModelView,
+        samples::SamplesPage,
+        samples::SegmentSamples
     ))
 )]
 pub struct ApiDoc;
@@ -141,6 +148,8 @@ pub fn router(state: AppState) -> Router {
         .route("/api/device/home", post(device::home))
         .route("/api/device/stop", post(device::stop))
         .route("/api/plans/check", post(plans::check_plan))
+        .route("/api/plans/parse", post(plan_text::parse_plan))
+        .route("/api/scans/{id}/samples", get(samples::samples))
         .route("/api/scans", post(scans::create).get(scans::list))
         .route("/api/scans/{id}", get(scans::get))
         .route("/api/scans/{id}/pause", post(scans::pause))
@@ -154,6 +163,7 @@ pub fn router(state: AppState) -> Router {
         .route("/api/models", get(models::list))
         .route("/api/models/{id}", get(models::get))
         .route("/api/models/{id}/xml", get(models::xml))
+        .merge(console::router())
         .fallback(not_found)
         .layer(axum::middleware::from_fn_with_state(
             state.clone(),

@@ -1,0 +1,133 @@
+// The console's entry point: panels as tabs (the URL hash names the panel), the API token, one
+// server-sent event stream shared by every panel, and the device banner shown on every panel.
+
+import * as api from "./api.js";
+import { $, h, fill, say } from "./dom.js";
+import * as device from "./device.js";
+import * as plan from "./plan.js";
+import * as live from "./live.js";
+import * as jobs from "./jobs.js";
+import * as results from "./results.js";
+
+const PANELS = ["device", "new-scan", "live", "jobs", "results"];
+const modules = [device, plan, live, jobs, results];
+
+/** Cross-panel messages: `scan-started`, `open-scan`, `open-model`, `scans-changed`. */
+const bus = new EventTarget();
+
+function show(panel, { focus = false } = {}) {
+  if (!PANELS.includes(panel)) panel = "device";
+  for (const p of PANELS) {
+    $(`#panel-${p}`).hidden = p !== panel;
+    const tab = $(`a[data-tab="${p}"]`);
+    if (p === panel) tab.setAttribute("aria-current", "page");
+    else tab.removeAttribute("aria-current");
+  }
+  if (location.hash !== `#${panel}`) history.replaceState(null, "", `#${panel}`);
+  const heading = $(`#h-${panel}`);
+  if (focus && heading) {
+    heading.setAttribute("tabindex", "-1");
+    heading.focus();
+  }
+}
+
+/** The device banner: a lost device is said loudly on every panel, not only on Device. */
+function deviceBanner(v) {
+  const badge = $("#device-badge");
+  const alerts = $("#alerts");
+  const old = $("#device-alert");
+  if (v.connected) {
+    say(badge, v.state === "idle" ? "ok" : "warn", `Device: ${v.state}`);
+    old?.remove();
+    return;
+  }
+  say(badge, "error", "Device: lost");
+  const why = v.error ? ` (${v.error})` : "";
+  const text =
+    `The instrument is not answering${why}. Scans cannot start or continue until it is ` +
+    "reconnected; samples already stored are kept, and a scan that was running can be resumed.";
+  if (old) {
+    $("span", old).textContent = text;
+    return;
+  }
+  alerts.append(
+    h("p", { id: "device-alert", class: "alert", role: "alert" }, h("strong", {}, "Device lost."), h("span", {}, text)),
+  );
+}
+
+let source = null;
+let everOpen = false;
+
+function connectEvents() {
+  const badge = $("#stream-badge");
+  source = new EventSource("/api/events");
+  source.addEventListener("open", () => {
+    say(badge, "ok", "Live updates: on");
+    // After a reconnect, events may have been missed: read everything again.
+    if (everOpen) refreshAll();
+    everOpen = true;
+  });
+  source.addEventListener("error", () => {
+    say(badge, "warn", "Live updates: reconnecting\u2026");
+  });
+  const parse = (e) => {
+    try {
+      return JSON.parse(e.data);
+    } catch {
+      return null;
+    }
+  };
+  source.addEventListener("scan", (e) => {
+    const v = parse(e);
+    if (v) for (const m of modules) m.onScan?.(v);
+  });
+  source.addEventListener("job", (e) => {
+    const v = parse(e);
+    if (v) for (const m of modules) m.onJob?.(v);
+  });
+  source.addEventListener("device", (e) => {
+    const v = parse(e);
+    if (v) {
+      deviceBanner(v);
+      for (const m of modules) m.onDevice?.(v);
+    }
+  });
+  source.addEventListener("lagged", () => refreshAll());
+}
+
+function refreshAll() {
+  for (const m of modules) m.refresh?.();
+}
+
+function initToken() {
+  const form = $("#token-form");
+  const input = $("#token");
+  input.value = api.token();
+  form.addEventListener("submit", (e) => {
+    e.preventDefault();
+    api.setToken(input.value.trim());
+    say($("#device-msg"), "info", input.value.trim() ? "API token set for this tab." : "API token cleared.");
+  });
+}
+
+function init() {
+  initToken();
+  const ctx = { bus, show, deviceBanner };
+  for (const m of modules) m.init(ctx);
+  for (const a of document.querySelectorAll("a[data-tab]")) {
+    a.addEventListener("click", (e) => {
+      e.preventDefault();
+      show(a.dataset.tab, { focus: true });
+    });
+  }
+  window.addEventListener("hashchange", () => show(location.hash.slice(1)));
+  show(location.hash.slice(1) || "device");
+  connectEvents();
+  refreshAll();
+}
+
+if (document.readyState === "loading") document.addEventListener("DOMContentLoaded", init);
+else init();
+
+// Exposed for the browser tests and for the curious operator at the devtools console.
+window.goniod = { api, show, refreshAll, fill };

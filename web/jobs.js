@@ -1,0 +1,137 @@
+// Jobs panel: the fit queue with states and progress, and a form to start a Walter, Ward or
+// compare job on a scan.
+
+import * as api from "./api.js";
+import { $, h, fill, say } from "./dom.js";
+
+let ctx;
+const jobs = new Map();
+let scanList = [];
+
+function renderScans() {
+  const sel = $("#job-scan");
+  const keep = sel.value;
+  const list = [...scanList].sort((a, b) => b.id - a.id);
+  fill(
+    sel,
+    list.length
+      ? list.map((s) => h("option", { value: s.id }, `Scan ${s.id} \u2013 ${s.material} (${s.state})`))
+      : h("option", { value: "" }, "no scans yet"),
+  );
+  if (list.some((s) => String(s.id) === keep)) sel.value = keep;
+  else {
+    const done = list.find((s) => s.state === "done");
+    if (done) sel.value = String(done.id);
+  }
+}
+
+function row(j) {
+  const pct = Math.round((j.progress ?? 0) * 100);
+  return h(
+    "tr",
+    { id: `job-${j.id}`, "data-state": j.state },
+    h("th", { scope: "row" }, `Job ${j.id}`),
+    h("td", {}, j.kind),
+    h("td", {}, j.scans.join(", ")),
+    h("td", {}, h("span", { class: "state", "data-state": j.state }, j.state)),
+    h(
+      "td",
+      {},
+      h("progress", { max: 1, value: j.progress ?? 0, "aria-label": `Job ${j.id} progress`, "aria-valuetext": `${pct} percent` }),
+      ` ${pct}%`,
+    ),
+    h("td", { class: "num" }, j.attempts),
+    h("td", { class: "err" }, j.error ?? ""),
+    h(
+      "td",
+      {},
+      j.model
+        ? h(
+            "button",
+            {
+              type: "button",
+              class: "open-result",
+              "data-model": j.model,
+              onclick: () => ctx.bus.dispatchEvent(new CustomEvent("open-model", { detail: j.model })),
+            },
+            `Open model ${j.model}`,
+          )
+        : "\u2013",
+    ),
+  );
+}
+
+function render() {
+  const list = [...jobs.values()].sort((a, b) => b.id - a.id);
+  fill($("#job-table tbody"), list.length ? list.map(row) : h("tr", {}, h("td", { colspan: 8 }, "No jobs yet.")));
+}
+
+export async function refresh() {
+  try {
+    const list = await api.get("/api/jobs");
+    jobs.clear();
+    for (const j of list) jobs.set(j.id, j);
+    render();
+  } catch (e) {
+    say($("#job-msg"), "error", e.describe ? e.describe() : String(e));
+  }
+}
+
+export function onJob(j) {
+  const prev = jobs.get(j.id);
+  jobs.set(j.id, j);
+  render();
+  if (j.state === "done" && prev?.state !== "done") ctx.bus.dispatchEvent(new CustomEvent("models-changed"));
+}
+
+async function start() {
+  const msg = $("#job-msg");
+  const scan = Number($("#job-scan").value);
+  const opts = $("#job-options");
+  opts.removeAttribute("aria-invalid");
+  if (!scan) {
+    say(msg, "error", "Scan: choose a scan first (measure one under New scan).");
+    return;
+  }
+  let options = {};
+  const text = opts.value.trim();
+  if (text) {
+    try {
+      options = JSON.parse(text);
+    } catch (e) {
+      opts.setAttribute("aria-invalid", "true");
+      say(msg, "error", `Options: not JSON (${e.message}).`);
+      opts.focus();
+      return;
+    }
+    if (!options || typeof options !== "object" || Array.isArray(options)) {
+      opts.setAttribute("aria-invalid", "true");
+      say(msg, "error", "Options: must be a JSON object such as {} or {\"restarts\": 4}.");
+      return;
+    }
+  }
+  const kind = $("#job-kind").value;
+  try {
+    const created = await api.post("/api/jobs", { scan, kind, options });
+    say(msg, "ok", `Job ${created.id} (${kind} on scan ${scan}) queued.`);
+    const j = await api.get(`/api/jobs/${created.id}`);
+    onJob(j);
+  } catch (e) {
+    if (e.field?.startsWith("options")) opts.setAttribute("aria-invalid", "true");
+    say(msg, "error", `The job was not started: ${e.describe ? e.describe() : e}`);
+  }
+}
+
+export function init(c) {
+  ctx = c;
+  $("#job-form").addEventListener("submit", (e) => {
+    e.preventDefault();
+    start();
+  });
+  ctx.bus.addEventListener("scans-changed", (e) => {
+    scanList = e.detail;
+    renderScans();
+  });
+  renderScans();
+  render();
+}
