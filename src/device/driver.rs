@@ -20,7 +20,7 @@ use crate::device::replies;
 use crate::device::transport::{Link, Transport};
 use futures::future::BoxFuture;
 use std::collections::{BTreeMap, HashMap};
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, RwLock};
 use std::time::Duration;
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
@@ -67,6 +67,10 @@ struct Inner {
     tx: mpsc::Sender<Vec<u8>>,
     pending: Mutex<HashMap<u32, oneshot::Sender<Outcome>>>,
     next_tag: AtomicU32,
+    /// Next unused sample sequence number. Every sweep takes a fresh range, so a sequence
+    /// number names one sample of this session: a `RESEND` can never bring back a line of an
+    /// earlier sweep under the same number (each sweep used to start at 0).
+    next_seq: AtomicU64,
     events: broadcast::Sender<DeviceEvent>,
     sweep_feed: Mutex<Option<mpsc::Sender<Feed>>>,
     /// CRC is on at the device, so unprotected lines are rejected.
@@ -95,6 +99,16 @@ struct Settings {
 pub struct Driver {
     inner: Arc<Inner>,
     describe: String,
+    /// The reader task owns the link; ending it closes the port.
+    reader: tokio::task::JoinHandle<()>,
+}
+
+impl Drop for Driver {
+    /// Closes the port with the driver: the reader task would otherwise keep the link (and
+    /// the port's exclusive lock) open for ever, so a reconnect could never open it again.
+    fn drop(&mut self) {
+        self.reader.abort();
+    }
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -131,6 +145,7 @@ impl Driver {
             tx: link.tx.clone(),
             pending: Mutex::new(HashMap::new()),
             next_tag: AtomicU32::new(1),
+            next_seq: AtomicU64::new(0),
             events,
             sweep_feed: Mutex::new(None),
             crc_active: AtomicBool::new(false),
@@ -154,15 +169,29 @@ impl Driver {
             recovered,
             settings: Mutex::new(Settings::default()),
         });
-        tokio::spawn(reader(Arc::clone(&inner), link));
-        inner.initialise().await?;
+        let reader = tokio::spawn(reader(Arc::clone(&inner), link));
+        if let Err(e) = inner.initialise().await {
+            // Release the port at once, so the caller can try again.
+            reader.abort();
+            return Err(e);
+        }
         inner.ready.store(true, Ordering::SeqCst);
-        Ok(Driver { inner, describe })
+        Ok(Driver {
+            inner,
+            describe,
+            reader,
+        })
     }
 
     /// The transport's description.
     pub fn describe(&self) -> &str {
         &self.describe
+    }
+
+    /// Requests waiting for a reply. Zero whenever the driver is idle: a reply that never
+    /// came must not leave its tag behind (a long scan would grow the table without bound).
+    pub fn pending_requests(&self) -> usize {
+        lock(&self.inner.pending).len()
     }
 }
 
@@ -318,6 +347,39 @@ impl Inner {
         })
     }
 
+    /// A request whose reply is parsed by `parse`. Without CRC a damaged reply can still
+    /// decode (a field lost, a digit garbled) and then fails to parse: for an idempotent verb
+    /// that is retried like a lost reply, within the same bound.
+    async fn query<T, E: std::fmt::Display>(
+        &self,
+        cmd: Command,
+        wait: Duration,
+        parse: impl Fn(&[Field]) -> Result<T, E>,
+    ) -> Result<T, DeviceError> {
+        let verb = cmd.verb();
+        let attempts = if cmd.idempotent() {
+            1 + self.cfg.retries
+        } else {
+            1
+        };
+        let mut attempt = 1;
+        loop {
+            let fields = self.request(cmd.clone(), wait).await?;
+            match parse(&fields) {
+                Ok(v) => return Ok(v),
+                Err(e) if attempt < attempts => {
+                    attempt += 1;
+                    self.event(DeviceEvent::BadLine(format!("{verb} reply: {e}")));
+                    self.event(DeviceEvent::Retried {
+                        verb: verb.into(),
+                        attempt,
+                    });
+                }
+                Err(e) => return Err(bad(verb, e)),
+            }
+        }
+    }
+
     fn quick(&self) -> Duration {
         self.cfg.reply_timeout
     }
@@ -354,14 +416,11 @@ impl Inner {
             self.request(Command::Crc(true), self.quick()).await?;
             self.crc_active.store(true, Ordering::SeqCst);
         }
-        let id = self.request(Command::Identify, self.quick()).await?;
-        let id = replies::identity(&id).map_err(|e| bad("ID?", e))?;
-        let k = self.request(Command::Limits, self.quick()).await?;
-        let k = replies::kinematics(&k).map_err(|e| bad("LIMITS?", e))?;
-        let d = self.request(Command::Detector, self.quick()).await?;
-        let d = replies::detector(&d).map_err(|e| bad("DET?", e))?;
-        let s = self.request(Command::Status, self.quick()).await?;
-        let (s, _) = replies::status(&s).map_err(|e| bad("STATUS?", e))?;
+        let q = self.quick();
+        let id = self.query(Command::Identify, q, replies::identity).await?;
+        let k = self.query(Command::Limits, q, replies::kinematics).await?;
+        let d = self.query(Command::Detector, q, replies::detector).await?;
+        let (s, _) = self.query(Command::Status, q, replies::status).await?;
         if let Ok(mut w) = self.identity.write() {
             *w = id;
         }
@@ -382,8 +441,9 @@ impl Inner {
                 self.request(Command::Crc(true), self.quick()).await?;
                 self.crc_active.store(true, Ordering::SeqCst);
             }
-            let id = self.request(Command::Identify, self.quick()).await?;
-            let id = replies::identity(&id).map_err(|e| bad("ID?", e))?;
+            let id = self
+                .query(Command::Identify, self.quick(), replies::identity)
+                .await?;
             let known = self
                 .identity
                 .read()
@@ -427,8 +487,9 @@ impl Inner {
 
     async fn home(&self) -> Result<(), DeviceError> {
         self.request(Command::Home, self.home_wait()).await?;
-        let s = self.request(Command::Status, self.quick()).await?;
-        let (s, _) = replies::status(&s).map_err(|e| bad("STATUS?", e))?;
+        let (s, _) = self
+            .query(Command::Status, self.quick(), replies::status)
+            .await?;
         *lock(&self.positions) = s.positions;
         Ok(())
     }
@@ -439,20 +500,20 @@ impl Inner {
         }
         let from = *lock(&self.positions);
         let wait = self.move_wait(from, to);
-        let f = self.request(Command::Move(to), wait).await?;
-        let p = replies::positions(&f).map_err(|e| bad("MOVE", e))?;
+        let p = self
+            .query(Command::Move(to), wait, replies::positions)
+            .await?;
         *lock(&self.positions) = p;
         Ok(p)
     }
 
     async fn status(&self) -> Result<(DeviceStatus, bool), DeviceError> {
-        let f = self.request(Command::Status, self.quick()).await?;
-        replies::status(&f).map_err(|e| bad("STATUS?", e))
+        self.query(Command::Status, self.quick(), replies::status)
+            .await
     }
 
     async fn lamp(&self) -> Result<LampReading, DeviceError> {
-        let f = self.request(Command::Lamp, self.quick()).await?;
-        replies::lamp(&f).map_err(|e| bad("LAMP?", e))
+        self.query(Command::Lamp, self.quick(), replies::lamp).await
     }
 }
 
@@ -540,8 +601,9 @@ impl Goniometer for Driver {
                 },
             };
             let wait = self.inner.quick() + Duration::from_secs_f64(int_ms.clamp(0.0, 1e7) / 1e3);
-            let f = self.inner.request(Command::Read, wait).await?;
-            replies::reading(&f).map_err(|e| bad("READ", e))
+            self.inner
+                .query(Command::Read, wait, replies::reading)
+                .await
         })
     }
 
@@ -549,21 +611,48 @@ impl Goniometer for Driver {
         Box::pin(async move {
             validate_path(&path)?;
             let inner = Arc::clone(&self.inner);
+            let (feed_tx, feed_rx) = mpsc::channel(4096);
+            // One sweep at a time. A sweep whose stream was just dropped ends at once but may
+            // still be stopping the device: wait for it (bounded) rather than have its STOP cut
+            // this sweep's first move, or call this one a second sweep.
+            let free_by = Instant::now() + (2 + inner.cfg.retries) * inner.quick();
+            let mut feed_tx = Some(feed_tx);
+            loop {
+                {
+                    let mut f = lock(&inner.sweep_feed);
+                    if f.is_none() {
+                        *f = feed_tx.take();
+                        break;
+                    }
+                }
+                if Instant::now() >= free_by {
+                    return Err(DeviceError::Invalid("a sweep is already running".into()));
+                }
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
             // Put the sample in place and the head at the first segment's start.
             let first = AxisPositions {
                 sample: path.sample,
                 detector: path.segments[0].from,
             };
-            inner.move_to(first).await?;
-            let lamp_start = inner.lamp().await?.current_a;
-            let (feed_tx, feed_rx) = mpsc::channel(4096);
-            {
-                let mut f = lock(&inner.sweep_feed);
-                if f.is_some() {
-                    return Err(DeviceError::Invalid("a sweep is already running".into()));
-                }
-                *f = Some(feed_tx);
+            let lamp_start = match async {
+                inner.move_to(first).await?;
+                inner.lamp().await
             }
+            .await
+            {
+                Ok(l) => l.current_a,
+                Err(e) => {
+                    *lock(&inner.sweep_feed) = None;
+                    return Err(e);
+                }
+            };
+            let total: u64 = path
+                .segments
+                .iter()
+                .map(|s| s.sample_count(path.rate_hz) as u64)
+                .sum();
+            let seq_origin = inner.next_seq.fetch_add(total, Ordering::SeqCst);
             let (out_tx, out_rx) = mpsc::channel(1024);
             tokio::spawn(async move {
                 let mut run = SweepRun {
@@ -572,17 +661,22 @@ impl Goniometer for Driver {
                     feed: feed_rx,
                     out: out_tx.clone(),
                     delivered: 0,
+                    seq_origin,
                 };
                 let result = run.run(lamp_start).await;
-                *lock(&inner.sweep_feed) = None;
-                if let Err(e) = result {
-                    if out_tx.is_closed() {
-                        // Nobody listens any more: do not leave the head sweeping.
+                match result {
+                    Err(_) if out_tx.is_closed() => {
+                        // Nobody listens any more: do not leave the head sweeping. The slot is
+                        // freed after the STOP, so it cannot cut the next sweep's moves.
                         let q = inner.quick();
                         let _ = inner.request(Command::Stop, q).await;
-                    } else {
+                        *lock(&inner.sweep_feed) = None;
+                    }
+                    Err(e) => {
+                        *lock(&inner.sweep_feed) = None;
                         let _ = out_tx.send(Err(e)).await;
                     }
+                    Ok(()) => *lock(&inner.sweep_feed) = None,
                 }
             });
             Ok(SweepStream::new(out_rx))
@@ -635,6 +729,8 @@ struct SweepRun {
     feed: mpsc::Receiver<Feed>,
     out: mpsc::Sender<Result<SweepEvent, DeviceError>>,
     delivered: u64,
+    /// Wire sequence number of the sweep's first sample; the stream counts from 0.
+    seq_origin: u64,
 }
 
 /// Per-segment bookkeeping.
@@ -654,8 +750,26 @@ struct Seg {
     resend_quiet_until: Option<Instant>,
     /// Last index of the accepted resend.
     resend_last: Option<u32>,
-    /// Reply to the SWEEP request, until it arrives.
-    start_reply: Option<oneshot::Receiver<Outcome>>,
+    /// Reply to the SWEEP request (tag, receiver), until it arrives.
+    start_reply: Option<(u32, oneshot::Receiver<Outcome>)>,
+    /// Times the segment was stopped and started again at `next` (see `restart`).
+    restarts: u32,
+    /// END lines still to come from sweeps stopped for a restart.
+    stale_ends: u32,
+}
+
+impl Seg {
+    /// Gives up on the SWEEP reply and any RESEND reply still awaited, and removes their tags
+    /// from the driver's table: a reply that was lost must not leave its entry behind.
+    fn forget_replies(&mut self, inner: &Inner) {
+        let mut pending = lock(&inner.pending);
+        if let Some((tag, _)) = self.start_reply.take() {
+            pending.remove(&tag);
+        }
+        if let Some((_, _, tag, _, _)) = self.resend.take() {
+            pending.remove(&tag);
+        }
+    }
 }
 
 impl SweepRun {
@@ -670,7 +784,7 @@ impl SweepRun {
         let det = f.detector();
         let pose: SamplePose = self.path.sample;
         RawSample {
-            seq: f.seq,
+            seq: f.seq - self.seq_origin,
             segment: f.segment,
             index: f.index,
             time_s: f.time_us as f64 / 1e6,
@@ -692,13 +806,13 @@ impl SweepRun {
             start: seg.next,
             seq0: seg.seq_base + seg.next as u64,
         });
-        let (_, rx) = self.inner.send(&cmd).await?;
-        seg.start_reply = Some(rx);
+        let (tag, rx) = self.inner.send(&cmd).await?;
+        seg.start_reply = Some((tag, rx));
         Ok(())
     }
 
     async fn run(&mut self, lamp_start: f64) -> Result<(), DeviceError> {
-        let mut seq_base = 0u64;
+        let mut seq_base = self.seq_origin;
         for k in 0..self.path.segments.len() {
             let count = self.path.segments[k].sample_count(self.path.rate_hz);
             let mut seg = Seg {
@@ -712,8 +826,12 @@ impl SweepRun {
                 resend_quiet_until: None,
                 resend_last: None,
                 start_reply: None,
+                restarts: 0,
+                stale_ends: 0,
             };
-            self.run_segment(&mut seg).await?;
+            let r = self.run_segment(&mut seg).await;
+            seg.forget_replies(&self.inner);
+            r?;
             seq_base += count as u64;
         }
         let lamp_end = self.inner.lamp().await?.current_a;
@@ -789,25 +907,36 @@ impl SweepRun {
         self.flush(seg).await
     }
 
-    async fn run_segment(&mut self, seg: &mut Seg) -> Result<(), DeviceError> {
-        self.start_segment(seg).await?;
-        let idle = self.inner.cfg.sweep_idle;
-        // The first sample may follow a run-up move of the head.
+    /// How long the rest of a segment may take before the driver checks on it: the run-up
+    /// move, the remaining samples at the sweep rate, 50 % margin, and two idle periods.
+    fn segment_budget(&self, seg: &Seg) -> Duration {
         let start = AxisPositions {
             sample: self.path.sample,
             detector: self.path.segments[seg.index as usize].from,
         };
         let here = *lock(&self.inner.positions);
         let run_up = self.inner.move_wait(here, start);
-        let mut deadline = Instant::now() + idle + run_up;
+        let left = seg.count.saturating_sub(seg.next) as f64 / self.path.rate_hz;
+        run_up + Duration::from_secs_f64(1.5 * left.clamp(0.0, 1e6)) + 2 * self.inner.cfg.sweep_idle
+    }
+
+    async fn run_segment(&mut self, seg: &mut Seg) -> Result<(), DeviceError> {
+        self.start_segment(seg).await?;
+        let idle = self.inner.cfg.sweep_idle;
+        let mut deadline = Instant::now() + self.segment_budget(seg);
         let mut quiet_checks = 0u32;
+        // The segment as a whole: past this the device is asked whether it is still sweeping
+        // (see the last branch below). Lines that keep arriving (resent duplicates, stale
+        // samples) reset the idle deadline but never this one.
+        let mut seg_deadline = deadline;
+        let mut next_at_check = seg.next;
         loop {
             if seg.next >= seg.count && seg.end.is_some() {
                 break;
             }
             let start_reply = async {
                 match seg.start_reply.as_mut() {
-                    Some(rx) => rx.await.ok(),
+                    Some((_, rx)) => rx.await.ok(),
                     None => std::future::pending().await,
                 }
             };
@@ -823,6 +952,11 @@ impl SweepRun {
             };
             tokio::select! {
                 biased;
+                _ = self.out.closed() => {
+                    // Nobody reads the stream any more: end now (the caller stops the device)
+                    // instead of waiting for the next sample to find out.
+                    return Err(DeviceError::Stopped("sweep stream dropped".into()));
+                }
                 r = start_reply => {
                     seg.start_reply = None;
                     match r {
@@ -860,7 +994,11 @@ impl SweepRun {
                     deadline = Instant::now() + idle;
                     quiet_checks = 0;
                     match f {
-                        Feed::Sample(s) if s.segment == seg.index && s.index < seg.count => {
+                        Feed::Sample(s)
+                            if s.segment == seg.index
+                                && s.index < seg.count
+                                && s.seq == seg.seq_base + s.index as u64 =>
+                        {
                             if s.index >= seg.next && !seg.held.contains_key(&s.index) {
                                 if seg.held.len() >= self.inner.cfg.reorder_window {
                                     // Cannot hold more: what is missing before the window is
@@ -882,9 +1020,23 @@ impl SweepRun {
                             }
                             // else: a duplicate (resend overlap or resumed segment), dropped.
                         }
-                        Feed::Sample(_) => {} // stale, from an earlier segment
+                        // Stale (an earlier segment or sweep) or damaged beyond recognition.
+                        Feed::Sample(_) => {}
                         Feed::End { segment, count } if segment == seg.index => {
-                            seg.start_reply = None;
+                            if count < seg.count && seg.stale_ends > 0 {
+                                // The END of a sweep this driver stopped to restart it.
+                                seg.stale_ends -= 1;
+                                continue;
+                            }
+                            if let Some((tag, _)) = seg.start_reply.take() {
+                                lock(&self.inner.pending).remove(&tag);
+                            }
+                            if count < seg.count && !self.inner.crc_active.load(Ordering::SeqCst) {
+                                // Without CRC a short count may be a damaged digit: check by
+                                // sweeping again from the first missing sample (bounded).
+                                self.restart(seg, false).await?;
+                                continue;
+                            }
                             if count < seg.count {
                                 // The device ended early: a STOP.
                                 self.flush(seg).await?;
@@ -900,7 +1052,10 @@ impl SweepRun {
                         }
                         Feed::End { .. } => {}
                         Feed::Throttle => {}
-                        Feed::Reset => self.resume_after_reset(seg).await?,
+                        Feed::Reset => {
+                            self.resume_after_reset(seg).await?;
+                            seg_deadline = Instant::now() + self.segment_budget(seg);
+                        }
                     }
                 }
                 _ = tokio::time::sleep_until(seg.resend_quiet_until.unwrap_or(deadline)), if seg.resend_quiet_until.is_some() => {
@@ -909,6 +1064,25 @@ impl SweepRun {
                     seg.resend_quiet_until = None;
                     seg.resend_last = None;
                     self.request_missing(seg).await?;
+                }
+                _ = tokio::time::sleep_until(seg_deadline) => {
+                    // The segment has had the time its length and speed allow. Ask the
+                    // device: still sweeping and still delivering (a throttled line) earns
+                    // more time; otherwise stop it and sweep again from the first missing
+                    // sample, as after a reset.
+                    let (_, sweeping) = self.inner.status().await?;
+                    if sweeping && seg.next > next_at_check {
+                        next_at_check = seg.next;
+                    } else if !sweeping && seg.next >= seg.count {
+                        // All samples are in; only the END line was lost.
+                        seg.end.get_or_insert(seg.count);
+                        seg.forget_replies(&self.inner);
+                    } else {
+                        self.restart(seg, sweeping).await?;
+                        next_at_check = seg.next;
+                    }
+                    seg_deadline = Instant::now() + self.segment_budget(seg);
+                    deadline = Instant::now() + idle;
                 }
                 _ = tokio::time::sleep_until(deadline) => {
                     // Nothing for a while: is the device still sweeping?
@@ -924,7 +1098,9 @@ impl SweepRun {
                     if !sweeping {
                         // Its END was lost: the count is known from the path.
                         seg.end.get_or_insert(seg.count);
-                        seg.start_reply = None;
+                        if let Some((tag, _)) = seg.start_reply.take() {
+                            lock(&self.inner.pending).remove(&tag);
+                        }
                         if seg.next < seg.count {
                             self.request_missing(seg).await?;
                         }
@@ -939,6 +1115,54 @@ impl SweepRun {
             count,
         })
         .await
+    }
+
+    /// Stops the device and sweeps the segment again from the first sample not delivered
+    /// (held later samples stay valid: each is a pure function of its index). The way out of
+    /// a sweep that lost its lines beyond what `RESEND` recovers; bounded by `MAX_RESTARTS`.
+    async fn restart(&mut self, seg: &mut Seg, was_sweeping: bool) -> Result<(), DeviceError> {
+        seg.restarts += 1;
+        if seg.restarts > MAX_RESTARTS {
+            return Err(DeviceError::Timeout {
+                verb: "SWEEP".into(),
+                timeout_ms: self.segment_budget(seg).as_millis() as u64,
+                attempts: seg.restarts,
+            });
+        }
+        seg.forget_replies(&self.inner);
+        seg.resend_quiet_until = None;
+        seg.resend_last = None;
+        seg.end = None;
+        let q = self.inner.quick();
+        self.inner.request(Command::Stop, q).await?;
+        if was_sweeping {
+            // Its END (with a short count) is still to come: not the end of this segment.
+            seg.stale_ends += 1;
+        }
+        let mut idle = false;
+        for _ in 0..20 {
+            if !self.inner.status().await?.1 {
+                idle = true;
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        if !idle {
+            return Err(DeviceError::Stopped(format!(
+                "segment {}: the device keeps sweeping after STOP",
+                seg.index
+            )));
+        }
+        self.inner.event(DeviceEvent::Retried {
+            verb: "SWEEP".into(),
+            attempt: seg.restarts + 1,
+        });
+        let here = AxisPositions {
+            sample: self.path.sample,
+            detector: self.path.segments[seg.index as usize].from,
+        };
+        self.inner.move_to(here).await?;
+        self.start_segment(seg).await
     }
 
     async fn resume_after_reset(&mut self, seg: &mut Seg) -> Result<(), DeviceError> {
@@ -966,10 +1190,10 @@ impl SweepRun {
         }
         // The reset lost the replay buffer and the sample pose; held samples stay valid
         // (each is a pure function of its index) and re-sent ones will be dropped as duplicates.
-        seg.resend = None;
+        seg.forget_replies(&self.inner);
         seg.resend_quiet_until = None;
         seg.resend_last = None;
-        seg.start_reply = None;
+        seg.stale_ends = 0;
         let here = AxisPositions {
             sample: self.path.sample,
             detector: self.path.segments[seg.index as usize].from,
@@ -985,6 +1209,9 @@ impl SweepRun {
         self.start_segment(seg).await
     }
 }
+
+/// Restarts of one segment (see `SweepRun::restart`) before the sweep fails.
+const MAX_RESTARTS: u32 = 3;
 
 #[cfg(test)]
 mod tests {

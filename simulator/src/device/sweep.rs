@@ -182,7 +182,7 @@ impl Device {
                 }
                 Err(TrySendError::Disconnected(_)) => return,
             }
-            self.samples_total.fetch_add(1, Ordering::SeqCst);
+            self.count_sample();
             idx += 1;
         }
         self.end_sweep(c, idx, g);
@@ -209,21 +209,20 @@ impl Device {
             return self.reply_err(tag, ErrorCode::BadArgument, "count > 4096");
         }
         let lines: Option<Vec<Vec<u8>>> = {
+            // Found by number, latest first, and only if the run is consecutive: a host that
+            // reuses sequence numbers across sweeps must get `gone`, never another sweep's lines.
             let rp = self.replay.lock().unwrap_or_else(|e| e.into_inner());
-            let first = rp.front().map(|(s, _)| *s);
-            match first {
-                Some(first) if seq >= first => {
-                    let off = (seq - first) as usize;
-                    let v: Vec<Vec<u8>> = rp
-                        .iter()
-                        .skip(off)
-                        .take(count as usize)
-                        .map(|(_, l)| l.clone())
-                        .collect();
-                    (v.len() == count as usize).then_some(v)
-                }
-                _ => None,
-            }
+            rp.iter().rposition(|(s, _)| *s == seq).and_then(|at| {
+                let v: Vec<Vec<u8>> = rp
+                    .iter()
+                    .skip(at)
+                    .take(count as usize)
+                    .enumerate()
+                    .take_while(|(k, (s, _))| *s == seq + *k as u64)
+                    .map(|(_, (_, l))| l.clone())
+                    .collect();
+                (v.len() == count as usize).then_some(v)
+            })
         };
         match lines {
             Some(lines) => {
