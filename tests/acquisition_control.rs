@@ -222,6 +222,66 @@ async fn lost_communication_suspends_and_recovers_after_a_device_reset() {
     h.shutdown().await.unwrap();
 }
 
+/// Seconds since the epoch day start of a store timestamp (`YYYY-MM-DDTHH:MM:SS.sssZ`), for
+/// differences within a test.
+fn stamp_s(t: &str) -> f64 {
+    let day: f64 = t[8..10].parse().unwrap();
+    let h: f64 = t[11..13].parse().unwrap();
+    let m: f64 = t[14..16].parse().unwrap();
+    let s: f64 = t[17..t.len() - 1].parse().unwrap();
+    ((day * 24.0 + h) * 60.0 + m) * 60.0 + s
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lamp_excursion_suspends_and_the_scan_resumes_by_itself() {
+    // After 1500 sweep samples the lamp ramps up 5 % over 2 device seconds, holds for 60 and
+    // ramps back: out of the 2 % tolerance for ~62 device seconds (~1.6 s at speed 40).
+    let b = bench(&["--fault-lamp-excursion", "1500,2,60,0.05"]).await;
+    let a = b.submit(PLAN).await;
+    let h = b.engine();
+    let r = b.wait(a, "suspended", |r| r.state == "suspended").await;
+    let reason = r.state_reason.clone().unwrap_or_default();
+    assert!(reason.contains("lamp monitor"), "{r:?}");
+    let at_trip = r.done_samples;
+    // Nothing is resumed by hand: the engine probes the lamp and carries on when it is back.
+    let r = b.wait(a, "done", |r| r.state == "done").await;
+    assert_eq!(r.done_samples, r.total_samples);
+    assert!(at_trip < r.total_samples);
+    assert_eq!(b.store.sample_count(a).await.unwrap(), r.total_samples);
+    // Every segment complete, and none committed while the lamp was out of tolerance: each
+    // segment's closing monitor reading is within 2 % of the scan's reference.
+    let rec = b.store.scan(a).await.unwrap();
+    let cal: serde_json::Value =
+        serde_json::from_str(rec.calibration_json.as_deref().unwrap()).unwrap();
+    let lamp_ref = cal["lamp_ref_a"].as_f64().unwrap();
+    let segs = b.store.segments(a, None).await.unwrap();
+    for s in &segs {
+        assert_eq!(s.samples.len() as u32, s.points);
+        assert!(s.samples.iter().enumerate().all(|(k, x)| x.seq == k as u32));
+        let lamp = s.lamp_monitor.unwrap();
+        assert!(
+            (lamp / lamp_ref - 1.0).abs() <= 0.02,
+            "segment {} committed with the lamp at {lamp} (ref {lamp_ref})",
+            s.seg_index
+        );
+    }
+    // The interruption is recorded with its cause and its start and end.
+    let ints = b.store.interruptions(a).await.unwrap();
+    let drift: Vec<_> = ints.iter().filter(|i| i.kind == "lamp_drift").collect();
+    assert_eq!(drift.len(), 1, "{ints:?}");
+    let i = drift[0];
+    assert!(i.message.contains("lamp monitor"), "{i:?}");
+    let ended = i.ended_at.as_deref().expect("interruption ended");
+    let out_s = stamp_s(ended) - stamp_s(&i.started_at);
+    eprintln!(
+        "lamp_drift suspension: {out_s:.2} s wall ({:.0} device s at speed 40), segment {:?}",
+        out_s * 40.0,
+        i.seg_index
+    );
+    assert!(out_s > 0.5, "{i:?}");
+    h.shutdown().await.unwrap();
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn lamp_drift_suspends_the_scan() {
     // 300 %/h of device time: past the 2 % tolerance within a few device minutes.
@@ -244,7 +304,7 @@ async fn lamp_drift_suspends_the_scan() {
     assert!(ints
         .iter()
         .any(|i| i.kind == "lamp_drift" && i.ended_at.is_none()));
-    // The simulator's drift never reverses, so the way out here is an abort.
+    // This drift never reverses (see the excursion test for recovery): the way out is an abort.
     h.send(Command::Abort {
         scan: a,
         reason: "lamp replaced".into(),

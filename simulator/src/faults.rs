@@ -29,6 +29,76 @@ pub struct FaultConfig {
     pub lamp_drift_per_hour: f64,
     /// The device resets after this many sweep samples since start-up (once).
     pub reset_after_samples: Option<u64>,
+    /// A lamp excursion that goes out of tolerance and comes back (once).
+    pub lamp_excursion: Option<LampExcursion>,
+}
+
+/// A lamp that wanders and recovers, as a warming or flickering lamp does: after
+/// `after_samples` sweep samples since start-up the monitor ramps linearly by `amplitude`
+/// (a fraction, signed) over `ramp_s` device seconds, stays there for `hold_s`, and ramps back
+/// over `ramp_s`; then it is nominal again.
+///
+/// It is triggered by a sample count, so it lands at the same point of a scan however the
+/// host paces it, and timed on the device clock, so it passes while the scan is suspended and
+/// sweeps nothing. No randomness: a run with the same settings replays exactly.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LampExcursion {
+    pub after_samples: u64,
+    pub ramp_s: f64,
+    pub hold_s: f64,
+    pub amplitude: f64,
+}
+
+impl LampExcursion {
+    /// Parses `AFTER_SAMPLES,RAMP_S,HOLD_S,AMPLITUDE` (the `--fault-lamp-excursion` form).
+    pub fn parse(s: &str) -> Result<LampExcursion, String> {
+        let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+        let [after, ramp, hold, amp] = parts[..] else {
+            return Err(format!(
+                "expected AFTER_SAMPLES,RAMP_S,HOLD_S,AMPLITUDE, got {s:?}"
+            ));
+        };
+        let after = after
+            .parse::<u64>()
+            .map_err(|e| format!("AFTER_SAMPLES {after:?}: {e}"))?;
+        let num = |name: &str, v: &str| {
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| format!("{name} {v:?} is not a finite number"))
+        };
+        let e = LampExcursion {
+            after_samples: after,
+            ramp_s: num("RAMP_S", ramp)?,
+            hold_s: num("HOLD_S", hold)?,
+            amplitude: num("AMPLITUDE", amp)?,
+        };
+        if e.ramp_s < 0.0 || e.hold_s < 0.0 {
+            return Err("RAMP_S and HOLD_S must be >= 0".into());
+        }
+        if e.amplitude <= -1.0 {
+            return Err("AMPLITUDE must be > -1 (the lamp cannot go below dark)".into());
+        }
+        Ok(e)
+    }
+
+    /// Relative lamp change `dt` device seconds after the trigger.
+    pub fn offset(&self, dt: f64) -> f64 {
+        let r = self.ramp_s;
+        let shape = if dt <= 0.0 {
+            0.0
+        } else if dt < r {
+            dt / r
+        } else if dt <= r + self.hold_s {
+            1.0
+        } else if dt < 2.0 * r + self.hold_s {
+            (2.0 * r + self.hold_s - dt) / r
+        } else {
+            0.0
+        };
+        self.amplitude * shape
+    }
 }
 
 /// What happens to one output line.
@@ -86,5 +156,25 @@ pub fn damage(line: &mut Vec<u8>, f: LineFault) {
             line[p] = if line[p] == b'#' { b'%' } else { b'#' };
         }
         _ => {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn excursion_ramps_out_holds_and_returns() {
+        let e = LampExcursion::parse("100, 10, 20, 0.05").unwrap();
+        assert_eq!(e.after_samples, 100);
+        assert_eq!(e.offset(-1.0), 0.0);
+        assert!((e.offset(5.0) - 0.025).abs() < 1e-12);
+        assert_eq!(e.offset(15.0), 0.05);
+        assert!((e.offset(35.0) - 0.025).abs() < 1e-12);
+        assert_eq!(e.offset(40.0), 0.0);
+        assert_eq!(e.offset(1e9), 0.0);
+        for bad in ["1,2,3", "x,1,1,0.1", "1,-1,1,0.1", "1,1,1,-1", "1,1,1,nan"] {
+            assert!(LampExcursion::parse(bad).is_err(), "{bad}");
+        }
     }
 }

@@ -63,6 +63,11 @@ struct Args {
     /// Reset the device after this many sweep samples (once).
     #[arg(long)]
     fault_reset_after: Option<u64>,
+    /// A lamp excursion that recovers: AFTER_SAMPLES,RAMP_S,HOLD_S,AMPLITUDE. After that many
+    /// sweep samples the lamp ramps by AMPLITUDE (fraction, e.g. 0.05) over RAMP_S device
+    /// seconds, holds HOLD_S, and ramps back over RAMP_S (once).
+    #[arg(long, value_parser = gonio_sim::faults::LampExcursion::parse)]
+    fault_lamp_excursion: Option<gonio_sim::faults::LampExcursion>,
 }
 
 fn main() -> Result<()> {
@@ -101,6 +106,9 @@ fn main() -> Result<()> {
     }
     if a.fault_overrange_read.is_some() {
         cfg.faults.overrange_read = a.fault_overrange_read;
+    }
+    if a.fault_lamp_excursion.is_some() {
+        cfg.faults.lamp_excursion = a.fault_lamp_excursion;
     }
     if a.fault_reset_after.is_some() {
         cfg.faults.reset_after_samples = a.fault_reset_after;

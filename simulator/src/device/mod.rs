@@ -117,6 +117,8 @@ pub struct Device {
     generation: AtomicU64,
     samples_total: AtomicU64,
     reset_done: AtomicBool,
+    /// Device clock when the lamp excursion fault was triggered.
+    excursion_t0: Mutex<Option<f64>>,
     replay: Mutex<VecDeque<(u64, Vec<u8>)>>,
     out: SyncSender<Vec<u8>>,
     boot: Instant,
@@ -146,6 +148,7 @@ impl Device {
             generation: AtomicU64::new(0),
             samples_total: AtomicU64::new(0),
             reset_done: AtomicBool::new(false),
+            excursion_t0: Mutex::new(None),
             replay: Mutex::new(VecDeque::new()),
             out,
             boot: Instant::now(),
@@ -162,10 +165,33 @@ impl Device {
         self.boot.elapsed().as_secs_f64() * self.cfg.speed
     }
 
-    /// Lamp monitor current now (with the drift fault, if any).
+    /// Lamp monitor current now (with the drift and excursion faults, if any).
     pub fn lamp_now(&self) -> f64 {
+        let now = self.clock();
+        let excursion = match (self.cfg.faults.lamp_excursion, self.excursion_started()) {
+            (Some(e), Some(t0)) => e.offset(now - t0),
+            _ => 0.0,
+        };
         self.cfg.instrument.lamp_a
-            * (1.0 + self.cfg.faults.lamp_drift_per_hour * self.clock() / 3600.0)
+            * (1.0 + self.cfg.faults.lamp_drift_per_hour * now / 3600.0 + excursion)
+    }
+
+    fn excursion_started(&self) -> Option<f64> {
+        *self.excursion_t0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Counts one sweep sample; starts the lamp excursion when its sample count is reached.
+    fn count_sample(&self) {
+        let n = self.samples_total.fetch_add(1, Ordering::SeqCst) + 1;
+        if let Some(e) = self.cfg.faults.lamp_excursion {
+            if n >= e.after_samples && self.excursion_started().is_none() {
+                let now = self.clock();
+                self.excursion_t0
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .get_or_insert(now);
+            }
+        }
     }
 
     /// Whether CRC suffixes are on.
