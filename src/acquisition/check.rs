@@ -8,8 +8,11 @@ use super::kinematics::InstrumentModel;
 use super::path::{self, BlockLayout, Segment};
 use super::plan::ScanPlan;
 use super::validate::{validate, Violation};
+use crate::bsdf::{Dir, Side};
 use crate::device::AxisPositions;
+use glam::DVec3;
 use serde::{Deserialize, Serialize};
+use std::collections::{HashMap, HashSet};
 
 /// Bytes the store spends per segment beyond its samples (row, key, page slack), measured
 /// on `goniod bench store` databases.
@@ -67,25 +70,110 @@ pub fn home_position() -> AxisPositions {
 }
 
 fn duration(plan: &ScanPlan, layouts: &[BlockLayout], m: &InstrumentModel) -> f64 {
+    remaining_time(
+        plan,
+        layouts,
+        m,
+        home_position(),
+        &HashSet::new(),
+        &HashMap::new(),
+    )
+}
+
+/// Model time of what is left of a scan, from axis positions `from`: every segment not in
+/// `done`, in the engine's order. A block's peak patch is costed at its actual rows when they
+/// are known (`patches`, by block: the coarse pass has run), and otherwise by
+/// [`expected_patch_time`], which does not depend on where the patch will land.
+pub fn remaining_time(
+    plan: &ScanPlan,
+    layouts: &[BlockLayout],
+    m: &InstrumentModel,
+    from: AxisPositions,
+    done: &HashSet<u32>,
+    patches: &HashMap<u32, Vec<Segment>>,
+) -> f64 {
     let mut t = 0.0;
-    let mut at = home_position();
-    for b in layouts {
-        let mut segs: Vec<Segment> = b.coarse.clone();
-        if let Some(p) = plan.peak {
-            // The patch's position is unknown until the coarse pass; cost it at the mirror
-            // (or straight-through) direction: it has the same size and nearly the same path.
-            let centre = match b.hemisphere {
-                crate::bsdf::Hemisphere::Reflection => b.incident.dir().mirrored(),
-                crate::bsdf::Hemisphere::Transmission => b.incident.dir().reversed(),
-            };
-            segs.extend(path::peak_rows(b, centre, p.step_deg, m));
-        }
-        for s in &segs {
+    let mut at = from;
+    for (k, b) in layouts.iter().enumerate() {
+        for s in b.coarse.iter().filter(|s| !done.contains(&s.index)) {
             t += segment_time(at, s, m);
             at = s.end();
         }
+        let rows_left = (0..b.peak_rows).any(|r| !done.contains(&(b.first_peak_index + r)));
+        let Some(peak) = plan.peak.filter(|_| rows_left) else {
+            continue;
+        };
+        match patches.get(&b.block) {
+            Some(rows) => {
+                for s in rows.iter().filter(|s| !done.contains(&s.index)) {
+                    t += segment_time(at, s, m);
+                    at = s.end();
+                }
+            }
+            None => {
+                // The next block's start is included in the expectation (the move there
+                // depends on where the patch ends); its own first segment then starts in place.
+                let next = layouts[k + 1..]
+                    .iter()
+                    .find_map(|n| n.coarse.first())
+                    .map(|s| s.start());
+                t += expected_patch_time(b, peak.step_deg, plan.theta_out_max_deg, at, next, m);
+                if let Some(n) = next {
+                    at = n;
+                }
+            }
+        }
     }
     t
+}
+
+/// Candidate patch centres per block for [`expected_patch_time`].
+const PATCH_CANDIDATES: usize = 48;
+
+/// The expected cost of a block's peak patch before the coarse pass has found it: the mean,
+/// over centres spread evenly by solid angle over the block's detector hemisphere (within
+/// `theta_out_max_deg`), of the move from `from` to the patch, its rows, and the move on to
+/// `next`. The peak of a material can be anywhere (a redirecting film's beam, the sheen of a
+/// paper at grazing angles, the noise maximum of an opaque sample's transmission), and the
+/// rows' speed and the travel to and from them depend on where it is; costing it at the mirror
+/// direction was 19 % short on diffuse paper.
+pub fn expected_patch_time(
+    b: &BlockLayout,
+    step_deg: f64,
+    theta_out_max_deg: f64,
+    from: AxisPositions,
+    next: Option<AxisPositions>,
+    m: &InstrumentModel,
+) -> f64 {
+    let side = path::detector_side(b.incident, b.hemisphere);
+    let theta_max = theta_out_max_deg.clamp(1.0, 90.0);
+    let cos_max = theta_max.to_radians().cos();
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    let mut sum = 0.0;
+    for k in 0..PATCH_CANDIDATES {
+        // Equal solid angle per candidate: z uniform in [cos theta_max, 1].
+        let z = 1.0 - (k as f64 + 0.5) / PATCH_CANDIDATES as f64 * (1.0 - cos_max);
+        let r = (1.0 - z * z).max(0.0).sqrt();
+        let phi = golden * k as f64;
+        let v = DVec3::new(r * phi.cos(), r * phi.sin(), z);
+        let v = match side {
+            Side::Front => v,
+            Side::Back => DVec3::new(v.x, v.y, -v.z),
+        };
+        let Some(centre) = Dir::new(v) else { continue };
+        let rows = path::peak_rows(b, centre, step_deg, m);
+        let mut at = from;
+        let mut t = 0.0;
+        for s in &rows {
+            t += segment_time(at, s, m);
+            at = s.end();
+        }
+        if let Some(n) = next {
+            t += m.kinematics.move_time(at, n);
+        }
+        sum += t;
+    }
+    sum / PATCH_CANDIDATES as f64
 }
 
 #[cfg(test)]

@@ -15,7 +15,7 @@
 //! * Aborted and failed scans can be continued ([`continue_scan`]) as a new run.
 
 use super::calibration::Calibration;
-use super::check::{check, home_position, segment_time};
+use super::check::{check, home_position, remaining_time};
 use super::kinematics::InstrumentModel;
 use super::path::{self, BlockLayout, Pass, Segment};
 use super::peak::find_peak;
@@ -27,9 +27,10 @@ use crate::device::{
     AxisPositions, DeviceError, Goniometer, RangeMode, SampleStatus, SweepEvent, SweepPath,
 };
 use crate::store::codec::{StoredSample, FLAG_BLIND, FLAG_SATURATED};
+use crate::store::pabopto_io::Block;
 use crate::store::{NewScan, ScanRecord, ScanSource, SegmentRow, Store, StoreError};
 use serde::{Deserialize, Serialize};
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use thiserror::Error;
@@ -144,6 +145,10 @@ pub struct Submission {
 struct StoredPlan {
     plan: ScanPlan,
     instrument: InstrumentModel,
+    /// The plan's (incident, hemisphere) blocks, so the store can export the scan without
+    /// knowing what a plan is (`store::pabopto_io::blocks_of`).
+    #[serde(default)]
+    blocks: Vec<Block>,
 }
 
 /// Validates `plan` against `instrument` and queues it. Nothing moves.
@@ -160,6 +165,14 @@ pub async fn submit(
     let stored = StoredPlan {
         plan: plan.clone(),
         instrument: instrument.clone(),
+        blocks: plan
+            .blocks()
+            .into_iter()
+            .map(|(incident, hemisphere)| Block {
+                incident,
+                hemisphere,
+            })
+            .collect(),
     };
     let id = store
         .create_scan(&NewScan {
@@ -322,9 +335,31 @@ struct Ctx {
     total: u64,
     done: u64,
     run_started: Instant,
-    done_at_start: u64,
+    /// The plan's segments, the ones committed, and the peak patches placed so far (by
+    /// block): what the remaining-time model walks.
+    layouts: Vec<BlockLayout>,
+    committed: HashSet<u32>,
+    patches: HashMap<u32, Vec<Segment>>,
+    /// Where the head is after the last committed segment.
+    at: AxisPositions,
+    /// Model time left when this run started, and now (device seconds).
+    remaining_at_start_s: f64,
     remaining_model_s: f64,
     paused_requested: bool,
+}
+
+impl Ctx {
+    /// Re-costs what is left with the kinematic model: actual patches where placed.
+    fn refresh_remaining(&mut self) {
+        self.remaining_model_s = remaining_time(
+            &self.plan,
+            &self.layouts,
+            &self.model,
+            self.at,
+            &self.committed,
+            &self.patches,
+        );
+    }
 }
 
 /// FNV-1a, for a stable per-plan key the simulator can derive samples from.
@@ -482,12 +517,15 @@ impl Engine {
         Ok(())
     }
 
+    /// Publishes progress. The ETA is the model time left (with the actual peak patches once
+    /// the coarse passes have placed them) at the pace this run has kept against the model so
+    /// far: wall seconds per model second of work done. Before any segment is done it is the
+    /// model time itself.
     fn publish(&self, ctx: &Ctx, state: RunState) {
         let elapsed = ctx.run_started.elapsed().as_secs_f64();
-        let measured = ctx.done - ctx.done_at_start;
-        let remaining = ctx.total.saturating_sub(ctx.done) as f64;
-        let eta_s = if measured > 0 && elapsed > 0.0 {
-            remaining * elapsed / measured as f64
+        let worked = ctx.remaining_at_start_s - ctx.remaining_model_s;
+        let eta_s = if worked > 0.0 && elapsed > 0.0 {
+            ctx.remaining_model_s * elapsed / worked
         } else {
             ctx.remaining_model_s
         };
@@ -618,12 +656,17 @@ impl Engine {
             total: rec.total_samples.max(total),
             done: rec.done_samples,
             run_started: Instant::now(),
-            done_at_start: rec.done_samples,
+            layouts: layouts.clone(),
+            committed: committed.clone(),
+            patches: HashMap::new(),
+            at: home_position(),
+            remaining_at_start_s: 0.0,
             remaining_model_s: 0.0,
             paused_requested: false,
             model,
         };
-        ctx.remaining_model_s = self.remaining_estimate(&ctx, &layouts, &committed);
+        ctx.refresh_remaining();
+        ctx.remaining_at_start_s = ctx.remaining_model_s;
         self.publish(&ctx, RunState::Running);
         for b in &layouts {
             for seg in &b.coarse {
@@ -636,6 +679,13 @@ impl Engine {
                     (0..b.peak_rows).any(|r| !committed.contains(&(b.first_peak_index + r)));
                 if rows_left {
                     let rows = self.peak_rows(&ctx, b).await?;
+                    // The patch is placed: cost it where it is from now on.
+                    let before = ctx.remaining_model_s;
+                    ctx.patches.insert(b.block, rows.clone());
+                    ctx.refresh_remaining();
+                    // Re-costing is not work done: keep the pace measurement continuous.
+                    ctx.remaining_at_start_s += ctx.remaining_model_s - before;
+                    self.publish(&ctx, RunState::Running);
                     for seg in &rows {
                         if !committed.contains(&seg.index) {
                             self.segment(&mut ctx, seg).await?;
@@ -645,20 +695,6 @@ impl Engine {
             }
         }
         Ok(())
-    }
-
-    fn remaining_estimate(&self, ctx: &Ctx, layouts: &[BlockLayout], done: &HashSet<u32>) -> f64 {
-        let mut at = home_position();
-        let mut t = 0.0;
-        for b in layouts {
-            for s in b.coarse.iter().filter(|s| !done.contains(&s.index)) {
-                t += segment_time(at, s, &ctx.model);
-                at = s.end();
-            }
-            let rows = b.peak_rows as f64 * b.peak_points_per_row as f64;
-            t += rows / ctx.model.daq_rate();
-        }
-        t
     }
 
     /// The dense patch of a block, centred on the peak of its stored coarse samples.
@@ -1134,6 +1170,9 @@ impl Engine {
             .commit_segment(ctx.scan, Some(ctx.run), &row, samples)
             .await?;
         ctx.done += samples.len() as u64;
+        ctx.committed.insert(seg.index);
+        ctx.at = seg.end();
+        ctx.refresh_remaining();
         // Another process (`goniod scan abort`) may have forced the scan out of its state:
         // honour it at this checkpoint.
         let now = self.store.scan(ctx.scan).await?;

@@ -15,7 +15,8 @@ use super::{NewScan, ScanSource, SegmentRow, Store, StoreError};
 use crate::bsdf::{Angles, Hemisphere, Side};
 use crate::formats::pabopto::{self, PabOpto, PabOptoError, ReadOptions};
 use serde::{Deserialize, Serialize};
-use std::io::Write;
+use std::fs::File;
+use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
@@ -91,14 +92,20 @@ pub struct ImportReport {
 }
 
 /// Exact angles as written in the file's data lines, when the reader applied no transform
-/// (`#upphi 90`, no flip); `None` when they cannot be recovered one-to-one.
-fn written_angles(text: &str, p: &PabOpto, opts: &ReadOptions) -> Option<Vec<Angles>> {
+/// (`#upphi 90`, no flip); `None` when they cannot be recovered one-to-one. Streams `input`
+/// (a second pass over the file) line by line.
+fn written_angles(
+    input: impl BufRead,
+    p: &PabOpto,
+    opts: &ReadOptions,
+) -> Result<Option<Vec<Angles>>, std::io::Error> {
     if opts.flip || p.header.upphi != 90.0 {
-        return None;
+        return Ok(None);
     }
     let mut out = Vec::with_capacity(p.set.samples.len());
     let mut in_data = false;
-    for line in text.lines() {
+    for line in input.lines() {
+        let line = line?;
         if !in_data && line.starts_with('#') {
             continue;
         }
@@ -108,7 +115,7 @@ fn written_angles(text: &str, p: &PabOpto, opts: &ReadOptions) -> Option<Vec<Ang
             continue;
         };
         let (Ok(t), Ok(ph)) = (t.parse::<f64>(), ph.parse::<f64>()) else {
-            return None;
+            return Ok(None);
         };
         if t == 90.0 {
             continue; // the reader drops the horizon
@@ -116,14 +123,24 @@ fn written_angles(text: &str, p: &PabOpto, opts: &ReadOptions) -> Option<Vec<Ang
         out.push(Angles::new(t, ph));
     }
     if out.len() != p.set.samples.len() {
-        return None;
+        return Ok(None);
     }
     // Same points in the same order, or give up.
     let same = out
         .iter()
         .zip(&p.set.samples)
         .all(|(a, s)| a.dir().angle_to(s.outgoing) < 1e-9);
-    same.then_some(out)
+    Ok(same.then_some(out))
+}
+
+/// Opens `path` for streaming.
+fn open(path: &Path) -> Result<BufReader<File>, ExchangeError> {
+    File::open(path)
+        .map(BufReader::new)
+        .map_err(|source| ExchangeError::Io {
+            path: path.to_path_buf(),
+            source,
+        })
 }
 
 /// Imports pab-opto files as one new scan of `material`.
@@ -138,13 +155,13 @@ pub async fn import(
     }
     let mut read = Vec::with_capacity(files.len());
     for f in files {
-        let text = std::fs::read_to_string(f).map_err(|source| ExchangeError::Io {
+        // Streamed, never read whole: real exports run to 100,000+ lines per file.
+        let name = f.display().to_string();
+        let p = pabopto::read(open(f)?, &name, opts)?;
+        let angles = written_angles(open(f)?, &p, opts).map_err(|source| ExchangeError::Io {
             path: f.clone(),
             source,
         })?;
-        let name = f.display().to_string();
-        let p = pabopto::read_str(&text, &name, opts)?;
-        let angles = written_angles(&text, &p, opts);
         read.push((name, p, angles));
     }
     let mut plan = ImportPlan {
@@ -236,36 +253,62 @@ pub struct ExportReport {
     pub skipped: usize,
 }
 
-/// The blocks of a stored scan, from its plan.
-pub fn blocks_of(scan: i64, plan_json: &str) -> Result<Vec<Block>, ExchangeError> {
-    if let Ok(p) = serde_json::from_str::<ImportPlan>(plan_json) {
-        return Ok(p.blocks);
-    }
+/// The blocks of a stored scan. Every scan's plan JSON lists them under `blocks` (imports in
+/// [`ImportPlan`], device scans in the engine's stored plan), so the store needs no knowledge
+/// of scan plans. A device scan stored before plans carried `blocks` falls back to the blocks
+/// of its committed segments.
+pub async fn blocks_of(
+    store: &Store,
+    scan: i64,
+    plan_json: &str,
+) -> Result<Vec<Block>, ExchangeError> {
     #[derive(Deserialize)]
-    struct Stored {
-        plan: crate::acquisition::plan::ScanPlan,
+    struct WithBlocks {
+        #[serde(default)]
+        blocks: Vec<Block>,
     }
-    let plan = serde_json::from_str::<Stored>(plan_json)
-        .map(|s| s.plan)
-        .or_else(|_| serde_json::from_str::<crate::acquisition::plan::ScanPlan>(plan_json))
+    let listed = serde_json::from_str::<WithBlocks>(plan_json)
         .map_err(|e| ExchangeError::Plan {
             scan,
             message: format!("stored plan is unreadable: {e}"),
-        })?;
-    Ok(plan
-        .blocks()
-        .into_iter()
-        .map(|(incident, hemisphere)| Block {
-            incident,
-            hemisphere,
-        })
-        .collect())
+        })?
+        .blocks;
+    if !listed.is_empty() {
+        return Ok(listed);
+    }
+    let mut seen: Vec<(u32, Block)> = Vec::new();
+    for (block, incident, hemisphere) in store.segment_blocks(scan).await? {
+        if !seen.iter().any(|(b, _)| *b == block) {
+            seen.push((
+                block,
+                Block {
+                    incident,
+                    hemisphere,
+                },
+            ));
+        }
+    }
+    if seen.is_empty() {
+        return Err(ExchangeError::Plan {
+            scan,
+            message: "the stored plan lists no blocks and no segment is stored".into(),
+        });
+    }
+    seen.sort_by_key(|(b, _)| *b);
+    // Blocks are numbered densely from 0 in the plan; a missing one would shift the files.
+    if seen.iter().enumerate().any(|(k, (b, _))| *b != k as u32) {
+        return Err(ExchangeError::Plan {
+            scan,
+            message: "the stored plan lists no blocks and some blocks have no segments".into(),
+        });
+    }
+    Ok(seen.into_iter().map(|(_, b)| b).collect())
 }
 
 /// Writes one pab-opto file per block of `scan` into `dir` (created if missing).
 pub async fn export(store: &Store, scan: i64, dir: &Path) -> Result<ExportReport, ExchangeError> {
     let rec = store.scan(scan).await?;
-    let blocks = blocks_of(scan, &rec.plan_json)?;
+    let blocks = blocks_of(store, scan, &rec.plan_json).await?;
     std::fs::create_dir_all(dir).map_err(|source| ExchangeError::Io {
         path: dir.to_path_buf(),
         source,

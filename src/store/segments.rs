@@ -161,6 +161,31 @@ impl Store {
         Ok(out)
     }
 
+    /// (block, incident, hemisphere) of every stored segment of a scan, in segment order,
+    /// without decoding samples.
+    pub async fn segment_blocks(
+        &self,
+        scan: i64,
+    ) -> Result<Vec<(u32, Angles, Hemisphere)>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT block, incident_theta, incident_phi, hemisphere FROM segments
+             WHERE scan_id = ? ORDER BY seg_index",
+        )
+        .bind(scan)
+        .fetch_all(&self.pool)
+        .await?;
+        let mut out = Vec::with_capacity(rows.len());
+        for r in rows {
+            let hemi: String = r.try_get("hemisphere")?;
+            out.push((
+                r.try_get::<i64, _>("block")?.max(0) as u32,
+                Angles::new(r.try_get("incident_theta")?, r.try_get("incident_phi")?),
+                hemisphere_from(&hemi),
+            ));
+        }
+        Ok(out)
+    }
+
     /// Number of stored samples of a scan (sum over segments).
     pub async fn sample_count(&self, scan: i64) -> Result<u64, StoreError> {
         let n: i64 = sqlx::query_scalar(
