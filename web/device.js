@@ -15,6 +15,8 @@ function rangeText(r) {
 }
 
 function render(v) {
+  // A success message from before the device went away would now mislead.
+  if (last?.connected && !v.connected && $("#device-msg").dataset.kind === "ok") say($("#device-msg"), "info", "");
   last = v;
   const id = v.identity ?? {};
   const rows = [

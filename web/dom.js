@@ -38,7 +38,8 @@ export function say(el, kind, text) {
 
 export function fmtDuration(s) {
   if (!Number.isFinite(s)) return "\u2013";
-  s = Math.max(0, Math.round(s));
+  if (s < 10) return `${Math.max(0, s).toFixed(1)} s`;
+  s = Math.round(s);
   const hh = Math.floor(s / 3600);
   const mm = Math.floor((s % 3600) / 60);
   const ss = s % 60;

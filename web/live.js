@@ -237,8 +237,27 @@ async function command(verb, body) {
   loadInterruptions();
 }
 
+/**
+ * Transitional states (pausing, stopping, queued) can settle without an event from the daemon
+ * (the engine publishes on progress, and a paused scan makes none), so while the shown scan is
+ * in one, it is read again every second.
+ */
+const SETTLING = new Set(["queued", "pausing", "stopping"]);
+
+async function settle() {
+  const s = scans.get(selected);
+  if (!s || !SETTLING.has(s.state) || document.visibilityState === "hidden") return;
+  try {
+    const v = await api.get(`/api/scans/${s.id}`);
+    if (v.state !== s.state || v.progress.done !== s.progress.done) onScan(v);
+  } catch {
+    // The next tick or event tries again.
+  }
+}
+
 export function init(c) {
   ctx = c;
+  setInterval(settle, 1000);
   $("#live-scan").addEventListener("change", (e) => select(Number(e.target.value)));
   $("#plot-block").addEventListener("change", () => renderPlot());
   $("#live-pause").addEventListener("click", () => command("pause"));

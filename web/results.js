@@ -42,7 +42,12 @@ function renderTable() {
  * so any parameters or summary read as a two-column table whatever their shape.
  */
 function flat(obj, prefix = "", out = {}) {
-  for (const [k, v] of Object.entries(obj ?? {})) {
+  // The model's own parameters before the fit's bookkeeping.
+  const first = ["model", "front", "back"];
+  const entries = Object.entries(obj ?? {}).sort(
+    ([a], [b]) => (first.includes(a) ? first.indexOf(a) : 9) - (first.includes(b) ? first.indexOf(b) : 9),
+  );
+  for (const [k, v] of entries) {
     const key = prefix ? (Array.isArray(obj) ? `${prefix}[${k}]` : `${prefix}.${k}`) : k;
     if (Array.isArray(v) && v.every((x) => x === null || typeof x !== "object")) out[key] = v.join(", ");
     else if (v && typeof v === "object") flat(v, key, out);

@@ -345,6 +345,38 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
       noProblems("results");
     });
 
+    await step("pause, resume and abort a second scan; the interruptions log records them", async () => {
+      await panel("new-scan", "New scan");
+      await page.getByLabel("Material name").fill("console pause test");
+      await page.getByLabel("Incident θ list (degrees)").fill("0, 15, 30, 45, 60");
+      await page.getByLabel("Path spacing (degrees)").fill("2");
+      await page.getByLabel("Step along a path (degrees)").fill("0.1");
+      await page.getByRole("button", { name: "Check plan" }).click();
+      await page.locator("#plan-msg", { hasText: "valid" }).waitFor();
+      await page.getByRole("button", { name: "Start scan" }).click();
+      await page.locator("#panel-live").waitFor({ state: "visible" });
+      const id = Number(/Scan (\d+) queued/.exec(await page.locator("#plan-msg").innerText())?.[1]);
+      await page.locator("#live-scan").locator(`option[value="${id}"]`).waitFor({ state: "attached" });
+      assert.equal(await page.locator("#live-scan").inputValue(), String(id));
+      const pause = page.getByRole("button", { name: "Pause" });
+      await pause.waitFor();
+      await page.waitForFunction(() => !document.querySelector("#live-pause").disabled, null, { timeout: 30_000 });
+      await pause.click();
+      await page.locator("#live-state", { hasText: /^paused$/ }).waitFor({ timeout: 30_000 });
+      await page.locator("#live-interruption-table", { hasText: "paused by operator" }).waitFor();
+      await screenshot("live-paused");
+      await axe("live scan panel, paused");
+      await page.getByRole("button", { name: "Resume" }).click();
+      await page.locator("#live-state", { hasText: /^running$/ }).waitFor({ timeout: 30_000 });
+      await page.getByLabel("Abort reason").fill("console test abort");
+      await page.getByRole("button", { name: "Abort" }).click();
+      await page.locator("#live-state", { hasText: /^aborted$/ }).waitFor({ timeout: 30_000 });
+      await page.locator("#live-interruption-table", { hasText: "console test abort" }).waitFor();
+      assert.equal(await page.getByRole("button", { name: "Continue" }).isEnabled(), true);
+      await screenshot("live-aborted");
+      noProblems("pause/resume/abort");
+    });
+
     await step("a lost device is announced on every panel", async () => {
       assert.ok(DAEMON_PID > 0, "GONIOD_PID must name the daemon");
       const sims = childrenOf(DAEMON_PID).filter((c) => c.cmd.includes("gonio-sim"));
