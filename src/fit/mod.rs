@@ -3,8 +3,10 @@
 //! * [`walter`]: the Walter et al. 2007 fit (variable projection, multi-start).
 //! * [`ward`]: the data-driven route (lobes, incident mesh, mass transport).
 //! * [`metrics`]: truth metrics shared by both routes.
+//! * [`stability`]: the stability study (repeated fits under controlled perturbations).
 
 pub mod export;
 pub mod metrics;
+pub mod stability;
 pub mod walter;
 pub mod ward;
