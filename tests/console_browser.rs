@@ -47,6 +47,23 @@ fn read_all(mut r: impl Read + Send + 'static) -> std::thread::JoinHandle<String
     })
 }
 
+/// Stops the daemon with SIGTERM and waits (bounded) for it, so it stops its gonio-sim child:
+/// the SIGKILL of `Daemon`'s drop would leave the simulator running, holding the test's output
+/// pipe open.
+fn stop_gracefully(d: &mut Daemon) {
+    let _ = Command::new("kill")
+        .arg("-TERM")
+        .arg(d.child.id().to_string())
+        .status();
+    let t = Instant::now();
+    while t.elapsed() < Duration::from_secs(15) {
+        if let Ok(Some(_)) = d.child.try_wait() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 #[test]
 fn console_end_to_end_in_chromium() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -73,7 +90,9 @@ fn console_end_to_end_in_chromium() {
         ));
     }
 
-    let daemon = Daemon::start(&[]);
+    // With a token, so the page's token handling is part of the run.
+    const TOKEN: &str = "console-test-token";
+    let mut daemon = Daemon::start(&[("GONIOD_API__TOKEN", TOKEN)]);
     let shots = root.join("target").join("screenshots");
     // Only this run's screenshots, so the count below means something.
     if let Ok(d) = std::fs::read_dir(&shots) {
@@ -91,6 +110,7 @@ fn console_end_to_end_in_chromium() {
         .env("GONIOD_PID", daemon.child.id().to_string())
         .env("SCREENSHOT_DIR", &shots)
         .env("CHROMIUM", &chromium)
+        .env("GONIOD_TOKEN", TOKEN)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -110,6 +130,7 @@ fn console_end_to_end_in_chromium() {
     };
     let out = out.join().unwrap_or_default();
     let err = err.join().unwrap_or_default();
+    stop_gracefully(&mut daemon);
     println!("{out}");
     eprintln!("{err}");
     println!(
@@ -129,4 +150,174 @@ fn console_end_to_end_in_chromium() {
         "{TEST}: expected the step screenshots in {}",
         shots.display()
     );
+}
+
+/// The endpoints the console added, over HTTP on a real daemon: the samples of a measured scan
+/// page by segment (`since`/`next`/`more`) and add up to the scan's count; pasted plan text
+/// parses as the CLI parses it; the page and its modules are served with their types.
+#[test]
+fn console_endpoints_on_a_daemon() {
+    use serde_json::{json, Value};
+    let mut d = Daemon::start(&[]);
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let c = reqwest::Client::new();
+        let page = c.get(d.url("/")).send().await.unwrap();
+        assert_eq!(page.status(), 200);
+        assert!(page.headers()["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("text/html"));
+        let html = page.text().await.unwrap();
+        assert!(html.contains("<script type=\"module\" src=\"app.js\">"));
+        let js = c.get(d.url("/live.js")).send().await.unwrap();
+        assert!(js.headers()["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("text/javascript"));
+        let r = c.get(d.url("/..%2fCargo.toml")).send().await.unwrap();
+        assert_eq!(r.status(), 404);
+
+        // Plan text: TOML in, the JSON plan out; a syntax error names the line.
+        let toml = "hemispheres = [\"reflection\"]\npath_spacing_deg = 6.0\nstep_deg = 0.5\n\
+                    [incident]\ntheta = [0.0, 30.0]\nphi = [0.0]\n";
+        let r = c
+            .post(d.url("/api/plans/parse"))
+            .header("content-type", "text/plain")
+            .body(toml)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200);
+        let plan: Value = r.json().await.unwrap();
+        assert_eq!(plan["incident"]["theta"], json!([0.0, 30.0]));
+        let r = c
+            .post(d.url("/api/plans/parse?format=toml"))
+            .body("step_deg = \n")
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 422);
+        let e: Value = r.json().await.unwrap();
+        assert!(e["message"].as_str().unwrap().contains("line 1"), "{e}");
+
+        // Measure the parsed plan, then read its samples one segment per page.
+        let r = c
+            .post(d.url("/api/scans"))
+            .json(&json!({"material": "samples endpoint", "plan": plan}))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 201);
+        let id = r.json::<Value>().await.unwrap()["id"].as_i64().unwrap();
+        let start = Instant::now();
+        let scan = loop {
+            let s: Value = c
+                .get(d.url(&format!("/api/scans/{id}")))
+                .send()
+                .await
+                .unwrap()
+                .json()
+                .await
+                .unwrap();
+            if s["state"] == "done" {
+                break s;
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(120),
+                "scan not done: {s}"
+            );
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        };
+        let done = scan["progress"]["done"].as_u64().unwrap();
+        let all: Value = c
+            .get(d.url(&format!("/api/scans/{id}/samples")))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        let segs = all["segments"].as_array().unwrap();
+        assert!(segs.len() > 2, "{} segments", segs.len());
+        assert_eq!(all["more"], false);
+        let count = |v: &Value| -> u64 {
+            v["segments"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|s| {
+                    let n = s["theta"].as_array().unwrap().len();
+                    assert_eq!(s["phi"].as_array().unwrap().len(), n);
+                    assert_eq!(s["bsdf"].as_array().unwrap().len(), n);
+                    n as u64
+                })
+                .sum()
+        };
+        let total = count(&all);
+        // Blind samples (none in reflection away from retro-reflection) are the only ones left out.
+        assert!(total <= done && total * 10 >= done * 9, "{total} of {done}");
+        let blocks: std::collections::BTreeSet<u64> =
+            segs.iter().map(|s| s["block"].as_u64().unwrap()).collect();
+        assert_eq!(blocks.len(), 2);
+        for s in segs {
+            assert_eq!(s["hemisphere"], "reflection");
+            for t in s["theta"].as_array().unwrap() {
+                let t = t.as_f64().unwrap();
+                assert!((0.0..90.0).contains(&t), "theta_out {t}");
+            }
+        }
+        // Paging: max=1 gives one whole segment a page, in order, and the same samples.
+        let mut since = 0u64;
+        let mut paged = 0u64;
+        let mut pages = 0;
+        loop {
+            let p: Value = c
+                .get(d.url(&format!("/api/scans/{id}/samples?since={since}&max=1")))
+                .send()
+                .await
+                .unwrap()
+                .json()
+                .await
+                .unwrap();
+            let segs_p = p["segments"].as_array().unwrap();
+            assert!(segs_p.len() <= 1, "max=1 still returns one whole segment");
+            if let Some(s) = segs_p.first() {
+                assert_eq!(s["seg"], segs[pages]["seg"]);
+                assert_eq!(p["next"].as_u64().unwrap(), s["seg"].as_u64().unwrap() + 1);
+            }
+            paged += count(&p);
+            pages += 1;
+            since = p["next"].as_u64().unwrap();
+            if p["more"] == false {
+                break;
+            }
+            assert!(pages <= segs.len(), "paging does not end");
+        }
+        assert_eq!(pages, segs.len());
+        assert_eq!(paged, total);
+        // Past the end: nothing, and `next` stays.
+        let p: Value = c
+            .get(d.url(&format!("/api/scans/{id}/samples?since={since}")))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        assert_eq!(p["segments"], json!([]));
+        assert_eq!(p["next"].as_u64().unwrap(), since);
+        let r = c.get(d.url("/api/scans/999/samples")).send().await.unwrap();
+        assert_eq!(r.status(), 404);
+        let r = c
+            .get(d.url(&format!("/api/scans/{id}/samples?since=-1")))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 400);
+    });
+    stop_gracefully(&mut d);
 }

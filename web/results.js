@@ -56,19 +56,71 @@ function flat(obj, prefix = "", out = {}) {
   return out;
 }
 
-/** Charts a model may carry (the comparison job's SVGs): `charts` as URLs or inline SVG text. */
-function charts(m) {
-  const found = [];
-  const src = m.summary?.charts ?? m.metrics?.charts ?? m.charts;
-  const add = (name, c) => {
-    if (typeof c !== "string") return;
-    if (c.trimStart().startsWith("<svg") || c.trimStart().startsWith("<?xml")) {
-      found.push({ name, url: URL.createObjectURL(new Blob([c], { type: "image/svg+xml" })) });
-    } else if (c.startsWith("/api/")) found.push({ name, url: c });
-  };
-  if (Array.isArray(src)) src.forEach((c, i) => add(typeof c === "object" ? c.name ?? `chart ${i + 1}` : `chart ${i + 1}`, typeof c === "object" ? c.url ?? c.svg : c));
-  else if (src && typeof src === "object") for (const [k, v] of Object.entries(src)) add(k, v);
-  return found;
+/** A number or "–", for table cells of the candidate table. */
+function cell(v, fmt = fmtValue) {
+  return v === null || v === undefined ? "\u2013" : fmt(v);
+}
+
+/** The comparison's candidates (a compare job's summary) as one table, most accurate first. */
+function candidatesTable(c) {
+  const list = [...(c.candidates ?? [])].sort(
+    (a, b) => (a.error?.rel_rms ?? Infinity) - (b.error?.rel_rms ?? Infinity),
+  );
+  const cols = [
+    ["Candidate", (r) => r.label],
+    ["Method", (r) => r.method],
+    ["Format", (r) => r.format],
+    ["Resolution", (r) => cell(r.resolution)],
+    ["Rel. RMS error", (r) => cell(r.error?.rel_rms)],
+    ["Log RMS error", (r) => cell(r.error?.log_rms)],
+    ["Error vs truth", (r) => cell(typeof r.truth_error === "object" && r.truth_error ? r.truth_error.rel_rms : r.truth_error)],
+    ["Storage", (r) => cell(r.bytes, fmtBytes)],
+    ["Time", (r) => cell(r.seconds, fmtDuration)],
+  ];
+  return h(
+    "table",
+    { class: "list", id: "candidates" },
+    h("caption", {}, "Candidates of the comparison, most accurate first"),
+    h("thead", {}, h("tr", {}, cols.map(([name]) => h("th", { scope: "col" }, name)))),
+    h(
+      "tbody",
+      {},
+      list.map((r) => h("tr", {}, cols.map(([, f], i) => (i === 0 ? h("th", { scope: "row" }, f(r)) : h("td", {}, f(r)))))),
+    ),
+  );
+}
+
+/**
+ * A compare job's report (GET /api/jobs/{job}/report): its SVG charts shown as images (same
+ * origin, so the page's CSP allows them) and every file as a download.
+ */
+async function showReport(m, links) {
+  const job = m.provenance?.job;
+  if (m.kind !== "compare" || !job) return;
+  let report;
+  try {
+    report = await api.get(`/api/jobs/${job}/report`);
+  } catch (e) {
+    fill($("#model-charts"), h("p", { class: "msg", "data-kind": "error" }, `Report not available: ${e.describe ? e.describe() : e}`));
+    return;
+  }
+  const svgs = report.files.filter((f) => f.content_type.startsWith("image/svg"));
+  fill(
+    $("#model-charts"),
+    svgs.length
+      ? [
+          h("h4", {}, "Charts"),
+          h(
+            "div",
+            { class: "charts" },
+            svgs.map((f) => h("figure", {}, h("img", { src: f.url, alt: `Chart ${f.name.replace(/\.svg$/, "").replace(/_/g, " ")}` }), h("figcaption", {}, f.name))),
+          ),
+        ]
+      : null,
+  );
+  for (const f of report.files) {
+    links.push(h("li", {}, h("a", { href: f.url, download: f.name, class: "report-file" }, `report: ${f.name}`), ` (${fmtBytes(f.bytes)})`));
+  }
 }
 
 async function open(id) {
@@ -86,10 +138,11 @@ async function open(id) {
   box.hidden = false;
   const head = $("#h-model");
   head.textContent = `Model ${m.id}: ${m.kind} fit of scan ${scansOf(m).join(", ")}`;
+  const isCompare = m.kind === "compare" && Array.isArray(m.summary?.candidates);
   fill(
     $("#model-params"),
     m.parameters ? kvTable(flat(m.parameters), "Parameters") : null,
-    m.summary ? kvTable(flat(m.summary), "Summary") : null,
+    m.summary && !isCompare ? kvTable(flat(m.summary), "Summary") : null,
     !m.parameters && !m.summary ? h("p", {}, "No parameters or summary stored.") : null,
   );
   fill(
@@ -104,11 +157,8 @@ async function open(id) {
       "Cost",
     ),
   );
-  const cs = charts(m);
-  fill(
-    $("#model-charts"),
-    cs.length ? [h("h4", {}, "Charts"), h("div", { class: "charts" }, cs.map((c) => h("figure", {}, h("img", { src: c.url, alt: c.name }), h("figcaption", {}, c.name))))] : null,
-  );
+  fill($("#model-wide"), isCompare ? candidatesTable(m.summary) : null);
+  fill($("#model-charts"));
   $("#model-provenance").textContent = JSON.stringify(m.provenance, null, 2);
   const dl = $("#model-downloads");
   const items = [];
@@ -123,8 +173,10 @@ async function open(id) {
   }
   fill(dl, items, h("li", { id: "pabopto-pending" }, "pab-opto files: loading\u2026"));
   head.focus();
-  // The scan's measurement files, as `goniod export` writes them.
   const links = [];
+  await showReport(m, links);
+  if (openId !== id) return;
+  // The scan's measurement files, as `goniod export` writes them.
   for (const s of scansOf(m)) {
     try {
       const files = await api.get(`/api/scans/${s}/files`);

@@ -5,6 +5,8 @@
 //   GONIOD_PID       the daemon's process id (its gonio-sim child is killed for the lost-device step)
 //   SCREENSHOT_DIR   where the step screenshots go (default: <repo>/target/screenshots)
 //   CHROMIUM         the browser (default /usr/bin/chromium)
+//   GONIOD_TOKEN     the daemon's [api] token, if it has one: the test first shows that an
+//                    action without it is refused with a clear message, then enters it
 // By hand: `node tests/browser/console.test.mjs` with the same variables.
 //
 // Every step checks the page at 1280x800, runs axe-core on the visible panel (no serious or
@@ -28,6 +30,7 @@ const DAEMON_PID = Number(process.env.GONIOD_PID ?? 0);
 const SHOTS = process.env.SCREENSHOT_DIR ?? resolve(here, "../../target/screenshots");
 const CHROMIUM = process.env.CHROMIUM ?? "/usr/bin/chromium";
 const VIEWPORT = { width: 1280, height: 800 };
+const TOKEN = process.env.GONIOD_TOKEN ?? "";
 
 // A scan the simulator measures in seconds at GONIOD_DEVICE__SPEED=1000, and a quick fit.
 const WALTER_OPTIONS = '{"restarts": 2, "ttree-res": 4}';
@@ -163,6 +166,16 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
       await assert.doesNotReject(page.locator("#device-info").getByText("pgII-sim").waitFor());
       await page.locator("#stream-badge", { hasText: "Live updates: on" }).waitFor();
       assert.match(await page.locator("#device-info").innerText(), /connected/);
+      if (TOKEN) {
+        // Without the token a mutating request is refused, and the page says what to do.
+        expectHttpError(401, "/api/device/home");
+        await page.getByRole("button", { name: "Home axes" }).click();
+        await page.locator("#device-msg", { hasText: "requires an API token" }).waitFor();
+        assert.deepEqual(expected, [], "the request without a token was answered with a 401");
+        await page.getByLabel("API token").fill(TOKEN);
+        await page.getByRole("button", { name: "Use token" }).click();
+        await page.locator("#device-msg", { hasText: "API token set" }).waitFor();
+      }
       await page.getByRole("button", { name: "Home axes" }).click();
       await page.locator("#device-msg", { hasText: "Homed." }).waitFor({ timeout: 60_000 });
       assert.match(await page.locator("#device-axes").innerText(), /sample theta\s+0\.00°/);
