@@ -13,6 +13,7 @@ let selected = null;
 /** Samples of the selected scan: blocks by index, and the next segment to ask for. */
 let data = { scan: null, next: 0, blocks: new Map() };
 let fetching = false;
+let lastFetch = 0;
 let again = false;
 let lastState = null;
 
@@ -140,6 +141,10 @@ async function loadSamples() {
   const scan = selected;
   if (!scan) return;
   fetching = true;
+  // Progress events come many times a second; one request per ~300 ms is plenty for a plot.
+  const wait = lastFetch + 300 - Date.now();
+  if (wait > 0) await new Promise((r) => setTimeout(r, wait));
+  lastFetch = Date.now();
   try {
     if (data.scan !== scan) data = { scan, next: 0, blocks: new Map() };
     for (;;) {

@@ -37,11 +37,21 @@ function renderTable() {
   );
 }
 
+/** True for a non-empty array of plain objects whose values are all scalars. */
+function isRecordList(v) {
+  return (
+    Array.isArray(v) &&
+    v.length > 0 &&
+    v.every((x) => x && typeof x === "object" && !Array.isArray(x) && Object.values(x).every((y) => y === null || typeof y !== "object"))
+  );
+}
+
 /**
  * Flattens nested objects and arrays into dotted keys ("front.alpha_r", "fit.warnings[0].code"),
- * so any parameters or summary read as a two-column table whatever their shape.
+ * so any parameters or summary read as a two-column table whatever their shape. Lists of flat
+ * records (per-incident errors, warnings) are kept aside in `lists` to show as tables.
  */
-function flat(obj, prefix = "", out = {}) {
+function flat(obj, prefix = "", out = {}, lists = null) {
   // The model's own parameters before the fit's bookkeeping.
   const first = ["model", "front", "back"];
   const entries = Object.entries(obj ?? {}).sort(
@@ -50,10 +60,33 @@ function flat(obj, prefix = "", out = {}) {
   for (const [k, v] of entries) {
     const key = prefix ? (Array.isArray(obj) ? `${prefix}[${k}]` : `${prefix}.${k}`) : k;
     if (Array.isArray(v) && v.every((x) => x === null || typeof x !== "object")) out[key] = v.join(", ");
-    else if (v && typeof v === "object") flat(v, key, out);
+    else if (lists && isRecordList(v)) lists.push([key, v]);
+    else if (v && typeof v === "object") flat(v, key, out, lists);
     else out[key] = v;
   }
   return out;
+}
+
+/** A record list as a table: one row per record, one column per key (scrolls if wide). */
+function recordTable(name, rows) {
+  const keys = [...new Set(rows.flatMap((r) => Object.keys(r)))];
+  const table = h(
+    "table",
+    { class: "list records" },
+    h("caption", {}, name),
+    h("thead", {}, h("tr", {}, keys.map((k) => h("th", { scope: "col" }, k)))),
+    h("tbody", {}, rows.map((r) => h("tr", {}, keys.map((k) => h("td", {}, fmtValue(r[k])))))),
+  );
+  // Focusable, so a keyboard user can scroll it (axe: scrollable-region-focusable).
+  return h("div", { class: "scroll", tabindex: 0, role: "region", "aria-label": name }, table);
+}
+
+/** An object as a key/value table followed by tables of its record lists. */
+function objectView(obj, caption) {
+  const lists = [];
+  const scalars = flat(obj, "", {}, lists);
+  const plain = Object.keys(scalars).length || !lists.length ? kvTable(scalars, caption) : h("h4", {}, caption);
+  return [plain, lists.map(([k, rows]) => recordTable(`${caption}: ${k}`, rows))];
 }
 
 /** A number or "–", for table cells of the candidate table. */
@@ -141,13 +174,13 @@ async function open(id) {
   const isCompare = m.kind === "compare" && Array.isArray(m.summary?.candidates);
   fill(
     $("#model-params"),
-    m.parameters ? kvTable(flat(m.parameters), "Parameters") : null,
-    m.summary && !isCompare ? kvTable(flat(m.summary), "Summary") : null,
+    m.parameters ? objectView(m.parameters, "Parameters") : null,
+    m.summary && !isCompare ? objectView(m.summary, "Summary") : null,
     !m.parameters && !m.summary ? h("p", {}, "No parameters or summary stored.") : null,
   );
   fill(
     $("#model-metrics"),
-    kvTable(flat(m.metrics), "Error metrics"),
+    objectView(m.metrics, "Error metrics"),
     kvTable(
       {
         Storage: m.storage_bytes === null ? "\u2013" : `${fmtBytes(m.storage_bytes)} (${m.storage_bytes.toLocaleString("en")} bytes)`,

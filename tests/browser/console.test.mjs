@@ -34,6 +34,7 @@ const TOKEN = process.env.GONIOD_TOKEN ?? "";
 
 // A scan the simulator measures in seconds at GONIOD_DEVICE__SPEED=1000, and a quick fit.
 const WALTER_OPTIONS = '{"restarts": 2, "ttree-res": 4}';
+const WARD_OPTIONS = '{"rank": 3, "resolution": 4}';
 
 /** Process ids whose parent is `pid` (read from /proc; no pgrep needed). */
 function childrenOf(pid) {
@@ -327,6 +328,8 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
       await page.locator("#h-model", { hasText: `Model ${modelId}` }).waitFor();
       const params = await page.locator("#model-params").innerText();
       assert.match(params, /alpha_r/);
+      assert.doesNotMatch(await page.locator("#model-detail").innerText(), /\[object |undefined|NaN/);
+      assert.match(await page.locator("#model-metrics").innerText(), /per_incident/);
       const metrics = await page.locator("#model-metrics").innerText();
       assert.match(metrics, /Storage/);
       assert.match(metrics, /Compute time/);
@@ -356,6 +359,27 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
       await fDl.saveAs(fPath);
       assert.match(readFileSync(fPath, "utf8"), /^#format:/m);
       noProblems("results");
+    });
+
+    await step("a Ward job on the same scan gives a tensor-tree model with its summary", async () => {
+      await panel("jobs", "Jobs");
+      await page.locator("#job-scan").selectOption(String(scanId));
+      await page.getByLabel("Model kind").selectOption("ward");
+      await page.getByLabel("Options (JSON)").fill(WARD_OPTIONS);
+      await page.getByRole("button", { name: "Start job" }).click();
+      const msg = page.locator("#job-msg", { hasText: "(ward on scan" });
+      await msg.waitFor();
+      const jobId = Number(/Job (\d+)/.exec(await msg.innerText())?.[1]);
+      await page.locator(`#job-${jobId}[data-state="done"]`).waitFor({ timeout: 180_000 });
+      await page.locator(`#job-${jobId}`).getByRole("button", { name: /Open model/ }).click();
+      await page.locator("#h-model", { hasText: "ward fit" }).waitFor();
+      assert.match(await page.locator("#model-params").innerText(), /Summary/);
+      assert.doesNotMatch(await page.locator("#model-detail").innerText(), /\[object |undefined|NaN/);
+      await page.locator("#download-xml").waitFor();
+      assert.equal(await page.locator("#download-params").count(), 0, "a Ward model has no PARAMS.json");
+      await screenshot("results-ward");
+      await axe("results panel, Ward model");
+      noProblems("ward");
     });
 
     await step("pause, resume and abort a second scan; the interruptions log records them", async () => {
