@@ -41,18 +41,22 @@ function deviceBanner(v) {
     old?.remove();
     return;
   }
-  say(badge, "error", "Device: lost");
+  // Known identity: it answered once and went away. None: the daemon never reached it.
+  const lost = Boolean(v.identity);
+  say(badge, "error", lost ? "Device: lost" : "Device: not connected");
   const why = v.error ? ` (${v.error})` : "";
   const text =
     `The instrument is not answering${why}. Scans cannot start or continue until it is ` +
-    "reconnected; samples already stored are kept, and a scan that was running can be resumed.";
+    (lost
+      ? "reconnected; samples already stored are kept, and a scan that was running can be resumed."
+      : "connected and the daemon restarted; stored scans and models can still be read.");
+  const title = lost ? "Device lost." : "No device.";
   if (old) {
+    $("strong", old).textContent = title;
     $("span", old).textContent = text;
     return;
   }
-  alerts.append(
-    h("p", { id: "device-alert", class: "alert", role: "alert" }, h("strong", {}, "Device lost."), h("span", {}, text)),
-  );
+  alerts.append(h("p", { id: "device-alert", class: "alert", role: "alert" }, h("strong", {}, title), " ", h("span", {}, text)));
 }
 
 let source = null;

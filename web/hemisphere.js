@@ -53,7 +53,7 @@ function cssVar(name, fallback) {
 
 /** Draws `block` ({theta, phi, bsdf, incident, hemisphere}) on the disk canvas. */
 export function drawDisk(canvas, block, range) {
-  const g = canvas.getContext("2d");
+  const g = canvas.getContext("2d", { willReadFrequently: true });
   const w = canvas.width;
   const hgt = canvas.height;
   const R = Math.min(w, hgt) / 2 - 34;
@@ -126,7 +126,7 @@ export function drawDisk(canvas, block, range) {
 
 /** Draws the vertical colour bar with a tick and label at every decade. */
 export function drawBar(canvas, range) {
-  const g = canvas.getContext("2d");
+  const g = canvas.getContext("2d", { willReadFrequently: true });
   const w = canvas.width;
   const hgt = canvas.height;
   g.clearRect(0, 0, w, hgt);

@@ -120,7 +120,9 @@ function renderPlot() {
   const range = logRange(block ? block.bsdf : []);
   const disk = $("#plot-disk");
   drawDisk(disk, block, range);
-  drawBar($("#plot-bar"), range);
+  const bar = $("#plot-bar");
+  drawBar(bar, range);
+  bar.setAttribute("aria-label", `Colour bar: BSDF in 1/sr on a log scale, from 1e${range.lo} (dark purple) to 1e${range.hi} (yellow)`);
   const total = [...data.blocks.values()].reduce((n, b) => n + b.theta.length, 0);
   disk.dataset.samples = String(block ? block.theta.length : 0);
   disk.dataset.total = String(total);
