@@ -180,6 +180,18 @@ fn console_endpoints_on_a_daemon() {
             .starts_with("text/javascript"));
         let r = c.get(d.url("/..%2fCargo.toml")).send().await.unwrap();
         assert_eq!(r.status(), 404);
+        // The console's own endpoints are documented like the others.
+        let doc: Value = c
+            .get(d.url("/api/openapi.json"))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        assert!(doc["paths"]["/api/scans/{id}/samples"]["get"].is_object());
+        assert!(doc["paths"]["/api/plans/parse"]["post"].is_object());
+        assert!(doc["components"]["schemas"]["SamplesPage"].is_object());
 
         // Plan text: TOML in, the JSON plan out; a syntax error names the line.
         let toml = "hemispheres = [\"reflection\"]\npath_spacing_deg = 6.0\nstep_deg = 0.5\n\

@@ -14,6 +14,7 @@ use super::scans::parse_id;
 use super::AppState;
 use crate::bsdf::Angles;
 use crate::store::codec::{self, FLAG_BLIND};
+use crate::store::StoreError;
 use axum::extract::{Path, Query, State};
 use axum::Json;
 use serde::{Deserialize, Serialize};
@@ -92,11 +93,10 @@ pub async fn samples(
     Query(q): Query<SamplesQuery>,
 ) -> Result<Json<SamplesPage>, ApiError> {
     let id = parse_id("scan", &id)?;
-    state
-        .store
-        .scan(id)
-        .await
-        .map_err(|_| ApiError::NotFound(format!("no scan {id}")))?;
+    state.store.scan(id).await.map_err(|e| match e {
+        StoreError::NoScan(_) => ApiError::NotFound(format!("no scan {id}")),
+        other => ApiError::internal(other),
+    })?;
     let max = q.max.unwrap_or(DEFAULT_MAX).clamp(1, LIMIT_MAX);
     let mut page = SamplesPage {
         scan: id,
