@@ -128,23 +128,13 @@ async fn hil_scan_stores_every_sample() {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn hil_plan_duration_matches_the_simulated_run() {
-    let speed = 20.0;
-    // The dense patch is costed at the mirror / straight-through direction, where it usually
-    // is; its true cost depends on where the coarse pass finds the peak, so this check of the
-    // kinematic model uses the coarse paths alone.
-    let plan = r#"{"incident": [{"theta": 20, "phi": 0}, {"theta": 140, "phi": 30}],
-        "hemispheres": ["reflection", "transmission"], "path_spacing_deg": 12, "step_deg": 1.0}"#;
+/// Planned duration against the simulated time of the run: device clock from the first to the
+/// last sample, plus the planned move from home to the first segment (the device clock is not
+/// sampled before it). Returns (planned, simulated, relative error).
+async fn duration_error(material: &str, seed: &str, plan: &str) -> (f64, f64, f64) {
+    let speed = "20";
     let r = run_plan(
-        &[
-            "--material",
-            "frosted-glass",
-            "--seed",
-            "2",
-            "--speed",
-            "20",
-        ],
+        &["--material", material, "--seed", seed, "--speed", speed],
         plan,
     )
     .await;
@@ -154,9 +144,6 @@ async fn hil_plan_duration_matches_the_simulated_run() {
     let (plan, model) = scan_plan(&rec).unwrap();
     let model = model.unwrap();
     let segs = r.store.segments(r.scan, None).await.unwrap();
-    // Plan duration from the kinematic model vs the simulated time the run took: device clock
-    // from the first to the last sample, plus the planned move from home to the first segment
-    // (the device clock is not sampled before it).
     let first_move = report_first_move(&plan, &model);
     let times: Vec<f64> = segs
         .iter()
@@ -167,17 +154,40 @@ async fn hil_plan_duration_matches_the_simulated_run() {
     let measured = last - first + first_move;
     let err = (measured - report.duration_s).abs() / report.duration_s;
     eprintln!(
-        "planned {:.1} s, simulated {:.1} s ({:.1}%), wall {:.1} s at speed {speed}",
+        "{material}: planned {:.1} s, simulated {:.1} s ({:+.1}%), wall {:.1} s at speed {speed}",
         report.duration_s,
         measured,
-        100.0 * err,
+        100.0 * (report.duration_s - measured) / measured,
         r.wall_s
     );
-    assert!(
-        err < 0.10,
-        "planned {} s vs simulated {measured} s",
-        report.duration_s
-    );
+    (report.duration_s, measured, err)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hil_plan_duration_matches_the_simulated_run() {
+    let plan = r#"{"incident": [{"theta": 20, "phi": 0}, {"theta": 140, "phi": 30}],
+        "hemispheres": ["reflection", "transmission"], "path_spacing_deg": 12, "step_deg": 1.0}"#;
+    let (planned, measured, err) = duration_error("frosted-glass", "2", plan).await;
+    assert!(err < 0.10, "planned {planned} s vs simulated {measured} s");
+}
+
+/// With peak refinement the patch lands where the coarse pass finds the peak, which the plan
+/// cannot know: on diffuse paper (a sheen at grazing angles, noise in its empty transmission
+/// hemisphere) far from the mirror direction, on the redirecting film 35 degrees off straight
+/// through. The estimate costs the patch by its expectation over the hemisphere and stays
+/// within 10 % of the simulated run on both.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hil_plan_duration_with_peak_refinement_matches_the_simulated_run() {
+    let plan = r#"{"incident": [{"theta": 20, "phi": 0}, {"theta": 140, "phi": 30}],
+        "hemispheres": ["reflection", "transmission"], "path_spacing_deg": 12, "step_deg": 1.0,
+        "peak": {"radius_deg": 2.0, "step_deg": 0.2}}"#;
+    for (material, seed) in [("diffuse-paper", "2"), ("redirecting-film", "9")] {
+        let (planned, measured, err) = duration_error(material, seed, plan).await;
+        assert!(
+            err < 0.10,
+            "{material}: planned {planned} s vs simulated {measured} s"
+        );
+    }
 }
 
 fn report_first_move(plan: &ScanPlan, model: &InstrumentModel) -> f64 {

@@ -10,6 +10,11 @@
 use crate::device::{Axis, AxisLimits, DetectorInfo, Goniometer, Kinematics};
 use serde::{Deserialize, Serialize};
 
+/// Wall time the host spends per segment besides device round trips: measured as the
+/// unexplained gap between consecutive peak rows in `tests/hil_acquisition.rs` (0.15-0.16
+/// device s at simulator speed 20 on the 2-core CI machine, debug and release alike).
+pub const HOST_SEGMENT_WALL_S: f64 = 0.008;
+
 /// What the engine and the plan checker need to know about the instrument.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct InstrumentModel {
@@ -70,20 +75,35 @@ impl InstrumentModel {
     /// The model of a connected device, with the per-segment command overhead measured on the
     /// device's own clock: the median spacing of consecutive lamp readings is one round trip,
     /// and a segment costs about three (lamp check, move, sweep) plus the commit.
+    ///
+    /// The host's own work per segment (committing the segment, reading the scan back,
+    /// publishing progress, task scheduling) takes wall time, about [`HOST_SEGMENT_WALL_S`]; it
+    /// is added in device seconds at the device clock's rate against the wall clock (1 for an
+    /// instrument, the `--speed` of a simulator, where it is what shifts a plan's duration).
     pub async fn measure(dev: &dyn Goniometer) -> InstrumentModel {
         let mut m = InstrumentModel::of_device(dev);
         let mut times = Vec::new();
+        let wall = std::time::Instant::now();
         for _ in 0..7 {
             match dev.lamp().await {
                 Ok(l) => times.push(l.time_s),
                 Err(_) => break,
             }
         }
+        let wall_s = wall.elapsed().as_secs_f64();
         let mut d: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
         d.sort_by(f64::total_cmp);
         if let Some(&rtt) = d.get(d.len() / 2) {
             if rtt.is_finite() && rtt > 0.0 {
                 m.overhead_s = 3.5 * rtt;
+            }
+        }
+        if let (Some(first), Some(last)) = (times.first(), times.last()) {
+            // The first reading was taken within the first round trip: the span of device
+            // time over (nearly) the span of wall time.
+            let rate = (last - first) / wall_s;
+            if rate.is_finite() && rate > 0.0 && times.len() > 2 {
+                m.overhead_s += HOST_SEGMENT_WALL_S * rate;
             }
         }
         m

@@ -636,7 +636,11 @@ impl Goniometer for Driver {
                 detector: path.segments[0].from,
             };
             let lamp_start = match async {
-                inner.move_to(first).await?;
+                // The engine has usually put the head there already: a second MOVE would
+                // cost a round trip and a settle per segment for nothing.
+                if *lock(&inner.positions) != first {
+                    inner.move_to(first).await?;
+                }
                 inner.lamp().await
             }
             .await

@@ -99,7 +99,13 @@ impl Device {
             sample: pose,
             detector: det_from,
         };
-        if !self.wait(self.cfg.kinematics.move_time(from, here), g) {
+        // A head already at the start needs no run-up and has nothing to settle.
+        let run_up = if from == here {
+            0.0
+        } else {
+            self.cfg.kinematics.move_time(from, here)
+        };
+        if !self.wait(run_up, g) {
             return self.end_sweep(c, c.start, g);
         }
         let period = 1.0 / (c.rate_hz * self.cfg.speed);
