@@ -300,7 +300,7 @@ pub fn run(
             .par_iter()
             .map(|&m| {
                 fit_model(m, base, opts, 1)
-                    .map(|(b, _, _)| (m, b))
+                    .map(|f| (m, f.model))
                     .map_err(|why| StudyError::ReferenceFit { method: m, why })
             })
             .collect::<Result<_, _>>()?,
@@ -351,14 +351,21 @@ pub fn run(
     })
 }
 
-/// Fits `sets` with `method`: the model, its non-error values in [`quantities`] order after
-/// the errors, and its convergence verdict.
+/// A method's fit of one perturbed scan.
+struct Fitted {
+    model: Box<dyn Bsdf>,
+    /// The non-error quantities, in [`quantities`] order after the errors.
+    values: Vec<f64>,
+    converged: bool,
+}
+
+/// Fits `sets` with `method`.
 fn fit_model(
     method: Method,
     sets: &[IncidentSet],
     opts: &StudyOptions,
     seed: u64,
-) -> Result<(Box<dyn Bsdf>, Vec<f64>, bool), String> {
+) -> Result<Fitted, String> {
     match method {
         Method::Walter => {
             let o = FitOptions {
@@ -386,7 +393,11 @@ fn fit_model(
                 }
             };
             let converged = f.fit.converged;
-            Ok((Box::new(f.model()), vals, converged))
+            Ok(Fitted {
+                model: Box::new(f.model()),
+                values: vals,
+                converged,
+            })
         }
         Method::Ward => {
             let (m, r) = ward::fit(sets, &opts.ward).map_err(|e| e.to_string())?;
@@ -394,7 +405,11 @@ fn fit_model(
             let peaks = r.per_incident.iter().map(|x| x.peaks as f64).sum::<f64>() / n;
             let mean = r.per_incident.iter().map(|x| x.rel_rms).sum::<f64>() / n;
             let max = r.per_incident.iter().map(|x| x.rel_rms).fold(0.0, f64::max);
-            Ok((Box::new(m), vec![r.lobes as f64, peaks, mean, max], true))
+            Ok(Fitted {
+                model: Box::new(m),
+                values: vec![r.lobes as f64, peaks, mean, max],
+                converged: true,
+            })
         }
     }
 }
@@ -423,15 +438,15 @@ fn trial(
     };
     match fit_model(method, &sets, opts, seed) {
         Err(why) => t.failed = Some(why),
-        Ok((model, vals, converged)) => {
-            t.converged = converged;
-            match metrics::score(reference, model.as_ref(), score_at, opts.grid) {
+        Ok(f) => {
+            t.converged = f.converged;
+            match metrics::score(reference, f.model.as_ref(), score_at, opts.grid) {
                 Ok(s) => {
                     t.values[..3].copy_from_slice(&[s.rel_rms, s.log_rms, s.hemi_abs_err_mean])
                 }
                 Err(e) => t.failed = Some(format!("scoring: {e}")),
             }
-            t.values[3..].copy_from_slice(&vals);
+            t.values[3..].copy_from_slice(&f.values);
         }
     }
     t.seconds = t0.elapsed().as_secs_f64();
@@ -525,17 +540,20 @@ fn patch_eta(m: &Material) -> f64 {
     }
 }
 
-/// The pgII-like plan a `--material` study scans with (front incidence, both hemispheres).
+/// The pgII-like plan a `--material` study scans with (front incidence; the hemispheres the
+/// material scatters into).
 ///
 /// Isotropic materials: theta 0, 15, ..., 75 at phi 0 (one azimuth, as a lab measures an
 /// isotropic sample). Anisotropic ones: the normal plus theta 25 and 50 at phi 0, 90, 180,
-/// 270. Detector paths 3 degrees apart (as the pgII), samples every `along` degrees along
-/// them (1 degree, 2 in quick mode: coarser than the instrument's 0.2 so a study of ~800
-/// fits fits in minutes), a 3-degree dense patch at 0.25 degrees around the reflection and
-/// transmission peaks, outgoing theta up to 85, no noise and no blind zone (the study adds
-/// both as perturbations).
+/// 270. Detector paths 3 degrees apart (as the pgII), samples every 1 degree along them for
+/// the isotropic plan and every 2 for the 9-direction anisotropic one (3 in quick mode; all
+/// coarser than the instrument's 0.2 so that a study of ~900 fits runs in minutes), a
+/// 3-degree dense patch at 0.25 degrees (0.5 quick) around the reflection and transmission
+/// peaks, outgoing theta up to 85, no noise and no blind zone (the study adds both as
+/// perturbations).
 pub fn material_plan(m: &Material, quick: bool) -> ScanPlan {
-    let incident = if is_anisotropic(m) {
+    let aniso = is_anisotropic(m);
+    let incident = if aniso {
         let mut v = vec![Angles::new(0.0, 0.0).dir()];
         for t in [25.0, 50.0] {
             for p in [0.0, 90.0, 180.0, 270.0] {
@@ -548,11 +566,22 @@ pub fn material_plan(m: &Material, quick: bool) -> ScanPlan {
             .map(|k| Angles::new(15.0 * k as f64, 0.0).dir())
             .collect()
     };
+    // A lab does not scan a hemisphere the material sends nothing into (an opaque paper's
+    // transmission): the scan would be all zeros, which the Ward route rightly refuses.
+    let normal = Angles::new(0.0, 0.0).dir();
+    let hemispheres = [Hemisphere::Reflection, Hemisphere::Transmission]
+        .into_iter()
+        .filter(|&h| m.hemispherical(normal, h) > 1e-4)
+        .collect();
     ScanPlan {
         incident,
-        hemispheres: vec![Hemisphere::Reflection, Hemisphere::Transmission],
+        hemispheres,
         path_spacing_deg: 3.0,
-        along_deg: if quick { 2.0 } else { 1.0 },
+        along_deg: match (quick, aniso) {
+            (true, _) => 3.0,
+            (false, true) => 2.0,
+            (false, false) => 1.0,
+        },
         peak_patch: Some((3.0, if quick { 0.5 } else { 0.25 })),
         patch_eta: patch_eta(m),
         blind_deg: 0.0,
@@ -637,5 +666,11 @@ mod tests {
         assert_eq!(p.incident.len(), 6);
         assert!((p.patch_eta - 1.5).abs() < 1e-12);
         assert_eq!(material_score_directions(&p).len(), 11);
+        assert_eq!(p.hemispheres.len(), 2);
+        let paper = crate::formats::material::preset("diffuse-paper").unwrap();
+        assert_eq!(
+            material_plan(&paper, true).hemispheres,
+            vec![Hemisphere::Reflection]
+        );
     }
 }
