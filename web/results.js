@@ -59,7 +59,7 @@ function flat(obj, prefix = "", out = {}, lists = null) {
   );
   for (const [k, v] of entries) {
     const key = prefix ? (Array.isArray(obj) ? `${prefix}[${k}]` : `${prefix}.${k}`) : k;
-    if (Array.isArray(v) && v.every((x) => x === null || typeof x !== "object")) out[key] = v.join(", ");
+    if (Array.isArray(v) && v.every((x) => x === null || typeof x !== "object")) out[key] = v.length ? v.join(", ") : "none";
     else if (lists && isRecordList(v)) lists.push([key, v]);
     else if (v && typeof v === "object") flat(v, key, out, lists);
     else out[key] = v;
@@ -87,6 +87,13 @@ function objectView(obj, caption) {
   const scalars = flat(obj, "", {}, lists);
   const plain = Object.keys(scalars).length || !lists.length ? kvTable(scalars, caption) : h("h4", {}, caption);
   return [plain, lists.map(([k, rows]) => recordTable(`${caption}: ${k}`, rows))];
+}
+
+/** What a comparison says besides its candidates: the data, the fronts, the truth used. */
+function comparisonFacts(c) {
+  const out = {};
+  for (const [k, v] of Object.entries(c ?? {})) if (k !== "candidates") out[k] = v;
+  return out;
 }
 
 /** A number or "–", for table cells of the candidate table. */
@@ -170,12 +177,14 @@ async function open(id) {
   ctx.show("results");
   box.hidden = false;
   const head = $("#h-model");
-  head.textContent = `Model ${m.id}: ${m.kind} fit of scan ${scansOf(m).join(", ")}`;
+  const what = m.kind === "compare" ? "comparison" : `${m.kind} fit`;
+  head.textContent = `Model ${m.id}: ${what} of scan ${scansOf(m).join(", ")}`;
   const isCompare = m.kind === "compare" && Array.isArray(m.summary?.candidates);
   fill(
     $("#model-params"),
     m.parameters ? objectView(m.parameters, "Parameters") : null,
     m.summary && !isCompare ? objectView(m.summary, "Summary") : null,
+    isCompare ? objectView(comparisonFacts(m.summary), "Comparison") : null,
     !m.parameters && !m.summary ? h("p", {}, "No parameters or summary stored.") : null,
   );
   fill(

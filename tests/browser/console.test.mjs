@@ -382,6 +382,45 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
       noProblems("ward");
     });
 
+    await step("a compare job shows its candidate table and charts", async () => {
+      // The comparison reports are issue 8's; a daemon without them has no compare step.
+      const doc = await (await fetch(`${BASE}/api/openapi.json`)).json();
+      if (!doc.paths["/api/jobs/{id}/report"]) {
+        console.log("# compare step not run: this daemon has no /api/jobs/{id}/report");
+        return;
+      }
+      await panel("jobs", "Jobs");
+      await page.locator("#job-scan").selectOption(String(scanId));
+      await page.getByLabel("Model kind").selectOption("compare");
+      await page.getByLabel("Options (JSON)").fill('{"quick": true}');
+      await page.getByRole("button", { name: "Start job" }).click();
+      const msg = page.locator("#job-msg", { hasText: "(compare on scan" });
+      await msg.waitFor();
+      const jobId = Number(/Job (\d+)/.exec(await msg.innerText())?.[1]);
+      await page.locator(`#job-${jobId}[data-state="done"]`).waitFor({ timeout: 180_000 });
+      await page.locator(`#job-${jobId}`).getByRole("button", { name: /Open model/ }).click();
+      await page.locator("#h-model", { hasText: "comparison" }).waitFor();
+      const rows = page.locator("#candidates tbody tr");
+      await rows.first().waitFor();
+      assert.ok((await rows.count()) >= 2, "at least two candidates");
+      const imgs = page.locator("#model-charts img");
+      await imgs.first().waitFor();
+      // Every chart decodes (an SVG that fails to load has naturalWidth 0).
+      await page.waitForFunction(
+        () => [...document.querySelectorAll("#model-charts img")].every((i) => i.complete && i.naturalWidth > 0),
+        null,
+        { timeout: 10_000 },
+      );
+      assert.ok((await imgs.count()) >= 3, "the comparison's charts");
+      await page.locator("a.report-file").first().waitFor();
+      assert.ok((await page.locator("a.report-file").count()) >= 3, "report files to download");
+      assert.doesNotMatch(await page.locator("#model-detail").innerText(), /\[object |undefined|NaN/);
+      await screenshot("results-compare");
+      await fits("results, compare");
+      await axe("results panel, comparison");
+      noProblems("compare");
+    });
+
     await step("pause, resume and abort a second scan; the interruptions log records them", async () => {
       await panel("new-scan", "New scan");
       await page.getByLabel("Material name").fill("console pause test");
