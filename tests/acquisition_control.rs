@@ -233,6 +233,40 @@ fn stamp_s(t: &str) -> f64 {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lost_link_suspends_and_recovers_when_it_comes_back() {
+    // After 1500 sweep samples the line is dead both ways for 320 device seconds (8 s at
+    // speed 40): longer than the driver's own retries, so the sweep fails and the
+    // communication suspender takes over until the device answers again.
+    let b = bench(&["--fault-link-outage", "1500,320"]).await;
+    let a = b.submit(PLAN).await;
+    let h = b.engine();
+    let r = b.wait(a, "suspended", |r| r.state == "suspended").await;
+    let at_trip = r.done_samples;
+    let r = b.wait(a, "done", |r| r.state == "done").await;
+    assert!(at_trip < r.total_samples);
+    assert_eq!(r.done_samples, r.total_samples);
+    assert_eq!(b.store.sample_count(a).await.unwrap(), r.total_samples);
+    for s in b.store.segments(a, None).await.unwrap() {
+        assert_eq!(s.samples.len() as u32, s.points);
+        assert!(s.samples.iter().enumerate().all(|(k, x)| x.seq == k as u32));
+    }
+    let ints = b.store.interruptions(a).await.unwrap();
+    let comms: Vec<_> = ints.iter().filter(|i| i.kind == "comms").collect();
+    assert!(!comms.is_empty(), "{ints:?}");
+    let first = comms[0];
+    let last = comms[comms.len() - 1];
+    let out_s = stamp_s(last.ended_at.as_deref().expect("ended")) - stamp_s(&first.started_at);
+    eprintln!(
+        "comms suspension(s): {} interruption(s), {out_s:.2} s wall from first trip to \
+         recovery; messages {:?}",
+        comms.len(),
+        comms.iter().map(|i| i.message.as_str()).collect::<Vec<_>>()
+    );
+    assert!(comms.iter().all(|i| i.ended_at.is_some()));
+    h.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn lamp_excursion_suspends_and_the_scan_resumes_by_itself() {
     // After 1500 sweep samples the lamp ramps up 5 % over 2 device seconds, holds for 60 and
     // ramps back: out of the 2 % tolerance for ~62 device seconds (~1.6 s at speed 40).

@@ -31,6 +31,43 @@ pub struct FaultConfig {
     pub reset_after_samples: Option<u64>,
     /// A lamp excursion that goes out of tolerance and comes back (once).
     pub lamp_excursion: Option<LampExcursion>,
+    /// The serial link goes dead for a while and comes back (once).
+    pub link_outage: Option<LinkOutage>,
+}
+
+/// A link outage, as when a cable is pulled and plugged back: after `after_samples` sweep
+/// samples since start-up, for `duration_s` device seconds, nothing the device sends arrives
+/// and nothing sent to it is heard. The device itself carries on (a running sweep finishes,
+/// its lines are lost). Triggered by a sample count and timed on the device clock, like
+/// [`LampExcursion`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkOutage {
+    pub after_samples: u64,
+    pub duration_s: f64,
+}
+
+impl LinkOutage {
+    /// Parses `AFTER_SAMPLES,DURATION_S` (the `--fault-link-outage` form).
+    pub fn parse(s: &str) -> Result<LinkOutage, String> {
+        let Some((after, dur)) = s.split_once(',') else {
+            return Err(format!("expected AFTER_SAMPLES,DURATION_S, got {s:?}"));
+        };
+        let after_samples = after
+            .trim()
+            .parse::<u64>()
+            .map_err(|e| format!("AFTER_SAMPLES {after:?}: {e}"))?;
+        let duration_s = dur
+            .trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|d| d.is_finite() && *d >= 0.0)
+            .ok_or_else(|| format!("DURATION_S {dur:?} is not a number >= 0"))?;
+        Ok(LinkOutage {
+            after_samples,
+            duration_s,
+        })
+    }
 }
 
 /// A lamp that wanders and recovers, as a warming or flickering lamp does: after
@@ -175,6 +212,16 @@ mod tests {
         assert_eq!(e.offset(1e9), 0.0);
         for bad in ["1,2,3", "x,1,1,0.1", "1,-1,1,0.1", "1,1,1,-1", "1,1,1,nan"] {
             assert!(LampExcursion::parse(bad).is_err(), "{bad}");
+        }
+        assert_eq!(
+            LinkOutage::parse("10, 2.5").unwrap(),
+            LinkOutage {
+                after_samples: 10,
+                duration_s: 2.5
+            }
+        );
+        for bad in ["10", "x,1", "1,-1", "1,inf"] {
+            assert!(LinkOutage::parse(bad).is_err(), "{bad}");
         }
     }
 }

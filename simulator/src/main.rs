@@ -68,6 +68,10 @@ struct Args {
     /// seconds, holds HOLD_S, and ramps back over RAMP_S (once).
     #[arg(long, value_parser = gonio_sim::faults::LampExcursion::parse)]
     fault_lamp_excursion: Option<gonio_sim::faults::LampExcursion>,
+    /// A link outage that ends: AFTER_SAMPLES,DURATION_S. After that many sweep samples the
+    /// line is dead both ways for DURATION_S device seconds (once).
+    #[arg(long, value_parser = gonio_sim::faults::LinkOutage::parse)]
+    fault_link_outage: Option<gonio_sim::faults::LinkOutage>,
 }
 
 fn main() -> Result<()> {
@@ -106,6 +110,9 @@ fn main() -> Result<()> {
     }
     if a.fault_overrange_read.is_some() {
         cfg.faults.overrange_read = a.fault_overrange_read;
+    }
+    if a.fault_link_outage.is_some() {
+        cfg.faults.link_outage = a.fault_link_outage;
     }
     if a.fault_lamp_excursion.is_some() {
         cfg.faults.lamp_excursion = a.fault_lamp_excursion;

@@ -23,7 +23,9 @@ where
     let (out_tx, out_rx) = mpsc::sync_channel::<Vec<u8>>(cfg.buffer_lines.max(1));
     let device = Device::new(cfg.clone(), material, out_tx);
     let writer_cfg = cfg.clone();
-    let writer_thread = std::thread::spawn(move || write_lines(writer, out_rx, &writer_cfg));
+    let writer_dev = Arc::clone(&device);
+    let writer_thread =
+        std::thread::spawn(move || write_lines(writer, out_rx, &writer_cfg, &writer_dev));
     let (cmd_tx, cmd_rx) = mpsc::channel::<(u32, Command)>();
     let dev = Arc::clone(&device);
     let device_thread = std::thread::spawn(move || dev.run(cmd_rx));
@@ -38,6 +40,9 @@ where
             Err(e) if e.kind() == ErrorKind::Interrupted => continue,
             Err(_) => break,
         };
+        if device.link_down() {
+            continue; // the outage fault: nothing sent to the device arrives
+        }
         lines.push(&buf[..n], |line| match line {
             Err(e) => device.reply_err(0, e.code(), &e.to_string()),
             Ok(l) if l.iter().all(|b| b.is_ascii_whitespace()) => {}
@@ -86,7 +91,7 @@ fn tag_of(line: &[u8]) -> u32 {
         .unwrap_or(0)
 }
 
-fn write_lines<W: Write>(mut w: W, rx: mpsc::Receiver<Vec<u8>>, cfg: &SimConfig) {
+fn write_lines<W: Write>(mut w: W, rx: mpsc::Receiver<Vec<u8>>, cfg: &SimConfig, dev: &Device) {
     let byte_time = if cfg.baud > 0 {
         10.0 / cfg.baud as f64
     } else {
@@ -113,7 +118,7 @@ fn write_lines<W: Write>(mut w: W, rx: mpsc::Receiver<Vec<u8>>, cfg: &SimConfig)
             }
             line_free += Duration::from_secs_f64(byte_time * line.len() as f64);
         }
-        if dead {
+        if dead || dev.link_down() {
             // Keep draining so producers never block on a dead line.
             continue;
         }

@@ -890,8 +890,8 @@ impl Engine {
                 seg.index, tries
             ))),
             _ => {
-                // Whatever was in flight is abandoned; make sure no sweep is left running.
-                let _ = self.bounded("STOP", self.dev.stop()).await;
+                // Suspended at once, so the interruption covers the whole outage; the first
+                // recovery probe stops whatever sweep may be left running.
                 let msg = format!("segment {}: {e}", seg.index);
                 self.suspend(ctx, seg, Suspender::Comms, &msg).await
             }
@@ -997,6 +997,11 @@ impl Engine {
                 )
             }
             Suspender::Comms => {
+                // Whatever was in flight is abandoned: the device must answer a STOP (and so
+                // be reachable and idle) before anything else.
+                if self.bounded("STOP", dev.stop()).await.is_err() {
+                    return false;
+                }
                 let homed = match self.bounded("STATUS", dev.status()).await {
                     Ok(s) if s.homed => true,
                     Ok(_) => self.bounded("HOME", dev.home()).await.is_ok(),
@@ -1052,7 +1057,8 @@ impl Engine {
             };
             let ev = match ev {
                 Err(_) => {
-                    let _ = self.bounded("STOP", dev.stop()).await;
+                    // No STOP here: over a dead link it would only delay the suspension; the
+                    // communication suspender's first probe sends it.
                     return Ok(SweepResult::Incomplete(DeviceError::Timeout {
                         verb: "SWEEP".into(),
                         timeout_ms: self.cfg.event_timeout.as_millis() as u64,

@@ -119,6 +119,8 @@ pub struct Device {
     reset_done: AtomicBool,
     /// Device clock when the lamp excursion fault was triggered.
     excursion_t0: Mutex<Option<f64>>,
+    /// Device clock when the link outage fault was triggered.
+    outage_t0: Mutex<Option<f64>>,
     replay: Mutex<VecDeque<(u64, Vec<u8>)>>,
     out: SyncSender<Vec<u8>>,
     boot: Instant,
@@ -149,6 +151,7 @@ impl Device {
             samples_total: AtomicU64::new(0),
             reset_done: AtomicBool::new(false),
             excursion_t0: Mutex::new(None),
+            outage_t0: Mutex::new(None),
             replay: Mutex::new(VecDeque::new()),
             out,
             boot: Instant::now(),
@@ -180,9 +183,29 @@ impl Device {
         *self.excursion_t0.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// Counts one sweep sample; starts the lamp excursion when its sample count is reached.
+    /// Whether the link is down now (the outage fault): the server then neither delivers
+    /// output nor hears input.
+    pub fn link_down(&self) -> bool {
+        let t0 = *self.outage_t0.lock().unwrap_or_else(|e| e.into_inner());
+        match (self.cfg.faults.link_outage, t0) {
+            (Some(o), Some(t0)) => self.clock() - t0 < o.duration_s,
+            _ => false,
+        }
+    }
+
+    /// Counts one sweep sample; starts the lamp excursion and the link outage when their
+    /// sample counts are reached.
     fn count_sample(&self) {
         let n = self.samples_total.fetch_add(1, Ordering::SeqCst) + 1;
+        if let Some(o) = self.cfg.faults.link_outage {
+            if n >= o.after_samples {
+                let now = self.clock();
+                self.outage_t0
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .get_or_insert(now);
+            }
+        }
         if let Some(e) = self.cfg.faults.lamp_excursion {
             if n >= e.after_samples && self.excursion_started().is_none() {
                 let now = self.clock();
