@@ -152,6 +152,11 @@ fn console_end_to_end_in_chromium() {
     );
 }
 
+/// GET `url` and parse the JSON body.
+async fn get_json(c: &reqwest::Client, url: String) -> serde_json::Value {
+    c.get(url).send().await.unwrap().json().await.unwrap()
+}
+
 /// The endpoints the console added, over HTTP on a real daemon: the samples of a measured scan
 /// page by segment (`since`/`next`/`more`) and add up to the scan's count; pasted plan text
 /// parses as the CLI parses it; the page and its modules are served with their types.
@@ -181,14 +186,7 @@ fn console_endpoints_on_a_daemon() {
         let r = c.get(d.url("/..%2fCargo.toml")).send().await.unwrap();
         assert_eq!(r.status(), 404);
         // The console's own endpoints are documented like the others.
-        let doc: Value = c
-            .get(d.url("/api/openapi.json"))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let doc = get_json(&c, d.url("/api/openapi.json")).await;
         assert!(doc["paths"]["/api/scans/{id}/samples"]["get"].is_object());
         assert!(doc["paths"]["/api/plans/parse"]["post"].is_object());
         assert!(doc["components"]["schemas"]["SamplesPage"].is_object());
@@ -227,14 +225,7 @@ fn console_endpoints_on_a_daemon() {
         let id = r.json::<Value>().await.unwrap()["id"].as_i64().unwrap();
         let start = Instant::now();
         let scan = loop {
-            let s: Value = c
-                .get(d.url(&format!("/api/scans/{id}")))
-                .send()
-                .await
-                .unwrap()
-                .json()
-                .await
-                .unwrap();
+            let s = get_json(&c, d.url(&format!("/api/scans/{id}"))).await;
             if s["state"] == "done" {
                 break s;
             }
@@ -245,14 +236,7 @@ fn console_endpoints_on_a_daemon() {
             tokio::time::sleep(Duration::from_millis(200)).await;
         };
         let done = scan["progress"]["done"].as_u64().unwrap();
-        let all: Value = c
-            .get(d.url(&format!("/api/scans/{id}/samples")))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let all = get_json(&c, d.url(&format!("/api/scans/{id}/samples"))).await;
         let segs = all["segments"].as_array().unwrap();
         assert!(segs.len() > 2, "{} segments", segs.len());
         assert_eq!(all["more"], false);
@@ -287,14 +271,8 @@ fn console_endpoints_on_a_daemon() {
         let mut paged = 0u64;
         let mut pages = 0;
         loop {
-            let p: Value = c
-                .get(d.url(&format!("/api/scans/{id}/samples?since={since}&max=1")))
-                .send()
-                .await
-                .unwrap()
-                .json()
-                .await
-                .unwrap();
+            let url = d.url(&format!("/api/scans/{id}/samples?since={since}&max=1"));
+            let p = get_json(&c, url).await;
             let segs_p = p["segments"].as_array().unwrap();
             assert!(segs_p.len() <= 1, "max=1 still returns one whole segment");
             if let Some(s) = segs_p.first() {
@@ -312,14 +290,7 @@ fn console_endpoints_on_a_daemon() {
         assert_eq!(pages, segs.len());
         assert_eq!(paged, total);
         // Past the end: nothing, and `next` stays.
-        let p: Value = c
-            .get(d.url(&format!("/api/scans/{id}/samples?since={since}")))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let p = get_json(&c, d.url(&format!("/api/scans/{id}/samples?since={since}"))).await;
         assert_eq!(p["segments"], json!([]));
         assert_eq!(p["next"].as_u64().unwrap(), since);
         let r = c.get(d.url("/api/scans/999/samples")).send().await.unwrap();

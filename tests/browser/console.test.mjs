@@ -157,6 +157,21 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
     expected.push({ status, path });
   }
 
+  /** Starts a `kind` job on `scan` from the Jobs form and waits (bounded) until it is done. */
+  async function runJob(scan, kind, options) {
+    await panel("jobs", "Jobs");
+    await page.locator("#job-scan").selectOption(String(scan));
+    await page.getByLabel("Model kind").selectOption(kind);
+    await page.getByLabel("Options (JSON)").fill(options);
+    await page.getByRole("button", { name: "Start job" }).click();
+    const msg = page.locator("#job-msg", { hasText: `(${kind} on scan ${scan})` });
+    await msg.waitFor();
+    const jobId = Number(/Job (\d+)/.exec(await msg.innerText())?.[1]);
+    await page.locator(`#job-${jobId}`).waitFor();
+    await page.locator(`#job-${jobId}[data-state="done"]`).waitFor({ timeout: 180_000 });
+    return page.locator(`#job-${jobId}`);
+  }
+
   function noProblems(step) {
     assert.deepEqual(problems, [], `${step}: console errors or failed requests`);
   }
@@ -302,17 +317,7 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
 
     let modelId;
     await step("a Walter job started from the Jobs panel runs to done", async () => {
-      await panel("jobs", "Jobs");
-      await page.locator("#job-scan").selectOption(String(scanId));
-      await page.getByLabel("Model kind").selectOption("walter");
-      await page.getByLabel("Options (JSON)").fill(WALTER_OPTIONS);
-      await page.getByRole("button", { name: "Start job" }).click();
-      const msg = page.locator("#job-msg", { hasText: "queued" });
-      await msg.waitFor();
-      const jobId = Number(/Job (\d+)/.exec(await msg.innerText())?.[1]);
-      const row = page.locator(`#job-${jobId}`);
-      await row.waitFor();
-      await page.locator(`#job-${jobId}[data-state="done"]`).waitFor({ timeout: 180_000 });
+      const row = await runJob(scanId, "walter", WALTER_OPTIONS);
       const open = row.getByRole("button", { name: /Open model/ });
       modelId = Number(await open.getAttribute("data-model"));
       assert.ok(modelId > 0);
@@ -362,16 +367,8 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
     });
 
     await step("a Ward job on the same scan gives a tensor-tree model with its summary", async () => {
-      await panel("jobs", "Jobs");
-      await page.locator("#job-scan").selectOption(String(scanId));
-      await page.getByLabel("Model kind").selectOption("ward");
-      await page.getByLabel("Options (JSON)").fill(WARD_OPTIONS);
-      await page.getByRole("button", { name: "Start job" }).click();
-      const msg = page.locator("#job-msg", { hasText: "(ward on scan" });
-      await msg.waitFor();
-      const jobId = Number(/Job (\d+)/.exec(await msg.innerText())?.[1]);
-      await page.locator(`#job-${jobId}[data-state="done"]`).waitFor({ timeout: 180_000 });
-      await page.locator(`#job-${jobId}`).getByRole("button", { name: /Open model/ }).click();
+      const row = await runJob(scanId, "ward", WARD_OPTIONS);
+      await row.getByRole("button", { name: /Open model/ }).click();
       await page.locator("#h-model", { hasText: "ward fit" }).waitFor();
       assert.match(await page.locator("#model-params").innerText(), /Summary/);
       assert.doesNotMatch(await page.locator("#model-detail").innerText(), /\[object |undefined|NaN/);
@@ -389,16 +386,8 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
         console.log("# compare step not run: this daemon has no /api/jobs/{id}/report");
         return;
       }
-      await panel("jobs", "Jobs");
-      await page.locator("#job-scan").selectOption(String(scanId));
-      await page.getByLabel("Model kind").selectOption("compare");
-      await page.getByLabel("Options (JSON)").fill('{"quick": true}');
-      await page.getByRole("button", { name: "Start job" }).click();
-      const msg = page.locator("#job-msg", { hasText: "(compare on scan" });
-      await msg.waitFor();
-      const jobId = Number(/Job (\d+)/.exec(await msg.innerText())?.[1]);
-      await page.locator(`#job-${jobId}[data-state="done"]`).waitFor({ timeout: 180_000 });
-      await page.locator(`#job-${jobId}`).getByRole("button", { name: /Open model/ }).click();
+      const row = await runJob(scanId, "compare", '{"quick": true}');
+      await row.getByRole("button", { name: /Open model/ }).click();
       await page.locator("#h-model", { hasText: "comparison" }).waitFor();
       const rows = page.locator("#candidates tbody tr");
       await rows.first().waitFor();
