@@ -24,6 +24,8 @@ pub mod api;
 pub mod config;
 pub mod device;
 pub mod jobs;
+pub mod memory;
+pub mod report;
 pub mod store;
 
 /// goniod's version, for provenance records.

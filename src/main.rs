@@ -5,6 +5,11 @@ use clap::Parser;
 
 mod cli;
 
+/// Counts heap bytes so `goniod compare` can report each candidate's peak memory
+/// (`goniod::memory`).
+#[global_allocator]
+static ALLOC: goniod::memory::Counting = goniod::memory::Counting;
+
 fn main() -> Result<()> {
     let args = cli::Cli::parse();
     cli::run(args)

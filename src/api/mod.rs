@@ -15,6 +15,7 @@ pub mod jobs;
 pub mod models;
 pub mod plan_text;
 pub mod plans;
+pub mod reports;
 pub mod samples;
 pub mod scans;
 
@@ -107,6 +108,8 @@ impl FromRef<AppState> for EventHub {
         jobs::create,
         jobs::list,
         jobs::get,
+        reports::index,
+        reports::file,
         models::list,
         models::get,
         models::xml
@@ -123,6 +126,8 @@ impl FromRef<AppState> for EventHub {
         scans::FileEntry,
         jobs::NewJobBody,
         crate::jobs::JobView,
+        reports::ReportView,
+        reports::ReportFile,
         models::ModelView,
         samples::SamplesPage,
         samples::SegmentSamples
@@ -160,6 +165,8 @@ pub fn router(state: AppState) -> Router {
         .route("/api/scans/{id}/files/{name}", get(scans::file))
         .route("/api/jobs", post(jobs::create).get(jobs::list))
         .route("/api/jobs/{id}", get(jobs::get))
+        .route("/api/jobs/{id}/report", get(reports::index))
+        .route("/api/jobs/{id}/report/{file}", get(reports::file))
         .route("/api/models", get(models::list))
         .route("/api/models/{id}", get(models::get))
         .route("/api/models/{id}/xml", get(models::xml))

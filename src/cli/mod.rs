@@ -8,6 +8,8 @@ mod bench_device;
 mod bench_store;
 mod bench_walter;
 mod bench_ward;
+mod choose;
+mod compare;
 mod export;
 mod fit_walter;
 mod fit_ward;
@@ -19,6 +21,7 @@ mod scan;
 mod score;
 mod serve;
 mod status;
+mod suggest;
 
 /// goniod: acquisition, storage and BSDF models for the pgII gonio-photometer.
 #[derive(Parser, Debug)]
@@ -54,6 +57,12 @@ pub enum Command {
     Serve(serve::Args),
     /// Ask a running daemon for its health, device, scans and jobs.
     Status(status::Args),
+    /// Every candidate model of one data set: time, memory, storage, error, charts.
+    Compare(compare::Args),
+    /// The smallest candidate model that meets a scene's requirements.
+    Choose(choose::Args),
+    /// The next incident directions worth measuring for a scene.
+    Suggest(suggest::Args),
     /// Print version and build provenance.
     Version,
 }
@@ -98,6 +107,9 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bench(BenchCommand::Ward(a)) => bench_ward::run(a),
         Command::Serve(a) => serve::run(a),
         Command::Status(a) => status::run(a),
+        Command::Compare(a) => compare::run(a),
+        Command::Choose(a) => choose::run(a),
+        Command::Suggest(a) => suggest::run(a),
         Command::Version => {
             println!("goniod {} ({})", goniod::VERSION, goniod::GIT_HASH);
             Ok(())

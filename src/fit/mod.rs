@@ -5,6 +5,7 @@
 //! * [`metrics`]: truth metrics shared by both routes.
 //! * [`stability`]: the stability study (repeated fits under controlled perturbations).
 
+pub mod compare;
 pub mod export;
 pub mod metrics;
 pub mod stability;

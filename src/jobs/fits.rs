@@ -155,6 +155,90 @@ impl WardJobOptions {
     }
 }
 
+/// Options of a `compare` job: the flags of `goniod compare` (`candidates`: `all`, `quick` or
+/// labels such as `"walter-params,ward-tt3-g5"`; `truth`: a simulator preset name, since the
+/// daemon reads no client-named files; `map-incident`: `"THETA,PHI"`).
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct CompareJobOptions {
+    pub candidates: Option<String>,
+    pub quick: Option<bool>,
+    pub seed: Option<u64>,
+    pub grid: Option<usize>,
+    pub truth: Option<String>,
+    pub map_incident: Option<String>,
+}
+
+/// What a checked `compare` job will do.
+struct ComparePlan {
+    opts: crate::fit::compare::CompareOptions,
+    truth: Option<(crate::formats::material::Material, String)>,
+    map_incident: Option<crate::bsdf::Angles>,
+}
+
+impl CompareJobOptions {
+    fn plan(&self) -> Result<ComparePlan, (String, String)> {
+        use crate::fit::compare::candidates::CandidateSpec;
+        use crate::fit::compare::CompareOptions;
+        let quick = self.quick.unwrap_or(false);
+        let mut opts = CompareOptions {
+            seed: self.seed.unwrap_or(1),
+            grid: self.grid.unwrap_or(16),
+            ..CompareOptions::default()
+        };
+        opts.walter.seed = opts.seed;
+        if !(1..=128).contains(&opts.grid) {
+            return Err(("options.grid".into(), "must be 1..=128".into()));
+        }
+        opts.candidates = match (self.candidates.as_deref(), quick) {
+            (None, true) => CandidateSpec::quick(),
+            (None, false) => CandidateSpec::all(),
+            (Some(list), _) => CandidateSpec::parse_list(list)
+                .map_err(|e| ("options.candidates".to_string(), e))?,
+        };
+        if quick {
+            opts.walter.restarts = 2;
+            opts.klems_strata = 2;
+        }
+        let truth = match &self.truth {
+            None => None,
+            Some(name) => Some((
+                crate::formats::material::preset(name)
+                    .map_err(|e| ("options.truth".to_string(), e.to_string()))?,
+                name.clone(),
+            )),
+        };
+        let map_incident = match &self.map_incident {
+            None => None,
+            Some(s) => {
+                let v: Vec<f64> = s
+                    .split(',')
+                    .map(|x| x.trim().parse::<f64>())
+                    .collect::<Result<_, _>>()
+                    .map_err(|_| bad_map(s))?;
+                match v.as_slice() {
+                    [t, p] if t.is_finite() && p.is_finite() => {
+                        Some(crate::bsdf::Angles::new(*t, *p))
+                    }
+                    _ => return Err(bad_map(s)),
+                }
+            }
+        };
+        Ok(ComparePlan {
+            opts,
+            truth,
+            map_incident,
+        })
+    }
+}
+
+fn bad_map(s: &str) -> (String, String) {
+    (
+        "options.map-incident".into(),
+        format!("must be \"THETA,PHI\" in degrees, got {s:?}"),
+    )
+}
+
 /// Checks a job's kind and options before it is queued; `Err((field, message))`.
 pub fn validate_options(kind: &str, options: &serde_json::Value) -> Result<(), (String, String)> {
     if !options.is_object() {
@@ -171,7 +255,11 @@ pub fn validate_options(kind: &str, options: &serde_json::Value) -> Result<(), (
                 .map_err(|e| ("options".to_string(), e.to_string()))?;
             o.plan().map(|_| ())
         }
-        "compare" => Ok(()),
+        "compare" => {
+            let o: CompareJobOptions = serde_json::from_value(options.clone())
+                .map_err(|e| ("options".to_string(), e.to_string()))?;
+            o.plan().map(|_| ())
+        }
         other => Err((
             "kind".into(),
             format!("unknown job kind {other:?}; expected one of {KINDS:?}"),
@@ -309,6 +397,69 @@ impl FitRunner {
     }
 }
 
+impl FitRunner {
+    /// Every candidate of `goniod compare` on the job's scans. The model row keeps the most
+    /// accurate XML candidate (`/api/models/{id}/xml`), `candidates.json` as its summary, and
+    /// the report files (tables and charts; not the model files) for
+    /// `GET /api/jobs/{id}/report/{file}` (migration 0004 moves them to `report_files`).
+    fn compare(
+        &self,
+        input: &JobInput,
+        progress: &(dyn Fn(f64) + Send + Sync),
+    ) -> Result<NewModel, JobError> {
+        use crate::fit::compare::{self, map, Input};
+        let opts: CompareJobOptions = serde_json::from_value(input.options.clone())
+            .map_err(|e| JobError::permanent(format!("options: {e}")))?;
+        let plan = opts
+            .plan()
+            .map_err(|(f, m)| JobError::permanent(format!("{f}: {m}")))?;
+        let started = Instant::now();
+        let inp = Input {
+            sets: &input.sets,
+            truth: plan
+                .truth
+                .as_ref()
+                .map(|(m, n)| (m as &dyn Bsdf, n.clone())),
+            material: input.sets.first().and_then(|s| s.label.clone()),
+            stored_blob_bytes: None,
+        };
+        let outcome = compare::compare(&inp, &plan.opts, &crate::memory::AllocMeter, &|f, _| {
+            progress(0.95 * f)
+        })
+        .map_err(|e| JobError::permanent(format!("comparison: {e}")))?;
+        let hemi = map::best_map(&input.sets, &outcome, plan.map_incident, 40);
+        let files = crate::report::report_files(&outcome.comparison, hemi.as_ref())
+            .map_err(|e| JobError::permanent(format!("report: {e}")))?;
+        let c = &outcome.comparison;
+        let xml = c
+            .candidates
+            .iter()
+            .zip(&outcome.files)
+            .filter(|(_, (name, _))| name.ends_with(".xml"))
+            .min_by(|a, b| a.0.error.rel_rms.total_cmp(&b.0.error.rel_rms))
+            .map(|(r, (_, text))| (r.label.clone(), text.clone().into_bytes()));
+        let summary = serde_json::to_string(c).map_err(|e| JobError::permanent(e.to_string()))?;
+        let report: serde_json::Map<String, serde_json::Value> = files
+            .into_iter()
+            .map(|(n, t)| (n, serde_json::Value::String(t)))
+            .collect();
+        let metrics = serde_json::json!({
+            "xml_candidate": xml.as_ref().map(|x| x.0.clone()),
+            "report_files": report,
+        });
+        Ok(NewModel {
+            kind: "compare".into(),
+            scan_ids: input.job.scan_ids.clone(),
+            params_json: None,
+            summary_json: Some(summary),
+            xml: xml.map(|x| x.1),
+            metrics_json: Some(metrics.to_string()),
+            seconds: Some(started.elapsed().as_secs_f64()),
+            config_hash: self.config_hash.clone(),
+        })
+    }
+}
+
 impl JobRunner for FitRunner {
     fn compute(
         &self,
@@ -318,9 +469,7 @@ impl JobRunner for FitRunner {
         match input.job.kind.as_str() {
             "walter" => self.walter(input, progress),
             "ward" => self.ward(input, progress),
-            k @ "compare" => Err(JobError::permanent(format!(
-                "job kind {k:?} is not available in this build yet"
-            ))),
+            "compare" => self.compare(input, progress),
             other => Err(JobError::permanent(format!("unknown job kind {other:?}"))),
         }
     }
@@ -349,6 +498,20 @@ mod tests {
         .is_ok());
         let e = validate_options("ward", &serde_json::json!({"rank": 5})).unwrap_err();
         assert_eq!(e.0, "options.rank");
+        assert!(validate_options("compare", &serde_json::json!({"quick": true})).is_ok());
+        assert!(validate_options(
+            "compare",
+            &serde_json::json!({"candidates": "walter-params,ward-tt3-g4", "truth": "frosted-glass"})
+        )
+        .is_ok());
+        let e = validate_options("compare", &serde_json::json!({"candidates": "ward-tt9-g1"}))
+            .unwrap_err();
+        assert_eq!(e.0, "options.candidates");
+        let e = validate_options("compare", &serde_json::json!({"truth": "velvet"})).unwrap_err();
+        assert_eq!(e.0, "options.truth");
+        let e =
+            validate_options("compare", &serde_json::json!({"map-incident": "30"})).unwrap_err();
+        assert_eq!(e.0, "options.map-incident");
         let e = validate_options("fancy", &serde_json::json!({})).unwrap_err();
         assert_eq!(e.0, "kind");
         assert!(validate_options("walter", &serde_json::json!([1])).is_err());

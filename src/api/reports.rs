@@ -1,0 +1,132 @@
+//! Reports of `compare` jobs: the candidate table and the charts, as stored with the job's
+//! model (migration 0004, table `report_files`).
+//!
+//! * `GET /api/jobs/{id}/report`: the job's report index, a [`ReportView`]: the file list
+//!   (name, content type, bytes, URL) and the comparison itself (`candidates.json`: one object
+//!   per candidate with `label`, `method`, `format`, `resolution`, `seconds`, `peak_bytes`,
+//!   `bytes`, `gzip_bytes`, `error {rel_rms, log_rms, hemi_err}`, `truth_error`,
+//!   `heldout_error`, `per_incident`, plus `measured`, `pareto_time`, `pareto_storage`).
+//! * `GET /api/jobs/{id}/report/{file}`: one file (`candidates.json`, `candidates.csv`,
+//!   `candidates.md`, `error_vs_time.svg`, `error_vs_storage.svg`, `per_incident.svg`,
+//!   `hemisphere_map.svg`) with its content type.
+
+use super::error::ApiError;
+use super::scans::parse_id;
+use super::AppState;
+use axum::extract::{Path, State};
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde::Serialize;
+use sqlx::Row;
+use utoipa::ToSchema;
+
+/// One file of a report.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ReportFile {
+    pub name: String,
+    pub content_type: String,
+    pub bytes: i64,
+    /// Where to fetch it.
+    pub url: String,
+}
+
+/// A compare job's report.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ReportView {
+    pub job: i64,
+    pub model: i64,
+    pub files: Vec<ReportFile>,
+    /// The comparison (`candidates.json`).
+    #[schema(value_type = Object)]
+    pub comparison: Option<serde_json::Value>,
+}
+
+/// The model of a finished compare job, or a 404 saying why there is none.
+async fn report_model(state: &AppState, job: i64) -> Result<i64, ApiError> {
+    let rec = state
+        .store
+        .job(job)
+        .await
+        .map_err(ApiError::internal)?
+        .ok_or_else(|| ApiError::NotFound(format!("no job {job}")))?;
+    if rec.kind != "compare" {
+        return Err(ApiError::NotFound(format!(
+            "job {job} is a {} job; only compare jobs have reports",
+            rec.kind
+        )));
+    }
+    rec.model_id.ok_or_else(|| {
+        ApiError::NotFound(format!("job {job} has no report yet (state {})", rec.state))
+    })
+}
+
+#[utoipa::path(get, path = "/api/jobs/{id}/report", tag = "jobs",
+    params(("id" = i64, Path, description = "Job id (a compare job)")),
+    responses((status = 200, body = ReportView), (status = 404, body = super::error::ErrorBody)))]
+pub async fn index(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<ReportView>, ApiError> {
+    let id = parse_id("job", &id)?;
+    let model = report_model(&state, id).await?;
+    let rows = sqlx::query(
+        "SELECT name, content_type, length(body) AS bytes FROM report_files
+         WHERE model_id = ? ORDER BY name",
+    )
+    .bind(model)
+    .fetch_all(state.store.pool())
+    .await
+    .map_err(ApiError::internal)?;
+    let files = rows
+        .iter()
+        .map(|r| {
+            let name: String = r.try_get("name")?;
+            Ok(ReportFile {
+                url: format!("/api/jobs/{id}/report/{name}"),
+                content_type: r.try_get("content_type")?,
+                bytes: r.try_get("bytes")?,
+                name,
+            })
+        })
+        .collect::<Result<Vec<_>, sqlx::Error>>()
+        .map_err(ApiError::internal)?;
+    let summary: Option<Option<String>> =
+        sqlx::query_scalar("SELECT summary_json FROM models WHERE id = ?")
+            .bind(model)
+            .fetch_optional(state.store.pool())
+            .await
+            .map_err(ApiError::internal)?;
+    Ok(Json(ReportView {
+        job: id,
+        model,
+        files,
+        comparison: summary
+            .flatten()
+            .and_then(|s| serde_json::from_str(&s).ok()),
+    }))
+}
+
+#[utoipa::path(get, path = "/api/jobs/{id}/report/{file}", tag = "jobs",
+    params(("id" = i64, Path, description = "Job id (a compare job)"),
+        ("file" = String, Path, description = "File name from the report index")),
+    responses((status = 200, description = "the file (SVG, JSON, CSV or Markdown)"),
+        (status = 404, body = super::error::ErrorBody)))]
+pub async fn file(
+    State(state): State<AppState>,
+    Path((id, name)): Path<(String, String)>,
+) -> Result<Response, ApiError> {
+    let id = parse_id("job", &id)?;
+    let model = report_model(&state, id).await?;
+    let row =
+        sqlx::query("SELECT content_type, body FROM report_files WHERE model_id = ? AND name = ?")
+            .bind(model)
+            .bind(&name)
+            .fetch_optional(state.store.pool())
+            .await
+            .map_err(ApiError::internal)?
+            .ok_or_else(|| ApiError::NotFound(format!("job {id}'s report has no file {name:?}")))?;
+    let ct: String = row.try_get("content_type").map_err(ApiError::internal)?;
+    let body: Vec<u8> = row.try_get("body").map_err(ApiError::internal)?;
+    Ok(([(header::CONTENT_TYPE, ct)], body).into_response())
+}

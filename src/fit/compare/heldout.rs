@@ -1,0 +1,193 @@
+//! Held-out measurements: how the comparison judges models when no true material is known.
+//!
+//! Two kinds, both deterministic:
+//!
+//! * **leave one direction out**: up to [`MAX_LEFT_OUT`] measured incident directions, spread
+//!   over the measured range (interior ones first, so the left-out direction is interpolated,
+//!   not extrapolated), each left out of a fit in turn and predicted by it;
+//! * **random samples**: a seeded [`SAMPLE_FRACTION`] of every set's samples, left out of one
+//!   fit and predicted by it.
+//!
+//! Errors are computed at the held-out samples with their solid-angle weights (see
+//! [`super::error`]).
+
+use super::error::{ErrorKind, IncidentError, Sums};
+use crate::bsdf::measured::{IncidentSet, Sample};
+use crate::bsdf::{Bsdf, Dir};
+
+/// At most this many directions are left out, one fit each.
+pub const MAX_LEFT_OUT: usize = 5;
+/// Share of samples held out at random.
+pub const SAMPLE_FRACTION: f64 = 0.1;
+
+/// The distinct incident directions of `sets`, sorted by (theta, phi).
+pub fn distinct_directions(sets: &[IncidentSet]) -> Vec<Dir> {
+    let mut v: Vec<Dir> = Vec::new();
+    for s in sets {
+        if !v.iter().any(|d| d.angle_to(s.incident) < 1e-6) {
+            v.push(s.incident);
+        }
+    }
+    v.sort_by(|a, b| {
+        let (x, y) = (a.angles(), b.angles());
+        (x.theta, x.phi)
+            .partial_cmp(&(y.theta, y.phi))
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
+    v
+}
+
+/// The directions to leave out: interior directions (not the first or last by theta, nor
+/// the only one on a side) spread evenly, at most `max`. Fewer than 3 directions give none.
+pub fn left_out_directions(sets: &[IncidentSet], max: usize) -> Vec<Dir> {
+    let all = distinct_directions(sets);
+    if all.len() < 3 || max == 0 {
+        return Vec::new();
+    }
+    let interior: Vec<Dir> = all[1..all.len() - 1].to_vec();
+    if interior.len() <= max {
+        return interior;
+    }
+    // Evenly spread indices: the k-th of `max` at the centre of its share.
+    (0..max)
+        .map(|k| {
+            let idx = ((k as f64 + 0.5) * interior.len() as f64 / max as f64).floor() as usize;
+            interior[idx.min(interior.len() - 1)]
+        })
+        .collect()
+}
+
+/// The sets without direction `d`.
+pub fn without_direction(sets: &[IncidentSet], d: Dir) -> Vec<IncidentSet> {
+    sets.iter()
+        .filter(|s| s.incident.angle_to(d) >= 1e-6)
+        .cloned()
+        .collect()
+}
+
+/// Counter-based uniform number in [0, 1) (a hash of seed, set and sample index), so the
+/// split does not depend on order of evaluation.
+fn uniform(seed: u64, a: u64, b: u64) -> f64 {
+    let mut z =
+        seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// Whether sample `j` of set `k` is held out.
+pub fn is_held_out(seed: u64, k: usize, j: usize, fraction: f64) -> bool {
+    uniform(seed, k as u64, j as u64) < fraction
+}
+
+/// Splits every set: `(training sets, held-out index lists)`.
+pub fn split_samples(
+    sets: &[IncidentSet],
+    seed: u64,
+    fraction: f64,
+) -> (Vec<IncidentSet>, Vec<Vec<usize>>) {
+    let mut train = Vec::with_capacity(sets.len());
+    let mut held = Vec::with_capacity(sets.len());
+    for (k, s) in sets.iter().enumerate() {
+        let mut keep: Vec<Sample> = Vec::with_capacity(s.samples.len());
+        let mut out = Vec::new();
+        for (j, x) in s.samples.iter().enumerate() {
+            if is_held_out(seed, k, j, fraction) {
+                out.push(j);
+            } else {
+                keep.push(*x);
+            }
+        }
+        train.push(IncidentSet {
+            samples: keep,
+            ..s.clone()
+        });
+        held.push(out);
+    }
+    (train, held)
+}
+
+/// Error of `model` at samples `idx` of `set` (all samples when `idx` is `None`), with
+/// solid-angle weights `w`. The hemispherical difference is scaled from the held-out samples'
+/// share of the set's solid angle to the whole hemisphere.
+pub fn sample_error(
+    model: &dyn Bsdf,
+    set: &IncidentSet,
+    w: &[f64],
+    idx: Option<&[usize]>,
+    kind: ErrorKind,
+) -> Option<IncidentError> {
+    let mut s = Sums::default();
+    let mut w_used = 0.0;
+    let total: f64 = w.iter().filter(|x| x.is_finite()).sum();
+    let mut add = |j: usize| {
+        let (Some(x), Some(&wj)) = (set.samples.get(j), w.get(j)) else {
+            return;
+        };
+        if !(wj.is_finite() && wj >= 0.0 && x.value.is_finite()) {
+            return;
+        }
+        let fh = model.eval(set.incident, x.outgoing);
+        let fh = if fh.is_finite() { fh } else { 0.0 };
+        s.add(x.value, fh, wj, x.outgoing.z().abs());
+        w_used += wj;
+    };
+    match idx {
+        Some(list) => list.iter().for_each(|&j| add(j)),
+        None => (0..set.samples.len()).for_each(&mut add),
+    }
+    if w_used <= 0.0 {
+        return None;
+    }
+    s.hemi_diff *= total / w_used;
+    Some(IncidentError::from_sums(
+        set.incident,
+        set.component,
+        kind,
+        s,
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bsdf::{Angles, Component, Hemisphere, Side};
+
+    fn set(theta: f64) -> IncidentSet {
+        IncidentSet {
+            incident: Angles::new(theta, 0.0).dir(),
+            component: Component::new(Side::Front, Hemisphere::Reflection),
+            samples: (0..1000)
+                .map(|k| Sample {
+                    outgoing: Angles::new((k % 80) as f64, (k * 7 % 360) as f64).dir(),
+                    value: 0.1,
+                })
+                .collect(),
+            label: None,
+        }
+    }
+
+    #[test]
+    fn left_out_directions_are_interior_and_spread() {
+        let sets: Vec<_> = (0..9).map(|k| set(k as f64 * 10.0)).collect();
+        let d = left_out_directions(&sets, 5);
+        assert_eq!(d.len(), 5);
+        let th: Vec<f64> = d.iter().map(|x| x.angles().theta.round()).collect();
+        assert!(th.iter().all(|&t| t > 0.0 && t < 80.0), "{th:?}");
+        assert!(th.windows(2).all(|w| w[1] > w[0]), "{th:?}");
+        assert!(left_out_directions(&sets[..2], 5).is_empty());
+    }
+
+    #[test]
+    fn split_is_seeded_and_near_the_fraction() {
+        let sets = vec![set(10.0), set(20.0)];
+        let (train, held) = split_samples(&sets, 7, 0.1);
+        let n: usize = held.iter().map(Vec::len).sum();
+        assert!((150..250).contains(&n), "{n}");
+        assert_eq!(train[0].samples.len() + held[0].len(), 1000);
+        assert_eq!(split_samples(&sets, 7, 0.1).1, held);
+        assert_ne!(split_samples(&sets, 8, 0.1).1, held);
+    }
+}
