@@ -239,7 +239,15 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
       await page.getByRole("button", { name: "Check plan" }).click();
       await page.locator(".violations", { hasText: "line 1" }).waitFor();
       assert.equal(await page.getByRole("button", { name: "Start scan" }).isDisabled(), true);
+      // A valid pasted TOML plan is parsed by the daemon and checked like the form's.
+      await page.getByLabel(/Plan \(TOML or JSON/).fill(
+        'hemispheres = ["reflection"]\npath_spacing_deg = 6.0\nstep_deg = 0.5\n[incident]\ntheta = [0.0, 30.0]\nphi = [0.0]\n',
+      );
+      await page.getByRole("button", { name: "Check plan" }).click();
+      await page.locator("#plan-points").waitFor();
+      assert.equal(await page.getByRole("button", { name: "Start scan" }).isEnabled(), true);
       await page.getByLabel("form fields").check();
+      assert.equal(await page.getByRole("button", { name: "Start scan" }).isDisabled(), true, "switching input mode needs a new check");
       assert.deepEqual(expected, [], "the refused parse was answered with a 422");
       noProblems("rejected plan");
     });
@@ -317,6 +325,18 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
 
     let modelId;
     await step("a Walter job started from the Jobs panel runs to done", async () => {
+      // A misspelt option is refused with its field path before anything is queued.
+      await panel("jobs", "Jobs");
+      await page.locator("#job-scan").selectOption(String(scanId));
+      await page.getByLabel("Model kind").selectOption("walter");
+      await page.getByLabel("Options (JSON)").fill('{"restart": 3}');
+      expectHttpError(422, "/api/jobs");
+      await page.getByRole("button", { name: "Start job" }).click();
+      await page.locator("#job-msg", { hasText: "not started" }).waitFor();
+      assert.match(await page.locator("#job-msg").innerText(), /options/);
+      assert.equal(await page.getByLabel("Options (JSON)").getAttribute("aria-invalid"), "true");
+      assert.equal(await page.locator("#job-table tbody tr[data-state]").count(), 0, "nothing queued");
+      assert.deepEqual(expected, [], "the refused job was answered with a 422");
       const row = await runJob(scanId, "walter", WALTER_OPTIONS);
       const open = row.getByRole("button", { name: /Open model/ });
       modelId = Number(await open.getAttribute("data-model"));
