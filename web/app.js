@@ -31,13 +31,20 @@ function show(panel, { focus = false } = {}) {
   }
 }
 
+/** The scan the engine is measuring (from scan events), for the header badge. */
+let measuring = null;
+let lastDevice = null;
+const BUSY = new Set(["running", "pausing", "stopping"]);
+
 /** The device banner: a lost device is said loudly on every panel, not only on Device. */
 function deviceBanner(v) {
+  lastDevice = v;
   const badge = $("#device-badge");
   const alerts = $("#alerts");
   const old = $("#device-alert");
   if (v.connected) {
-    say(badge, v.state === "idle" ? "ok" : "warn", `Device: ${v.state}`);
+    if (measuring) say(badge, "ok", `Device: measuring scan ${measuring}`);
+    else say(badge, v.state === "idle" ? "ok" : "warn", `Device: ${v.state}`);
     old?.remove();
     return;
   }
@@ -83,7 +90,12 @@ function connectEvents() {
   };
   source.addEventListener("scan", (e) => {
     const v = parse(e);
-    if (v) for (const m of modules) m.onScan?.(v);
+    if (!v) return;
+    const was = measuring;
+    if (BUSY.has(v.state)) measuring = v.id;
+    else if (measuring === v.id) measuring = null;
+    if (was !== measuring && lastDevice) deviceBanner(lastDevice);
+    for (const m of modules) m.onScan?.(v);
   });
   source.addEventListener("job", (e) => {
     const v = parse(e);
