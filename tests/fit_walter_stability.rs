@@ -5,10 +5,11 @@ mod fit_walter_support;
 
 use fit_walter_support::*;
 use goniod::bsdf::walter::WalterModel;
-use goniod::bsdf::{Angles, Bsdf, Component, Dir, Hemisphere, Side};
+use goniod::bsdf::{Angles, Dir, Hemisphere, Side};
 use goniod::fit::metrics::score;
 use goniod::fit::walter::synth::{scan, uniform, SynthScan};
 use goniod::fit::walter::{FitOptions, Prepared, WalterFit, WarningCode};
+use goniod::formats::material::preset;
 
 fn run(s: &SynthScan) -> (WalterFit, Prepared) {
     let mut prep = Prepared::new(&s.sets, &s.weights, &FitOptions::default()).unwrap();
@@ -181,31 +182,6 @@ fn an_empty_hemisphere() {
     assert!(fit.fit.converged);
 }
 
-/// A daylight-redirecting film: the transmitted beam always leaves tilted 35 degrees toward +Y
-/// from straight through, whatever the incident azimuth (anisotropic, off the refracted peak).
-struct RedirectingFilm;
-
-impl Bsdf for RedirectingFilm {
-    fn eval(&self, i: Dir, o: Dir) -> f64 {
-        if i.z() * o.z() > 0.0 {
-            return 0.05 / std::f64::consts::PI;
-        }
-        let straight = i.reversed().vec();
-        let axis = glam::DVec3::X;
-        let peak =
-            glam::DQuat::from_axis_angle(axis, 35f64.to_radians() * i.side().sign()) * straight;
-        let c = o.vec().dot(peak);
-        let w: f64 = 0.1;
-        0.02 + 3.0 * ((c - 1.0) / (w * w)).exp()
-    }
-    fn components(&self) -> Vec<Component> {
-        Component::ALL.to_vec()
-    }
-    fn describe(&self) -> String {
-        "redirecting film".into()
-    }
-}
-
 #[test]
 fn anisotropic_redirecting_film() {
     let incident: Vec<Dir> = [(0.0, 0.0), (30.0, 0.0), (30.0, 90.0), (50.0, 180.0)]
@@ -214,7 +190,10 @@ fn anisotropic_redirecting_film() {
         .collect();
     let mut pl = plan(incident, 1.0, 0.03, 23);
     pl.peak_patch = None;
-    let s = scan(&RedirectingFilm, &pl);
+    // The simulator's own preset: a beam bent 35 degrees about +X for every incident azimuth
+    // over a weak diffuse body (config/materials/redirecting-film.toml).
+    let film = preset("redirecting-film").expect("redirecting-film preset");
+    let s = scan(&film, &pl);
     let (fit, prep) = run(&s);
     eprintln!("{:?}\n{:?}", fit.front, fit.fit.warnings);
     assert_truthful(&fit, &prep);
