@@ -17,9 +17,11 @@ mod import;
 mod info;
 mod plan;
 mod query;
+mod results;
 mod scan;
 mod score;
 mod serve;
+mod stability;
 mod status;
 mod suggest;
 
@@ -57,6 +59,10 @@ pub enum Command {
     Serve(serve::Args),
     /// Ask a running daemon for its health, device, scans and jobs.
     Status(status::Args),
+    /// Regenerate docs/results.md: compare and stability study for every simulator preset.
+    Results(results::Args),
+    /// Stability study: repeated fits under noise, fewer directions and samples, outliers, blind zone.
+    Stability(stability::Args),
     /// Every candidate model of one data set: time, memory, storage, error, charts.
     Compare(compare::Args),
     /// The smallest candidate model that meets a scene's requirements.
@@ -107,6 +113,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bench(BenchCommand::Ward(a)) => bench_ward::run(a),
         Command::Serve(a) => serve::run(a),
         Command::Status(a) => status::run(a),
+        Command::Results(a) => results::run(a),
+        Command::Stability(a) => stability::run(a),
         Command::Compare(a) => compare::run(a),
         Command::Choose(a) => choose::run(a),
         Command::Suggest(a) => suggest::run(a),
