@@ -189,3 +189,44 @@ fn bad_input_is_a_clear_error() {
     let o = run(&["--material", "mirror", "--seeds", "0"]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("--seeds"));
 }
+
+/// `goniod results` on one preset, quick: the page has the seed's three tables beside
+/// goniod's numbers, and every chart it links exists.
+#[test]
+fn results_page_links_existing_charts() {
+    let dir = common::tempdir();
+    let docs = dir.path().join("docs");
+    let o = Command::new(common::goniod_bin())
+        .args(["results", "--materials", "mirror", "--quick", "--docs"])
+        .arg(&docs)
+        .arg("--work")
+        .arg(dir.path().join("work"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(docs.join("results.md")).unwrap();
+    for needle in [
+        "## Storage per method",
+        "## Time per method",
+        "## Accuracy per method",
+        "Hunter Douglas (seed) | 257 MB",
+        "| mirror (goniod) |",
+        "## Stability",
+    ] {
+        assert!(md.contains(needle), "results.md lacks {needle:?}:\n{md}");
+    }
+    assert!(!md.contains("**Missing:**"), "{md}");
+    let mut links = 0;
+    for part in md.split("](").skip(1) {
+        let target = &part[..part.find(')').unwrap()];
+        assert!(
+            docs.join(target).is_file(),
+            "results.md links missing {target}"
+        );
+        if target.ends_with(".svg") {
+            parse_svg(&docs.join(target));
+            links += 1;
+        }
+    }
+    assert!(links >= 7, "{links} charts linked");
+}
