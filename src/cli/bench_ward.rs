@@ -1,9 +1,12 @@
 //! `goniod bench ward`: inputs and truth metrics for the Ward-route benchmark against
 //! RADIANCE (`bench/ward_vs_radiance.sh` runs both routes on the same files and times them).
 //!
-//! * `goniod bench ward generate --case iso|aniso --dir DIR`: writes pgII-like synthetic
-//!   pab-opto files of the case's analytic truth (one measured component, since
-//!   `pabopto2bsdf` takes one set at a time).
+//! * `goniod bench ward generate --case CASE --dir DIR`: writes pgII-like synthetic
+//!   pab-opto files of the case's truth (one measured component, since `pabopto2bsdf` takes
+//!   one set at a time). Cases `frosted-glass` and `redirecting-film` scan the simulator's
+//!   material presets (`goniod::formats::material::preset`), ~45,000 points per file as the
+//!   issue's figure; `iso` and `aniso` scan analytic Gaussian peaks (`synth::PeakBsdf`; the
+//!   aniso one is elongated 5 x 10 degrees, which the presets have no example of).
 //! * `goniod bench ward score --case iso|aniso XML...`: truth metrics (`goniod::fit::metrics`)
 //!   of each XML at the measured incident directions and at unmeasured ones between them.
 
@@ -11,9 +14,11 @@ use anyhow::{bail, Context, Result};
 use goniod::bsdf::{Angles, Bsdf, Component, Dir, Hemisphere, Side};
 use goniod::fit::metrics;
 use goniod::fit::ward::synth::{scan, PeakBsdf, ScanPlan};
+use goniod::formats::material;
 use goniod::formats::pabopto::{self, WriteHeader};
 use goniod::formats::xml;
 use std::path::PathBuf;
+use std::sync::Arc;
 
 /// Arguments of `goniod bench ward`.
 #[derive(clap::Args, Debug)]
@@ -26,7 +31,7 @@ pub struct Args {
 pub enum Action {
     /// Write the case's synthetic pab-opto files.
     Generate {
-        /// `iso` (6 incidences, ~80k points each) or `aniso` (25 incidences).
+        /// `frosted-glass` (6 incidences), `redirecting-film` (25 incidences), `iso` or `aniso`.
         #[arg(long)]
         case: String,
         #[arg(long)]
@@ -44,9 +49,71 @@ pub enum Action {
     },
 }
 
+/// A truth restricted to one component (zero elsewhere), so that the scores of a
+/// one-component model are not charged for the hemisphere nobody measured.
+struct OneComponent {
+    inner: Arc<dyn Bsdf>,
+    component: Component,
+}
+
+impl Bsdf for OneComponent {
+    fn eval(&self, incident: Dir, outgoing: Dir) -> f64 {
+        let source = if incident.z() > 0.0 {
+            Side::Front
+        } else {
+            Side::Back
+        };
+        if source != self.component.source
+            || Hemisphere::of(incident, outgoing) != self.component.kind
+        {
+            return 0.0;
+        }
+        self.inner.eval(incident, outgoing)
+    }
+    fn components(&self) -> Vec<Component> {
+        vec![self.component]
+    }
+    fn describe(&self) -> String {
+        format!("{} ({} only)", self.inner.describe(), self.component)
+    }
+}
+
+/// The direction of the truth's highest value in the detector hemisphere of `component`: a
+/// 1-degree search refined to 0.05 degree (the presets have no closed-form peak direction;
+/// a refracted Walter lobe's maximum is not the refracted ray).
+fn find_peak(truth: &dyn Bsdf, incident: Dir, component: Component) -> Dir {
+    let zs = component.detector().sign();
+    let at = |t: f64, p: f64| {
+        let a = Angles::new(t, p).dir();
+        Dir::from_unit(glam::DVec3::new(a.x(), a.y(), zs * a.z()))
+    };
+    let (mut bt, mut bp, mut bv) = (0.0, 0.0, f64::NEG_INFINITY);
+    for it in 0..85 {
+        for ip in 0..360 {
+            let (t, p) = (it as f64 + 0.5, ip as f64);
+            let v = truth.eval(incident, at(t, p));
+            if v > bv {
+                (bt, bp, bv) = (t, p, v);
+            }
+        }
+    }
+    let (t0, p0) = (bt, bp);
+    for it in -20..=20 {
+        for ip in -40..=40 {
+            let t = (t0 + 0.05 * it as f64).clamp(0.0, 89.9);
+            let p = p0 + 0.05 * ip as f64;
+            let v = truth.eval(incident, at(t, p));
+            if v > bv {
+                (bt, bp, bv) = (t, p, v);
+            }
+        }
+    }
+    at(bt, bp)
+}
+
 /// A benchmark case: its truth, component, measured incidences and sampling.
 struct Case {
-    truth: PeakBsdf,
+    truth: Arc<dyn Bsdf>,
     component: Component,
     measured: Vec<Angles>,
     unmeasured: Vec<Angles>,
@@ -58,15 +125,72 @@ fn case(name: &str, step: Option<f64>) -> Result<Case> {
     Ok(match name {
         // A frosted-glass-like transmitter with RADIANCE's failure peak (REFERENCE §5:
         // sigma 8 degrees, 5.1/sr).
+        // The simulator's frosted glass (Walter, alpha_t 0.3, refracted lobe), front
+        // transmission, 6 incidences in one azimuth: isotropic.
+        "frosted-glass" => Case {
+            truth: Arc::new(OneComponent {
+                inner: Arc::new(material::preset("frosted-glass")?),
+                component: Component::new(Side::Front, Hemisphere::Transmission),
+            }),
+            component: Component::new(Side::Front, Hemisphere::Transmission),
+            measured: [0.0, 15.0, 30.0, 45.0, 60.0, 75.0]
+                .iter()
+                .map(|&t| Angles::new(t, 0.0))
+                .collect(),
+            unmeasured: [7.5, 22.5, 37.5, 52.5, 67.5]
+                .iter()
+                .map(|&t| Angles::new(t, 90.0))
+                .collect(),
+            plan: ScanPlan {
+                step_deg: step.unwrap_or(0.15),
+                noise: 0.03,
+                additive_noise: 1e-4,
+                blind_deg: 3.0,
+                ..ScanPlan::default()
+            },
+            patch: (9.0, 0.25),
+        },
+        // The simulator's daylight-redirecting film: a 6-degree transmitted beam bent 35
+        // degrees about +X for every azimuth; front transmission, normal + 3 rings x 8.
+        "redirecting-film" => {
+            let mut measured = vec![Angles::new(0.0, 0.0)];
+            for &t in &[20.0, 40.0, 60.0] {
+                for k in 0..8 {
+                    measured.push(Angles::new(t, 45.0 * k as f64));
+                }
+            }
+            Case {
+                truth: Arc::new(OneComponent {
+                    inner: Arc::new(material::preset("redirecting-film")?),
+                    component: Component::new(Side::Front, Hemisphere::Transmission),
+                }),
+                component: Component::new(Side::Front, Hemisphere::Transmission),
+                measured,
+                unmeasured: vec![
+                    Angles::new(10.0, 22.5),
+                    Angles::new(30.0, 67.5),
+                    Angles::new(50.0, 202.5),
+                    Angles::new(30.0, 292.5),
+                ],
+                plan: ScanPlan {
+                    step_deg: step.unwrap_or(0.15),
+                    noise: 0.03,
+                    additive_noise: 1e-4,
+                    blind_deg: 3.0,
+                    ..ScanPlan::default()
+                },
+                patch: (10.0, 0.3),
+            }
+        }
         "iso" => Case {
-            truth: PeakBsdf {
+            truth: Arc::new(PeakBsdf {
                 kd: 0.05,
                 peak: 5.1,
                 sigma_deg: 8.0,
                 elongation: 1.0,
                 kind: Hemisphere::Transmission,
                 redirect_deg: 0.0,
-            },
+            }),
             component: Component::new(Side::Front, Hemisphere::Transmission),
             measured: [0.0, 15.0, 30.0, 45.0, 60.0, 75.0]
                 .iter()
@@ -94,14 +218,14 @@ fn case(name: &str, step: Option<f64>) -> Result<Case> {
                 }
             }
             Case {
-                truth: PeakBsdf {
+                truth: Arc::new(PeakBsdf {
                     kd: 0.1,
                     peak: 6.0,
                     sigma_deg: 5.0,
                     elongation: 2.0,
                     kind: Hemisphere::Reflection,
                     redirect_deg: 15.0,
-                },
+                }),
                 component: Component::new(Side::Front, Hemisphere::Reflection),
                 measured,
                 unmeasured: vec![
@@ -120,7 +244,7 @@ fn case(name: &str, step: Option<f64>) -> Result<Case> {
                 patch: (6.0, 0.25),
             }
         }
-        other => bail!("unknown case `{other}`: use iso or aniso"),
+        other => bail!("unknown case `{other}`: use frosted-glass, redirecting-film, iso or aniso"),
     })
 }
 
@@ -139,8 +263,9 @@ pub fn run(args: Args) -> Result<()> {
                 let inc = a.dir();
                 let mut plan = c.plan.clone();
                 plan.seed = 1000 + k as u64;
-                plan.patch = Some((c.truth.peak_dir(inc), c.patch.0, c.patch.1));
-                let mut set = scan(&c.truth, inc, c.component, &plan);
+                let peak = find_peak(c.truth.as_ref(), inc, c.component);
+                plan.patch = Some((peak, c.patch.0, c.patch.1));
+                let mut set = scan(c.truth.as_ref(), inc, c.component, &plan);
                 // pabopto2bsdf aborts on an outgoing theta of exactly 90; synth never makes one.
                 set.label = Some(format!("bench-{name}"));
                 let path = dir.join(format!("{name}_{k:02}.txt"));
@@ -169,11 +294,12 @@ pub fn run(args: Args) -> Result<()> {
                 let text = std::fs::read_to_string(f)
                     .with_context(|| format!("cannot read {}", f.display()))?;
                 let model = xml::read(&text, &f.display().to_string())?;
-                let m = metrics::score(&c.truth, &model, &measured, metrics::DEFAULT_GRID)?;
-                let u = metrics::score(&c.truth, &model, &unmeasured, metrics::DEFAULT_GRID)?;
+                let m = metrics::score(c.truth.as_ref(), &model, &measured, metrics::DEFAULT_GRID)?;
+                let u =
+                    metrics::score(c.truth.as_ref(), &model, &unmeasured, metrics::DEFAULT_GRID)?;
                 // Peak height at a measured incidence: the model's value at the truth's peak.
                 let inc = c.measured[2].dir();
-                let pd = c.truth.peak_dir(inc);
+                let pd = find_peak(c.truth.as_ref(), inc, c.component);
                 let peak_model = model.eval(inc, pd);
                 let peak_truth = c.truth.eval(inc, pd);
                 out.insert(
@@ -200,7 +326,25 @@ mod tests {
     fn cases_exist() {
         assert_eq!(case("iso", None).unwrap().measured.len(), 6);
         assert_eq!(case("aniso", None).unwrap().measured.len(), 25);
+        assert_eq!(case("frosted-glass", None).unwrap().measured.len(), 6);
+        assert_eq!(case("redirecting-film", None).unwrap().measured.len(), 25);
         assert!(case("x", None).is_err());
-        let _ = Bsdf::components(&case("iso", None).unwrap().truth);
+        let c = case("redirecting-film", None).unwrap();
+        assert_eq!(c.truth.components(), vec![c.component]);
+    }
+
+    #[test]
+    fn peak_search_finds_the_redirected_beam() {
+        let c = case("redirecting-film", None).unwrap();
+        let i = Angles::new(20.0, 90.0).dir();
+        let lobe = goniod::bsdf::redirecting::RedirectingLobe {
+            peak_weight: 0.6,
+            width_deg: 6.0,
+            tilt_deg: 35.0,
+        };
+        let p = find_peak(c.truth.as_ref(), i, c.component);
+        assert!(p.angle_to(lobe.centre(i)).to_degrees() < 0.2);
+        // Reflection is outside the case's component: zero.
+        assert_eq!(c.truth.eval(i, i.mirrored()), 0.0);
     }
 }

@@ -1,8 +1,14 @@
-//! Sampling any model into a RADIANCE tensor tree XML: how a Walter fit (or any analytic
-//! model) gets the LBNL XML every goniod model carries.
+//! Sampling any model into a RADIANCE tensor tree XML: how a Walter fit, a Ward interpolant
+//! or any analytic model gets the LBNL XML every goniod model carries.
+//!
+//! This is the one path from a model to trees: [`trees_with`] builds one tree per component
+//! from a per-component evaluator, so a model with a faster evaluator than
+//! [`Bsdf::eval`] (the Ward interpolant shares each incident cell's interpolated lobes
+//! across the builder's boxes, `fit::ward::output`) uses the same builder, error type and
+//! XML wrapping as everything else.
 
 use crate::bsdf::ttree::{TensorTree, TreeOptions};
-use crate::bsdf::{Bsdf, Component};
+use crate::bsdf::{Bsdf, Component, Dir};
 use crate::formats::xml::{self, Metadata, XmlBsdf};
 
 /// Why no tree could be made.
@@ -19,6 +25,46 @@ pub enum ExportError {
     Xml(String),
 }
 
+/// One tree per component in `components` (rank 3 or 4), each sampled from the function
+/// `eval_for(component)` returns.
+pub fn trees_with<E, F>(
+    components: &[Component],
+    rank: u32,
+    opts: &TreeOptions,
+    eval_for: E,
+) -> Result<Vec<(Component, TensorTree)>, ExportError>
+where
+    E: Fn(Component) -> F,
+    F: Fn(Dir, Dir) -> f64 + Sync,
+{
+    if components.is_empty() {
+        return Err(ExportError::Empty);
+    }
+    let mut trees = Vec::with_capacity(components.len());
+    for &c in components {
+        let f = eval_for(c);
+        let t = if rank == 4 {
+            TensorTree::from_fn_rank4(c, opts, f)
+        } else {
+            TensorTree::from_fn_rank3(c, opts, f)
+        }
+        .map_err(|e| ExportError::Tree {
+            component: c,
+            message: e.to_string(),
+        })?;
+        trees.push((c, t));
+    }
+    Ok(trees)
+}
+
+/// Wraps trees as an LBNL XML document.
+pub fn trees_xml(
+    meta: &Metadata,
+    trees: Vec<(Component, TensorTree)>,
+) -> Result<XmlBsdf, ExportError> {
+    XmlBsdf::new_ttree(meta, trees).map_err(|e| ExportError::Xml(e.to_string()))
+}
+
 /// One tree per component the model holds (rank 3 for isotropic models, 4 otherwise), at
 /// `2^log2_res` cells per dimension, wrapped as an LBNL XML document.
 pub fn tensor_tree_xml(
@@ -31,24 +77,10 @@ pub fn tensor_tree_xml(
         log2_res,
         ..TreeOptions::default()
     };
-    let mut trees = Vec::new();
-    for c in model.components() {
-        let f = |i, o| model.eval(i, o);
-        let t = if rank == 4 {
-            TensorTree::from_fn_rank4(c, &opts, f)
-        } else {
-            TensorTree::from_fn_rank3(c, &opts, f)
-        }
-        .map_err(|e| ExportError::Tree {
-            component: c,
-            message: e.to_string(),
-        })?;
-        trees.push((c, t));
-    }
-    if trees.is_empty() {
-        return Err(ExportError::Empty);
-    }
-    XmlBsdf::new_ttree(meta, trees).map_err(|e| ExportError::Xml(e.to_string()))
+    let trees = trees_with(&model.components(), rank, &opts, |_| {
+        |i: Dir, o: Dir| model.eval(i, o)
+    })?;
+    trees_xml(meta, trees)
 }
 
 /// As [`tensor_tree_xml`], serialised.

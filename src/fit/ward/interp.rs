@@ -397,18 +397,79 @@ const CUTOFF: f64 = -20.0;
 
 /// The interpolated lobes of one incident direction, with a spatial index for evaluation.
 ///
-/// An interpolated set holds hundreds of lobes, and a tensor tree evaluates it at thousands
-/// of outgoing directions; most lobes are negligible at any one of them. The outgoing
-/// hemisphere's equal-area square is cut into `BUCKETS x BUCKETS` cells, and each cell lists
-/// the lobes that reach it above [`CUTOFF`], so an evaluation visits only those.
+/// An interpolated set holds hundreds of lobes, and a tensor tree evaluates it at hundreds of
+/// thousands of outgoing directions per incident cell (the builder super-samples 8 x 8 inside
+/// every cell that differs from a neighbour, which noise-level backgrounds do everywhere);
+/// a plain sum made `exp` 2/3 of a rank-4 run. Two things make an evaluation cheap:
+///
+/// * **Broad lobes** (sigma at least [`BROAD_CELLS`] table spacings, ~14 degrees) are smooth
+///   on the detector hemisphere's equal-area square, so their sum is tabulated once on a
+///   `(TABLE + 1)^2` node grid and read back by Catmull-Rom interpolation: ~1e-3 of the
+///   broad sum RMS, ~1% at worst where the square map has kinks (its diagonals, the rim).
+///   At most a few dozen narrow lobes remain to be summed exactly.
+/// * **Narrow lobes** are indexed: the square is cut into `BUCKETS x BUCKETS` cells, and each
+///   cell lists the narrow lobes that reach it above [`CUTOFF`].
+///
+/// The peaks, which carry what the peak-height and FWHM targets measure, are never
+/// broad (peak sigma is capped at `LobeOptions::max_sigma_deg` = 12 degrees, and fitted
+/// peaks of interest are far narrower), so they are always evaluated exactly.
 #[derive(Debug)]
 pub struct LobeField {
     pub lobes: Vec<Lobe>,
     zsign: f64,
     buckets: Vec<Vec<u32>>,
+    /// Sum of the broad lobes at the table nodes (row-major, y slowest), if tabulated.
+    table: Vec<f32>,
 }
 
 const BUCKETS: usize = 16;
+/// Contributions below this fraction of the field's largest peak are left out of the bucket
+/// lists (each is below ~1e-7 of the peak; a few dozen overlap anywhere).
+const RELATIVE_CUT: f64 = 1e-7;
+/// Table cells per side of the detector square.
+const TABLE: usize = 64;
+/// A lobe is tabulated when its sigma is at least this many (worst-case) node spacings.
+const BROAD_CELLS: f64 = 4.0;
+/// Fewer broad lobes than this are summed directly (the table costs `(TABLE + 1)^2` each).
+const MIN_BROAD: usize = 12;
+
+/// The largest angular spacing between neighbouring table nodes (radians): the equal-area
+/// square stretches directions up to ~1.6 x the mean spacing `sqrt(2 pi) / TABLE` near the
+/// horizon and along the map's diagonals.
+fn table_spacing() -> f64 {
+    1.6 * (2.0 * std::f64::consts::PI).sqrt() / TABLE as f64
+}
+
+/// `exp(x)` for `x` in `[CUTOFF, 0]`, to ~3e-9 relative: Cody-Waite reduction by ln 2 and a
+/// degree-7 Taylor polynomial, then the power of two set in the exponent bits. The lobe sums
+/// of tree output spent 2/3 of their time in libm's `exp` (call and wrapper).
+#[inline]
+fn fast_exp(x: f64) -> f64 {
+    // Round to nearest by the 1.5 * 2^52 trick (f64::round is a libm call here).
+    const SHIFT: f64 = 6_755_399_441_055_744.0;
+    let k = (x * std::f64::consts::LOG2_E + SHIFT) - SHIFT;
+    let r = x - k * std::f64::consts::LN_2;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0
+                    + r * (1.0 / 24.0
+                        + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    // k is in [-59, 0] here, far from the exponent's range limits.
+    p * f64::from_bits(((k as i64 + 1023) as u64) << 52)
+}
+
+/// Catmull-Rom weights at fraction `t` for nodes -1, 0, 1, 2.
+#[inline]
+fn catmull_rom(t: f64) -> [f64; 4] {
+    let (t2, t3) = (t * t, t * t * t);
+    [
+        0.5 * (-t3 + 2.0 * t2 - t),
+        0.5 * (3.0 * t3 - 5.0 * t2 + 2.0),
+        0.5 * (-3.0 * t3 + 4.0 * t2 + t),
+        0.5 * (t3 - t2),
+    ]
+}
 
 impl LobeField {
     pub fn new(lobes: Vec<Lobe>) -> LobeField {
@@ -419,15 +480,44 @@ impl LobeField {
                 lobes,
                 zsign,
                 buckets: Vec::new(),
+                table: Vec::new(),
             };
         }
+        let broad_r2 = (BROAD_CELLS * table_spacing()).powi(2);
+        let n_broad = lobes.iter().filter(|l| l.r2 >= broad_r2).count();
+        let tabulate = n_broad >= MIN_BROAD;
+        let is_broad = |l: &Lobe| tabulate && l.r2 >= broad_r2;
+        let mut table = Vec::new();
+        if tabulate {
+            let m = TABLE + 1;
+            table = vec![0f32; m * m];
+            let broad: Vec<&Lobe> = lobes.iter().filter(|l| is_broad(l)).collect();
+            for iy in 0..m {
+                for ix in 0..m {
+                    let w = lobes::from_square(
+                        ix as f64 / TABLE as f64,
+                        iy as f64 / TABLE as f64,
+                        zsign,
+                    );
+                    table[iy * m + ix] = broad.iter().map(|l| l.value(w)).sum::<f64>() as f32;
+                }
+            }
+        }
         let n = BUCKETS;
-        let reach: Vec<(f64, f64, f64)> = lobes
+        // A lobe reaches as far as its value stays above RELATIVE_CUT of the field's largest
+        // peak (and at most to its own CUTOFF): weak background lobes then reach 2-3 sigma
+        // instead of 6, which shortens the bucket lists several times over.
+        let pmax = lobes.iter().map(|l| l.peak).fold(0.0f64, f64::max);
+        let reach: Vec<Option<(f64, f64, f64)>> = lobes
             .iter()
             .map(|l| {
-                let a = (1.0 + CUTOFF * l.r2).clamp(-1.0, 1.0).acos();
+                let cut = (RELATIVE_CUT * pmax / l.peak).ln().max(CUTOFF);
+                if cut.is_nan() || cut >= 0.0 {
+                    return None; // never above the cut anywhere
+                }
+                let a = (1.0 + cut * l.r2).clamp(-1.0, 1.0).acos();
                 let (s, c) = a.sin_cos();
-                (s, c, a)
+                Some((s, c, a))
             })
             .collect();
         let mut buckets = vec![Vec::new(); n * n];
@@ -453,9 +543,14 @@ impl LobeField {
                 let list = &mut buckets[iy * n + ix];
                 let (sr, cr) = (rho * 1.05).min(std::f64::consts::PI).sin_cos();
                 for (k, l) in lobes.iter().enumerate() {
+                    if is_broad(l) {
+                        continue;
+                    }
                     // angle <= rho + reach  <=>  cos(angle) >= cos(rho + reach), when the sum
                     // is below pi (otherwise every direction is within reach).
-                    let (sk, ck, ak) = reach[k];
+                    let Some((sk, ck, ak)) = reach[k] else {
+                        continue;
+                    };
                     let cos_sum = cr * ck - sr * sk;
                     let sum_below_pi = (rho * 1.05) + ak < std::f64::consts::PI;
                     if !sum_below_pi || l.dir.vec().dot(c) >= cos_sum {
@@ -468,7 +563,51 @@ impl LobeField {
             lobes,
             zsign,
             buckets,
+            table,
         }
+    }
+
+    /// Heap bytes held (lobes, bucket lists, table), for bounding caches of fields.
+    pub fn bytes(&self) -> usize {
+        std::mem::size_of::<LobeField>()
+            + self.lobes.len() * std::mem::size_of::<Lobe>()
+            + self
+                .buckets
+                .iter()
+                .map(|b| b.capacity() * 4 + std::mem::size_of::<Vec<u32>>())
+                .sum::<usize>()
+            + self.table.len() * 4
+    }
+
+    /// Whether the broad lobes are tabulated (else every lobe is summed exactly).
+    pub fn tabulated(&self) -> bool {
+        !self.table.is_empty()
+    }
+
+    /// The tabulated broad sum at square coordinates `(sx, sy)`.
+    fn broad_at(&self, sx: f64, sy: f64) -> f64 {
+        let m = TABLE + 1;
+        let (fx, fy) = (sx * TABLE as f64, sy * TABLE as f64);
+        let (x0, y0) = (
+            (fx.floor() as i64).clamp(0, TABLE as i64 - 1),
+            (fy.floor() as i64).clamp(0, TABLE as i64 - 1),
+        );
+        let (wx, wy) = (
+            catmull_rom((fx - x0 as f64).clamp(0.0, 1.0)),
+            catmull_rom((fy - y0 as f64).clamp(0.0, 1.0)),
+        );
+        let mut s = 0.0;
+        for (j, wyj) in wy.iter().enumerate() {
+            let y = (y0 + j as i64 - 1).clamp(0, TABLE as i64) as usize;
+            let row = &self.table[y * m..(y + 1) * m];
+            let mut r = 0.0;
+            for (i, wxi) in wx.iter().enumerate() {
+                let x = (x0 + i as i64 - 1).clamp(0, TABLE as i64) as usize;
+                r += wxi * row[x] as f64;
+            }
+            s += wyj * r;
+        }
+        s
     }
 
     /// DSF toward `w`.
@@ -485,10 +624,21 @@ impl LobeField {
             let l = &self.lobes[k as usize];
             let e = (l.dir.vec().dot(w) - 1.0) / l.r2;
             if e > CUTOFF {
-                s += l.peak * e.exp();
+                s += l.peak * fast_exp(e);
             }
         }
+        if self.tabulated() {
+            // Cubic interpolation may undershoot a little where the broad sum falls to zero.
+            s += self.broad_at(sx, sy).max(0.0);
+        }
         s
+    }
+
+    /// The BSDF toward `outgoing` (DSF divided as RADIANCE does, then `floor` applied).
+    #[inline]
+    pub fn bsdf(&self, outgoing: Dir, floor: f64) -> f64 {
+        let w = outgoing.vec();
+        lobes::dsf_to_bsdf(self.dsf(w), w).max(floor)
     }
 }
 
@@ -585,9 +735,7 @@ impl Bsdf for WardModel {
         let Some(m) = self.component(c) else {
             return 0.0;
         };
-        let field = self.lobes_at(c, incident);
-        let w = outgoing.vec();
-        lobes::dsf_to_bsdf(field.dsf(w), w).max(m.floor)
+        self.lobes_at(c, incident).bsdf(outgoing, m.floor)
     }
 
     fn components(&self) -> Vec<Component> {
@@ -643,7 +791,70 @@ mod tests {
                 .dir()
                 .vec();
             let (a, b) = (f.dsf(w), lobes::dsf(&lobes, w));
-            assert!((a - b).abs() <= 1e-7 * b.max(1e-3), "{w:?}: {a} vs {b}");
+            // Each left-out lobe is below RELATIVE_CUT of the largest peak (7 here).
+            assert!(
+                (a - b).abs() <= 1e-7 * b.max(1e-3) + 200.0 * RELATIVE_CUT * 7.0,
+                "{w:?}: {a} vs {b}"
+            );
         }
+    }
+
+    #[test]
+    fn fast_exp_matches_libm() {
+        for k in 0..=4000 {
+            let x = CUTOFF * k as f64 / 4000.0;
+            let (a, b) = (fast_exp(x), x.exp());
+            assert!((a / b - 1.0).abs() < 1e-8, "{x}: {a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn tabulated_broad_lobes_match_the_plain_sum() {
+        // Background-like lobes (sigma 10..40 degrees) plus a few narrow peaks.
+        let mut lobes = Vec::new();
+        for k in 0..120 {
+            let t = (k * 37 % 88) as f64;
+            let p = (k * 53 % 360) as f64;
+            let s = 10.0 + (k % 31) as f64;
+            lobes.push(Lobe {
+                dir: Angles::new(t, p).dir(),
+                r2: s.to_radians().powi(2),
+                peak: 0.01 * (1.0 + (k % 7) as f64),
+            });
+        }
+        for k in 0..5 {
+            lobes.push(Lobe {
+                dir: Angles::new(10.0 * k as f64, 40.0 * k as f64).dir(),
+                r2: (1.0 + k as f64).to_radians().powi(2),
+                peak: 5.0,
+            });
+        }
+        let f = LobeField::new(lobes.clone());
+        assert!(f.tabulated());
+        let broad_r2 = (BROAD_CELLS * table_spacing()).powi(2);
+        let (mut worst, mut scale, mut sq) = (0.0f64, 0.0f64, 0.0);
+        for k in 0..20000 {
+            let w = Angles::new((k * 7 % 899) as f64 / 10.0, (k * 131 % 3600) as f64 / 10.0)
+                .dir()
+                .vec();
+            let broad: f64 = lobes
+                .iter()
+                .filter(|l| l.r2 >= broad_r2)
+                .map(|l| l.value(w))
+                .sum();
+            let (a, b) = (f.dsf(w), lobes::dsf(&lobes, w));
+            let e = (a - b).abs() / broad.max(1e-12);
+            worst = worst.max(e);
+            sq += e * e;
+            scale = scale.max(broad);
+        }
+        assert!(scale > 0.0);
+        // Worst where the equal-area map has kinks (its diagonals) and at the rim, ~1%;
+        // typically ~1e-3.
+        let rms = (sq / 20000.0).sqrt();
+        assert!(
+            worst < 2e-2 && rms < 2e-3,
+            "broad sum error: worst {worst}, rms {rms}"
+        );
     }
 }

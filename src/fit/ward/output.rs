@@ -1,20 +1,25 @@
 //! Writing a [`WardModel`] as RADIANCE tensor trees and Klems matrices.
 //!
-//! The model is a [`Bsdf`], so a tree is "sample the model with the foundation's builder"
-//! (`TensorTree::from_fn_rank3/4`, which evaluates in bounded boxes, never a dense 2^7 rank-4
-//! array). What this module adds is the choice of rank and resolution, and the Klems matrix
-//! with stratified sampling inside each patch pair (the foundation's `KlemsMatrix::from_fn`
-//! samples centres only).
+//! The model is a [`Bsdf`], so a tree is "sample the model with the foundation's builder",
+//! through the same path as every other model (`fit::export::trees_with`; the builder
+//! evaluates in bounded boxes, never a dense 2^7 rank-4 array). What this module adds is the
+//! choice of rank and resolution, a per-incident-cell cache of interpolated lobes
+//! ([`CellFields`]), and the Klems matrix with stratified sampling inside each patch pair
+//! (the foundation's `KlemsMatrix::from_fn` samples centres only).
 
-use super::interp::WardModel;
+use super::interp::{LobeField, WardModel};
 use super::mesh::Symmetry;
 use crate::bsdf::geom::{Component, Dir};
 use crate::bsdf::klems::{KlemsBasis, KlemsMatrix};
+use crate::bsdf::shirley_chiu;
 use crate::bsdf::ttree::{Prune, TensorTree, TreeOptions};
 use crate::bsdf::Bsdf;
+use crate::fit::export::{self, ExportError};
 use crate::formats::xml::{Metadata, XmlBsdf};
 use glam::DVec3;
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, OnceLock};
 use thiserror::Error;
 
 /// Why no output could be written.
@@ -73,7 +78,106 @@ pub fn auto_resolution(model: &WardModel, rank: u32) -> (u32, String) {
     )
 }
 
-/// One tree per measured component.
+impl From<ExportError> for OutputError {
+    fn from(e: ExportError) -> Self {
+        match e {
+            ExportError::Empty => OutputError::Empty,
+            ExportError::Tree { component, message } => OutputError::Tree { component, message },
+            ExportError::Xml(m) => OutputError::Xml(m),
+        }
+    }
+}
+
+/// Memory the incident-cell cache may hold per component (bytes); cells beyond it are
+/// interpolated per call as without the cache (same values, more time).
+pub const CELL_CACHE_BYTES: usize = 1 << 30;
+
+/// A cell's builder direction and its interpolated lobes.
+type SharedField = (Dir, Arc<LobeField>);
+
+/// The interpolated lobes of every incident cell of a tree, each computed once and shared.
+///
+/// The tree builder evaluates the grid in boxes: at `-g 6` a rank-4 box holds 32 x 32
+/// incident cells by 32 x 32 outgoing cells, so every incident cell appears in four boxes
+/// (and in twice as many when the pruning threshold needs a second pass), and the per-thread
+/// cache of [`WardModel::lobes_at`] interpolated it again in each. Here each cell's field is
+/// made once, on first use, by whichever thread gets there (boxes run in parallel), and kept
+/// for the other boxes, within [`CELL_CACHE_BYTES`].
+pub struct CellFields<'m> {
+    model: &'m WardModel,
+    component: Component,
+    rank: u32,
+    n: usize,
+    floor: f64,
+    slots: Vec<OnceLock<Option<SharedField>>>,
+    budget: AtomicUsize,
+}
+
+impl<'m> CellFields<'m> {
+    pub fn new(model: &'m WardModel, component: Component, rank: u32, log2_res: u32) -> Self {
+        let n = 1usize << log2_res;
+        let cells = if rank == 4 { n * n } else { n };
+        CellFields {
+            model,
+            component,
+            rank,
+            n,
+            floor: model.floor(component),
+            slots: (0..cells).map(|_| OnceLock::new()).collect(),
+            budget: AtomicUsize::new(CELL_CACHE_BYTES),
+        }
+    }
+
+    /// The incident cell the builder's incident direction `i` is the centre of (the inverse
+    /// of its incident mapping: rank 3 `0.5 - 0.5 sin theta`, rank 4 the Shirley-Chiu square
+    /// of the reversed vector).
+    fn cell_of(&self, i: Dir) -> Option<usize> {
+        let n = self.n as f64;
+        let clamp = |x: f64| ((x * n).floor().max(0.0) as usize).min(self.n - 1);
+        if self.rank == 3 {
+            let st = (i.x() * i.x() + i.y() * i.y()).sqrt();
+            Some(clamp(0.5 - 0.5 * st))
+        } else {
+            let (sx, sy) = shirley_chiu::disk_to_square(-i.x(), -i.y());
+            (sx.is_finite() && sy.is_finite()).then(|| clamp(sx) * self.n + clamp(sy))
+        }
+    }
+
+    /// The model's BSDF for `(i, o)`: from the cell's shared field when `i` is the cell's
+    /// builder direction, else exactly as [`WardModel::eval`].
+    pub fn eval(&self, i: Dir, o: Dir) -> f64 {
+        if Component::of(i, o) != self.component {
+            return self.model.eval(i, o);
+        }
+        let Some(k) = self.cell_of(i) else {
+            return self.model.eval(i, o);
+        };
+        let slot = self.slots[k].get_or_init(|| {
+            let field = self.model.lobes_at(self.component, i);
+            let bytes = field.bytes();
+            let left = self
+                .budget
+                .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |b| {
+                    b.checked_sub(bytes)
+                });
+            left.is_ok().then_some((i, field))
+        });
+        match slot {
+            Some((d, field)) if d.vec() == i.vec() => field.bsdf(o, self.floor),
+            _ => self.model.eval(i, o),
+        }
+    }
+
+    /// How many cells hold a shared field.
+    pub fn filled(&self) -> usize {
+        self.slots
+            .iter()
+            .filter(|s| matches!(s.get(), Some(Some(_))))
+            .count()
+    }
+}
+
+/// One tree per measured component, each incident cell interpolated once ([`CellFields`]).
 pub fn tensor_trees(
     model: &WardModel,
     rank: u32,
@@ -86,24 +190,38 @@ pub fn tensor_trees(
         prune,
     };
     let comps = model.components();
-    if comps.is_empty() {
-        return Err(OutputError::Empty);
-    }
-    let mut out = Vec::new();
-    for c in comps {
-        let f = |i: Dir, o: Dir| model.eval(i, o);
-        let t = if rank == 3 {
-            TensorTree::from_fn_rank3(c, &opts, f)
-        } else {
-            TensorTree::from_fn_rank4(c, &opts, f)
+    let caches: Vec<CellFields> = comps
+        .iter()
+        .map(|&c| CellFields::new(model, c, rank, log2_res))
+        .collect();
+    Ok(export::trees_with(&comps, rank, &opts, |c| {
+        let cache = comps.iter().position(|&x| x == c).map(|k| &caches[k]);
+        move |i: Dir, o: Dir| match cache {
+            Some(cf) => cf.eval(i, o),
+            None => model.eval(i, o),
         }
-        .map_err(|e| OutputError::Tree {
-            component: c,
-            message: e.to_string(),
-        })?;
-        out.push((c, t));
-    }
-    Ok(out)
+    })?)
+}
+
+/// As [`tensor_trees`] without the incident-cell cache: every evaluation goes through
+/// [`WardModel::eval`] (for tests and the with/without benchmark).
+pub fn tensor_trees_uncached(
+    model: &WardModel,
+    rank: u32,
+    log2_res: u32,
+    prune: Prune,
+) -> Result<Vec<(Component, TensorTree)>, OutputError> {
+    let opts = TreeOptions {
+        log2_res,
+        supersample: true,
+        prune,
+    };
+    Ok(export::trees_with(
+        &model.components(),
+        rank,
+        &opts,
+        |_| |i: Dir, o: Dir| model.eval(i, o),
+    )?)
 }
 
 /// The tensor-tree XML document.
@@ -115,7 +233,7 @@ pub fn tensor_tree_xml(
     meta: &Metadata,
 ) -> Result<XmlBsdf, OutputError> {
     let trees = tensor_trees(model, rank, log2_res, prune)?;
-    XmlBsdf::new_ttree(meta, trees).map_err(|e| OutputError::Xml(e.to_string()))
+    Ok(export::trees_xml(meta, trees)?)
 }
 
 /// Patch bounds of a Klems basis: `(theta_min, theta_max, phi_min, phi_max)` in degrees, in
