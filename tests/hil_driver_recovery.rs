@@ -142,3 +142,47 @@ async fn hil_dropped_stream_frees_the_driver_for_the_next_sweep() {
     tokio::time::sleep(Duration::from_millis(200)).await;
     assert_eq!(d.pending_requests(), 0);
 }
+
+/// Samples that fell out of the device's replay buffer before the driver asked for them are
+/// measured again: the driver stops the sweep and re-issues the segment from the first missing
+/// index (as after a reset) instead of declaring a gap.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hil_samples_gone_from_the_replay_buffer_are_measured_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("sim.toml");
+    std::fs::write(&cfg, "replay_samples = 16\n").unwrap();
+    let p = path(7);
+    let sim = spawn(&[
+        "--material",
+        "frosted-glass",
+        "--speed",
+        "1000",
+        "--seed",
+        "21",
+        "--fault-drop",
+        "0.01",
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    let d = connect(&sim, DriverConfig::default()).await;
+    d.home().await.unwrap();
+    let mut ev = d.subscribe();
+    let (samples, events, err) = collect(d.sweep(p.clone()).await.unwrap()).await;
+    assert!(err.is_none(), "{err:?}");
+    let gaps: Vec<_> = events
+        .iter()
+        .filter(|e| matches!(e, SweepEvent::Gap { .. }))
+        .collect();
+    let restarts = drain(&mut ev)
+        .iter()
+        .filter(|e| matches!(e, DeviceEvent::Retried { verb, .. } if verb == "SWEEP"))
+        .count();
+    eprintln!("{restarts} segment restarts, {} gaps", gaps.len());
+    assert!(
+        restarts > 0,
+        "the replay buffer never ran short: no restart exercised"
+    );
+    assert!(gaps.is_empty(), "{gaps:?}");
+    assert_complete(&samples, expected(&p));
+    assert_eq!(d.pending_requests(), 0);
+}

@@ -979,7 +979,16 @@ impl SweepRun {
                             seg.resend_last = Some(first + count - 1);
                         }
                         Some(Some(Outcome::Err { code: ErrorCode::Gone, .. })) => {
-                            self.declare_gap(seg, first, count).await?;
+                            if seg.restarts < MAX_RESTARTS {
+                                // Out of the replay buffer, but not lost: measure them again
+                                // by sweeping on from the first missing index.
+                                let (_, sweeping) = self.inner.status().await?;
+                                self.restart(seg, sweeping).await?;
+                                seg_deadline = Instant::now() + self.segment_budget(seg);
+                                next_at_check = seg.next;
+                            } else {
+                                self.declare_gap(seg, first, count).await?;
+                            }
                         }
                         Some(Some(Outcome::Err { code, text })) => {
                             return Err(DeviceError::Device { verb: "RESEND".into(), code, text });
