@@ -82,7 +82,7 @@ fn measured_rows(c: &Comparison) -> Vec<Vec<String>> {
     };
     let mut out = vec![row(
         "measured-pabopto",
-        &format!("pab-opto text, {} files, {} samples", m.sets, m.samples),
+        &format!("pab-opto text ({} files; {} samples)", m.sets, m.samples),
         m.pabopto_bytes,
         m.pabopto_gzip_bytes.to_string(),
     )];
