@@ -11,7 +11,7 @@ use goniod::fit::stability::{
     StudyOptions,
 };
 use goniod::fit::walter::synth;
-use goniod::report::stability_charts::error_chart;
+use goniod::report::stability_charts::{error_chart, parameter_chart};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -113,6 +113,11 @@ pub fn chart_name(method: Method, kind: Kind) -> String {
     format!("{method}-{kind}.svg")
 }
 
+/// The parameter chart file of a method and kind.
+pub fn parameter_chart_name(method: Method, kind: Kind) -> String {
+    format!("{method}-{kind}-parameters.svg")
+}
+
 /// Writes stability.csv, stability.md, stability.json and the SVG charts into `out`.
 pub fn write_report(study: &Study, out: &Path, title: &str) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
@@ -132,6 +137,8 @@ pub fn write_report(study: &Study, out: &Path, title: &str) -> Result<Vec<PathBu
         for (kind, _) in &study.options.levels {
             let svg = error_chart(&study.rows, m, *kind, title)?;
             put(&chart_name(m, *kind), &svg)?;
+            let svg = parameter_chart(&study.rows, m, *kind, title)?;
+            put(&parameter_chart_name(m, *kind), &svg)?;
         }
     }
     put("stability.md", &markdown(study, title))?;
@@ -279,8 +286,9 @@ pub fn markdown(study: &Study, title: &str) -> String {
         for (kind, _) in &o.levels {
             let _ = writeln!(
                 s,
-                "![{m} under {kind}: error vs level]({})\n",
-                chart_name(m, *kind)
+                "![{m} under {kind}: errors vs level]({}) ![{m} under {kind}: parameters vs level]({})\n",
+                chart_name(m, *kind),
+                parameter_chart_name(m, *kind)
             );
         }
     }

@@ -1,20 +1,27 @@
 //! Charts of a stability study (SVG through plotters): for one method and one perturbation
-//! kind, each error's median over seeds against the perturbation level, with its
-//! interquartile band, and the levels the study flagged unstable marked with a red cross.
+//! kind, each error's ([`error_chart`]) or parameter's ([`parameter_chart`]) median over
+//! seeds against the perturbation level, with its interquartile band, and the levels the
+//! study flagged unstable marked with a red cross.
 //!
-//! The y axis is logarithmic because the three errors differ by decades (a rel_rms of 0.3
-//! beside a hemispherical error of 0.003); values below [`Y_FLOOR`] are drawn at the floor.
+//! The y axis is logarithmic because the quantities differ by decades (a rel_rms of 0.3
+//! beside a hemispherical error of 0.003; a lobe count of 600 beside a lobe-fit error of
+//! 0.1); values below [`Y_FLOOR`] are drawn at the floor.
 
-use crate::fit::stability::{Kind, Method, Row, ERRORS};
+use crate::fit::stability::{quantities, Kind, Method, Role, Row, ERRORS};
 use plotters::prelude::*;
 
 /// The smallest error drawn (log axis).
 pub const Y_FLOOR: f64 = 1e-4;
 
-const COLORS: [RGBColor; 3] = [
+const COLORS: [RGBColor; 8] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(23, 190, 207),
 ];
 
 /// Why a chart could not be drawn.
@@ -30,13 +37,53 @@ fn draw_err<E: std::fmt::Debug>(e: E) -> ChartError {
     ChartError::Draw(format!("{e:?}"))
 }
 
-/// The chart of `method` under perturbation `kind` from a study's rows (other rows are
+/// The error chart of `method` under perturbation `kind` from a study's rows (other rows are
 /// ignored), as an SVG document. `title` names the material or data set.
 pub fn error_chart(
     rows: &[Row],
     method: Method,
     kind: Kind,
     title: &str,
+) -> Result<String, ChartError> {
+    chart(
+        rows,
+        method,
+        kind,
+        title,
+        "errors",
+        &ERRORS,
+        "error vs reference (unitless; log_rms in decades)",
+    )
+}
+
+/// The chart of `method`'s parameters (Walter: roughnesses, index, weights; Ward: lobe counts
+/// and lobe-fit errors) under perturbation `kind`.
+pub fn parameter_chart(
+    rows: &[Row],
+    method: Method,
+    kind: Kind,
+    title: &str,
+) -> Result<String, ChartError> {
+    let names: Vec<&str> = quantities(method)
+        .into_iter()
+        .filter(|q| q.1 != Role::Error)
+        .map(|q| q.0)
+        .collect();
+    let y = match method {
+        Method::Walter => "fitted parameter (alpha, eta_o, weights: unitless)",
+        Method::Ward => "lobes (count), peaks per incident (count), lobe-fit rel_rms",
+    };
+    chart(rows, method, kind, title, "parameters", &names, y)
+}
+
+fn chart(
+    rows: &[Row],
+    method: Method,
+    kind: Kind,
+    title: &str,
+    what: &str,
+    names: &[&str],
+    y_desc: &str,
 ) -> Result<String, ChartError> {
     let mut rows: Vec<&Row> = rows
         .iter()
@@ -52,7 +99,7 @@ pub fn error_chart(
     let mut ymin = f64::INFINITY;
     let mut ymax = 0.0f64;
     for r in &rows {
-        for name in ERRORS {
+        for name in names {
             if let Some(s) = r.get(name).and_then(|q| q.stat) {
                 ymin = ymin.min(s.q1.max(Y_FLOOR));
                 ymax = ymax.max(s.q3.max(Y_FLOOR));
@@ -72,7 +119,7 @@ pub fn error_chart(
         root.fill(&WHITE).map_err(draw_err)?;
         let mut chart = ChartBuilder::on(&root)
             .caption(
-                format!("{title}: {method} fit under {kind} (median and IQR over {seeds} seeds)"),
+                format!("{title}: {method} {what} under {kind} (median, IQR over {seeds} seeds)"),
                 ("sans-serif", 17),
             )
             .margin(12)
@@ -83,12 +130,12 @@ pub fn error_chart(
         chart
             .configure_mesh()
             .x_desc(kind.unit())
-            .y_desc("error vs reference (unitless; log_rms in decades)")
+            .y_desc(y_desc)
             .y_label_formatter(&|v| format!("{v:.0e}"))
             .draw()
             .map_err(draw_err)?;
-        for (ci, name) in ERRORS.iter().enumerate() {
-            let color = COLORS[ci];
+        for (ci, name) in names.iter().enumerate() {
+            let color = COLORS[ci % COLORS.len()];
             let pts: Vec<(f64, f64, f64, f64)> = rows
                 .iter()
                 .zip(&xs)
@@ -131,14 +178,20 @@ pub fn error_chart(
                 )
                 .map_err(draw_err)?;
         }
-        // Unstable levels: a red cross on each error's median at that level.
+        // Unstable levels: a red cross on each flagged quantity's median at that level, or on
+        // every quantity of this chart when the level is flagged for something not drawn here
+        // (non-convergence, failures, a quantity of the other chart).
         let marks: Vec<(f64, f64)> = rows
             .iter()
             .zip(&xs)
             .filter(|(r, _)| r.unstable())
             .flat_map(|(r, &x)| {
-                ERRORS
+                names
                     .iter()
+                    .filter(move |n| {
+                        r.flags.iter().any(|f| f == *n)
+                            || !r.flags.iter().any(|f| names.contains(&f.as_str()))
+                    })
                     .filter_map(move |n| r.get(n).and_then(|q| q.stat))
                     .map(move |s| (x, s.median.max(Y_FLOOR)))
             })
@@ -193,5 +246,7 @@ mod tests {
         assert!(svg.contains("rel_rms median"));
         assert!(svg.contains("unstable level"));
         assert!(error_chart(&rows, Method::Walter, Kind::Blind, "x").is_err());
+        let p = parameter_chart(&rows, Method::Ward, Kind::Blind, "test").unwrap();
+        assert!(p.contains("lobes median") && p.contains("lobe-fit rel_rms"));
     }
 }
