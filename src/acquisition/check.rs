@@ -181,6 +181,63 @@ mod tests {
     use super::super::plan::{PlanFormat, ScanPlan};
     use super::*;
 
+    /// The patch estimate does not depend on where the patch will land, lies between the
+    /// cheapest and the dearest placement, and a placed patch is costed where it is.
+    #[test]
+    fn patch_cost_is_an_expectation_and_placed_patches_are_costed_exactly() {
+        let p = ScanPlan::parse(
+            r#"{"incident": [{"theta": 20, "phi": 0}], "hemispheres": ["reflection"],
+            "path_spacing_deg": 12, "step_deg": 1.0, "peak": {"radius_deg": 2, "step_deg": 0.2}}"#,
+            PlanFormat::Json,
+            "t",
+        )
+        .unwrap();
+        let m = InstrumentModel::nominal();
+        let l = path::layout(&p, &m);
+        let b = &l[0];
+        let from = b.coarse.last().unwrap().end();
+        let expected = expected_patch_time(b, 0.2, p.theta_out_max_deg, from, None, &m);
+        let placed = |c: crate::bsdf::Angles| {
+            let rows = path::peak_rows(b, c.dir(), 0.2, &m);
+            let mut at = from;
+            let mut t = 0.0;
+            for s in &rows {
+                t += segment_time(at, s, &m);
+                at = s.end();
+            }
+            (rows, t)
+        };
+        let costs: Vec<f64> = [(5.0, 0.0), (20.0, 180.0), (60.0, 90.0), (80.0, 0.0)]
+            .iter()
+            .map(|&(t, ph)| placed(crate::bsdf::Angles::new(t, ph)).1)
+            .collect();
+        let lo = costs.iter().cloned().fold(f64::MAX, f64::min);
+        let hi = costs.iter().cloned().fold(f64::MIN, f64::max);
+        assert!(lo < expected && expected < hi, "{lo} {expected} {hi}");
+        // Whole plan: coarse + expected patch; with the patch placed, coarse + its rows.
+        let done = HashSet::new();
+        let total = remaining_time(&p, &l, &m, home_position(), &done, &HashMap::new());
+        let coarse: f64 = {
+            let mut at = home_position();
+            b.coarse
+                .iter()
+                .map(|s| {
+                    let t = segment_time(at, s, &m);
+                    at = s.end();
+                    t
+                })
+                .sum()
+        };
+        assert!((total - (coarse + expected)).abs() < 1e-9);
+        let (rows, cost) = placed(crate::bsdf::Angles::new(60.0, 90.0));
+        let patches = HashMap::from([(b.block, rows)]);
+        let with = remaining_time(&p, &l, &m, home_position(), &done, &patches);
+        assert!((with - (coarse + cost)).abs() < 1e-9);
+        // Nothing left, nothing to cost.
+        let all: HashSet<u32> = (0..b.first_peak_index + b.peak_rows).collect();
+        assert_eq!(remaining_time(&p, &l, &m, from, &all, &patches), 0.0);
+    }
+
     #[test]
     fn issue_plan_report() {
         let p = ScanPlan::parse(
