@@ -76,6 +76,7 @@ struct Args {
 
 fn main() -> Result<()> {
     let a = Args::parse();
+    exit_with_parent();
     let mut cfg = match &a.config {
         Some(p) => {
             let text = std::fs::read_to_string(p)
@@ -130,4 +131,20 @@ fn main() -> Result<()> {
         Some(addr) => gonio_sim::server::serve_tcp(addr, cfg, m),
         None => gonio_sim::server::serve_pty(cfg, m),
     }
+}
+
+/// Ends the simulator when the process that started it goes away.
+///
+/// The simulator holds both ends of its pseudo-terminal, so it never sees a hang-up when its
+/// client dies; without this, a `kill -9` of the daemon (or a test that drops one) would leave
+/// the simulated instrument running forever, holding its parent's output pipes open. A real
+/// instrument would carry on, but nothing could ever talk to this one again.
+fn exit_with_parent() {
+    let parent = std::os::unix::process::parent_id();
+    std::thread::spawn(move || loop {
+        std::thread::sleep(std::time::Duration::from_millis(250));
+        if std::os::unix::process::parent_id() != parent {
+            std::process::exit(0);
+        }
+    });
 }

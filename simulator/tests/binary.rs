@@ -43,3 +43,36 @@ fn unknown_material_is_an_error() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("no-such-material"), "{err}");
 }
+
+/// A simulator whose parent dies (a daemon killed with `kill -9`) must not run on forever:
+/// it holds both ends of its pty, so nothing else would ever end it.
+#[test]
+fn exits_when_its_parent_dies() {
+    // `sh` starts the simulator in the background, prints its pid and exits a second later.
+    let out = Command::new("sh")
+        .arg("-c")
+        .arg(format!(
+            "{} --material mirror >/dev/null 2>&1 & echo $!; sleep 1",
+            env!("CARGO_BIN_EXE_gonio-sim")
+        ))
+        .output()
+        .expect("run sh");
+    let pid: u32 = String::from_utf8_lossy(&out.stdout)
+        .trim()
+        .parse()
+        .expect("pid");
+    let alive = |pid: u32| {
+        std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .map(|s| !s.contains(") Z "))
+            .unwrap_or(false)
+    };
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while alive(pid) && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let still = alive(pid);
+    if still {
+        let _ = Command::new("kill").arg(pid.to_string()).status();
+    }
+    assert!(!still, "gonio-sim {pid} outlived its parent by 10 s");
+}
