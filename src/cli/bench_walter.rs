@@ -82,7 +82,7 @@ fn plan(along: f64, seed: u64) -> ScanPlan {
 }
 
 /// A scan of about `n` samples: the ring samples scale as 1/along, so two corrections suffice.
-fn scan_of_size(n: usize, seed: u64) -> SynthScan {
+pub(crate) fn scan_of_size(n: usize, seed: u64) -> SynthScan {
     let model = WalterModel::both_sides(truth());
     let mut along = 0.2;
     let patch = scan(

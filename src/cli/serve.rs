@@ -77,10 +77,13 @@ pub fn run(args: Args) -> Result<()> {
         .thread_name(|i| format!("goniod-fit-{i}"))
         .start_handler(|_| goniod::jobs::worker::lower_thread_priority())
         .build_global();
+    // The API's runtime threads run a little below acquisition (see jobs::worker::API_NICE);
+    // the main thread, which creates the acquisition runtime, stays at nice 0.
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .worker_threads(2)
         .thread_name("goniod")
+        .on_thread_start(|| goniod::jobs::worker::set_thread_nice(goniod::jobs::worker::API_NICE))
         .build()
         .context("cannot start the async runtime")?;
     let result = rt.block_on(serve(config));
@@ -232,14 +235,29 @@ async fn serve(config: Config) -> Result<()> {
         .as_deref()
         .map(InstrumentModel::of_device)
         .unwrap_or_else(InstrumentModel::nominal);
-    let engine: Option<Arc<EngineHandle>> = device.clone().map(|dev| {
-        let cfg = EngineConfig {
-            operator: std::env::var("USER").ok(),
-            ..EngineConfig::default()
-        };
-        let _in_acquisition = acq_rt.enter();
-        Arc::new(Engine::new(store.clone(), dev, cfg).spawn(Mode::Forever))
-    });
+    // The engine writes through connections of its own: on the shared pool its checkpoint
+    // commits queued behind every API reader waiting for one of the pool's connections.
+    let engine_store = if device.is_some() {
+        let path = config.database.clone();
+        Some(
+            acq_rt
+                .spawn(async move { Store::open_with_connections(&path, 2).await })
+                .await
+                .context("the acquisition store task failed")?
+                .with_context(|| format!("database = {}", config.database.display()))?,
+        )
+    } else {
+        None
+    };
+    let engine: Option<Arc<EngineHandle>> =
+        device.clone().zip(engine_store).map(|(dev, engine_store)| {
+            let cfg = EngineConfig {
+                operator: std::env::var("USER").ok(),
+                ..EngineConfig::default()
+            };
+            let _in_acquisition = acq_rt.enter();
+            Arc::new(Engine::new(engine_store, dev, cfg).spawn(Mode::Forever))
+        });
 
     let (stop_tx, stop_rx) = watch::channel(false);
     let loader: Loader = Arc::new(|store: Store, ids: Vec<i64>| {

@@ -171,15 +171,29 @@ async fn worker_loop(
     }
 }
 
+/// Nice value of fit threads: batch work, below the API and acquisition.
+pub const FIT_NICE: i32 = 10;
+/// Nice value of the API's runtime threads: below acquisition (nice 0), above fits. Serving
+/// status to hundreds of clients must not delay the run engine's next command to the device.
+pub const API_NICE: i32 = 4;
+
 /// Lowers the calling thread's scheduling priority (Linux: per-thread nice 10). Fits are
 /// batch work; on two cores the run engine and the API must not wait behind them.
 pub fn lower_thread_priority() {
+    set_thread_nice(FIT_NICE);
+}
+
+/// Sets the calling thread's nice value (Linux; a no-op elsewhere). Threads inherit it from
+/// the thread that creates them, and without privileges it can only go up.
+pub fn set_thread_nice(nice: i32) {
     #[cfg(target_os = "linux")]
     // SAFETY: gettid and setpriority have no memory-safety preconditions; failure is harmless.
     unsafe {
         let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
-        let _ = libc::setpriority(libc::PRIO_PROCESS, tid, 10);
+        let _ = libc::setpriority(libc::PRIO_PROCESS, tid, nice);
     }
+    #[cfg(not(target_os = "linux"))]
+    let _ = nice;
 }
 
 async fn wait_true(rx: &mut watch::Receiver<bool>) {

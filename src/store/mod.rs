@@ -83,6 +83,17 @@ pub(crate) const BEGIN_IMMEDIATE: &str = "BEGIN IMMEDIATE";
 impl Store {
     /// Opens (creating if needed, with its parent directory) and migrates the database at `path`.
     pub async fn open(path: impl AsRef<Path>) -> Result<Store, StoreError> {
+        Self::open_with_connections(path, 4).await
+    }
+
+    /// As [`Store::open`], with a pool of at most `max_connections` (at least 1). A second
+    /// handle on the same file with a pool of its own keeps one client's connections free of
+    /// another's queue: the run engine's checkpoint commits must not wait behind hundreds of
+    /// API readers for a connection (WAL lets the readers and the writer run at once).
+    pub async fn open_with_connections(
+        path: impl AsRef<Path>,
+        max_connections: u32,
+    ) -> Result<Store, StoreError> {
         let path = path.as_ref().to_path_buf();
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(|source| StoreError::CreateDir {
@@ -98,7 +109,7 @@ impl Store {
             .busy_timeout(Duration::from_secs(10))
             .foreign_keys(true);
         let pool = SqlitePoolOptions::new()
-            .max_connections(4)
+            .max_connections(max_connections.max(1))
             .connect_with(opts)
             .await
             .map_err(|source| StoreError::Open {
