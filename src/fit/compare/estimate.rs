@@ -82,3 +82,42 @@ pub fn over(
         hemi_err: h,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bsdf::{Angles, Hemisphere, Side};
+    use crate::fit::compare::error::Sums;
+
+    fn entry(theta: f64, kind: ErrorKind, rel: f64) -> IncidentError {
+        let c = Component::new(Side::Front, Hemisphere::Transmission);
+        let mut e =
+            IncidentError::from_sums(Angles::new(theta, 0.0).dir(), c, kind, Sums::default());
+        e.rel_rms = rel;
+        e.log_rms = rel / 2.0;
+        e.hemi_err = rel / 10.0;
+        e
+    }
+
+    #[test]
+    fn measured_directions_use_samples_and_gaps_use_left_out_errors() {
+        let c = Component::new(Side::Front, Hemisphere::Transmission);
+        let entries = [
+            entry(0.0, ErrorKind::Samples, 0.05),
+            entry(20.0, ErrorKind::Samples, 0.05),
+            entry(20.0, ErrorKind::Direction, 0.4),
+            entry(40.0, ErrorKind::Samples, 0.05),
+        ];
+        let at_measured = at(&entries, c, Angles::new(20.5, 0.0).dir()).unwrap();
+        assert_eq!(at_measured.rel_rms, 0.05);
+        let between = at(&entries, c, Angles::new(30.0, 0.0).dir()).unwrap();
+        assert_eq!(between.rel_rms, 0.4);
+        // Another component has no numbers; a back direction is skipped for a front component.
+        let back = Component::new(Side::Back, Hemisphere::Reflection);
+        assert!(at(&entries, back, Angles::new(150.0, 0.0).dir()).is_none());
+        let dirs = [Angles::new(0.0, 0.0).dir(), Angles::new(30.0, 0.0).dir()];
+        let s = over(&entries, &dirs, &[c]).unwrap();
+        assert!(s.rel_rms > 0.05 && s.rel_rms < 0.4, "{s:?}");
+        assert_eq!(s.hemi_err, 0.04);
+    }
+}
