@@ -48,9 +48,9 @@ pub struct Args {
     /// Simulated clock factor of the daemon's device.
     #[arg(long, default_value_t = 20.0)]
     pub speed: f64,
-    /// Walter fit jobs queued (and running, up to the daemon's 2 workers) during the loaded
-    /// conditions.
-    #[arg(long, default_value_t = 2)]
+    /// Walter fit jobs queued during the loaded conditions; the daemon's 2 workers run two at
+    /// a time, so more than 2 keep fits running through the whole window.
+    #[arg(long, default_value_t = 6)]
     pub fits: usize,
     /// Samples of the imported scan the fits work on.
     #[arg(long, default_value_t = 300_000)]
