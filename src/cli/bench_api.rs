@@ -295,7 +295,9 @@ fn start_daemon(dir: &Path, speed: f64) -> Result<DaemonProcess> {
         .env("RUST_LOG", "warn")
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
-        .spawn()?;
+        .spawn()
+        // A rebuilt binary leaves `current_exe` pointing at a deleted file: say which.
+        .with_context(|| format!("cannot start the daemon {}", exe.display()))?;
     let out = child.stdout.take().context("daemon stdout")?;
     let mut line = String::new();
     BufReader::new(out).read_line(&mut line)?;
