@@ -758,8 +758,19 @@ struct Seg {
     start_reply: Option<(u32, oneshot::Receiver<Outcome>)>,
     /// Times the segment was stopped and started again at `next` (see `restart`).
     restarts: u32,
+    /// `next` when the last restart began: a restart that got further resets the count,
+    /// so only restarts that make no progress use up [`MAX_RESTARTS`].
+    restarted_at: u32,
     /// END lines still to come from sweeps stopped for a restart.
     stale_ends: u32,
+}
+
+impl Seg {
+    /// Whether another restart is allowed: it got further since the last one, or fewer than
+    /// [`MAX_RESTARTS`] restarts in a row made no progress.
+    fn may_restart(&self) -> bool {
+        self.next > self.restarted_at || self.restarts < MAX_RESTARTS
+    }
 }
 
 impl Seg {
@@ -831,6 +842,7 @@ impl SweepRun {
                 resend_last: None,
                 start_reply: None,
                 restarts: 0,
+                restarted_at: 0,
                 stale_ends: 0,
             };
             let r = self.run_segment(&mut seg).await;
@@ -965,6 +977,17 @@ impl SweepRun {
                     seg.start_reply = None;
                     match r {
                         Some(Outcome::Ok(_)) => {}
+                        Some(Outcome::Err { code: ErrorCode::Busy, .. })
+                            if seg.may_restart() =>
+                        {
+                            // The device still ran an earlier sweep of this segment (a STOP
+                            // and a restart crossed its end on the wire): stop it and sweep
+                            // again from the first sample not delivered.
+                            let (_, sweeping) = self.inner.status().await?;
+                            self.restart(seg, sweeping).await?;
+                            seg_deadline = Instant::now() + self.segment_budget(seg);
+                            next_at_check = seg.next;
+                        }
                         Some(Outcome::Err { code, text }) => {
                             return Err(DeviceError::Device { verb: "SWEEP".into(), code, text });
                         }
@@ -979,7 +1002,7 @@ impl SweepRun {
                             seg.resend_last = Some(first + count - 1);
                         }
                         Some(Some(Outcome::Err { code: ErrorCode::Gone, .. })) => {
-                            if seg.restarts < MAX_RESTARTS {
+                            if seg.may_restart() {
                                 // Out of the replay buffer, but not lost: measure them again
                                 // by sweeping on from the first missing index.
                                 let (_, sweeping) = self.inner.status().await?;
@@ -1134,6 +1157,10 @@ impl SweepRun {
     /// (held later samples stay valid: each is a pure function of its index). The way out of
     /// a sweep that lost its lines beyond what `RESEND` recovers; bounded by `MAX_RESTARTS`.
     async fn restart(&mut self, seg: &mut Seg, was_sweeping: bool) -> Result<(), DeviceError> {
+        if seg.next > seg.restarted_at {
+            seg.restarts = 0;
+        }
+        seg.restarted_at = seg.next;
         seg.restarts += 1;
         if seg.restarts > MAX_RESTARTS {
             return Err(DeviceError::Timeout {
@@ -1223,7 +1250,8 @@ impl SweepRun {
     }
 }
 
-/// Restarts of one segment (see `SweepRun::restart`) before the sweep fails.
+/// Restarts of one segment in a row without progress (see `SweepRun::restart`) before the
+/// sweep fails.
 const MAX_RESTARTS: u32 = 3;
 
 #[cfg(test)]
