@@ -17,6 +17,7 @@
 //! * [`synth`]: pgII-like synthetic scans from an analytic BSDF, for tests and benchmarks.
 
 pub mod interp;
+pub mod klems_out;
 pub mod lobes;
 pub mod mesh;
 pub mod output;
