@@ -151,7 +151,15 @@ pub struct XmlBsdf {
     doc: Document,
     structure: Structure,
     blocks: Vec<DataBlock>,
+    /// Significant digits of written Klems values; `None` writes each value as the shortest
+    /// text that reads back as the same `f32` (lossless for a file that was read).
+    klems_digits: Option<usize>,
 }
+
+/// Significant digits of the Klems values in a file goniod makes: RADIANCE's `bsdf2klems`
+/// writes 4 (`%.3e`), and 5e-5 relative rounding is far inside every measurement's accuracy
+/// (~3 %) and RADIANCE's own lookup perturbation (3e-4).
+pub const KLEMS_DIGITS: usize = 4;
 
 fn field(file: &str, e: &Element, msg: impl Into<String>) -> XmlError {
     XmlError::Field {
@@ -187,21 +195,26 @@ pub fn to_string(bsdf: &XmlBsdf) -> String {
         .collect();
     let replace = |p: &[usize]| -> Option<String> {
         let k = *by_path.get(p)?;
-        Some(scattering_text(&bsdf.blocks[k].data, bsdf.structure))
+        Some(scattering_text(
+            &bsdf.blocks[k].data,
+            bsdf.structure,
+            bsdf.klems_digits,
+        ))
     };
     let mut out = String::new();
     dom::write(&bsdf.doc, &replace, &mut out);
     out
 }
 
-fn scattering_text(data: &BlockData, structure: Structure) -> String {
+fn scattering_text(data: &BlockData, structure: Structure, digits: Option<usize>) -> String {
     let mut s = String::from("\n");
     match data {
         BlockData::Tree(t) => t.write_text(&mut s),
         BlockData::Klems(m) => {
             let (ni, no) = (m.n_incident(), m.n_outgoing());
-            let num = |s: &mut String, v: f64| {
-                crate::bsdf::ttree::write_f32(s, v as f32);
+            let num = |s: &mut String, v: f64| match digits {
+                Some(d) if v.is_finite() => write_significant(s, v, d),
+                _ => crate::bsdf::ttree::write_f32(s, v as f32),
             };
             if structure == Structure::Rows {
                 for i in 0..ni {
@@ -221,6 +234,50 @@ fn scattering_text(data: &BlockData, structure: Structure) -> String {
         }
     }
     s
+}
+
+/// Writes `v` rounded to `digits` significant digits in the shorter of plain and exponent
+/// notation (`0.2747`, `13.86`, `1.816e-4`, `0`), trailing zeros dropped: the fewest bytes
+/// for that precision, which is what makes a Klems file no larger than RADIANCE's
+/// fixed-width `%.3e` text. Ties go to plain notation.
+pub fn write_significant(out: &mut String, v: f64, digits: usize) {
+    if v == 0.0 || !v.is_finite() {
+        out.push('0');
+        return;
+    }
+    let sci = format!("{:.*e}", digits.clamp(1, 17) - 1, v);
+    let (mant, exp) = sci.split_once('e').unwrap_or((sci.as_str(), "0"));
+    let exp: i64 = exp.parse().unwrap_or(0);
+    let neg = mant.starts_with('-');
+    let mut ds: String = mant.chars().filter(|c| c.is_ascii_digit()).collect();
+    while ds.len() > 1 && ds.ends_with('0') {
+        ds.pop();
+    }
+    let mut e_form = String::new();
+    e_form.push_str(&ds[..1]);
+    if ds.len() > 1 {
+        e_form.push('.');
+        e_form.push_str(&ds[1..]);
+    }
+    let _ = write!(e_form, "e{exp}");
+    let plain = if exp >= 0 {
+        let int = exp as usize + 1;
+        if ds.len() <= int {
+            format!("{ds}{}", "0".repeat(int - ds.len()))
+        } else {
+            format!("{}.{}", &ds[..int], &ds[int..])
+        }
+    } else {
+        format!("0.{}{ds}", "0".repeat((-exp - 1) as usize))
+    };
+    if neg {
+        out.push('-');
+    }
+    out.push_str(if e_form.len() < plain.len() {
+        &e_form
+    } else {
+        &plain
+    });
 }
 
 /// Parses whitespace/comma separated numbers, naming the line of a bad one.
@@ -493,6 +550,7 @@ impl XmlBsdf {
             doc,
             structure,
             blocks,
+            klems_digits: None,
         })
     }
 
@@ -546,7 +604,16 @@ impl XmlBsdf {
                 (c, bases_xml, BlockData::Klems(m))
             })
             .collect();
-        Self::from_template(meta, &dd, blocks)
+        let mut x = Self::from_template(meta, &dd, blocks)?;
+        x.klems_digits = Some(KLEMS_DIGITS);
+        Ok(x)
+    }
+
+    /// Significant digits for writing Klems values (`None`: shortest lossless `f32` text, what
+    /// [`read`] sets so that rewriting someone's file keeps every digit it had; new files get
+    /// [`KLEMS_DIGITS`]). Clamped to 1..=17.
+    pub fn set_klems_digits(&mut self, digits: Option<usize>) {
+        self.klems_digits = digits.map(|d| d.clamp(1, 17));
     }
 
     /// A new tensor-tree file (Visible band) from one tree per component; all trees must have
@@ -789,7 +856,11 @@ mod tests {
         assert_eq!(y.blocks().len(), 2);
         let i = Angles::new(20.0, 30.0).dir();
         let o = Angles::new(140.0, 10.0).dir();
-        assert!((x.eval(i, o) - y.eval(i, o)).abs() < 1e-7);
+        // Written with 4 significant digits: within half a unit of the 4th digit.
+        assert!((x.eval(i, o) / y.eval(i, o) - 1.0).abs() <= 5e-4);
+        // Rewriting a file that was read keeps its digits exactly.
+        let again = read(&to_string(&y), "again.xml").unwrap();
+        assert_eq!(again.blocks(), y.blocks());
         // Reciprocity for the missing back transmission: vectors swapped.
         let (bi, bo) = (
             Angles::new(160.0, 80.0).dir(),
@@ -804,6 +875,75 @@ mod tests {
             dom::canonical(&x.document().root, &skip),
             dom::canonical(&y.document().root, &skip)
         );
+    }
+
+    /// `v` as C's `%.3e` (RADIANCE's `bsdf2klems`): `1.816e-04`, `1.386e+01`.
+    fn c_e3(v: f64) -> String {
+        let r = format!("{v:.3e}");
+        let (m, e) = r.split_once('e').unwrap();
+        let e: i32 = e.parse().unwrap();
+        format!("{m}e{}{:02}", if e < 0 { '-' } else { '+' }, e.abs())
+    }
+
+    #[test]
+    fn significant_digits_are_shortest_and_round_trip() {
+        let w = |v: f64| {
+            let mut s = String::new();
+            write_significant(&mut s, v, 4);
+            s
+        };
+        assert_eq!(w(0.0), "0");
+        assert_eq!(w(0.27471), "0.2747");
+        assert_eq!(w(1.8163e-4), "1.816e-4");
+        assert_eq!(w(13.8649), "13.86");
+        assert_eq!(w(2.5), "2.5");
+        assert_eq!(w(12346.0), "12350");
+        assert_eq!(w(1.2346e7), "1.235e7");
+        assert_eq!(w(1200.0), "1200");
+        assert_eq!(w(0.0012), "0.0012");
+        assert_eq!(w(0.00012), "1.2e-4");
+        assert_eq!(w(-0.5), "-0.5");
+        assert_eq!(w(9.99996), "10");
+        // Every value reads back within half a unit of the 4th digit, and the text is never
+        // longer than C's `%.3e`.
+        let mut v = 1.234_567e-9;
+        while v < 1e9 {
+            for x in [v, -v, v * 1.0001, v * 9.87654] {
+                let t = w(x);
+                let back: f64 = t.parse().unwrap();
+                assert!((back / x - 1.0).abs() <= 5.000_001e-4, "{x} -> {t}");
+                assert!(t.len() <= c_e3(x).len(), "{t} vs {}", c_e3(x));
+            }
+            v *= 1.37;
+        }
+    }
+
+    #[test]
+    fn new_klems_text_is_no_larger_than_radiance_format() {
+        let x = small_klems();
+        let text = to_string(&x);
+        for b in x.blocks() {
+            let BlockData::Klems(m) = &b.data else {
+                panic!()
+            };
+            // RADIANCE's layout: one `\t%.3e\n` per value.
+            let radiance: usize = m.values().iter().map(|&v| c_e3(v).len() + 2).sum();
+            let ours = scattering_text(&b.data, x.structure(), Some(KLEMS_DIGITS)).len();
+            assert!(ours <= radiance, "{ours} > {radiance}");
+            assert!(text.contains(&scattering_text(&b.data, x.structure(), Some(4))));
+        }
+        // And every value reads back within half a unit of its 4th digit (<= 5e-4 relative).
+        let y = read(&text, "t.xml").unwrap();
+        for (a, b) in x.blocks().iter().zip(y.blocks()) {
+            let (BlockData::Klems(ma), BlockData::Klems(mb)) = (&a.data, &b.data) else {
+                panic!()
+            };
+            for (p, q) in ma.values().iter().zip(mb.values()) {
+                let unit = 10f64.powf(p.abs().log10().floor() - 3.0);
+                assert!((p - q).abs() <= 0.5 * unit * (1.0 + 1e-9), "{p} {q}");
+                assert!((p - q).abs() <= 5e-4 * p.abs(), "{p} {q}");
+            }
+        }
     }
 
     #[test]
