@@ -10,15 +10,12 @@
 //! candidates are built one after another, which also keeps each one's peak memory its own.
 
 use super::quantize::Cells;
-use crate::bsdf::klems::{KlemsBasis, KlemsMatrix};
+use crate::bsdf::klems::KlemsBasis;
 use crate::bsdf::ttree::Prune;
 use crate::bsdf::Bsdf;
-use crate::bsdf::Dir;
 use crate::fit::walter::WalterFit;
 use crate::fit::ward::{output, WardModel};
 use crate::formats::xml::{self, Metadata, XmlBsdf};
-use glam::DVec3;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -240,98 +237,17 @@ pub fn build(
                 .map_err(|e| e.to_string())?;
             from_xml(doc)
         }
-        CandidateSpec::Klems(KlemsKind::Full) => {
+        CandidateSpec::Klems(kind) => {
             let m = need_ward()?;
-            let doc = output::klems_xml(m, klems_strata, klems_strata, meta)
+            let basis = match kind {
+                KlemsKind::Full => KlemsBasis::full(),
+                KlemsKind::Half => KlemsBasis::half(),
+            };
+            let doc = output::klems_xml_on(m, &basis, klems_strata, klems_strata, meta)
                 .map_err(|e| e.to_string())?;
             from_xml(doc)
         }
-        CandidateSpec::Klems(KlemsKind::Half) => {
-            let m = need_ward()?;
-            let basis = KlemsBasis::half();
-            let mats = m
-                .components()
-                .into_iter()
-                .map(|c| (c, klems_on(m, &basis, c, klems_strata)))
-                .collect::<Vec<_>>();
-            let doc = XmlBsdf::new_klems(meta, mats).map_err(|e| e.to_string())?;
-            from_xml(doc)
-        }
     }
-}
-
-/// A Klems matrix on any basis: each value the projected-solid-angle average of the model
-/// over `k x k` stratified points of the outgoing patch and `k x k` incident directions of
-/// the incident patch. `fit::ward::output::klems_matrix` does the same for the Full basis
-/// only; Half needs its own basis.
-pub fn klems_on(
-    model: &dyn Bsdf,
-    basis: &KlemsBasis,
-    c: crate::bsdf::Component,
-    k: usize,
-) -> KlemsMatrix {
-    let k = k.max(1);
-    let mut bounds = Vec::with_capacity(basis.len());
-    for r in basis.rings() {
-        let w = 360.0 / r.n_phi as f64;
-        for j in 0..r.n_phi {
-            let centre = w * j as f64;
-            bounds.push((r.theta_min, r.theta_max, centre - 0.5 * w, centre + 0.5 * w));
-        }
-    }
-    let points = |b: (f64, f64, f64, f64)| -> Vec<DVec3> {
-        let (t0, t1, p0, p1) = b;
-        let (s0, s1) = (t0.to_radians().sin().powi(2), t1.to_radians().sin().powi(2));
-        let mut v = Vec::with_capacity(k * k);
-        for a in 0..k {
-            let s2 = s0 + (s1 - s0) * (a as f64 + 0.5) / k as f64;
-            let (st, ct) = (s2.sqrt(), (1.0 - s2).max(0.0).sqrt());
-            for q in 0..k {
-                let p = (p0 + (p1 - p0) * (q as f64 + 0.5) / k as f64).to_radians();
-                v.push(DVec3::new(st * p.cos(), st * p.sin(), ct));
-            }
-        }
-        v
-    };
-    let n = basis.len();
-    let det = c.detector().sign();
-    let out_pts: Vec<Vec<Dir>> = bounds
-        .iter()
-        .map(|&b| {
-            points(b)
-                .into_iter()
-                .map(|v| Dir::from_unit(DVec3::new(v.x, v.y, det * v.z)))
-                .collect()
-        })
-        .collect();
-    // Incident patch i is the reverse of outgoing patch i on the side away from the source.
-    let other = c.source.other().sign();
-    let columns: Vec<Vec<f64>> = (0..n)
-        .into_par_iter()
-        .map(|i| {
-            let incs: Vec<Dir> = points(bounds[i])
-                .into_iter()
-                .map(|v| Dir::from_unit(DVec3::new(-v.x, -v.y, -other * v.z)))
-                .collect();
-            let mut col = vec![0.0; n];
-            for &inc in &incs {
-                for (o, pts) in out_pts.iter().enumerate() {
-                    let s: f64 = pts.iter().map(|&od| model.eval(inc, od)).sum();
-                    col[o] += s / pts.len() as f64;
-                }
-            }
-            col.iter_mut().for_each(|x| *x /= incs.len() as f64);
-            col
-        })
-        .collect();
-    let mut values = vec![0.0; n * n];
-    for (i, col) in columns.iter().enumerate() {
-        for (o, &v) in col.iter().enumerate() {
-            values[o * n + i] = v;
-        }
-    }
-    KlemsMatrix::new(basis.clone(), basis.clone(), values)
-        .unwrap_or_else(|| KlemsMatrix::from_fn(basis, c, |_, _| 0.0))
 }
 
 #[cfg(test)]

@@ -234,4 +234,4 @@ pub fn tensor_tree_xml(
 }
 
 // The Klems writer lives in its own module; re-exported so `output::klems_*` keeps working.
-pub use super::klems_out::{klems_matrix, klems_xml};
+pub use super::klems_out::{klems_matrix, klems_xml, klems_xml_on};
