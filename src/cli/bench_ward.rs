@@ -4,8 +4,8 @@
 //! * `goniod bench ward generate --case CASE --dir DIR`: writes pgII-like synthetic
 //!   pab-opto files of the case's truth (one measured component, since `pabopto2bsdf` takes
 //!   one set at a time). Cases `frosted-glass` and `redirecting-film` scan the simulator's
-//!   material presets (`goniod::formats::material::preset`), ~45,000 points per file as the
-//!   issue's figure; `iso` and `aniso` scan analytic Gaussian peaks (`synth::PeakBsdf`; the
+//!   material presets (`goniod::formats::material::preset`): frosted-glass ~80,000 and
+//!   redirecting-film ~45,000 points per file, the figures; `iso` and `aniso` scan analytic Gaussian peaks (`synth::PeakBsdf`; the
 //!   aniso one is elongated 5 x 10 degrees, which the presets have no example of).
 //! * `goniod bench ward score --case iso|aniso XML...`: truth metrics (`goniod::fit::metrics`)
 //!   of each XML at the measured incident directions and at unmeasured ones between them.
@@ -141,8 +141,10 @@ fn case(name: &str, step: Option<f64>) -> Result<Case> {
                 .iter()
                 .map(|&t| Angles::new(t, 90.0))
                 .collect(),
+            // 0.08-degree along-path step: ~80,000 points per file, the figure for
+            // the isotropic case (0.15 gave 46,395).
             plan: ScanPlan {
-                step_deg: step.unwrap_or(0.15),
+                step_deg: step.unwrap_or(0.08),
                 noise: 0.03,
                 additive_noise: 1e-4,
                 blind_deg: 3.0,

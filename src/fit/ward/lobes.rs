@@ -219,6 +219,15 @@ pub struct LobeOptions {
     /// Most background lobes: the merge tolerance grows until the quadtree has at most this
     /// many leaves, which bounds the transport problems (their cost grows with the square).
     pub max_background: usize,
+    /// Widths of the tail lobes tried around the strongest peak (0: no tail lobes). A
+    /// microfacet (GGX) lobe falls off as a power of the angle, far slower than a Gaussian;
+    /// a ladder of broader lobes (sigma growing by [`TAIL_RATIO`] per rung) around it,
+    /// weighted by non-negative least squares in relative error, follows that tail where
+    /// the background grid's coarse blocks would smear it (see [`fit_tails`]).
+    pub tail_widths: usize,
+    /// Level below which relative differences stop mattering in the tail fit, BSDF units:
+    /// 1% of a white Lambertian, the same floor as the log metric of `fit::metrics`.
+    pub tail_eps: f64,
 }
 
 impl Default for LobeOptions {
@@ -231,6 +240,8 @@ impl Default for LobeOptions {
             min_sigma_deg: 0.05,
             max_background: 160,
             max_sigma_deg: 12.0,
+            tail_widths: 6,
+            tail_eps: 0.01 / PI,
         }
     }
 }
@@ -405,6 +416,14 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
     }
     if lobes.len() > 1 {
         joint_amplitudes(&pts, &vals, &mut lobes);
+        resid.copy_from_slice(&vals);
+        resid
+            .par_iter_mut()
+            .zip(pts.par_iter())
+            .for_each(|(r, &w)| *r -= dsf(&lobes, w));
+    }
+    if opts.tail_widths > 0 && !lobes.is_empty() {
+        fit_tails(&pts, &vals, &cells, &count, &mut lobes, opts);
         resid.copy_from_slice(&vals);
         resid
             .par_iter_mut()
@@ -589,6 +608,214 @@ fn joint_amplitudes(pts: &[DVec3], vals: &[f64], lobes: &mut Vec<Lobe>) {
             }
         }
     }
+}
+
+/// Growth of sigma from one tail rung to the next.
+pub const TAIL_RATIO: f64 = 1.5;
+
+/// Broadest tail lobe, degrees: beyond it the background grid resolves the shape.
+const TAIL_MAX_SIGMA_DEG: f64 = 40.0;
+
+/// Adds tail lobes around the strongest peak and refits every peak lobe's height with them.
+///
+/// The greedy peak search fits each lobe in absolute least squares near its centre, so it
+/// follows the core of a peak and leaves the tail (which for a GGX lobe carries a large share
+/// of the energy at values 10-1000x below the peak) to the background grid, whose merged
+/// blocks turn it into a few wide blobs: 2-6x off over tens of degrees. Here a dictionary of
+/// isotropic lobes is built around the main peak, rung `k` having sigma
+/// `sigma_0 * TAIL_RATIO^k`, centred on the peak and displaced by half and one sigma both ways
+/// along the radial direction (refraction and off-specular tails are skewed that way), and all
+/// heights (the peaks' and the dictionary's) are found together by non-negative least squares
+/// on every sample with weights `omega / (max(y, 0) + eps |cos|)^2`: relative error, the
+/// linearisation of a log error with floor `eps`. NNLS leaves most of the dictionary at zero;
+/// those lobes are dropped. Every lobe stays a plain isotropic Gaussian, so transport and
+/// interpolation are unchanged.
+fn fit_tails(
+    pts: &[DVec3],
+    vals: &[f64],
+    cells: &[usize],
+    count: &[usize],
+    lobes: &mut Vec<Lobe>,
+    opts: &LobeOptions,
+) {
+    let main = lobes[0];
+    let c = main.dir.vec();
+    // Radial direction: away from the detector normal (any if the peak is at the normal).
+    let radial = {
+        let t = DVec3::new(c.x, c.y, 0.0);
+        if t.length() > 1e-6 {
+            (t - t.dot(c) * c).normalize()
+        } else {
+            tangent_basis(c).0
+        }
+    };
+    let mut shapes: Vec<(DVec3, f64)> = lobes.iter().map(|l| (l.dir.vec(), l.r2)).collect();
+    let npeaks = shapes.len();
+    let s0 = main.r2.sqrt();
+    let smax = TAIL_MAX_SIGMA_DEG.to_radians();
+    // Two narrower rungs too: a microfacet peak is cuspier than a Gaussian, and without them
+    // a relative fit lowers the apex to spread the error over the shoulders.
+    let smin = opts.min_sigma_deg.to_radians();
+    for k in -2..=opts.tail_widths as i32 {
+        let sk = s0 * TAIL_RATIO.powi(k);
+        if k == 0 || sk < smin {
+            continue;
+        }
+        if sk > smax {
+            break;
+        }
+        for off in [0.0, 0.5, -0.5, 1.0, -1.0] {
+            let a = off * sk;
+            let d = (c * a.cos() + radial * a.sin()).normalize();
+            shapes.push((d, sk * sk));
+        }
+    }
+    if shapes.len() == npeaks {
+        return;
+    }
+    // One more column, a Lambertian DSF (`|cos|`): a diffuse part is fitted with it and not
+    // with the broad rungs, and then left to the background grid as before (lobes that sit
+    // on the peak would carry diffuse energy along with the peak across incidences).
+    let m = shapes.len() + 1;
+    let eps = opts.tail_eps;
+    // The objective is the sum of two normalised mean squares: relative error (what the log
+    // metric sees, the tail) and error relative to the set's RMS value (what the relative RMS
+    // sees, the peak). Relative error alone trades the apex for the shoulders where the
+    // isotropic lobes cannot follow a lobe squeezed toward the horizon.
+    let (sw, swy2) = vals
+        .iter()
+        .zip(cells)
+        .fold((0.0, 0.0), |(a, b), (&y, &cell)| {
+            let om = 1.0 / count[cell].max(1) as f64;
+            (a + om, b + om * y * y)
+        });
+    if !(sw > 0.0 && swy2 > 0.0) {
+        return;
+    }
+    let abs_w = sw / swy2;
+    let (g, b) = pts
+        .par_iter()
+        .zip(vals.par_iter())
+        .zip(cells.par_iter())
+        .fold(
+            || {
+                (
+                    nalgebra::DMatrix::<f64>::zeros(m, m),
+                    nalgebra::DVector::<f64>::zeros(m),
+                )
+            },
+            |(mut g, mut b), ((w, &y), &cell)| {
+                let scale = y.max(0.0) + eps * w.z.abs();
+                let wt = (1.0 / (scale * scale) + abs_w) / count[cell].max(1) as f64;
+                let row = nalgebra::DVector::<f64>::from_iterator(
+                    m,
+                    shapes
+                        .iter()
+                        .map(|(d, r2)| ((d.dot(*w) - 1.0) / r2).max(-40.0).exp())
+                        .chain(std::iter::once(w.z.abs())),
+                );
+                g.ger(wt, &row, &row, 1.0);
+                b.axpy(wt * y, &row, 1.0);
+                (g, b)
+            },
+        )
+        .reduce(
+            || {
+                (
+                    nalgebra::DMatrix::<f64>::zeros(m, m),
+                    nalgebra::DVector::<f64>::zeros(m),
+                )
+            },
+            |(g1, b1), (g2, b2)| (g1 + g2, b1 + b2),
+        );
+    let Some(x) = nnls_gram(&g, &b) else {
+        return;
+    };
+    if !x[..m - 1].iter().any(|&v| v > 0.0) {
+        return;
+    }
+    let mut out = Vec::with_capacity(m);
+    for (j, &(d, r2)) in shapes.iter().enumerate().take(m - 1) {
+        if x[j] > 0.0 && x[j].is_finite() {
+            if let Some(dir) = Dir::new(d) {
+                out.push(Lobe {
+                    dir,
+                    r2,
+                    peak: x[j],
+                });
+            }
+        }
+    }
+    *lobes = out;
+}
+
+/// Non-negative least squares `min |A x - y|^2, x >= 0` from the normal equations
+/// `G = A^T A`, `b = A^T y` (Lawson and Hanson's active-set method). `None` when a subproblem
+/// cannot be solved.
+fn nnls_gram(g: &nalgebra::DMatrix<f64>, b: &nalgebra::DVector<f64>) -> Option<Vec<f64>> {
+    let m = b.len();
+    let mut x = vec![0.0; m];
+    let mut passive = vec![false; m];
+    let scale = (0..m).map(|i| g[(i, i)]).fold(0.0, f64::max).max(1e-300);
+    let tol = 1e-12 * b.iter().map(|v| v.abs()).fold(0.0, f64::max);
+    let solve = |set: &[usize]| -> Option<Vec<f64>> {
+        let k = set.len();
+        let mut a = nalgebra::DMatrix::<f64>::zeros(k, k);
+        let mut r = nalgebra::DVector::<f64>::zeros(k);
+        for (p, &i) in set.iter().enumerate() {
+            r[p] = b[i];
+            for (q, &j) in set.iter().enumerate() {
+                a[(p, q)] = g[(i, j)];
+            }
+            // A tiny ridge: dictionary columns can be nearly collinear.
+            a[(p, p)] += 1e-11 * scale;
+        }
+        let z = a.cholesky()?.solve(&r);
+        Some(z.iter().copied().collect())
+    };
+    for _ in 0..3 * m {
+        // Gradient of the objective's negative: b - G x.
+        let w: Vec<f64> = (0..m)
+            .map(|i| b[i] - (0..m).map(|j| g[(i, j)] * x[j]).sum::<f64>())
+            .collect();
+        let Some(j) = (0..m)
+            .filter(|&i| !passive[i] && w[i] > tol)
+            .max_by(|&p, &q| w[p].total_cmp(&w[q]))
+        else {
+            break;
+        };
+        passive[j] = true;
+        for _ in 0..3 * m {
+            let set: Vec<usize> = (0..m).filter(|&i| passive[i]).collect();
+            let z = solve(&set)?;
+            if z.iter().all(|&v| v > 0.0) {
+                for (p, &i) in set.iter().enumerate() {
+                    x[i] = z[p];
+                }
+                break;
+            }
+            let mut alpha = 1.0f64;
+            for (p, &i) in set.iter().enumerate() {
+                if z[p] <= 0.0 {
+                    let d = x[i] - z[p];
+                    if d > 0.0 {
+                        alpha = alpha.min(x[i] / d);
+                    }
+                }
+            }
+            for (p, &i) in set.iter().enumerate() {
+                x[i] += alpha * (z[p] - x[i]);
+                if x[i] <= 1e-14 * (1.0 + z[p].abs()) {
+                    x[i] = 0.0;
+                    passive[i] = false;
+                }
+            }
+            if !passive.iter().any(|&p| p) {
+                break;
+            }
+        }
+    }
+    Some(x)
 }
 
 /// Noise level of the residual near `d0`, from differences of consecutive samples (in file
