@@ -4,7 +4,6 @@
 //! (one `\t%.3e\n` per value) for the same matrix.
 
 mod common;
-#[allow(dead_code)]
 mod interop_xml_support;
 
 use goniod::bsdf::klems::KlemsBasis;
