@@ -578,10 +578,48 @@ pub enum Prune {
 pub struct TreeOptions {
     /// 2^log2_res cells per dimension (`bsdf2ttree -g`), 1..=10.
     pub log2_res: u32,
-    /// Super-sample outgoing cells that differ from a neighbour by more than 35% (8 × 8
-    /// sub-cell centres instead of the centre), as `bsdf2ttree` does.
+    /// Super-sample outgoing cells that differ from a neighbour by more than 35% (an average
+    /// over the cell instead of its centre value), as `bsdf2ttree` does; [`Sampling`] says
+    /// exactly how.
     pub supersample: bool,
     pub prune: Prune,
+}
+
+/// Where the builder evaluates the function inside a cell.
+///
+/// Both modes give each cell the function's value at one position unless the cell is
+/// "steep" (its outgoing centre value differs from a neighbour's), and then an average over
+/// the cell. They differ in the positions, the steepness test and what is averaged:
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Sampling {
+    /// goniod's own sampling (the Ward route's trees): rank-3 incident vectors exactly in
+    /// the plane phi = 180 degrees; a cell is steep when it differs from a neighbour by more
+    /// than 35% of the larger value; a steep cell is the mean over 8 × 8 outgoing sub-cell
+    /// centres at the incident centre.
+    #[default]
+    CellCentres,
+    /// What `bsdf2ttree -t3`/`-t4 -f FILE.cal FUNC` computes from the same function, found by
+    /// probing RADIANCE 5 (pyradiance 1.3.1) with .cal functions that return their arguments
+    /// (`tests/interop_ttree_sampling.rs` checks every point below against it):
+    /// * rank 3: incident cell `k` of `n` is the vector `x = 2(k + ½)/n − 1`,
+    ///   `y = ∓½/n` (minus for even `k`, plus for odd: RADIANCE zig-zags off the plane),
+    ///   `z = ±sqrt(1 − x² − y²)`; rank 4: the reversed centre of the incident square cell;
+    /// * outgoing: the centre of the square cell on the component's side;
+    /// * a cell is steep when its outgoing centre value `a` and the value `b` of one of its
+    ///   four outgoing neighbours (same incident cell, no wrap) differ by more than 35% of
+    ///   their mean: `|a − b| > 0.35 (a + b)/2` (the threshold lies between ratios 1.4235 and
+    ///   1.4250, and 1.175/0.825 = 1.4242). Cells are tested in row-major order (outgoing
+    ///   square x slowest) and a steep cell's mean replaces its value at once, so `b` is the
+    ///   final value for the two earlier neighbours and the centre value for the later two;
+    /// * a steep cell is the mean over the whole cell *including its incident extent*
+    ///   (rank 3: `x` across the incident cell and `y` over `[0, 1/n)` on the row's side;
+    ///   rank 4: the incident square cell). RADIANCE estimates that mean from 64 random
+    ///   samples, stratified only into the 16 half-cell orthants of the 4-D cell; goniod
+    ///   computes it from 4 × 4 incident × 8 × 8 outgoing sub-cell centres. The two agree in
+    ///   expectation; cell by cell they differ by RADIANCE's sampling noise, which cannot be
+    ///   reproduced (its random sequence is not drand48's nor glibc random()'s in any order
+    ///   we tried).
+    Radiance,
 }
 
 impl Default for TreeOptions {
@@ -642,6 +680,7 @@ struct Grid<'f, F> {
     in_sign: f64,
     out_sign: f64,
     supersample: bool,
+    sampling: Sampling,
     f: &'f F,
 }
 
@@ -652,15 +691,26 @@ const CACHE_VALUES: usize = 1 << 24;
 
 impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
     fn incident_dir(&self, cell: &[usize]) -> Dir {
+        self.incident_at(cell, 0.5, 0.5)
+    }
+
+    /// The incident vector at fraction `(u, v)` of incident cell `cell` (`(0.5, 0.5)` is
+    /// where the cell's value is taken).
+    fn incident_at(&self, cell: &[usize], u: f64, v: f64) -> Dir {
         let inv = 1.0 / self.n as f64;
-        if self.rank == 3 {
+        if self.rank == 3 && self.sampling == Sampling::Radiance {
+            let x = 2.0 * (cell[0] as f64 + u) * inv - 1.0;
+            let side = if cell[0].is_multiple_of(2) { -1.0 } else { 1.0 };
+            let y = side * v * inv;
+            let z = (1.0 - x * x - y * y).max(0.0).sqrt();
+            Dir::from_xyz(x, y, self.in_sign * z).unwrap_or(Dir::FRONT_NORMAL)
+        } else if self.rank == 3 {
             let p0 = (cell[0] as f64 + 0.5) * inv;
             let st = (1.0 - 2.0 * p0).clamp(0.0, 1.0);
             let ct = (1.0 - st * st).max(0.0).sqrt();
             Dir::from_unit(glam::DVec3::new(-st, 0.0, self.in_sign * ct))
         } else {
-            let (dx, dy) =
-                square_to_disk((cell[0] as f64 + 0.5) * inv, (cell[1] as f64 + 0.5) * inv);
+            let (dx, dy) = square_to_disk((cell[0] as f64 + u) * inv, (cell[1] as f64 + v) * inv);
             let z = (1.0 - dx * dx - dy * dy).max(0.0).sqrt();
             Dir::from_xyz(-dx, -dy, self.in_sign * z).unwrap_or(Dir::FRONT_NORMAL)
         }
@@ -699,6 +749,16 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
                 continue; // the unused upper half of dimension 0 stays zero
             }
             let inc = self.incident_dir(&cell);
+            if self.sampling == Sampling::Radiance {
+                let plane = self.radiance_plane(&cell, inc, x0 + s)?;
+                let base = li * out_block;
+                for a in 0..s {
+                    for b in 0..s {
+                        vals[base + a * s + b] = plane[(x0 + a) * n + y0 + b] as f32;
+                    }
+                }
+                continue;
+            }
             // Centres with a one-cell margin, for the neighbour test.
             let ox0 = x0.saturating_sub(1);
             let oy0 = y0.saturating_sub(1);
@@ -723,9 +783,14 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
                     let v = centre[ga * h + gb];
                     let mut v_out = v;
                     if self.supersample {
+                        let radiance = self.sampling == Sampling::Radiance;
                         let differs = |u: f64| {
-                            let m = v.abs().max(u.abs());
-                            m > 0.0 && (v - u).abs() > 0.35 * m
+                            if radiance {
+                                (v - u).abs() > 0.35 * 0.5 * (v + u)
+                            } else {
+                                let m = v.abs().max(u.abs());
+                                m > 0.0 && (v - u).abs() > 0.35 * m
+                            }
                         };
                         let mut flag = false;
                         if ga > 0 {
@@ -741,18 +806,7 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
                             flag |= differs(centre[ga * h + gb + 1]);
                         }
                         if flag {
-                            let mut sum = 0.0;
-                            for u in 0..8 {
-                                for t in 0..8 {
-                                    let o = square_to_dir_on(
-                                        ((x0 + a) as f64 + (u as f64 + 0.5) / 8.0) * inv,
-                                        ((y0 + b) as f64 + (t as f64 + 0.5) / 8.0) * inv,
-                                        self.out_sign,
-                                    );
-                                    sum += self.call(inc, o)?;
-                                }
-                            }
-                            v_out = sum / 64.0;
+                            v_out = self.cell_mean(&cell, inc, x0 + a, y0 + b)?;
                         }
                     }
                     vals[base + a * s + b] = v_out as f32;
@@ -762,6 +816,102 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
         Ok(vals)
     }
 }
+
+impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
+    /// The outgoing plane of incident cell `cell` as [`Sampling::Radiance`] fills it, for
+    /// outgoing rows `0..rows` (the rest holds centre values): centre values first, then one
+    /// pass in row-major order (outgoing x slowest) that replaces a steep cell by its mean at
+    /// once, so a cell's later neighbours are tested against that mean, not its centre value
+    /// (RADIANCE flags cells whose pairs with their centre-valued neighbours are all below the
+    /// threshold, next to a replaced one).
+    fn radiance_plane(&self, cell: &[usize], inc: Dir, rows: usize) -> Result<Vec<f64>, TreeError> {
+        let n = self.n;
+        let inv = 1.0 / n as f64;
+        let mut v = vec![0f64; n * n];
+        for a in 0..n {
+            for b in 0..n {
+                let o = square_to_dir_on(
+                    (a as f64 + 0.5) * inv,
+                    (b as f64 + 0.5) * inv,
+                    self.out_sign,
+                );
+                v[a * n + b] = self.call(inc, o)?;
+            }
+        }
+        if !self.supersample {
+            return Ok(v);
+        }
+        let steep = |x: f64, u: f64| (x - u).abs() > 0.35 * 0.5 * (x + u);
+        for a in 0..rows.min(n) {
+            for b in 0..n {
+                let x = v[a * n + b];
+                let mut flag = false;
+                if a > 0 {
+                    flag |= steep(x, v[(a - 1) * n + b]);
+                }
+                if a + 1 < n {
+                    flag |= steep(x, v[(a + 1) * n + b]);
+                }
+                if b > 0 {
+                    flag |= steep(x, v[a * n + b - 1]);
+                }
+                if b + 1 < n {
+                    flag |= steep(x, v[a * n + b + 1]);
+                }
+                if flag {
+                    v[a * n + b] = self.cell_mean(cell, inc, a, b)?;
+                }
+            }
+        }
+        Ok(v)
+    }
+
+    /// The mean of a steep cell: outgoing cell `(oa, ob)` at 8 × 8 sub-cell centres, with the
+    /// incident direction `inc` held ([`Sampling::CellCentres`]) or at the 4 × 4 sub-cell
+    /// centres of incident cell `cell` ([`Sampling::Radiance`]).
+    fn cell_mean(&self, cell: &[usize], inc: Dir, oa: usize, ob: usize) -> Result<f64, TreeError> {
+        let inv = 1.0 / self.n as f64;
+        let (ni, no) = match self.sampling {
+            Sampling::CellCentres => (1, 8),
+            Sampling::Radiance => (SUB_IN, SUB_OUT),
+        };
+        let mut incs = Vec::with_capacity(ni * ni);
+        for p in 0..ni {
+            for q in 0..ni {
+                incs.push(match self.sampling {
+                    Sampling::CellCentres => inc,
+                    Sampling::Radiance => self.incident_at(
+                        cell,
+                        (p as f64 + 0.5) / ni as f64,
+                        (q as f64 + 0.5) / ni as f64,
+                    ),
+                });
+            }
+        }
+        let mut sum = 0.0;
+        for &i in &incs {
+            for u in 0..no {
+                for t in 0..no {
+                    let o = square_to_dir_on(
+                        (oa as f64 + (u as f64 + 0.5) / no as f64) * inv,
+                        (ob as f64 + (t as f64 + 0.5) / no as f64) * inv,
+                        self.out_sign,
+                    );
+                    sum += self.call(i, o)?;
+                }
+            }
+        }
+        Ok(sum / (no * no * incs.len()) as f64)
+    }
+}
+
+/// Sub-cell centres per dimension of a steep cell's mean under [`Sampling::Radiance`]:
+/// incident (x and y) and outgoing (square x and y). RADIANCE's 64 random samples are an
+/// unbiased estimate of the 4-D cell mean; with 2 × 2 incident centres goniod's midpoint
+/// rule fell measurably below it on Walter lobes (mean difference −0.2 to −0.5 of RADIANCE's
+/// sampling sigma, `tests/interop_ttree_sampling.rs`), with 4 × 4 the bias is gone.
+const SUB_IN: usize = 4;
+const SUB_OUT: usize = 8;
 
 /// Index of a box value at local coordinates `c` (row-major, dimension 0 slowest).
 fn local_index(c: &[usize; 4], nd: usize, s: usize) -> usize {
@@ -863,10 +1013,12 @@ fn build_local(
 
 impl TensorTree {
     /// Builds a rank-3 (isotropic) tree for `component` from `f(incident, outgoing)`,
-    /// sampled like `bsdf2ttree -t3 -g log2_res`: each cell's value is `f` at the centre of
-    /// its incident cell (dimension 0) and of its outgoing cell, with outgoing cells that
-    /// differ by more than 35% from a neighbour averaged over 8 × 8 sub-cell centres. `f` is
-    /// only called with incident vectors in the plane phi = 180 degrees (the tree's frame).
+    /// with goniod's own [`Sampling::CellCentres`], close to `bsdf2ttree -t3 -g log2_res`
+    /// ([`TensorTree::from_fn_sampled`] with [`Sampling::Radiance`] is the exact match): each
+    /// cell's value is `f` at the centre of its incident cell (dimension 0) and of its
+    /// outgoing cell, with outgoing cells that differ by more than 35% from a neighbour
+    /// averaged over 8 × 8 sub-cell centres. `f` is only called with incident vectors in the
+    /// plane phi = 180 degrees (the tree's frame).
     ///
     /// Memory stays bounded: the grid is evaluated in dense boxes of at most 2^20 values, in
     /// parallel, and each box is pruned into its subtree at once. Percentile pruning needs the
@@ -880,7 +1032,15 @@ impl TensorTree {
     where
         F: Fn(Dir, Dir) -> f64 + Sync,
     {
-        Self::build(3, component, opts, &f, BOX_VALUES, CACHE_VALUES)
+        Self::build(
+            3,
+            component,
+            opts,
+            Sampling::CellCentres,
+            &f,
+            BOX_VALUES,
+            CACHE_VALUES,
+        )
     }
 
     /// Builds a rank-4 (anisotropic) tree; see [`TensorTree::from_fn_rank3`]. Incident cells
@@ -893,13 +1053,51 @@ impl TensorTree {
     where
         F: Fn(Dir, Dir) -> f64 + Sync,
     {
-        Self::build(4, component, opts, &f, BOX_VALUES, CACHE_VALUES)
+        Self::build(
+            4,
+            component,
+            opts,
+            Sampling::CellCentres,
+            &f,
+            BOX_VALUES,
+            CACHE_VALUES,
+        )
     }
 
+    /// Builds a rank-3 or rank-4 tree with the chosen [`Sampling`]: `from_fn_rank3` and
+    /// `from_fn_rank4` are this with [`Sampling::CellCentres`]; [`Sampling::Radiance`]
+    /// gives the tree `bsdf2ttree -t3`/`-t4` builds from the same function (up to its
+    /// random super-sampling noise).
+    pub fn from_fn_sampled<F>(
+        rank: usize,
+        component: Component,
+        opts: &TreeOptions,
+        sampling: Sampling,
+        f: F,
+    ) -> Result<TensorTree, TreeError>
+    where
+        F: Fn(Dir, Dir) -> f64 + Sync,
+    {
+        if rank != 3 && rank != 4 {
+            return Err(TreeError::Rank(rank));
+        }
+        Self::build(
+            rank,
+            component,
+            opts,
+            sampling,
+            &f,
+            BOX_VALUES,
+            CACHE_VALUES,
+        )
+    }
+
+    #[allow(clippy::too_many_arguments)]
     fn build<F>(
         rank: usize,
         component: Component,
         opts: &TreeOptions,
+        sampling: Sampling,
         f: &F,
         box_limit: usize,
         cache_limit: usize,
@@ -922,6 +1120,7 @@ impl TensorTree {
             in_sign: component.source.sign(),
             out_sign: component.detector().sign(),
             supersample: opts.supersample,
+            sampling,
             f,
         };
         let per_dim = n / s;
@@ -965,7 +1164,13 @@ impl TensorTree {
                 }
                 let k = ((p / 100.0) * (ms.len() - 1) as f64).round() as usize;
                 let (_, thr, _) = ms.select_nth_unstable_by(k, |a, b| a.total_cmp(b));
-                let thr = *thr as f64;
+                let mut thr = *thr as f64;
+                if sampling == Sampling::Radiance {
+                    // rttree_reduce takes its threshold from a histogram of m in bins of
+                    // 1/75: the upper edge of the bin holding the percentile (found with
+                    // RADIANCE's own rttree_reduce on Walter trees at -t 50..99).
+                    thr = ((thr * 75.0).floor() + 1.0) / 75.0;
+                }
                 (Rule::Threshold(thr), if keep { Some(cache) } else { None })
             }
         };
@@ -1269,14 +1474,136 @@ mod tests {
             supersample: true,
             prune: Prune::Percentile(60.0),
         };
-        for rank in [3, 4] {
-            let one = TensorTree::build(rank, c, &opts, &f, usize::MAX, usize::MAX).unwrap();
-            let cached = TensorTree::build(rank, c, &opts, &f, 16, usize::MAX).unwrap();
-            let twice = TensorTree::build(rank, c, &opts, &f, 16, 0).unwrap();
-            assert_eq!(one, cached, "rank {rank}");
-            assert_eq!(one, twice, "rank {rank}");
+        for (rank, sm) in [3, 4]
+            .into_iter()
+            .flat_map(|r| [(r, Sampling::CellCentres), (r, Sampling::Radiance)])
+        {
+            let one = TensorTree::build(rank, c, &opts, sm, &f, usize::MAX, usize::MAX).unwrap();
+            let cached = TensorTree::build(rank, c, &opts, sm, &f, 16, usize::MAX).unwrap();
+            let twice = TensorTree::build(rank, c, &opts, sm, &f, 16, 0).unwrap();
+            assert_eq!(one, cached, "rank {rank} {sm:?}");
+            assert_eq!(one, twice, "rank {rank} {sm:?}");
             assert!(matches!(one.root(), Node::Branch(_)));
         }
+    }
+
+    /// Cell centre positions of a rank-3 tree at 2^g cells per dimension.
+    fn centre3(g: u32, k: usize, a: usize, b: usize) -> [f64; 4] {
+        let n = (1usize << g) as f64;
+        let c = |i: usize| (i as f64 + 0.5) / n;
+        [c(k), c(a), c(b), 0.0]
+    }
+
+    #[test]
+    fn radiance_sampling_evaluates_radiances_vectors() {
+        // What `bsdf2ttree -t3 -g 3 -t -1 -f p.cal p` stored for `p = 10 + coordinate`
+        // (4 significant digits): incident x, y, z per incident row, outgoing x along the
+        // first outgoing row. The y offset zig-zags: -1/16 on even rows, +1/16 on odd ones.
+        let c = Component::new(Side::Front, Hemisphere::Reflection);
+        let opts = TreeOptions {
+            log2_res: 3,
+            supersample: true,
+            prune: Prune::None,
+        };
+        let build = |f: fn(Dir, Dir) -> f64| {
+            TensorTree::from_fn_sampled(3, c, &opts, Sampling::Radiance, move |i, o| 10.0 + f(i, o))
+                .unwrap()
+        };
+        let (tx, ty, tz) = (
+            build(|i, _| i.x()),
+            build(|i, _| i.y()),
+            build(|i, _| i.z()),
+        );
+        let radiance_x = [9.125, 9.375, 9.625, 9.875];
+        let radiance_y = [9.938, 10.06, 9.938, 10.06];
+        let radiance_z = [10.48, 10.78, 10.92, 10.99];
+        for k in 0..4 {
+            let p = centre3(3, k, 2, 5);
+            for (t, want) in [
+                (&tx, radiance_x[k]),
+                (&ty, radiance_y[k]),
+                (&tz, radiance_z[k]),
+            ] {
+                assert!(
+                    (t.lookup(&p) - want).abs() <= 5e-3,
+                    "row {k}: {}",
+                    t.lookup(&p)
+                );
+            }
+        }
+        let tox = build(|_, o| o.x());
+        let radiance_ox = [9.381, 9.259, 9.174, 9.131, 9.131, 9.174, 9.259, 9.381];
+        for (b, want) in radiance_ox.iter().enumerate() {
+            let v = tox.lookup(&centre3(3, 1, 0, b));
+            assert!((v - want).abs() <= 5e-3, "outgoing (0, {b}): {v}");
+        }
+        // goniod's own sampling stays in the plane.
+        let plain = TensorTree::from_fn_rank3(c, &opts, |i, _| 10.0 + i.y()).unwrap();
+        assert_eq!(plain.lookup(&centre3(3, 0, 2, 5)), 10.0);
+    }
+
+    #[test]
+    fn radiance_steepness_is_35_percent_of_the_pair_mean_in_scan_order() {
+        // One outgoing cell (6, 3) of 8 raised by a factor x; a ripple inside every cell
+        // shows which cells were averaged. RADIANCE flags the cell and its 4 neighbours when
+        // x > 1.175/0.825 (between 1.4235 and 1.4250 in bsdf2ttree), none below.
+        let c = Component::new(Side::Front, Hemisphere::Reflection);
+        let opts = |supersample| TreeOptions {
+            log2_res: 3,
+            supersample,
+            prune: Prune::None,
+        };
+        let f = |x: f64| {
+            move |_: Dir, o: Dir| {
+                let (sx, sy) = crate::bsdf::shirley_chiu::dir_to_square(o);
+                let raised = (sx * 8.0).floor() == 6.0 && (sy * 8.0).floor() == 3.0;
+                let fr = sx * 8.0 - (sx * 8.0).floor();
+                let base = if raised { x } else { 1.0 };
+                base * (1.0 + 0.2 * fr.powi(3))
+            }
+        };
+        for (x, want) in [(1.4235, 0), (1.4250, 5)] {
+            let t =
+                TensorTree::from_fn_sampled(3, c, &opts(true), Sampling::Radiance, f(x)).unwrap();
+            let centre =
+                TensorTree::from_fn_sampled(3, c, &opts(false), Sampling::Radiance, f(x)).unwrap();
+            let mut averaged = Vec::new();
+            for a in 0..8 {
+                for b in 0..8 {
+                    let p = centre3(3, 2, a, b);
+                    if t.lookup(&p) != centre.lookup(&p) {
+                        averaged.push((a, b));
+                    }
+                }
+            }
+            assert_eq!(averaged.len(), want, "x {x}: {averaged:?}");
+            if want > 0 {
+                assert_eq!(averaged, [(5, 3), (6, 2), (6, 3), (6, 4), (7, 3)]);
+                // The ripple's mean 1 + 0.2/4 replaces its centre value 1 + 0.2/8.
+                let v = t.lookup(&centre3(3, 2, 5, 3));
+                assert!((v - 1.05).abs() < 2e-3, "{v}");
+            }
+        }
+        // Scan order: cell B = (0, 1) is within 35% of all its neighbours' centre values,
+        // but its earlier neighbour A = (0, 0) is averaged first (against (1, 0) = 2) and
+        // A's mean 2 is more than 35% from B's 1.3, so B is averaged too.
+        let g = |_: Dir, o: Dir| {
+            let (sx, sy) = crate::bsdf::shirley_chiu::dir_to_square(o);
+            let (a, b) = ((sx * 8.0).floor() as i32, (sy * 8.0).floor() as i32);
+            let q = 12.0 * (sy * 8.0 - b as f64 - 0.5).powi(2); // 0 at the centre, mean 1
+            match (a, b) {
+                (0, 0) => 1.0 + q,
+                (1, 0) => 2.0,
+                _ => 1.3 * (1.0 + 0.1 * q),
+            }
+        };
+        let t = TensorTree::from_fn_sampled(3, c, &opts(true), Sampling::Radiance, g).unwrap();
+        let (a, b) = (centre3(3, 1, 0, 0), centre3(3, 1, 0, 1));
+        assert!((t.lookup(&a) - 2.0).abs() < 0.02, "A {}", t.lookup(&a));
+        assert!((t.lookup(&b) - 1.43).abs() < 0.01, "B {}", t.lookup(&b));
+        // goniod's own rule tests against centre values only: B stays at its centre value.
+        let own = TensorTree::from_fn_rank3(c, &opts(true), g).unwrap();
+        assert!((own.lookup(&b) - 1.3).abs() < 1e-6, "B {}", own.lookup(&b));
     }
 
     #[test]

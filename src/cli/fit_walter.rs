@@ -2,12 +2,12 @@
 //! files to the Walter model (see `goniod::fit::walter` for the method).
 
 use anyhow::{bail, Context, Result};
-use goniod::bsdf::ttree::{TensorTree, TreeOptions};
 use goniod::bsdf::walter::WalterModel;
 use goniod::bsdf::Bsdf;
+use goniod::fit::export;
 use goniod::fit::walter::{fit, FitOptions, Objective, WalterFit};
 use goniod::formats::pabopto::{self, ReadOptions};
-use goniod::formats::xml::{self, Metadata, XmlBsdf};
+use goniod::formats::xml::{self, Metadata};
 use std::io::{BufReader, Write};
 use std::path::{Path, PathBuf};
 
@@ -127,9 +127,12 @@ fn report(fit: &WalterFit, out: &Path) {
 pub fn write_cal(path: &Path, model: &WalterModel) -> Result<()> {
     std::fs::write(path, model.to_cal())
         .with_context(|| format!("cannot write {}", path.display()))?;
+    // bsdf2ttree's own words, checked by probing: by default (`+backward`) it writes the
+    // blocks for a source on +Z (goniod's front); `+forward` adds those for a source on -Z
+    // (goniod's back), and `-backward` drops the +Z ones.
     let dirs = match (model.front.is_some(), model.back.is_some()) {
-        (true, true) => " +backward",
-        (false, true) => " -forward +backward",
+        (true, true) => " +forward",
+        (false, true) => " +forward -backward",
         _ => "",
     };
     println!("wrote {}; rebuild in RADIANCE with:", path.display());
@@ -140,22 +143,14 @@ pub fn write_cal(path: &Path, model: &WalterModel) -> Result<()> {
     Ok(())
 }
 
-/// Samples the model into a TensorTree3 XML, one tree per component it holds.
+/// Samples the model into a TensorTree3 XML, one tree per component it holds, as
+/// `bsdf2ttree -t3 -g log2_res` samples the `--cal` file's function (see
+/// `goniod::fit::export::tensor_tree_xml`), so the two trees hold the same values.
 pub fn write_ttree(path: &Path, model: &WalterModel, log2_res: u32) -> Result<()> {
-    let opts = TreeOptions {
-        log2_res,
-        ..TreeOptions::default()
-    };
-    let mut trees = Vec::new();
-    for c in model.components() {
-        let t = TensorTree::from_fn_rank3(c, &opts, |i, o| model.eval(i, o))
-            .with_context(|| format!("building the {c} tree"))?;
-        trees.push((c, t));
-    }
-    if trees.is_empty() {
+    if model.components().is_empty() {
         bail!("the fitted model has no component with a nonzero weight; no tree to write");
     }
-    let x = XmlBsdf::new_ttree(&Metadata::default(), trees)?;
+    let x = export::tensor_tree_xml(model, 3, log2_res, &Metadata::default())?;
     let mut f =
         std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     xml::write(&x, &mut f).with_context(|| format!("cannot write {}", path.display()))?;

@@ -7,7 +7,7 @@
 //! across the builder's boxes, `fit::ward::output`) uses the same builder, error type and
 //! XML wrapping as everything else.
 
-use crate::bsdf::ttree::{TensorTree, TreeOptions};
+use crate::bsdf::ttree::{Sampling, TensorTree, TreeOptions};
 use crate::bsdf::{Bsdf, Component, Dir};
 use crate::formats::xml::{self, Metadata, XmlBsdf};
 
@@ -26,11 +26,27 @@ pub enum ExportError {
 }
 
 /// One tree per component in `components` (rank 3 or 4), each sampled from the function
-/// `eval_for(component)` returns.
+/// `eval_for(component)` returns, with goniod's own [`Sampling::CellCentres`].
 pub fn trees_with<E, F>(
     components: &[Component],
     rank: u32,
     opts: &TreeOptions,
+    eval_for: E,
+) -> Result<Vec<(Component, TensorTree)>, ExportError>
+where
+    E: Fn(Component) -> F,
+    F: Fn(Dir, Dir) -> f64 + Sync,
+{
+    trees_sampled(components, rank, opts, Sampling::CellCentres, eval_for)
+}
+
+/// As [`trees_with`], with the sampling chosen: [`Sampling::Radiance`] for an analytic model
+/// whose tree must match what `bsdf2ttree -f` builds from the model's .cal file.
+pub fn trees_sampled<E, F>(
+    components: &[Component],
+    rank: u32,
+    opts: &TreeOptions,
+    sampling: Sampling,
     eval_for: E,
 ) -> Result<Vec<(Component, TensorTree)>, ExportError>
 where
@@ -43,14 +59,12 @@ where
     let mut trees = Vec::with_capacity(components.len());
     for &c in components {
         let f = eval_for(c);
-        let t = if rank == 4 {
-            TensorTree::from_fn_rank4(c, opts, f)
-        } else {
-            TensorTree::from_fn_rank3(c, opts, f)
-        }
-        .map_err(|e| ExportError::Tree {
-            component: c,
-            message: e.to_string(),
+        let rank = if rank == 4 { 4 } else { 3 };
+        let t = TensorTree::from_fn_sampled(rank, c, opts, sampling, f).map_err(|e| {
+            ExportError::Tree {
+                component: c,
+                message: e.to_string(),
+            }
         })?;
         trees.push((c, t));
     }
@@ -67,6 +81,11 @@ pub fn trees_xml(
 
 /// One tree per component the model holds (rank 3 for isotropic models, 4 otherwise), at
 /// `2^log2_res` cells per dimension, wrapped as an LBNL XML document.
+///
+/// The model is sampled as `bsdf2ttree -t3`/`-t4 -g log2_res` samples a function
+/// ([`Sampling::Radiance`], default pruning at the 90th percentile), so an analytic model's
+/// tree is the one RADIANCE builds from its .cal file (the Walter fit's `--ttree`, job and
+/// comparison trees).
 pub fn tensor_tree_xml(
     model: &dyn Bsdf,
     rank: u32,
@@ -77,7 +96,7 @@ pub fn tensor_tree_xml(
         log2_res,
         ..TreeOptions::default()
     };
-    let trees = trees_with(&model.components(), rank, &opts, |_| {
+    let trees = trees_sampled(&model.components(), rank, &opts, Sampling::Radiance, |_| {
         |i: Dir, o: Dir| model.eval(i, o)
     })?;
     trees_xml(meta, trees)
