@@ -11,7 +11,13 @@
 //!    refines them. The lobe is subtracted and the next peak is sought, so a non-Gaussian peak
 //!    (a GGX tail, an elongated redirecting lobe) becomes a few lobes. The search stops when
 //!    the next candidate is not clearly above its surroundings and the noise.
-//! 2. **Background.** What remains is averaged on an equal-solid-angle grid (Lambert azimuthal
+//! 2. **Tails.** Around the strongest peak a ladder of broader and narrower isotropic lobes
+//!    is offered, and all peak heights are refitted with it by non-negative least squares in
+//!    relative error ([`fit_tails`]): a microfacet (GGX) peak's power-law tail, which the
+//!    Gaussian peaks miss by 2-6x, is then followed by lobes instead of being smeared by the
+//!    background grid. Kept only where it clearly improves the fit (a Gaussian beam keeps its
+//!    peak lobes as they were).
+//! 3. **Background.** What remains is averaged on an equal-solid-angle grid (Lambert azimuthal
 //!    then Shirley-Chiu), so noise and small negative values average out; cells without
 //!    samples (the sample holder, the retro-reflection blind zone) are filled from their
 //!    neighbours for a few cells, beyond that left empty. A quadtree merges smooth blocks and
@@ -613,6 +619,10 @@ fn joint_amplitudes(pts: &[DVec3], vals: &[f64], lobes: &mut Vec<Lobe>) {
 /// Growth of sigma from one tail rung to the next.
 pub const TAIL_RATIO: f64 = 1.5;
 
+/// Tail lobes are kept only when they bring the fit's objective to at most this fraction
+/// of what the peaks alone reach.
+const TAIL_MIN_GAIN: f64 = 0.5;
+
 /// Broadest tail lobe, degrees: beyond it the background grid resolves the shape.
 const TAIL_MAX_SIGMA_DEG: f64 = 40.0;
 
@@ -693,7 +703,7 @@ fn fit_tails(
         return;
     }
     let abs_w = sw / swy2;
-    let (g, b) = pts
+    let (g, b, c) = pts
         .par_iter()
         .zip(vals.par_iter())
         .zip(cells.par_iter())
@@ -702,9 +712,10 @@ fn fit_tails(
                 (
                     nalgebra::DMatrix::<f64>::zeros(m, m),
                     nalgebra::DVector::<f64>::zeros(m),
+                    0.0,
                 )
             },
-            |(mut g, mut b), ((w, &y), &cell)| {
+            |(mut g, mut b, mut c), ((w, &y), &cell)| {
                 let scale = y.max(0.0) + eps * w.z.abs();
                 let wt = (1.0 / (scale * scale) + abs_w) / count[cell].max(1) as f64;
                 let row = nalgebra::DVector::<f64>::from_iterator(
@@ -716,7 +727,8 @@ fn fit_tails(
                 );
                 g.ger(wt, &row, &row, 1.0);
                 b.axpy(wt * y, &row, 1.0);
-                (g, b)
+                c += wt * y * y;
+                (g, b, c)
             },
         )
         .reduce(
@@ -724,14 +736,36 @@ fn fit_tails(
                 (
                     nalgebra::DMatrix::<f64>::zeros(m, m),
                     nalgebra::DVector::<f64>::zeros(m),
+                    0.0,
                 )
             },
-            |(g1, b1), (g2, b2)| (g1 + g2, b1 + b2),
+            |(g1, b1, c1), (g2, b2, c2)| (g1 + g2, b1 + b2, c1 + c2),
         );
     let Some(x) = nnls_gram(&g, &b) else {
         return;
     };
     if !x[..m - 1].iter().any(|&v| v > 0.0) {
+        return;
+    }
+    // The same objective with the peaks' heights (and the diffuse column) alone: a peak that
+    // is Gaussian to begin with (a redirecting film's beam) gains little from tail lobes,
+    // which would only add lobes to transport and to every tree cell. Keep the tails only
+    // where they cut the objective by a clear factor.
+    let objective = |x: &[f64]| -> f64 {
+        let xv = nalgebra::DVector::<f64>::from_column_slice(x);
+        c - 2.0 * b.dot(&xv) + xv.dot(&(&g * &xv))
+    };
+    let base: Vec<usize> = (0..npeaks).chain(std::iter::once(m - 1)).collect();
+    let sub_g = g.select_rows(base.iter()).select_columns(base.iter());
+    let sub_b = b.select_rows(base.iter());
+    let mut x_base = vec![0.0; m];
+    if let Some(xb) = nnls_gram(&sub_g, &sub_b) {
+        for (k, &j) in base.iter().enumerate() {
+            x_base[j] = xb[k];
+        }
+    }
+    let (j_full, j_base) = (objective(&x), objective(&x_base));
+    if j_full.is_nan() || j_full > TAIL_MIN_GAIN * j_base {
         return;
     }
     let mut out = Vec::with_capacity(m);
@@ -1198,6 +1232,51 @@ mod tests {
                 let (a, b) = (hemisphere_fraction(z, r2), hemisphere_fraction_exact(z, r2));
                 assert!((a - b).abs() < 2e-3, "z {z} r2 {r2}: {a} vs {b}");
             }
+        }
+    }
+
+    #[test]
+    fn nnls_matches_brute_force_over_supports() {
+        // Small problems with a few negative unconstrained solutions: the best of all
+        // 2^m supports (each solved unconstrained, kept if non-negative) is the optimum.
+        for seed in 0..20u64 {
+            let (rows, m) = (12, 5);
+            let a = nalgebra::DMatrix::<f64>::from_fn(rows, m, |i, j| {
+                super::super::synth::gauss(seed, (i * m + j) as u64)
+            });
+            let y = nalgebra::DVector::<f64>::from_fn(rows, |i, _| {
+                super::super::synth::gauss(seed + 100, i as u64)
+            });
+            let g = a.transpose() * &a;
+            let b = a.transpose() * &y;
+            let x = nnls_gram(&g, &b).unwrap();
+            let obj =
+                |x: &[f64]| (&a * nalgebra::DVector::from_column_slice(x) - &y).norm_squared();
+            assert!(x.iter().all(|&v| v >= 0.0));
+            let mut best = f64::INFINITY;
+            for mask in 0u32..(1 << m) {
+                let set: Vec<usize> = (0..m).filter(|&j| mask >> j & 1 == 1).collect();
+                let mut xs = vec![0.0; m];
+                if !set.is_empty() {
+                    let sub = a.select_columns(set.iter());
+                    let Some(z) = (sub.transpose() * &sub).lu().solve(&(sub.transpose() * &y))
+                    else {
+                        continue;
+                    };
+                    if z.iter().any(|&v| v < 0.0) {
+                        continue;
+                    }
+                    for (k, &j) in set.iter().enumerate() {
+                        xs[j] = z[k];
+                    }
+                }
+                best = best.min(obj(&xs));
+            }
+            assert!(
+                obj(&x) <= best * (1.0 + 1e-8) + 1e-12,
+                "seed {seed}: {} vs {best}",
+                obj(&x)
+            );
         }
     }
 
