@@ -43,6 +43,10 @@ pub struct Args {
     /// moves by more than REL relative).
     #[arg(long, default_value = "radiance")]
     pub prune: String,
+    /// Weight of RADIANCE's image-neighbourhood term in the transport costs (0: off, the
+    /// default; RADIANCE uses 0.1).
+    #[arg(long, default_value_t = 0.0)]
+    pub neighbourhood_cost: f64,
     /// Stratified samples per side of each Klems patch (incident and outgoing).
     #[arg(long, default_value_t = 3)]
     pub klems_strata: usize,
@@ -135,8 +139,15 @@ pub fn run(args: Args) -> Result<()> {
     let sets = read_sets(&args.files, args.flip)?;
     let read_s = t0.elapsed().as_secs_f64();
     let samples: usize = sets.iter().map(|s| s.samples.len()).sum();
+    if !(args.neighbourhood_cost.is_finite() && args.neighbourhood_cost >= 0.0) {
+        bail!(
+            "--neighbourhood-cost must be a finite number >= 0, got {}",
+            args.neighbourhood_cost
+        );
+    }
     let opts = WardOptions {
         symmetry,
+        neighbourhood_cost: args.neighbourhood_cost,
         ..WardOptions::default()
     };
     let (model, report) = ward::fit(&sets, &opts)?;

@@ -11,9 +11,11 @@
 //! three directions, which on an edge reduces to the slerp. Vertex numbering is canonical
 //! (sorted by theta, phi), so the choice of `a` never depends on file order.
 //!
-//! Costs are `angle(d_i, d_j)^2 + (r_i - r_j)^2` (REFERENCE §5) without RADIANCE's image
-//! neighbourhood term: goniod's lobes are few and fitted, not grid cells, so there is no
-//! image to compare.
+//! Costs are `angle(d_i, d_j)^2 + (r_i - r_j)^2` (REFERENCE §5). RADIANCE's image
+//! neighbourhood term is available ([`plan_between_weighted`], `WardOptions::neighbourhood_cost`,
+//! `goniod fit ward --neighbourhood-cost`) but off by default: on the frosted-glass and
+//! redirecting-film bench files it changed the model's truth error at unmeasured incidences by
+//! less than 1% at weight 0.1 and made it worse at 1 (docs/benchmarks.md, "Ward route").
 
 use super::lobes::{self, Lobe, LobeSet};
 use super::mesh::{stereographic, Location, Mesh, Symmetry};
@@ -57,12 +59,85 @@ fn cost(a: &Lobe, b: &Lobe) -> f64 {
 
 /// The optimal plan from lobe set `a` to lobe set `b`.
 pub fn plan_between(a: &[Lobe], b: &[Lobe]) -> Result<Plan, transport::TransportError> {
+    plan_between_weighted(a, b, 0.0)
+}
+
+/// Offsets (radians) of the neighbourhood stencil around a lobe's centre.
+const STENCIL: [f64; 2] = [0.035, 0.087]; // 2 and 5 degrees
+
+/// The neighbourhood of each lobe in its own set's image: the cube-rooted BSDF of the whole
+/// set at the lobe's centre and 2 and 5 degrees from it along the radial (away from the
+/// normal) and azimuthal directions, divided by the cube root of the set's largest value so
+/// sets of different brightness compare by shape. This is REFERENCE §5's "local
+/// neighbourhood of cube-rooted BSDF images" for lobes that are fitted rather than grid cells.
+fn neighbourhoods(set: &[Lobe]) -> Vec<[f64; 9]> {
+    let eval = |w: DVec3| -> f64 {
+        let v = lobes::dsf_to_bsdf(lobes::dsf(set, w), w);
+        v.max(0.0).cbrt()
+    };
+    let raw: Vec<[f64; 9]> = set
+        .iter()
+        .map(|l| {
+            let c = l.dir.vec();
+            let t = DVec3::new(c.x, c.y, 0.0);
+            let radial = if t.length() > 1e-6 {
+                (t - t.dot(c) * c).normalize()
+            } else {
+                let h = if c.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
+                c.cross(h).normalize()
+            };
+            let perp = c.cross(radial);
+            let mut out = [0.0; 9];
+            out[0] = eval(c);
+            let mut k = 1;
+            for &a in &STENCIL {
+                for e in [radial, -radial, perp, -perp] {
+                    out[k] = eval((c * a.cos() + e * a.sin()).normalize());
+                    k += 1;
+                }
+            }
+            out
+        })
+        .collect();
+    let top = raw
+        .iter()
+        .flat_map(|r| r.iter().copied())
+        .fold(0.0, f64::max);
+    if top > 0.0 {
+        raw.into_iter().map(|r| r.map(|v| v / top)).collect()
+    } else {
+        raw
+    }
+}
+
+/// As [`plan_between`], with `weight` times the mean squared difference of the two lobes'
+/// [`neighbourhoods`] added to each cost (RADIANCE's image term has weight 0.1).
+pub fn plan_between_weighted(
+    a: &[Lobe],
+    b: &[Lobe],
+    weight: f64,
+) -> Result<Plan, transport::TransportError> {
     let sa: Vec<f64> = a.iter().map(|l| l.volume()).collect();
     let sb: Vec<f64> = b.iter().map(|l| l.volume()).collect();
+    let (na, nb) = if weight > 0.0 {
+        (neighbourhoods(a), neighbourhoods(b))
+    } else {
+        (Vec::new(), Vec::new())
+    };
     let mut c = Vec::with_capacity(a.len() * b.len());
-    for la in a {
-        for lb in b {
-            c.push(cost(la, lb));
+    for (i, la) in a.iter().enumerate() {
+        for (j, lb) in b.iter().enumerate() {
+            let mut k = cost(la, lb);
+            if weight > 0.0 {
+                let d: f64 = na[i]
+                    .iter()
+                    .zip(&nb[j])
+                    .map(|(x, y)| (x - y) * (x - y))
+                    .sum::<f64>()
+                    / 9.0;
+                k += weight * d;
+            }
+            c.push(k);
         }
     }
     transport::solve(&sa, &sb, &c)
@@ -116,6 +191,7 @@ impl ComponentModel {
         component: Component,
         mut vertices: Vec<LobeSet>,
         forced: Option<Symmetry>,
+        neighbourhood_weight: f64,
         report: &mut FitReport,
     ) -> Result<ComponentModel, WardError> {
         let t0 = Instant::now();
@@ -202,7 +278,7 @@ impl ComponentModel {
         let solved: Vec<Planned> = edges
             .par_iter()
             .map(|&(a, b)| {
-                plan_between(&vertices[a].lobes, &vertices[b].lobes)
+                plan_between_weighted(&vertices[a].lobes, &vertices[b].lobes, neighbourhood_weight)
                     .map(|p| ((a, b), p))
                     .map_err(|source| WardError::Transport {
                         component,
@@ -770,6 +846,28 @@ impl Bsdf for WardModel {
 mod tests {
     use super::*;
     use crate::bsdf::geom::Angles;
+
+    #[test]
+    fn neighbourhood_term_pairs_lobes_by_image() {
+        // A narrow bright lobe and a broad faint one of equal volume swap places between the
+        // two sets. By angle and radius alone each lobe stays where it is (the direction
+        // change costs more than the radius change); with the image term each lobe moves to
+        // the one whose surroundings look alike.
+        let (d1, d2) = (Angles::new(30.0, 0.0).dir(), Angles::new(36.0, 0.0).dir());
+        let narrow = |d| Lobe::from_volume(d, 1f64.to_radians().powi(2), 1.0);
+        let broad = |d| Lobe::from_volume(d, 4f64.to_radians().powi(2), 1.0);
+        let a = [narrow(d1), broad(d2)];
+        let b = [broad(d1), narrow(d2)];
+        let plain = plan_between(&a, &b).unwrap();
+        assert_eq!(plain, plan_between_weighted(&a, &b, 0.0).unwrap());
+        let by_place: Vec<(usize, usize)> = plain.flows.iter().map(|f| (f.0, f.1)).collect();
+        assert_eq!(by_place, vec![(0, 0), (1, 1)]);
+        let imaged = plan_between_weighted(&a, &b, 1.0).unwrap();
+        let by_image: Vec<(usize, usize)> = imaged.flows.iter().map(|f| (f.0, f.1)).collect();
+        assert_eq!(by_image, vec![(0, 1), (1, 0)]);
+        let mass: f64 = imaged.flows.iter().map(|f| f.2).sum();
+        assert!((mass - 1.0).abs() < 1e-12);
+    }
 
     #[test]
     fn indexed_field_matches_the_plain_sum() {

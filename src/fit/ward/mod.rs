@@ -65,6 +65,9 @@ pub struct WardOptions {
     pub lobes: LobeOptions,
     /// Forced symmetry (`pabopto2bsdf -s`); `None` detects it from the phi coverage.
     pub symmetry: Option<Symmetry>,
+    /// Weight of the image-neighbourhood term in the transport costs (REFERENCE §5; RADIANCE
+    /// uses 0.1); 0 leaves costs at `angle^2 + (r_i - r_j)^2`.
+    pub neighbourhood_cost: f64,
 }
 
 /// Fit quality of one incident direction.
@@ -135,7 +138,13 @@ pub fn fit(sets: &[IncidentSet], opts: &WardOptions) -> Result<(WardModel, FitRe
             });
             report.lobes += ls.lobes.len();
         }
-        let cm = interp::ComponentModel::build(component, fitted, opts.symmetry, &mut report)?;
+        let cm = interp::ComponentModel::build(
+            component,
+            fitted,
+            opts.symmetry,
+            opts.neighbourhood_cost,
+            &mut report,
+        )?;
         report.meshes.push((
             component.name(),
             format!("{:?}", cm.symmetry),
