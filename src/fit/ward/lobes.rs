@@ -633,8 +633,9 @@ const TAIL_MAX_SIGMA_DEG: f64 = 40.0;
 /// of the energy at values 10-1000x below the peak) to the background grid, whose merged
 /// blocks turn it into a few wide blobs: 2-6x off over tens of degrees. Here a dictionary of
 /// isotropic lobes is built around the main peak, rung `k` having sigma
-/// `sigma_0 * TAIL_RATIO^k`, centred on the peak and displaced by half and one sigma both ways
-/// along the radial direction (refraction and off-specular tails are skewed that way), and all
+/// `sigma_0 * TAIL_RATIO^k`, centred on the peak, displaced by half and one sigma both ways
+/// along the radial direction (refraction and off-specular tails are skewed that way) and by
+/// half a sigma both ways across it (a lobe squeezed toward the horizon is wider in azimuth), and all
 /// heights (the peaks' and the dictionary's) are found together by non-negative least squares
 /// on every sample with weights `omega / (max(y, 0) + eps |cos|)^2`: relative error, the
 /// linearisation of a log error with floor `eps`. NNLS leaves most of the dictionary at zero;
@@ -674,9 +675,18 @@ fn fit_tails(
         if sk > smax {
             break;
         }
-        for off in [0.0, 0.5, -0.5, 1.0, -1.0] {
+        let perp = c.cross(radial);
+        for (off, e) in [
+            (0.0, radial),
+            (0.5, radial),
+            (-0.5, radial),
+            (1.0, radial),
+            (-1.0, radial),
+            (0.5, perp),
+            (-0.5, perp),
+        ] {
             let a = off * sk;
-            let d = (c * a.cos() + radial * a.sin()).normalize();
+            let d = (c * a.cos() + e * a.sin()).normalize();
             shapes.push((d, sk * sk));
         }
     }
