@@ -219,7 +219,7 @@ fn fit_and_compare(rad: &common::Radiance, thetas: &[f64], two_sided: bool) {
     );
     assert!(same.compared > 10_000, "{same:?}");
     assert!(same.median < 1e-3, "{same:?}");
-    assert!(same.p90 < 1e-2, "{same:?}");
+    assert!(same.p90 < 0.02, "{same:?}");
     assert!(same.p99 < 0.1, "{same:?}");
     // Negative control: a tree of a model with alpha_t 10% off is told apart.
     let mut off = fitted.clone();

@@ -615,7 +615,7 @@ pub enum Sampling {
     ///   (rank 3: `x` across the incident cell and `y` over `[0, 1/n)` on the row's side;
     ///   rank 4: the incident square cell). RADIANCE estimates that mean from 64 random
     ///   samples, stratified only into the 16 half-cell orthants of the 4-D cell; goniod
-    ///   computes it from 4 × 4 incident × 8 × 8 outgoing sub-cell centres. The two agree in
+    ///   computes it from 4 × 4 incident × 4 × 4 outgoing sub-cell centres. The two agree in
     ///   expectation; cell by cell they differ by RADIANCE's sampling noise, which cannot be
     ///   reproduced (its random sequence is not drand48's nor glibc random()'s in any order
     ///   we tried).
@@ -682,6 +682,10 @@ struct Grid<'f, F> {
     supersample: bool,
     sampling: Sampling,
     f: &'f F,
+    /// [`Sampling::Radiance`]: every incident cell's finished outgoing plane (`n × n`,
+    /// row-major), computed once in parallel when they fit in [`CACHE_VALUES`]; otherwise
+    /// each box recomputes the planes it needs.
+    planes: Option<Vec<Vec<f32>>>,
 }
 
 /// Upper bound on the values of one dense box (4 MB as f32).
@@ -750,11 +754,23 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
             }
             let inc = self.incident_dir(&cell);
             if self.sampling == Sampling::Radiance {
-                let plane = self.radiance_plane(&cell, inc, x0 + s)?;
                 let base = li * out_block;
-                for a in 0..s {
-                    for b in 0..s {
-                        vals[base + a * s + b] = plane[(x0 + a) * n + y0 + b] as f32;
+                let at = if n_in == 1 {
+                    cell[0]
+                } else {
+                    cell[0] * n + cell[1]
+                };
+                if let Some(p) = self.planes.as_ref().and_then(|p| p.get(at)) {
+                    for a in 0..s {
+                        let row = &p[(x0 + a) * n + y0..(x0 + a) * n + y0 + s];
+                        vals[base + a * s..base + a * s + s].copy_from_slice(row);
+                    }
+                } else {
+                    let plane = self.radiance_plane(&cell, inc, x0 + s)?;
+                    for a in 0..s {
+                        for b in 0..s {
+                            vals[base + a * s + b] = plane[(x0 + a) * n + y0 + b] as f32;
+                        }
                     }
                 }
                 continue;
@@ -866,24 +882,25 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
         Ok(v)
     }
 
-    /// The mean of a steep cell: outgoing cell `(oa, ob)` at 8 × 8 sub-cell centres, with the
-    /// incident direction `inc` held ([`Sampling::CellCentres`]) or at the 4 × 4 sub-cell
-    /// centres of incident cell `cell` ([`Sampling::Radiance`]).
+    /// The mean of a steep cell: outgoing cell `(oa, ob)` at 8 × 8 sub-cell centres with the
+    /// incident direction `inc` held ([`Sampling::CellCentres`]), or at 4 × 4 outgoing and
+    /// 4 × 4 incident sub-cell centres of incident cell `cell` ([`Sampling::Radiance`]).
     fn cell_mean(&self, cell: &[usize], inc: Dir, oa: usize, ob: usize) -> Result<f64, TreeError> {
         let inv = 1.0 / self.n as f64;
-        let (ni, no) = match self.sampling {
-            Sampling::CellCentres => (1, 8),
-            Sampling::Radiance => (SUB_IN, SUB_OUT),
+        let (nx, ny, no) = match self.sampling {
+            Sampling::CellCentres => (1, 1, 8),
+            Sampling::Radiance if self.rank == 3 => (SUB_IN_X, SUB_IN_Y, SUB_OUT),
+            Sampling::Radiance => (SUB_IN_X, SUB_IN_X, SUB_OUT),
         };
-        let mut incs = Vec::with_capacity(ni * ni);
-        for p in 0..ni {
-            for q in 0..ni {
+        let mut incs = Vec::with_capacity(nx * ny);
+        for p in 0..nx {
+            for q in 0..ny {
                 incs.push(match self.sampling {
                     Sampling::CellCentres => inc,
                     Sampling::Radiance => self.incident_at(
                         cell,
-                        (p as f64 + 0.5) / ni as f64,
-                        (q as f64 + 0.5) / ni as f64,
+                        (p as f64 + 0.5) / nx as f64,
+                        (q as f64 + 0.5) / ny as f64,
                     ),
                 });
             }
@@ -907,11 +924,14 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
 
 /// Sub-cell centres per dimension of a steep cell's mean under [`Sampling::Radiance`]:
 /// incident (x and y) and outgoing (square x and y). RADIANCE's 64 random samples are an
-/// unbiased estimate of the 4-D cell mean; with 2 × 2 incident centres goniod's midpoint
-/// rule fell measurably below it on Walter lobes (mean difference −0.2 to −0.5 of RADIANCE's
-/// sampling sigma, `tests/interop_ttree_sampling.rs`), with 4 × 4 the bias is gone.
-const SUB_IN: usize = 4;
-const SUB_OUT: usize = 8;
+/// unbiased estimate of the 4-D cell mean; goniod's midpoint rule falls slightly below it on
+/// Walter lobes (mean difference in units of RADIANCE's sampling sigma, over the super-sampled
+/// cells of `tests/interop_ttree_sampling.rs`): 2 × 2 incident × 8 × 8 outgoing −0.2 to −0.5;
+/// 4 × 4 × 4 × 4 (256 calls, chosen) −0.13 to −0.17; 4 × 4 × 8 × 8 (1024 calls, 4× the
+/// cost) −0.05 to −0.1. Incident resolution matters more than outgoing.
+const SUB_IN_X: usize = 4;
+const SUB_IN_Y: usize = 4;
+const SUB_OUT: usize = 4;
 
 /// Index of a box value at local coordinates `c` (row-major, dimension 0 slowest).
 fn local_index(c: &[usize; 4], nd: usize, s: usize) -> usize {
@@ -1113,7 +1133,7 @@ impl TensorTree {
         while s > 2 && s.pow(rank as u32) > box_limit {
             s /= 2;
         }
-        let grid = Grid {
+        let mut grid = Grid {
             rank,
             n,
             s,
@@ -1122,7 +1142,30 @@ impl TensorTree {
             supersample: opts.supersample,
             sampling,
             f,
+            planes: None,
         };
+        if sampling == Sampling::Radiance {
+            // The scan-order steepness test runs over whole outgoing planes: compute each
+            // incident cell's plane once (in parallel) rather than per box.
+            let n_inc = if rank == 3 { n / 2 } else { n * n };
+            if n_inc * n * n <= cache_limit {
+                let planes = (0..n_inc)
+                    .into_par_iter()
+                    .map(|k| {
+                        let cell: Vec<usize> = if rank == 3 {
+                            vec![k]
+                        } else {
+                            vec![k / n, k % n]
+                        };
+                        let inc = grid.incident_dir(&cell);
+                        let p = grid.radiance_plane(&cell, inc, n)?;
+                        Ok(p.into_iter().map(|v| v as f32).collect())
+                    })
+                    .collect::<Result<Vec<Vec<f32>>, TreeError>>()?;
+                grid.planes = Some(planes);
+            }
+        }
+        let grid = grid;
         let per_dim = n / s;
         let nboxes = per_dim.pow(rank as u32);
         let origin_of = |b: usize| {
@@ -1581,7 +1624,7 @@ mod tests {
                 assert_eq!(averaged, [(5, 3), (6, 2), (6, 3), (6, 4), (7, 3)]);
                 // The ripple's mean 1 + 0.2/4 replaces its centre value 1 + 0.2/8.
                 let v = t.lookup(&centre3(3, 2, 5, 3));
-                assert!((v - 1.05).abs() < 2e-3, "{v}");
+                assert!((v - 1.05).abs() < 3e-3, "{v}");
             }
         }
         // Scan order: cell B = (0, 1) is within 35% of all its neighbours' centre values,
@@ -1599,8 +1642,9 @@ mod tests {
         };
         let t = TensorTree::from_fn_sampled(3, c, &opts(true), Sampling::Radiance, g).unwrap();
         let (a, b) = (centre3(3, 1, 0, 0), centre3(3, 1, 0, 1));
-        assert!((t.lookup(&a) - 2.0).abs() < 0.02, "A {}", t.lookup(&a));
-        assert!((t.lookup(&b) - 1.43).abs() < 0.01, "B {}", t.lookup(&b));
+        // (means from 4 sub-cell centres per outgoing dimension: 1.94 and 1.42)
+        assert!((t.lookup(&a) - 2.0).abs() < 0.08, "A {}", t.lookup(&a));
+        assert!((t.lookup(&b) - 1.43).abs() < 0.015, "B {}", t.lookup(&b));
         // goniod's own rule tests against centre values only: B stays at its centre value.
         let own = TensorTree::from_fn_rank3(c, &opts(true), g).unwrap();
         assert!((own.lookup(&b) - 1.3).abs() < 1e-6, "B {}", own.lookup(&b));
