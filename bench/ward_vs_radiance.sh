@@ -4,7 +4,9 @@
 #   bench/ward_vs_radiance.sh [OUTDIR] [CASES...]
 #
 # Default OUTDIR /tmp/ward_bench, cases `frosted-glass redirecting-film` (the simulator's
-# presets, ~45,000 points per file; `iso` and `aniso` are the analytic Gaussian peaks).
+# presets, 6 x ~82,000 and 25 x ~45,000 points; `iso` and `aniso` are the analytic Gaussian
+# peaks). Inputs already in OUTDIR/CASE/files (e.g. RADIANCE's outputs of an earlier run on
+# the same files) are used as they are when the steps leave out `generate`.
 # WARD_STEPS picks the steps (default "generate goniod radiance score"), so RADIANCE's long
 # single-threaded runs can be started first in the background:
 #   WARD_STEPS="generate radiance" bench/ward_vs_radiance.sh /tmp/wb redirecting-film &
