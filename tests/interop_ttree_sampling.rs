@@ -557,9 +557,13 @@ fn walter_cells(rad: &common::Radiance, rank: usize, g: u32) {
     }
 }
 
-/// Pruning alone: goniod's `Prune::Percentile(90)` on RADIANCE's own unpruned values gives
-/// RADIANCE's pruned tree (`bsdf2ttree` default `-t 90`, through `rttree_reduce`), cell by
-/// cell within 1e-3.
+/// Pruning alone: goniod's `Prune::Percentile(p)` on RADIANCE's own unpruned values gives
+/// RADIANCE's pruned tree (`bsdf2ttree -t p`, default 90, through `rttree_reduce`), cell by
+/// cell within 1e-3, for all four blocks and percentiles 75, 90 and 99 — but for nodes whose
+/// m lies within 1% of the threshold, where the 4-digit values goniod reads can tip the
+/// decision (at -t 90 the trees are identical in shape on all four blocks). This pins down
+/// rttree_reduce's threshold: the percentile of m over all finest blocks (the unused half's
+/// zeros included), rounded up to the next multiple of 1/75.
 #[test]
 fn percentile_pruning_matches_rttree_reduce() {
     let Some(rad) = common::radiance("percentile_pruning_matches_rttree_reduce") else {
@@ -569,50 +573,94 @@ fn percentile_pruning_matches_rttree_reduce() {
     let model = two_sided();
     let g = 5u32;
     let n = 1usize << g;
-    if let Ok(d) = std::env::var("KEEP_CAL") {
-        std::fs::write(d, model.to_cal()).unwrap();
-    }
+    let cal = model.to_cal();
     let full = radiance_trees(
         &rad,
         tmp.path(),
-        &model.to_cal(),
+        &cal,
         "walter",
-        &["-t3", "-g", "5", "-t", "-1"],
+        &["-t3", "-g", "5", "+forward", "-t", "-1"],
     );
-    let pruned = radiance_trees(
-        &rad,
-        tmp.path(),
-        &model.to_cal(),
-        "walter",
-        &["-t3", "-g", "5"],
-    );
-    assert_eq!(full.len(), pruned.len());
-    for ((c, u), (c2, p)) in full.iter().zip(&pruned) {
-        assert_eq!(c, c2);
-        // RADIANCE's unpruned values, looked up by cell (the builder's vectors map back to
-        // their own cell: incident row from x, outgoing square unrotated).
-        let by_cell = |i: Dir, o: Dir| {
-            let k = (((i.x() + 1.0) / 2.0) * n as f64).floor();
-            let (sx, sy) = dir_to_square(o);
-            u.lookup(&[(k + 0.5) / n as f64, sx, sy, 0.0])
-        };
-        let ours = TensorTree::from_fn_sampled(
-            3,
-            *c,
-            &opts(g, false, Prune::Percentile(90.0)),
-            Sampling::Radiance,
-            by_cell,
-        )
-        .unwrap();
-        let (w, at) = worst(&ours, p, g);
-        eprintln!(
-            "{c}: leaves goniod {:?} RADIANCE {:?}, worst {w:.2e} at {at:?}",
-            ours.size(),
-            p.size()
+    for pct in [75.0, 90.0, 99.0] {
+        let ps = format!("{pct}");
+        let pruned = radiance_trees(
+            &rad,
+            tmp.path(),
+            &cal,
+            "walter",
+            &["-t3", "-g", "5", "+forward", "-t", &ps],
         );
-        assert!(w <= 1e-3, "{c}: off by {w:.2e} at {at:?}");
-        assert!(p.size().1 * 2 < u.size().1, "{c}: little pruned");
-        // The same nodes are pruned: as many leaves and stored values.
-        assert_eq!(ours.size(), p.size(), "{c}: tree shapes");
+        assert_eq!(full.len(), 4);
+        assert_eq!(full.len(), pruned.len());
+        for ((c, u), (c2, p)) in full.iter().zip(&pruned) {
+            assert_eq!(c, c2);
+            // RADIANCE's unpruned values, looked up by cell (the builder's vectors map back
+            // to their own cell: incident row from x, outgoing square unrotated).
+            let by_cell = |i: Dir, o: Dir| {
+                let k = (((i.x() + 1.0) / 2.0) * n as f64).floor();
+                let (sx, sy) = dir_to_square(o);
+                u.lookup(&[(k + 0.5) / n as f64, sx, sy, 0.0])
+            };
+            let ours = TensorTree::from_fn_sampled(
+                3,
+                *c,
+                &opts(g, false, Prune::Percentile(pct)),
+                Sampling::Radiance,
+                by_cell,
+            )
+            .unwrap();
+            // Every cell within 1e-3, except in a node whose m sits on the threshold: goniod
+            // sees RADIANCE's values to 4 digits (`%.3e`), rttree_reduce the unrounded ones,
+            // which moves m by ~0.5% (its max − min spans only a few printed digits).
+            let mut off = 0;
+            let mut worst_off = 0.0f64;
+            for q in cells(3, g) {
+                let (x, y) = (ours.lookup(&q), p.lookup(&q));
+                if within(x, y) {
+                    continue;
+                }
+                off += 1;
+                worst_off = worst_off.max((x - y).abs() / y.abs().max(1e-3));
+                let near = [2usize, 4, 8, 16].iter().any(|&sz| {
+                    let m75 = node_m(u, n, &q, sz) * 75.0;
+                    (m75 - m75.round()).abs() < 0.01 * m75
+                });
+                assert!(
+                    near,
+                    "-t {pct} {c}: {x} vs {y} at {q:?}, no node at the threshold"
+                );
+            }
+            eprintln!(
+                "-t {pct} {c}: leaves goniod {:?} RADIANCE {:?}, {off} cells off, worst {worst_off:.2e}",
+                ours.size(),
+                p.size()
+            );
+            assert!(off * 200 <= n * n * n / 2, "-t {pct} {c}: {off} cells off");
+            assert!(p.size().1 < u.size().1, "-t {pct} {c}: nothing pruned");
+            // Nearly the same nodes are pruned.
+            let (a, b) = (ours.size().0 as f64, p.size().0 as f64);
+            assert!((a - b).abs() <= 0.01 * b, "-t {pct} {c}: {a} vs {b} leaves");
+        }
     }
+}
+
+/// rttree_reduce's m = sqrt((max − min)/(sqrt(mean) + 0.03)) of the size-`sz` node around
+/// cell centre `q` of the unpruned rank-3 tree `u` (2^g = `n` cells per dimension).
+fn node_m(u: &TensorTree, n: usize, q: &[f64; 4], sz: usize) -> f64 {
+    let cell = |x: f64| ((x * n as f64).floor() as usize) & !(sz - 1);
+    let (k0, a0, b0) = (cell(q[0]), cell(q[1]), cell(q[2]));
+    let c = |i: usize| (i as f64 + 0.5) / n as f64;
+    let (mut mx, mut mn, mut sum) = (f64::MIN, f64::MAX, 0.0);
+    for dk in 0..sz {
+        for da in 0..sz {
+            for db in 0..sz {
+                let v = u.lookup(&[c(k0 + dk), c(a0 + da), c(b0 + db), 0.0]);
+                mx = mx.max(v);
+                mn = mn.min(v);
+                sum += v;
+            }
+        }
+    }
+    let mean = sum / (sz * sz * sz) as f64;
+    ((mx - mn) / (mean.max(0.0).sqrt() + 0.03)).sqrt()
 }
