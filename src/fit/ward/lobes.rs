@@ -224,6 +224,10 @@ pub struct LobeOptions {
     pub max_sigma_deg: f64,
     /// Most background lobes: the merge tolerance grows until the quadtree has at most this
     /// many leaves, which bounds the transport problems (their cost grows with the square).
+    /// 160 keeps transport and trees quick; 400 resolves a refracted lobe's far tail better
+    /// (frosted-glass bench, TT3 -g 6 log_rms 0.089 / 0.075 at 160, 0.073 / 0.061 at 400, at
+    /// 1.5x the fit time there, but up to 10x on smooth noise-free backgrounds, which then
+    /// merge less).
     pub max_background: usize,
     /// Widths of the tail lobes tried around the strongest peak (0: no tail lobes). A
     /// microfacet (GGX) lobe falls off as a power of the angle, far slower than a Gaussian;

@@ -204,5 +204,19 @@ fn merge_duplicates(mut group: Vec<IncidentSet>) -> Vec<IncidentSet> {
         }
         out.push(s);
     }
+    // Exactly repeated samples (the same file given twice) carry no new information; kept,
+    // they would halve the background cells' standard errors and change the merges.
+    for s in out.iter_mut() {
+        let mut seen = std::collections::HashSet::with_capacity(s.samples.len());
+        s.samples.retain(|x| {
+            let v = x.outgoing.vec();
+            seen.insert([
+                v.x.to_bits(),
+                v.y.to_bits(),
+                v.z.to_bits(),
+                x.value.to_bits(),
+            ])
+        });
+    }
     out
 }
