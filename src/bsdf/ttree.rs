@@ -888,7 +888,7 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
     fn cell_mean(&self, cell: &[usize], inc: Dir, oa: usize, ob: usize) -> Result<f64, TreeError> {
         let inv = 1.0 / self.n as f64;
         let (nx, ny, no) = match self.sampling {
-            Sampling::CellCentres => (1, 1, 8),
+            Sampling::CellCentres => (1, 1, 4),
             Sampling::Radiance if self.rank == 3 => (SUB_IN_X, SUB_IN_Y, SUB_OUT),
             Sampling::Radiance => (SUB_IN_X, SUB_IN_X, SUB_OUT),
         };

@@ -520,7 +520,7 @@ fn table_spacing() -> f64 {
 /// degree-7 Taylor polynomial, then the power of two set in the exponent bits. The lobe sums
 /// of tree output spent 2/3 of their time in libm's `exp` (call and wrapper).
 #[inline]
-fn fast_exp(x: f64) -> f64 {
+pub(crate) fn fast_exp(x: f64) -> f64 {
     // Round to nearest by the 1.5 * 2^52 trick (f64::round is a libm call here).
     const SHIFT: f64 = 6_755_399_441_055_744.0;
     let k = (x * std::f64::consts::LOG2_E + SHIFT) - SHIFT;

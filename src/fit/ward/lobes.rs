@@ -25,6 +25,7 @@
 //!
 //! Every lobe's volume (integral over the sphere) is what the mass transport moves.
 
+use super::interp::fast_exp;
 use super::WardError;
 use crate::bsdf::geom::{Component, Dir};
 use crate::bsdf::measured::IncidentSet;
@@ -176,6 +177,9 @@ impl Lobe {
         let e = (self.dir.vec().dot(w) - 1.0) / self.r2;
         if e < -40.0 {
             0.0
+        } else if e <= 0.0 {
+            // Always the case for a unit `w`; libm's exp was a third of the lobe fit's time.
+            self.peak * fast_exp(e)
         } else {
             self.peak * e.exp()
         }
@@ -717,44 +721,54 @@ fn fit_tails(
         return;
     }
     let abs_w = sw / swy2;
-    let (g, b, c) = pts
-        .par_iter()
-        .zip(vals.par_iter())
-        .zip(cells.par_iter())
-        .fold(
-            || {
-                (
-                    nalgebra::DMatrix::<f64>::zeros(m, m),
-                    nalgebra::DVector::<f64>::zeros(m),
-                    0.0,
-                )
-            },
-            |(mut g, mut b, mut c), ((w, &y), &cell)| {
-                let scale = y.max(0.0) + eps * w.z.abs();
-                let wt = (1.0 / (scale * scale) + abs_w) / count[cell].max(1) as f64;
-                let row = nalgebra::DVector::<f64>::from_iterator(
-                    m,
-                    shapes
-                        .iter()
-                        .map(|(d, r2)| ((d.dot(*w) - 1.0) / r2).max(-40.0).exp())
-                        .chain(std::iter::once(w.z.abs())),
-                );
-                g.ger(wt, &row, &row, 1.0);
-                b.axpy(wt * y, &row, 1.0);
-                c += wt * y * y;
-                (g, b, c)
-            },
-        )
-        .reduce(
-            || {
-                (
-                    nalgebra::DMatrix::<f64>::zeros(m, m),
-                    nalgebra::DVector::<f64>::zeros(m),
-                    0.0,
-                )
-            },
-            |(g1, b1, c1), (g2, b2, c2)| (g1 + g2, b1 + b2, c1 + c2),
-        );
+    // The normal equations G = A^T W A, b = A^T W y, c = y^T W y, accumulated with one matrix
+    // product per block of samples (a rank-1 update per sample was most of the lobe fit's time
+    // on ~80,000-point sets with ~80 columns). Fixed spans of samples are summed in parallel
+    // and their results added in order, so the fit is bit-identical whatever the thread count
+    // or scheduling (a rayon fold/reduce splits where work-stealing happens to).
+    const BLOCK: usize = 256;
+    const SPAN: usize = 16 * BLOCK;
+    let span_sums: Vec<_> = pts
+        .par_chunks(SPAN)
+        .enumerate()
+        .map(|(si, span)| {
+            let mut g = nalgebra::DMatrix::<f64>::zeros(m, m);
+            let mut b = nalgebra::DVector::<f64>::zeros(m);
+            let mut c = 0.0;
+            let mut a = nalgebra::DMatrix::<f64>::zeros(BLOCK, m);
+            let mut ys = nalgebra::DVector::<f64>::zeros(BLOCK);
+            for (bi, chunk) in span.chunks(BLOCK).enumerate() {
+                // Rows scaled by sqrt(weight), so A^T A carries the weights; rows past the
+                // end of a short last block stay zero.
+                a.fill(0.0);
+                ys.fill(0.0);
+                for (r, &w) in chunk.iter().enumerate() {
+                    let k = si * SPAN + bi * BLOCK + r;
+                    let (y, cell) = (vals[k], cells[k]);
+                    let scale = y.max(0.0) + eps * w.z.abs();
+                    let wt = (1.0 / (scale * scale) + abs_w) / count[cell].max(1) as f64;
+                    let sq = wt.sqrt();
+                    for (j, (d, r2)) in shapes.iter().enumerate() {
+                        a[(r, j)] = sq * fast_exp(((d.dot(w) - 1.0) / r2).max(-40.0));
+                    }
+                    a[(r, m - 1)] = sq * w.z.abs();
+                    ys[r] = sq * y;
+                    c += wt * y * y;
+                }
+                g.gemm_tr(1.0, &a, &a, 1.0);
+                b.gemv_tr(1.0, &a, &ys, 1.0);
+            }
+            (g, b, c)
+        })
+        .collect();
+    let mut g = nalgebra::DMatrix::<f64>::zeros(m, m);
+    let mut b = nalgebra::DVector::<f64>::zeros(m);
+    let mut c = 0.0;
+    for (gs, bs, cs) in &span_sums {
+        g += gs;
+        b += bs;
+        c += cs;
+    }
     let Some(x) = nnls_gram(&g, &b) else {
         return;
     };
