@@ -594,8 +594,8 @@ pub struct TreeOptions {
 pub enum Sampling {
     /// goniod's own sampling (the Ward route's trees): rank-3 incident vectors exactly in
     /// the plane phi = 180 degrees; a cell is steep when it differs from a neighbour by more
-    /// than 35% of the larger value; a steep cell is the mean over 8 × 8 outgoing sub-cell
-    /// centres at the incident centre.
+    /// than 35% of the larger value; a steep cell is the mean over its outgoing extent at the
+    /// incident centre, by an adaptive 2 × 2 Gauss-Legendre rule (4 or 16 calls).
     #[default]
     CellCentres,
     /// What `bsdf2ttree -t3`/`-t4 -f FILE.cal FUNC` computes from the same function, found by
@@ -822,7 +822,11 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
                             flag |= differs(centre[ga * h + gb + 1]);
                         }
                         if flag {
-                            v_out = self.cell_mean(&cell, inc, x0 + a, y0 + b)?;
+                            v_out = if radiance {
+                                self.cell_mean(&cell, inc, x0 + a, y0 + b)?
+                            } else {
+                                self.gauss_mean(inc, x0 + a, y0 + b, v)?
+                            };
                         }
                     }
                     vals[base + a * s + b] = v_out as f32;
@@ -882,9 +886,49 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
         Ok(v)
     }
 
-    /// The mean of a steep cell: outgoing cell `(oa, ob)` at 8 × 8 sub-cell centres with the
-    /// incident direction `inc` held ([`Sampling::CellCentres`]), or at 4 × 4 outgoing and
-    /// 4 × 4 incident sub-cell centres of incident cell `cell` ([`Sampling::Radiance`]).
+    /// [`Sampling::CellCentres`]' mean of steep outgoing cell `(oa, ob)` with the incident
+    /// direction `inc` held, given its centre value: the 2 × 2 Gauss-Legendre rule (exact
+    /// for cubics in each coordinate; on a Gaussian lobe whose sigma is 0.8 cell widths it is
+    /// within 0.3% where 4 × 4 midpoints were 0.7% off), and where that differs from the
+    /// centre value by more than [`GAUSS_REFINE`] (the lobe is narrower than the cell), the
+    /// same rule on each quarter of the cell (16 calls; within 0.2% down to sigma 0.3
+    /// cells). Steep cells are nearly half of a frosted-glass transmission tree at `-g 6`,
+    /// and 4 calls instead of 16 for most of them cut its build time by about half.
+    fn gauss_mean(&self, inc: Dir, oa: usize, ob: usize, centre: f64) -> Result<f64, TreeError> {
+        let inv = 1.0 / self.n as f64;
+        let h = 0.5 / 3f64.sqrt();
+        let mean_over = |parts: usize| -> Result<f64, TreeError> {
+            let mut sum = 0.0;
+            let step = 1.0 / parts as f64;
+            for pu in 0..parts {
+                for pt in 0..parts {
+                    for du in [0.5 - h, 0.5 + h] {
+                        for dt in [0.5 - h, 0.5 + h] {
+                            let o = square_to_dir_on(
+                                (oa as f64 + (pu as f64 + du) * step) * inv,
+                                (ob as f64 + (pt as f64 + dt) * step) * inv,
+                                self.out_sign,
+                            );
+                            sum += self.call(inc, o)?;
+                        }
+                    }
+                }
+            }
+            Ok(sum / (4 * parts * parts) as f64)
+        };
+        let g = mean_over(1)?;
+        let m = g.abs().max(centre.abs());
+        if m > 0.0 && (g - centre).abs() > GAUSS_REFINE * m {
+            mean_over(2)
+        } else {
+            Ok(g)
+        }
+    }
+
+    /// The mean of a steep cell under [`Sampling::Radiance`]: 4 × 4 outgoing and 4 × 4
+    /// incident sub-cell centres of incident cell `cell` (for [`Sampling::CellCentres`],
+    /// 4 × 4 outgoing sub-cell centres at `inc`; the builder itself uses
+    /// [`Grid::gauss_mean`] there).
     fn cell_mean(&self, cell: &[usize], inc: Dir, oa: usize, ob: usize) -> Result<f64, TreeError> {
         let inv = 1.0 / self.n as f64;
         let (nx, ny, no) = match self.sampling {
@@ -921,6 +965,12 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
         Ok(sum / (no * no * incs.len()) as f64)
     }
 }
+
+/// Relative difference between a steep cell's 2 × 2 Gauss mean and its centre value above
+/// which [`Sampling::CellCentres`] refines the mean on the cell's quarters. A Gaussian lobe
+/// 0.8 cell widths wide differs by 13.5% and its 2 × 2 mean is within 0.3%; at 0.5 widths
+/// the difference is 37% and the 2 × 2 mean 2% off, so it is refined.
+const GAUSS_REFINE: f64 = 0.05;
 
 /// Sub-cell centres per dimension of a steep cell's mean under [`Sampling::Radiance`]:
 /// incident (x and y) and outgoing (square x and y). RADIANCE's 64 random samples are an
@@ -1037,7 +1087,7 @@ impl TensorTree {
     /// ([`TensorTree::from_fn_sampled`] with [`Sampling::Radiance`] is the exact match): each
     /// cell's value is `f` at the centre of its incident cell (dimension 0) and of its
     /// outgoing cell, with outgoing cells that differ by more than 35% from a neighbour
-    /// averaged over 8 × 8 sub-cell centres. `f` is only called with incident vectors in the
+    /// averaged over the cell (adaptive 2 × 2 Gauss-Legendre). `f` is only called with incident vectors in the
     /// plane phi = 180 degrees (the tree's frame).
     ///
     /// Memory stays bounded: the grid is evaluated in dense boxes of at most 2^20 values, in
@@ -1501,6 +1551,74 @@ mod tests {
             worst = worst.max((a - b).abs() / (a + 1e-6));
         }
         assert!(worst <= 0.0101, "{worst}");
+    }
+
+    #[test]
+    fn steep_cells_hold_their_mean_under_cell_centre_sampling() {
+        // Gaussian lobes 0.3 to 2 cell widths wide in a 2^4 transmission tree: every cell
+        // that is super-sampled must hold the cell's mean over its outgoing extent (by a
+        // 64 x 64 midpoint reference) within 2% of the peak cell's mean, and no worse than
+        // the 4 x 4 midpoint rule the adaptive Gauss rule replaced (16 calls every time).
+        let c = Component::new(Side::Front, Hemisphere::Transmission);
+        let g = 4u32;
+        let n = 1usize << g;
+        let cell = (2.0 * std::f64::consts::PI).sqrt() / n as f64; // ~ one cell, radians
+                                                                   // An incident cell centre near the normal (rank 4 indexes the reversed vector's
+                                                                   // square position, and (sx, sy) -> (1 - sx, 1 - sy) is another cell centre).
+        let inc = square_to_dir_on(0.53125, 0.46875, 1.0);
+        for sigma_cells in [0.3, 0.5, 0.8, 2.0] {
+            let s2 = (sigma_cells * cell).powi(2);
+            let f = move |i: Dir, o: Dir| {
+                let d = i.reversed().angle_to(o);
+                0.01 + 10.0 * (-(d * d) / (2.0 * s2)).exp()
+            };
+            let opts = TreeOptions {
+                log2_res: g,
+                supersample: true,
+                prune: Prune::None,
+            };
+            let t = TensorTree::from_fn_rank4(c, &opts, f).unwrap();
+            let mean_of = |a: usize, b: usize, m: usize| {
+                let mut sum = 0.0;
+                for u in 0..m {
+                    for v in 0..m {
+                        let o = square_to_dir_on(
+                            (a as f64 + (u as f64 + 0.5) / m as f64) / n as f64,
+                            (b as f64 + (v as f64 + 0.5) / m as f64) / n as f64,
+                            -1.0,
+                        );
+                        sum += f(inc, o);
+                    }
+                }
+                sum / (m * m) as f64
+            };
+            let (mut worst, mut worst_mid4, mut steep, mut top) = (0.0f64, 0.0f64, 0, 0.0f64);
+            let mut cells = Vec::new();
+            for a in 0..n {
+                for b in 0..n {
+                    let o = square_to_dir_on(
+                        (a as f64 + 0.5) / n as f64,
+                        (b as f64 + 0.5) / n as f64,
+                        -1.0,
+                    );
+                    let mean = mean_of(a, b, 64);
+                    top = top.max(mean);
+                    cells.push((a, b, mean, f(inc, o), t.eval(inc, o)));
+                }
+            }
+            for (a, b, mean, centre, tree) in cells {
+                if (tree - centre).abs() > 1e-6 * centre {
+                    steep += 1;
+                    worst = worst.max((tree - mean).abs() / top);
+                    worst_mid4 = worst_mid4.max((mean_of(a, b, 4) - mean).abs() / top);
+                }
+            }
+            assert!(steep > 0, "sigma {sigma_cells}: nothing super-sampled");
+            assert!(
+                worst < 0.02 && worst <= 1.1 * worst_mid4 + 1e-4,
+                "sigma {sigma_cells} cells: {worst} of the peak (4 x 4 midpoints: {worst_mid4})"
+            );
+        }
     }
 
     #[test]

@@ -25,7 +25,7 @@
 //!
 //! Every lobe's volume (integral over the sphere) is what the mass transport moves.
 
-use super::interp::fast_exp;
+use super::interp::{fast_exp, LobeField};
 use super::WardError;
 use crate::bsdf::geom::{Component, Dir};
 use crate::bsdf::measured::IncidentSet;
@@ -71,9 +71,11 @@ pub fn hemisphere_fraction(abs_z: f64, r2: f64) -> f64 {
 
 /// [`hemisphere_fraction_exact`] tabulated on (elevation, ln sigma) and interpolated
 /// bilinearly: interpolation creates thousands of lobes per incident direction, and the
-/// quadrature per lobe dominated the cost of writing a tree.
+/// quadrature per lobe dominated the cost of writing a tree. Rows (one sigma each) are filled
+/// on first use: a material's lobes span a few of the 160, and the whole table is 10 million
+/// quadrature nodes, a tenth of a fit's time when it was built at once.
 struct FractionTable {
-    values: Vec<f64>,
+    rows: Vec<std::sync::OnceLock<Box<[f64]>>>,
 }
 
 const FT_ELEV: usize = 256;
@@ -82,19 +84,26 @@ const FT_LN_MIN: f64 = -9.0; // sigma ~ 0.007 degrees
 const FT_LN_MAX: f64 = 0.5; // sigma ~ 95 degrees
 
 impl FractionTable {
-    fn build() -> FractionTable {
-        let mut values = vec![0.0; FT_ELEV * FT_SIG];
-        for j in 0..FT_SIG {
-            let ls = FT_LN_MIN + (FT_LN_MAX - FT_LN_MIN) * j as f64 / (FT_SIG - 1) as f64;
-            let sigma = ls.exp();
-            for i in 0..FT_ELEV {
-                // Elevation in units of sigma, 0..7 (beyond 7 sigma the fraction is 1).
-                let e = 7.0 * i as f64 / (FT_ELEV - 1) as f64 * sigma;
-                let z = e.min(std::f64::consts::FRAC_PI_2).sin();
-                values[j * FT_ELEV + i] = hemisphere_fraction_exact(z, sigma * sigma);
-            }
+    fn new() -> FractionTable {
+        FractionTable {
+            rows: (0..FT_SIG).map(|_| std::sync::OnceLock::new()).collect(),
         }
-        FractionTable { values }
+    }
+    fn sigma_of_row(j: usize) -> f64 {
+        (FT_LN_MIN + (FT_LN_MAX - FT_LN_MIN) * j as f64 / (FT_SIG - 1) as f64).exp()
+    }
+    fn row(&self, j: usize) -> &[f64] {
+        self.rows[j].get_or_init(|| {
+            let sigma = Self::sigma_of_row(j);
+            (0..FT_ELEV)
+                .map(|i| {
+                    // Elevation in units of sigma, 0..7 (beyond 7 sigma the fraction is 1).
+                    let e = 7.0 * i as f64 / (FT_ELEV - 1) as f64 * sigma;
+                    let z = e.min(std::f64::consts::FRAC_PI_2).sin();
+                    hemisphere_fraction_exact(z, sigma * sigma)
+                })
+                .collect()
+        })
     }
     fn lookup(&self, elevation: f64, sigma: f64) -> f64 {
         let ls = sigma.ln().clamp(FT_LN_MIN, FT_LN_MAX);
@@ -102,11 +111,11 @@ impl FractionTable {
         let j0 = (fj.floor() as usize).min(FT_SIG - 2);
         let tj = fj - j0 as f64;
         let at = |j: usize| {
-            let sig = (FT_LN_MIN + (FT_LN_MAX - FT_LN_MIN) * j as f64 / (FT_SIG - 1) as f64).exp();
+            let sig = Self::sigma_of_row(j);
             let fi = (elevation / sig / 7.0 * (FT_ELEV - 1) as f64).min((FT_ELEV - 1) as f64);
             let i0 = (fi.floor() as usize).min(FT_ELEV - 2);
             let ti = fi - i0 as f64;
-            let row = &self.values[j * FT_ELEV..(j + 1) * FT_ELEV];
+            let row = self.row(j);
             row[i0] * (1.0 - ti) + row[i0 + 1] * ti
         };
         (at(j0) * (1.0 - tj) + at(j0 + 1) * tj).clamp(0.0, 1.0)
@@ -115,7 +124,7 @@ impl FractionTable {
 
 fn fraction_table() -> &'static FractionTable {
     static TABLE: std::sync::OnceLock<FractionTable> = std::sync::OnceLock::new();
-    TABLE.get_or_init(FractionTable::build)
+    TABLE.get_or_init(FractionTable::new)
 }
 
 /// The exact (quadrature) form of [`hemisphere_fraction`].
@@ -151,7 +160,7 @@ pub fn hemisphere_fraction_exact(abs_z: f64, r2: f64) -> f64 {
         } else {
             2.0
         };
-        let e = (-sv).exp() * x * wgt;
+        let e = fast_exp(-sv) * x * wgt;
         num += e * above;
         den += e;
     }
@@ -525,7 +534,12 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
     }
 
     // 3. Per-incident error, with solid-angle weights 1 / (samples in the cell).
-    let model: Vec<f64> = pts.par_iter().map(|&w| dsf(&lobes, w)).collect();
+    // Through the bucketed field the interpolated sets use (the broad lobes tabulated, ~1e-3
+    // of their sum): the error report needs no more, and a plain sum over every lobe at
+    // every sample was a sixth of the fit.
+    let field = LobeField::new(lobes);
+    let model: Vec<f64> = pts.par_iter().map(|&w| field.dsf(w)).collect();
+    let lobes = field.lobes;
     let (mut num, mut den, mut lsum, mut lw) = (0.0, 0.0, 0.0, 0.0);
     for i in 0..pts.len() {
         let w = 1.0 / count[cells[i]] as f64;
@@ -728,6 +742,7 @@ fn fit_tails(
     // or scheduling (a rayon fold/reduce splits where work-stealing happens to).
     const BLOCK: usize = 256;
     const SPAN: usize = 16 * BLOCK;
+    let columns: Vec<(DVec3, f64)> = shapes.iter().map(|&(d, r2)| (d, 1.0 / r2)).collect();
     let span_sums: Vec<_> = pts
         .par_chunks(SPAN)
         .enumerate()
@@ -748,14 +763,18 @@ fn fit_tails(
                     let scale = y.max(0.0) + eps * w.z.abs();
                     let wt = (1.0 / (scale * scale) + abs_w) / count[cell].max(1) as f64;
                     let sq = wt.sqrt();
-                    for (j, (d, r2)) in shapes.iter().enumerate() {
-                        a[(r, j)] = sq * fast_exp(((d.dot(w) - 1.0) / r2).max(-40.0));
+                    for (j, (d, inv_r2)) in columns.iter().enumerate() {
+                        let e = (d.dot(w) - 1.0) * inv_r2;
+                        a[(r, j)] = if e > -40.0 { sq * fast_exp(e) } else { 0.0 };
                     }
                     a[(r, m - 1)] = sq * w.z.abs();
                     ys[r] = sq * y;
                     c += wt * y * y;
                 }
-                g.gemm_tr(1.0, &a, &a, 1.0);
+                // A^T as its own matrix: nalgebra hands `gemm` to matrixmultiply's blocked
+                // kernel, where `gemm_tr` takes one column dot product per entry.
+                let at = a.transpose();
+                g.gemm(1.0, &at, &a, 1.0);
                 b.gemv_tr(1.0, &a, &ys, 1.0);
             }
             (g, b, c)
@@ -1101,11 +1120,63 @@ fn fit_peak(
     Some((Lobe { dir, r2, peak }, q[4], rms))
 }
 
-/// The peak model `b + p exp((d(u, v) . w - 1) / r2)` with `q = [ln p, u, v, ln r2, b]`.
-#[inline]
-fn peak_model(q: &[f64; 5], d0: DVec3, e1: DVec3, e2: DVec3, w: DVec3) -> f64 {
-    let d = (d0 + q[1] * e1 + q[2] * e2).normalize();
-    q[4] + q[0].exp() * ((d.dot(w) - 1.0) / q[3].exp()).max(-40.0).exp()
+/// The peak model `b + p exp((d(u, v) . w - 1) / r2)` with `q = [ln p, u, v, ln r2, b]`,
+/// its parameter-dependent parts computed once per parameter vector: the local fit evaluates
+/// it on thousands of samples for every trial step.
+struct PeakModel {
+    d: DVec3,
+    /// `d/du . w = (e1 - d (d . e1)) / |n| . w`, likewise for `v`, as vectors to dot with `w`.
+    du: DVec3,
+    dv: DVec3,
+    p: f64,
+    inv_r2: f64,
+    b: f64,
+}
+
+impl PeakModel {
+    fn new(q: &[f64; 5], d0: DVec3, e1: DVec3, e2: DVec3) -> PeakModel {
+        let n = d0 + q[1] * e1 + q[2] * e2;
+        let len = n.length();
+        let d = n / len;
+        PeakModel {
+            d,
+            du: (e1 - d * d.dot(e1)) / len,
+            dv: (e2 - d * d.dot(e2)) / len,
+            p: q[0].exp(),
+            inv_r2: (-q[3]).exp(),
+            b: q[4],
+        }
+    }
+    /// Exponent and Gaussian factor toward `w`.
+    #[inline]
+    fn gauss(&self, w: DVec3) -> (f64, f64) {
+        // `d . w <= 1` for unit vectors up to rounding, so the exponent is never positive.
+        let e = ((self.d.dot(w) - 1.0) * self.inv_r2).clamp(-40.0, 0.0);
+        (e, fast_exp(e))
+    }
+    #[inline]
+    fn value(&self, w: DVec3) -> f64 {
+        self.b + self.p * self.gauss(w).1
+    }
+    /// Value and analytic gradient with respect to `q`.
+    #[inline]
+    fn value_grad(&self, w: DVec3) -> (f64, [f64; 5]) {
+        let (e, g) = self.gauss(w);
+        let pg = self.p * g;
+        let s = pg * self.inv_r2;
+        // Where the exponent is clamped the model is flat in the shape parameters.
+        let live = if e > -40.0 { 1.0 } else { 0.0 };
+        (
+            self.b + pg,
+            [
+                pg,
+                live * s * self.du.dot(w),
+                live * s * self.dv.dot(w),
+                -live * pg * e,
+                1.0,
+            ],
+        )
+    }
 }
 
 /// Damped Gauss-Newton on the samples `idx`; returns the parameters and the RMS residual.
@@ -1122,30 +1193,25 @@ fn levenberg_marquardt(
     max_r2: f64,
 ) -> ([f64; 5], f64) {
     let cost = |q: &[f64; 5]| -> f64 {
-        idx.iter()
-            .map(|&i| (peak_model(q, d0, e1, e2, pts[i]) - y[i]).powi(2))
-            .sum()
+        let m = PeakModel::new(q, d0, e1, e2);
+        idx.iter().map(|&i| (m.value(pts[i]) - y[i]).powi(2)).sum()
     };
     let mut c0 = cost(&q);
     let mut lambda = 1e-3;
-    let ln_min = min_r2.ln();
+    let (ln_min, ln_max) = (min_r2.ln(), max_r2.ln());
+    // Accepted steps in a row that end on the widest allowed lobe. A candidate pressed
+    // against that bound is background, not a peak (`fit_lobes` rejects it), and it crept
+    // along the bound for all 25 iterations: a third of the lobe fit's time.
+    const PINNED_STEPS: usize = 3;
+    let mut pinned = 0;
     for _ in 0..25 {
-        let sigma = q[3].exp().sqrt();
-        let h = [1e-6, 1e-4 * sigma, 1e-4 * sigma, 1e-5, 0.0];
+        let model = PeakModel::new(&q, d0, e1, e2);
         let mut jtj = nalgebra::Matrix5::<f64>::zeros();
         let mut jtr = nalgebra::Vector5::<f64>::zeros();
         for &i in idx {
-            let w = pts[i];
-            let f = peak_model(&q, d0, e1, e2, w);
+            let (f, g) = model.value_grad(pts[i]);
             let r = f - y[i];
-            let mut j = nalgebra::Vector5::<f64>::zeros();
-            j[0] = f - q[4];
-            for p in 1..4 {
-                let mut qp = q;
-                qp[p] += h[p];
-                j[p] = (peak_model(&qp, d0, e1, e2, w) - f) / h[p];
-            }
-            j[4] = 1.0;
+            let j = nalgebra::Vector5::from(g);
             jtj += j * j.transpose();
             jtr += j * r;
         }
@@ -1163,14 +1229,15 @@ fn levenberg_marquardt(
             for k in 0..5 {
                 qn[k] += step[k];
             }
-            qn[3] = qn[3].clamp(ln_min, max_r2.ln());
+            qn[3] = qn[3].clamp(ln_min, ln_max);
             let c1 = cost(&qn);
             if c1.is_finite() && c1 < c0 {
                 let rel = (c0 - c1) / c0.max(1e-300);
                 q = qn;
                 c0 = c1;
                 lambda = (lambda * 0.3).max(1e-9);
-                improved = rel > 1e-10;
+                pinned = if q[3] >= ln_max { pinned + 1 } else { 0 };
+                improved = rel > 1e-7 && pinned < PINNED_STEPS;
                 break;
             }
             lambda *= 10.0;
@@ -1185,6 +1252,41 @@ fn levenberg_marquardt(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn peak_model_gradient_matches_finite_differences() {
+        use crate::bsdf::geom::Angles;
+        let d0 = Angles::new(35.0, 20.0).dir().vec();
+        let (e1, e2) = tangent_basis(d0);
+        let q = [
+            2.0f64.ln(),
+            0.01,
+            -0.02,
+            4f64.to_radians().powi(2).ln(),
+            0.1,
+        ];
+        let m = PeakModel::new(&q, d0, e1, e2);
+        for k in 0..50 {
+            let w = Angles::new(30.0 + (k % 7) as f64, 15.0 + (k / 7) as f64)
+                .dir()
+                .vec();
+            let (f, g) = m.value_grad(w);
+            assert!((f - m.value(w)).abs() < 1e-15);
+            for (p, &gp) in g.iter().enumerate() {
+                let h = 1e-6;
+                let (mut qp, mut qm) = (q, q);
+                qp[p] += h;
+                qm[p] -= h;
+                let fd = (PeakModel::new(&qp, d0, e1, e2).value(w)
+                    - PeakModel::new(&qm, d0, e1, e2).value(w))
+                    / (2.0 * h);
+                assert!(
+                    (fd - gp).abs() < 1e-6 * (1.0 + gp.abs()),
+                    "{k} {p}: {fd} vs {gp}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn volume_matches_numeric_integral() {
