@@ -18,7 +18,8 @@
 # `goniod fit ward` (tree at -g 6, rank 3 for isotropic and 4 for anisotropic cases, and
 # Klems Full, in one run). Every step runs under /usr/bin/time -v for wall time and peak RSS;
 # `goniod bench ward score` then scores every XML against the case's truth.
-# Results: OUTDIR/results.txt (appended) and OUTDIR/CASE/scores.json.
+# Results: OUTDIR/results.txt (appended) and OUTDIR/CASE/scores.json (32 x 32 grid, the
+# metric's default) and scores_256.json (256 x 256).
 set -euo pipefail
 here="$(cd "$(dirname "$0")/.." && pwd)"
 out="${1:-/tmp/ward_bench}"; shift || true
@@ -65,6 +66,9 @@ for c in "${cases[@]}"; do
       [ -s "$d/$x" ] && xmls+=("$d/$x")
     done
     "$goniod" bench ward score --case "$c" "${xmls[@]}" | tee "$d/scores.json" >>"$res"
+    # The default 32 x 32 grid under-samples a narrow beam bent toward the horizon (the film
+    # at theta 60): the same metric on a 256 x 256 grid, where it is resolved.
+    "$goniod" bench ward score --case "$c" --grid 256 "${xmls[@]}" | tee "$d/scores_256.json" >>"$res"
   fi
 done
 echo "results in $res"

@@ -44,6 +44,10 @@ pub enum Action {
     Score {
         #[arg(long)]
         case: String,
+        /// Shirley-Chiu grid size per hemisphere (as `goniod score --grid`). The default 32
+        /// under-samples a narrow beam bent toward the horizon; the bench also reports 256.
+        #[arg(long, default_value_t = metrics::DEFAULT_GRID)]
+        grid: usize,
         #[arg(required = true)]
         files: Vec<PathBuf>,
     },
@@ -287,7 +291,11 @@ pub fn run(args: Args) -> Result<()> {
             );
             Ok(())
         }
-        Action::Score { case: name, files } => {
+        Action::Score {
+            case: name,
+            grid,
+            files,
+        } => {
             let c = case(&name, None)?;
             let measured: Vec<Dir> = c.measured.iter().map(|a| a.dir()).collect();
             let unmeasured: Vec<Dir> = c.unmeasured.iter().map(|a| a.dir()).collect();
@@ -296,9 +304,8 @@ pub fn run(args: Args) -> Result<()> {
                 let text = std::fs::read_to_string(f)
                     .with_context(|| format!("cannot read {}", f.display()))?;
                 let model = xml::read(&text, &f.display().to_string())?;
-                let m = metrics::score(c.truth.as_ref(), &model, &measured, metrics::DEFAULT_GRID)?;
-                let u =
-                    metrics::score(c.truth.as_ref(), &model, &unmeasured, metrics::DEFAULT_GRID)?;
+                let m = metrics::score(c.truth.as_ref(), &model, &measured, grid)?;
+                let u = metrics::score(c.truth.as_ref(), &model, &unmeasured, grid)?;
                 // Peak height at a measured incidence: the model's value at the truth's peak.
                 let inc = c.measured[2].dir();
                 let pd = find_peak(c.truth.as_ref(), inc, c.component);
@@ -310,6 +317,7 @@ pub fn run(args: Args) -> Result<()> {
                         "measured": m,
                         "unmeasured": u,
                         "bytes": text.len(),
+                        "grid": grid,
                         "peak": {"model": peak_model, "truth": peak_truth},
                     }),
                 );
