@@ -37,11 +37,15 @@ fn cut(f: impl Fn(Dir) -> f64, peak: Dir, axis: glam::DVec3, span: f64) -> (f64,
 }
 
 fn check_peak(sigma_deg: f64, peak: f64, plan: ScanPlan) {
+    check_peak_elongated(sigma_deg, 1.0, peak, plan)
+}
+
+fn check_peak_elongated(sigma_deg: f64, elongation: f64, peak: f64, plan: ScanPlan) {
     let truth = PeakBsdf {
         kd: 0.15,
         peak,
         sigma_deg,
-        elongation: 1.0,
+        elongation,
         kind: Hemisphere::Reflection,
         redirect_deg: 0.0,
     };
@@ -64,8 +68,9 @@ fn check_peak(sigma_deg: f64, peak: f64, plan: ScanPlan) {
     let inc = incs[1];
     let pd = truth.peak_dir(inc);
     for axis in [glam::DVec3::X, glam::DVec3::Y] {
-        let (tv, tw) = cut(|o| truth.eval(inc, o), pd, axis, 4.0 * sigma_deg);
-        let (mv, mw) = cut(|o| model.eval(inc, o), pd, axis, 4.0 * sigma_deg);
+        let span = 4.0 * sigma_deg * elongation;
+        let (tv, tw) = cut(|o| truth.eval(inc, o), pd, axis, span);
+        let (mv, mw) = cut(|o| model.eval(inc, o), pd, axis, span);
         eprintln!(
             "sigma {sigma_deg}: truth peak {tv:.4} fwhm {tw:.3}; model {mv:.4} {mw:.3}; lobes {:?}",
             report
@@ -105,6 +110,22 @@ fn broad_peak_on_paths_only_keeps_height_and_width() {
             ..Default::default()
         },
     );
+}
+
+#[test]
+fn elongated_peak_keeps_height_and_both_widths() {
+    for (sigma, el) in [(3.0, 2.0), (2.0, 1.5), (4.0, 2.5)] {
+        check_peak_elongated(
+            sigma,
+            el,
+            10.0,
+            ScanPlan {
+                step_deg: 0.5,
+                patch: Some((Dir::FRONT_NORMAL, 4.0 * sigma * el, 0.25)),
+                ..Default::default()
+            },
+        );
+    }
 }
 
 #[test]

@@ -416,7 +416,7 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
         {
             break;
         }
-        let Some((lobe, _b, _rms)) = fit_peak(&pts, &resid, d0, top, b0, min_r2, max_r2) else {
+        let Some((lobe, b, _rms)) = fit_peak(&pts, &resid, d0, top, b0, min_r2, max_r2) else {
             break;
         };
         // A fit that is not this candidate's peak (too broad, far away, or of another
@@ -431,11 +431,12 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
         if first_amp == 0.0 {
             first_amp = lobe.peak;
         }
+        let found = elongate(&pts, &resid, &lobe, b, min_r2).unwrap_or_else(|| vec![lobe]);
         resid
             .par_iter_mut()
             .zip(pts.par_iter())
-            .for_each(|(r, &w)| *r -= lobe.value(w));
-        lobes.push(lobe);
+            .for_each(|(r, &w)| *r -= dsf(&found, w));
+        lobes.extend(found);
     }
     if lobes.len() > 1 {
         joint_amplitudes(&pts, &vals, &mut lobes);
@@ -567,6 +568,131 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
         floor,
     })
 }
+
+/// An elongated peak as a chain of isotropic lobes, when that fits clearly better than the
+/// one isotropic lobe `lobe` (over background `b`) found for it.
+///
+/// The isotropic fit of an elliptical peak settles between its two widths: the FWHM comes out
+/// ~35% too wide across a 2:1 peak and too narrow along it. The ellipse is measured by a
+/// weighted log-quadratic fit of the samples above a tenth of the peak (gnomonic coordinates
+/// about the centre); an elliptical Gaussian with widths `sa > sb` is exactly an isotropic
+/// Gaussian of width `sb` convolved with a 1-D Gaussian of width `sqrt(sa^2 - sb^2)` along the
+/// long axis, so the chain is lobes of width `sb` every `0.6 sb` along that axis, weighted
+/// by that 1-D Gaussian, with one common height by least squares. Every lobe stays
+/// isotropic, so transport and interpolation are unchanged. The chain replaces the lobe only
+/// where the axis ratio is at least [`ELONGATED_RATIO`] and it cuts the squared error near
+/// the peak to below [`ELONGATED_GAIN`] of the single lobe's.
+fn elongate(pts: &[DVec3], resid: &[f64], lobe: &Lobe, b: f64, min_r2: f64) -> Option<Vec<Lobe>> {
+    let c = lobe.dir.vec();
+    let (e1, e2) = tangent_basis(c);
+    let sigma = lobe.r2.sqrt();
+    let cos_fit = (3.0 * sigma).min(0.6).cos();
+    let mut ata = nalgebra::Matrix6::<f64>::zeros();
+    let mut atb = nalgebra::Vector6::<f64>::zeros();
+    let mut used = 0usize;
+    for (w, &r) in pts.iter().zip(resid) {
+        let cw = w.dot(c);
+        let y = r - b;
+        if cw < cos_fit || y <= 0.1 * lobe.peak {
+            continue;
+        }
+        let (u, v) = (w.dot(e1) / cw, w.dot(e2) / cw);
+        let row = nalgebra::Vector6::new(1.0, u, v, u * u, v * v, u * v);
+        let wt = (y / lobe.peak).powi(2);
+        ata += wt * row * row.transpose();
+        atb += wt * y.ln() * row;
+        used += 1;
+    }
+    if used < 24 {
+        return None;
+    }
+    let q = ata.lu().solve(&atb)?;
+    // ln y = ... - 1/2 x^T A x with A = -[[2 q3, q5], [q5, 2 q4]].
+    let a = nalgebra::Matrix2::new(-2.0 * q[3], -q[5], -q[5], -2.0 * q[4]);
+    let eig = a.symmetric_eigen();
+    let (k_long, k_short) = if eig.eigenvalues[0] <= eig.eigenvalues[1] {
+        (0, 1)
+    } else {
+        (1, 0)
+    };
+    let (l_long, l_short) = (eig.eigenvalues[k_long], eig.eigenvalues[k_short]);
+    if !(l_long > 0.0 && l_short > 0.0 && l_long.is_finite() && l_short.is_finite()) {
+        return None;
+    }
+    let (sa, sb) = (
+        1.0 / l_long.sqrt(),
+        (1.0 / l_short.sqrt()).max(min_r2.sqrt()),
+    );
+    if !(sa >= ELONGATED_RATIO * sb && sa < 0.6) {
+        return None;
+    }
+    let ax = eig.eigenvectors.column(k_long);
+    let m = (ax[0] * e1 + ax[1] * e2).normalize();
+    let st = (sa * sa - sb * sb).sqrt();
+    let step = 0.6 * sb;
+    let k = (3.0 * st / step).ceil() as i64;
+    let shapes: Vec<(DVec3, f64)> = (-k..=k)
+        .filter_map(|j| {
+            let t = j as f64 * step;
+            let g = (-(t * t) / (2.0 * st * st)).exp();
+            (g > 1e-3).then(|| ((c * t.cos() + m * t.sin()).normalize(), g))
+        })
+        .collect();
+    let r2 = sb * sb;
+    let chain_at = |w: DVec3| -> f64 {
+        shapes
+            .iter()
+            .map(|&(d, g)| {
+                let e = (d.dot(w) - 1.0) / r2;
+                if e > -40.0 {
+                    g * fast_exp(e)
+                } else {
+                    0.0
+                }
+            })
+            .sum()
+    };
+    // Height and comparison over the samples within 3 long-axis widths.
+    let cos_cmp = (3.0 * sa).min(0.8).cos();
+    let near: Vec<usize> = (0..pts.len())
+        .filter(|&i| pts[i].dot(c) > cos_cmp)
+        .collect();
+    let (mut num, mut den) = (0.0, 0.0);
+    for &i in &near {
+        let s = chain_at(pts[i]);
+        num += s * (resid[i] - b);
+        den += s * s;
+    }
+    if !(den > 0.0 && num > 0.0) {
+        return None;
+    }
+    let h = num / den;
+    let (mut sse_chain, mut sse_one) = (0.0, 0.0);
+    for &i in &near {
+        let y = resid[i] - b;
+        sse_chain += (h * chain_at(pts[i]) - y).powi(2);
+        sse_one += (lobe.value(pts[i]) - y).powi(2);
+    }
+    if !(sse_chain < ELONGATED_GAIN * sse_one) {
+        return None;
+    }
+    let chain: Vec<Lobe> = shapes
+        .iter()
+        .filter_map(|&(d, g)| {
+            Dir::new(d).map(|dir| Lobe {
+                dir,
+                r2,
+                peak: h * g,
+            })
+        })
+        .collect();
+    (!chain.is_empty()).then_some(chain)
+}
+
+/// Axis ratio from which a peak is tried as a chain ([`elongate`]).
+const ELONGATED_RATIO: f64 = 1.25;
+/// Squared-error ratio below which the chain replaces the single lobe.
+const ELONGATED_GAIN: f64 = 0.5;
 
 /// Refits the heights of overlapping peak lobes together. Each was fitted to what the
 /// previous ones left, so where they overlap their sum overshoots; a joint non-negative least
