@@ -673,7 +673,9 @@ fn elongate(pts: &[DVec3], resid: &[f64], lobe: &Lobe, b: f64, min_r2: f64) -> O
         sse_chain += (h * chain_at(pts[i]) - y).powi(2);
         sse_one += (lobe.value(pts[i]) - y).powi(2);
     }
-    if !(sse_chain < ELONGATED_GAIN * sse_one) {
+    // False for NaN as well.
+    let better = sse_chain < ELONGATED_GAIN * sse_one;
+    if !better {
         return None;
     }
     let chain: Vec<Lobe> = shapes
