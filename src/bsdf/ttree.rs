@@ -967,9 +967,13 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
 }
 
 /// Relative difference between a steep cell's 2 × 2 Gauss mean and its centre value above
-/// which [`Sampling::CellCentres`] refines the mean on the cell's quarters. A Gaussian lobe
-/// 0.8 cell widths wide differs by 13.5% and its 2 × 2 mean is within 0.3%; at 0.5 widths
-/// the difference is 37% and the 2 × 2 mean 2% off, so it is refined.
+/// which [`Sampling::CellCentres`] refines the mean on the cell's quarters. In flat
+/// coordinates a Gaussian lobe 0.8 cell widths wide differs by 13.5% with its 2 × 2 mean
+/// within 0.3%, but the equal-area square map has kinks (its diagonals, the centre), across
+/// which the rule loses its order: at 15% a cell near the normal was 1% off where 4 × 4
+/// midpoints were 0.6% off, at 8% a 2-cell lobe 0.56% against 0.27%. At 5% it is no worse
+/// than the midpoints on lobes 0.3-2 cells wide (the unit test), at ~0.38 M calls instead of
+/// 1.07 M on the frosted-glass tree.
 const GAUSS_REFINE: f64 = 0.05;
 
 /// Sub-cell centres per dimension of a steep cell's mean under [`Sampling::Radiance`]:
