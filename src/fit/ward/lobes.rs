@@ -635,7 +635,9 @@ fn elongate(pts: &[DVec3], resid: &[f64], lobe: &Lobe, b: f64, min_r2: f64) -> O
         .filter_map(|j| {
             let t = j as f64 * step;
             let g = (-(t * t) / (2.0 * st * st)).exp();
-            (g > 1e-3).then(|| ((c * t.cos() + m * t.sin()).normalize(), g))
+            let d = (c * t.cos() + m * t.sin()).normalize();
+            // Only centres on the peak's side of the horizon (as the tail ladder's rungs).
+            (g > 1e-3 && d.z * c.z.signum() > 0.0).then_some((d, g))
         })
         .collect();
     let r2 = sb * sb;
@@ -837,7 +839,11 @@ fn fit_tails(
         ] {
             let a = off * sk;
             let d = (c * a.cos() + e * a.sin()).normalize();
-            shapes.push((d, sk * sk));
+            // A centre beyond the horizon would need the other branch of the hemisphere
+            // fraction (it is tabulated for centres above it): leave such rungs out.
+            if d.z * c.z.signum() > 0.0 {
+                shapes.push((d, sk * sk));
+            }
         }
     }
     if shapes.len() == npeaks {
