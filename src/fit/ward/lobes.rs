@@ -8,9 +8,11 @@
 //! 1. **Peaks.** The largest residual sample seeds a peak. A log-quadratic least-squares fit on
 //!    the samples above a fifth of its height gives centre, width and height; a damped
 //!    Gauss-Newton fit on the raw samples within 3.5 widths (with a local constant background)
-//!    refines them. The lobe is subtracted and the next peak is sought, so a non-Gaussian peak
-//!    (a GGX tail, an elongated redirecting lobe) becomes a few lobes. The search stops when
-//!    the next candidate is not clearly above its surroundings and the noise.
+//!    refines them. An elongated peak (its log-quadratic ellipse at least 1.25:1) becomes a
+//!    chain of narrower isotropic lobes along its long axis where that halves the error
+//!    ([`elongate`]). The peak is subtracted and the next one is sought, so a non-Gaussian
+//!    peak (a GGX tail) becomes a few lobes. The search stops when the next candidate is not
+//!    clearly above its surroundings and the noise.
 //! 2. **Tails.** Around the strongest peak a ladder of broader and narrower isotropic lobes
 //!    is offered, and all peak heights are refitted with it by non-negative least squares in
 //!    relative error ([`fit_tails`]): a microfacet (GGX) peak's power-law tail, which the
