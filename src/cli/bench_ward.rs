@@ -304,8 +304,8 @@ pub fn run(args: Args) -> Result<()> {
                 let text = std::fs::read_to_string(f)
                     .with_context(|| format!("cannot read {}", f.display()))?;
                 let model = xml::read(&text, &f.display().to_string())?;
-                let m = metrics::score(c.truth.as_ref(), &model, &measured, grid)?;
-                let u = metrics::score(c.truth.as_ref(), &model, &unmeasured, grid)?;
+                let m = metrics::score_report(c.truth.as_ref(), &model, &measured, grid)?;
+                let u = metrics::score_report(c.truth.as_ref(), &model, &unmeasured, grid)?;
                 // Peak height at a measured incidence: the model's value at the truth's peak.
                 let inc = c.measured[2].dir();
                 let pd = find_peak(c.truth.as_ref(), inc, c.component);
@@ -314,8 +314,10 @@ pub fn run(args: Args) -> Result<()> {
                 out.insert(
                     f.display().to_string(),
                     serde_json::json!({
-                        "measured": m,
-                        "unmeasured": u,
+                        "measured": m.scores,
+                        "unmeasured": u.scores,
+                        // Where each model fails: every incident direction's own numbers.
+                        "per_incident": {"measured": m.per_incident, "unmeasured": u.per_incident},
                         "bytes": text.len(),
                         "grid": grid,
                         "peak": {"model": peak_model, "truth": peak_truth},

@@ -633,7 +633,10 @@ fn elongate(pts: &[DVec3], resid: &[f64], lobe: &Lobe, b: f64, min_r2: f64) -> O
     let st = (sa * sa - sb * sb).sqrt();
     let step = 0.6 * sb;
     let k = (3.0 * st / step).ceil() as i64;
-    let shapes: Vec<(DVec3, f64)> = (-k..=k)
+    // Centre first, then outward (0, 1, -1, 2, -2, ...): the first lobe of a set's first
+    // peak is its main one, around which `fit_tails` builds the tail ladder.
+    let shapes: Vec<(DVec3, f64)> = std::iter::once(0)
+        .chain((1..=k).flat_map(|j| [j, -j]))
         .filter_map(|j| {
             let t = j as f64 * step;
             let g = (-(t * t) / (2.0 * st * st)).exp();
