@@ -532,7 +532,13 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
             continue;
         };
         let width = (cell_omega * (size * size) as f64).sqrt();
-        let r2 = (0.7 * width).powi(2);
+        // Lobe sigma as a fraction of the block's width. Equal lobes one width apart ripple by
+        // about 2 exp(-2 pi^2 f^2) per dimension: 1e-4 at f = 0.7 (the old value), 0.5% at
+        // 0.55, 4% at 0.45; a narrower lobe blurs less across blocks of different sizes.
+        // Measured (log_rms at measured / unmeasured incidences, TT -g 6): frosted glass
+        // 0.089 / 0.075 at 0.7, 0.080 / 0.067 at 0.55; the aniso case 0.069 / 0.079 and
+        // 0.058 / 0.079; the film unchanged.
+        let r2 = (BACKGROUND_SIGMA * width).powi(2);
         lobes.push(Lobe::from_volume(dir, r2, vol));
     }
 
@@ -697,6 +703,9 @@ fn elongate(pts: &[DVec3], resid: &[f64], lobe: &Lobe, b: f64, min_r2: f64) -> O
         .collect();
     (!chain.is_empty()).then_some(chain)
 }
+
+/// Background lobe sigma as a fraction of its quadtree block's width (see `fit_lobes`).
+const BACKGROUND_SIGMA: f64 = 0.55;
 
 /// Axis ratio from which a peak is tried as a chain ([`elongate`]).
 const ELONGATED_RATIO: f64 = 1.25;
