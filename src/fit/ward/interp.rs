@@ -474,9 +474,9 @@ const CUTOFF: f64 = -20.0;
 /// The interpolated lobes of one incident direction, with a spatial index for evaluation.
 ///
 /// An interpolated set holds hundreds of lobes, and a tensor tree evaluates it at hundreds of
-/// thousands of outgoing directions per incident cell (the builder super-samples 8 x 8 inside
-/// every cell that differs from a neighbour, which noise-level backgrounds do everywhere);
-/// a plain sum made `exp` 2/3 of a rank-4 run. Two things make an evaluation cheap:
+/// thousands of outgoing directions per incident cell (the builder super-samples every cell
+/// that differs from a neighbour, which noise-level backgrounds do everywhere; 8 x 8 calls
+/// each when this was written, 4 or 16 now); a plain sum made `exp` 2/3 of a rank-4 run. Two things make an evaluation cheap:
 ///
 /// * **Broad lobes** (sigma at least [`BROAD_CELLS`] table spacings, ~14 degrees) are smooth
 ///   on the detector hemisphere's equal-area square, so their sum is tabulated once on a
