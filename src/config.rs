@@ -65,6 +65,17 @@ pub struct JobsConfig {
 #[serde(deny_unknown_fields)]
 pub struct ApiConfig {
     pub token: String,
+    /// Seconds SIGTERM (or Ctrl-C) may take: SSE streams close, the running scan pauses,
+    /// jobs go back to the queue, and the process exits within this bound whatever clients do.
+    pub shutdown_s: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AcquisitionConfig {
+    /// What a scan the previous process left unfinished does at start-up: `ask` (wait paused
+    /// for the operator) or `auto` (resume from the last checkpoint).
+    pub resume: crate::acquisition::engine::ResumePolicy,
 }
 
 /// Log output style.
@@ -85,6 +96,7 @@ pub struct Config {
     pub device: DeviceConfig,
     pub jobs: JobsConfig,
     pub api: ApiConfig,
+    pub acquisition: AcquisitionConfig,
 }
 
 impl Config {
@@ -149,6 +161,12 @@ impl Config {
             return bad(
                 "jobs.max_attempts",
                 format!("must be 1..=100, got {}", self.jobs.max_attempts),
+            );
+        }
+        if !(self.api.shutdown_s.is_finite() && (1.0..=600.0).contains(&self.api.shutdown_s)) {
+            return bad(
+                "api.shutdown_s",
+                format!("must be 1..=600 seconds, got {}", self.api.shutdown_s),
             );
         }
         if self.device.baud == 0 {

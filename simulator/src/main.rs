@@ -72,6 +72,9 @@ struct Args {
     /// line is dead both ways for DURATION_S device seconds (once).
     #[arg(long, value_parser = gonio_sim::faults::LinkOutage::parse)]
     fault_link_outage: Option<gonio_sim::faults::LinkOutage>,
+    /// Append the verb of every request received to this file (one per line).
+    #[arg(long)]
+    log_commands: Option<PathBuf>,
 }
 
 fn main() -> Result<()> {
@@ -117,6 +120,9 @@ fn main() -> Result<()> {
     }
     if a.fault_lamp_excursion.is_some() {
         cfg.faults.lamp_excursion = a.fault_lamp_excursion;
+    }
+    if a.log_commands.is_some() {
+        cfg.command_log = a.log_commands.clone();
     }
     if a.fault_reset_after.is_some() {
         cfg.faults.reset_after_samples = a.fault_reset_after;

@@ -23,13 +23,23 @@ where
     let (out_tx, out_rx) = mpsc::sync_channel::<Vec<u8>>(cfg.buffer_lines.max(1));
     let device = Device::new(cfg.clone(), material, out_tx);
     let writer_cfg = cfg.clone();
-    let writer_dev = Arc::clone(&device);
+    // Weak: the device owns the line's sender, so a strong reference here would keep the
+    // line open (and this thread waiting) after the client has gone, and a TCP simulator
+    // could never serve its next client.
+    let writer_dev = Arc::downgrade(&device);
     let writer_thread =
         std::thread::spawn(move || write_lines(writer, out_rx, &writer_cfg, &writer_dev));
     let (cmd_tx, cmd_rx) = mpsc::channel::<(u32, Command)>();
     let dev = Arc::clone(&device);
     let device_thread = std::thread::spawn(move || dev.run(cmd_rx));
 
+    let mut command_log = cfg.command_log.as_ref().and_then(|p| {
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(p)
+            .ok()
+    });
     let mut lines = LineBuffer::new();
     let mut buf = [0u8; 4096];
     loop {
@@ -57,6 +67,9 @@ where
                     } else {
                         if cmd == Command::Stop {
                             device.request_stop();
+                        }
+                        if let Some(f) = command_log.as_mut() {
+                            let _ = writeln!(f, "{}", cmd.verb());
                         }
                         let _ = cmd_tx.send((tag, cmd));
                     }
@@ -91,7 +104,12 @@ fn tag_of(line: &[u8]) -> u32 {
         .unwrap_or(0)
 }
 
-fn write_lines<W: Write>(mut w: W, rx: mpsc::Receiver<Vec<u8>>, cfg: &SimConfig, dev: &Device) {
+fn write_lines<W: Write>(
+    mut w: W,
+    rx: mpsc::Receiver<Vec<u8>>,
+    cfg: &SimConfig,
+    dev: &std::sync::Weak<Device>,
+) {
     let byte_time = if cfg.baud > 0 {
         10.0 / cfg.baud as f64
     } else {
@@ -118,7 +136,7 @@ fn write_lines<W: Write>(mut w: W, rx: mpsc::Receiver<Vec<u8>>, cfg: &SimConfig,
             }
             line_free += Duration::from_secs_f64(byte_time * line.len() as f64);
         }
-        if dead || dev.link_down() {
+        if dead || dev.upgrade().is_some_and(|d| d.link_down()) {
             // Keep draining so producers never block on a dead line.
             continue;
         }

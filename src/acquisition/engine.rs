@@ -5,8 +5,15 @@
 //!   store's FIFO (`queued` in id order).
 //! * Every sweep segment is committed with its samples in one transaction, and that commit is
 //!   the checkpoint. A scan found in a running-like state at start-up (the process died) is
-//!   resumed from its committed segments without operator action; a scan that was `stopping`
-//!   is finished as aborted.
+//!   resumed from its committed segments, or waits `paused` for the operator, as
+//!   [`ResumePolicy`] says; a scan that was `stopping` is finished as aborted.
+//! * Shutdown stops the device at once and drops the unfinished segment; the scan keeps every
+//!   committed segment and waits (`paused`, or `queued` under [`ResumePolicy::Auto`]).
+//! * A write the database refuses for a reason that can pass (disk full, I/O error, locked
+//!   too long) suspends the scan: the device stops, the shutter closes, the engine reports
+//!   itself degraded and tries again with backoff; once a write succeeds the scan continues by
+//!   itself from its last committed segment. The engine itself never stops on such an error.
+//! * The shutter is open only while a segment is being measured.
 //! * Pause takes effect at the next segment boundary; abort stops the device at once, drops
 //!   the unfinished segment and keeps everything committed, with the reason.
 //! * Suspenders pause the scan by themselves and resume it on recovery: lamp drift (the lamp
@@ -31,6 +38,7 @@ use crate::store::pabopto_io::Block;
 use crate::store::{NewScan, ScanRecord, ScanSource, SegmentRow, Store, StoreError};
 use serde::{Deserialize, Serialize};
 use std::collections::{HashMap, HashSet};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use thiserror::Error;
@@ -84,7 +92,26 @@ pub struct EngineConfig {
     pub call_timeout: Duration,
     /// Operator recorded with new runs.
     pub operator: Option<String>,
+    /// What happens at start-up to a scan a previous process left unfinished.
+    pub resume: ResumePolicy,
+    /// Longest wait between two attempts to write to a database that refused a write.
+    pub storage_retry_max: Duration,
 }
+
+/// What the engine does at start-up with a scan the previous process left unfinished.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ResumePolicy {
+    /// It waits `paused` with [`AWAITING_OPERATOR`] as its reason; nothing moves until the
+    /// operator resumes it.
+    #[default]
+    Ask,
+    /// It resumes from its last checkpoint by itself.
+    Auto,
+}
+
+/// The reason a scan that waits for the operator after a restart or shutdown carries.
+pub const AWAITING_OPERATOR: &str = "awaiting operator";
 
 impl Default for EngineConfig {
     fn default() -> Self {
@@ -98,6 +125,8 @@ impl Default for EngineConfig {
             event_timeout: Duration::from_secs(10),
             call_timeout: Duration::from_secs(120),
             operator: None,
+            resume: ResumePolicy::Auto,
+            storage_retry_max: Duration::from_secs(30),
         }
     }
 }
@@ -113,6 +142,9 @@ pub struct Progress {
     pub total: u64,
     /// Estimated seconds to go.
     pub eta_s: f64,
+    /// Why the scan is in `state`, when the store could not be told (a storage outage).
+    #[serde(default)]
+    pub reason: Option<String>,
 }
 
 /// Operator requests to a running engine.
@@ -244,12 +276,17 @@ pub async fn force_stop(store: &Store, scan: i64, reason: &str) -> Result<RunSta
 pub struct EngineHandle {
     commands: mpsc::Sender<Command>,
     progress: watch::Receiver<Option<Progress>>,
+    degraded: watch::Receiver<Option<String>>,
+    stopping: Arc<AtomicBool>,
     task: tokio::task::JoinHandle<Result<(), EngineError>>,
 }
 
 impl EngineHandle {
     /// Sends a command (fails only if the engine has ended).
     pub async fn send(&self, c: Command) -> Result<(), EngineError> {
+        if c == Command::Shutdown {
+            self.stopping.store(true, Ordering::SeqCst);
+        }
         self.commands
             .send(c)
             .await
@@ -259,10 +296,19 @@ impl EngineHandle {
     pub fn progress(&self) -> watch::Receiver<Option<Progress>> {
         self.progress.clone()
     }
-    /// Asks the engine to finish its queue and waits for it.
+    /// Why the engine cannot do its work right now (the database refuses writes), if so.
+    pub fn degraded(&self) -> watch::Receiver<Option<String>> {
+        self.degraded.clone()
+    }
+    /// Asks the engine to leave at once (the running scan keeps its committed segments) and
+    /// waits for it.
     pub async fn shutdown(self) -> Result<(), EngineError> {
-        let _ = self.commands.send(Command::Shutdown).await;
+        let _ = self.send(Command::Shutdown).await;
         self.join().await
+    }
+    /// True once the engine's task has ended.
+    pub fn is_finished(&self) -> bool {
+        self.task.is_finished()
     }
     /// Waits for the engine to end.
     pub async fn join(self) -> Result<(), EngineError> {
@@ -289,6 +335,10 @@ pub struct Engine {
     commands: mpsc::Receiver<Command>,
     command_tx: mpsc::Sender<Command>,
     progress: watch::Sender<Option<Progress>>,
+    degraded: watch::Sender<Option<String>>,
+    /// Set by [`EngineHandle::send`] with [`Command::Shutdown`], so waits that read no
+    /// commands (storage retries) still see it.
+    stopping: Arc<AtomicBool>,
     shutdown: bool,
 }
 
@@ -298,11 +348,26 @@ enum Stop {
     Shutdown,
     Aborted(String),
     Failed(String),
+    /// The database refused a write for a reason that can pass.
+    Storage(StoreError),
 }
 
 impl From<StoreError> for Stop {
     fn from(e: StoreError) -> Stop {
-        Stop::Failed(format!("store: {e}"))
+        if e.is_transient() {
+            Stop::Storage(e)
+        } else {
+            Stop::Failed(format!("store: {e}"))
+        }
+    }
+}
+
+/// A storage error in words for the operator: the cause first.
+fn storage_cause(e: &StoreError) -> String {
+    if e.is_disk_full() {
+        format!("disk full: {e}")
+    } else {
+        e.to_string()
     }
 }
 
@@ -346,6 +411,8 @@ struct Ctx {
     remaining_at_start_s: f64,
     remaining_model_s: f64,
     paused_requested: bool,
+    /// What the engine last set the shutter to.
+    shutter_open: bool,
 }
 
 impl Ctx {
@@ -359,6 +426,17 @@ impl Ctx {
             &self.committed,
             &self.patches,
         );
+    }
+}
+
+/// One log line per scan state change.
+fn log_state(scan: i64, s: RunState, why: Option<&str>) {
+    let why = why.unwrap_or("");
+    match s {
+        RunState::Failed | RunState::Aborted | RunState::Suspended => {
+            tracing::warn!(scan, state = %s, reason = why, "scan {s}")
+        }
+        _ => tracing::info!(scan, state = %s, reason = why, "scan {s}"),
     }
 }
 
@@ -376,6 +454,7 @@ impl Engine {
     pub fn new(store: Store, dev: Arc<dyn Goniometer>, cfg: EngineConfig) -> Engine {
         let (command_tx, commands) = mpsc::channel(64);
         let (progress, _) = watch::channel(None);
+        let (degraded, _) = watch::channel(None);
         Engine {
             store,
             dev,
@@ -383,6 +462,8 @@ impl Engine {
             commands,
             command_tx,
             progress,
+            degraded,
+            stopping: Arc::new(AtomicBool::new(false)),
             shutdown: false,
         }
     }
@@ -396,16 +477,22 @@ impl Engine {
     pub fn spawn(self, mode: Mode) -> EngineHandle {
         let commands = self.command_tx.clone();
         let progress = self.progress.subscribe();
+        let degraded = self.degraded.subscribe();
+        let stopping = self.stopping.clone();
         let task = tokio::spawn(self.run(mode));
         EngineHandle {
             commands,
             progress,
+            degraded,
+            stopping,
             task,
         }
     }
 
     /// Recovers scans a dead process left behind, then works through the queue.
     pub async fn run(mut self, mode: Mode) -> Result<(), EngineError> {
+        // Whatever a previous process left open, the light stays off until a segment runs.
+        self.close_shutter().await;
         self.recover().await?;
         loop {
             self.drain_idle_commands().await?;
@@ -413,8 +500,9 @@ impl Engine {
                 return Ok(());
             }
             let next = self
-                .store
-                .scans_in_states(&[RunState::Queued.as_str()])
+                .durable("reading the queue", |st| async move {
+                    st.scans_in_states(&[RunState::Queued.as_str()]).await
+                })
                 .await?
                 .into_iter()
                 .next();
@@ -441,33 +529,55 @@ impl Engine {
         }
     }
 
-    /// Resumes every scan a previous process left running; finishes `stopping` ones as aborted.
+    /// Deals with every scan a previous process left running: resumes it, or leaves it
+    /// paused for the operator ([`ResumePolicy`]); finishes `stopping` ones as aborted.
     async fn recover(&mut self) -> Result<(), EngineError> {
         let left: Vec<&str> = RunState::ALL
             .iter()
             .filter(|s| s.resumable_after_crash())
             .map(|s| s.as_str())
             .collect();
-        for rec in self.store.scans_in_states(&left).await? {
+        let scans = self
+            .durable("reading unfinished scans", |st| {
+                let left = left.clone();
+                async move { st.scans_in_states(&left).await }
+            })
+            .await?;
+        for rec in scans {
             if rec.state == RunState::Stopping.as_str() {
                 let why = rec
                     .state_reason
                     .clone()
                     .unwrap_or_else(|| "stopping when the process ended".into());
-                self.store
-                    .set_scan_state(rec.id, RunState::Aborted.as_str(), Some(&why))
+                self.record_state(rec.id, RunState::Aborted, Some(&why))
                     .await?;
                 continue;
             }
-            self.store
-                .begin_interruption(
-                    rec.id,
+            let id = rec.id;
+            self.durable("recording the restart", |st| async move {
+                st.begin_interruption(
+                    id,
                     None,
                     "restart",
                     None,
                     "process ended while the scan was running",
                 )
-                .await?;
+                .await
+            })
+            .await?;
+            if self.cfg.resume == ResumePolicy::Ask {
+                let why = format!(
+                    "{AWAITING_OPERATOR}: the process ended while the scan was running; \
+                     resume to continue from the last checkpoint"
+                );
+                self.record_state(rec.id, RunState::Paused, Some(&why))
+                    .await?;
+                continue;
+            }
+            tracing::info!(
+                scan = rec.id,
+                "resuming a scan the previous process left running"
+            );
             self.run_scan(rec, "resume after restart").await?;
             if self.shutdown {
                 break;
@@ -491,18 +601,16 @@ impl Engine {
                 let rec = self.store.scan(scan).await?;
                 if let Some(s) = RunState::parse(&rec.state) {
                     if s.can_go(RunState::Aborted) {
-                        self.store
-                            .set_scan_state(scan, RunState::Aborted.as_str(), Some(&reason))
+                        self.record_state(scan, RunState::Aborted, Some(&reason))
                             .await?;
                     }
                 }
             }
             Command::Resume(scan) => {
-                // A scan a previous process left paused goes back to the queue.
+                // A scan a previous process (or a shutdown) left paused goes back to the queue.
                 let rec = self.store.scan(scan).await?;
                 if rec.state == RunState::Paused.as_str() {
-                    self.store
-                        .set_scan_state(scan, RunState::Queued.as_str(), Some("resumed"))
+                    self.record_state(scan, RunState::Queued, Some("resumed"))
                         .await?;
                 }
             }
@@ -513,8 +621,71 @@ impl Engine {
 
     async fn set_state(&self, ctx: &Ctx, s: RunState, why: Option<&str>) -> Result<(), Stop> {
         self.store.set_scan_state(ctx.scan, s.as_str(), why).await?;
+        log_state(ctx.scan, s, why);
         self.publish(ctx, s);
         Ok(())
+    }
+
+    /// Writes a scan's state (retrying while the database refuses) and logs the change.
+    async fn record_state(
+        &self,
+        scan: i64,
+        s: RunState,
+        why: Option<&str>,
+    ) -> Result<(), EngineError> {
+        self.durable("recording a scan's state", |st| async move {
+            st.set_scan_state(scan, s.as_str(), why).await
+        })
+        .await?;
+        log_state(scan, s, why);
+        Ok(())
+    }
+
+    /// Runs a store call until it succeeds, waiting with backoff while the error is one that
+    /// can pass (and reporting the engine degraded meanwhile). Gives up when shutdown is
+    /// asked for: the database then still holds the last state it took, which the next start
+    /// recovers from.
+    async fn durable<T, F, Fut>(&self, what: &str, f: F) -> Result<T, StoreError>
+    where
+        F: Fn(Store) -> Fut,
+        Fut: std::future::Future<Output = Result<T, StoreError>>,
+    {
+        let mut delay = Duration::from_millis(250);
+        let mut failing_since: Option<Instant> = None;
+        loop {
+            match f(self.store.clone()).await {
+                Ok(v) => {
+                    if let Some(t) = failing_since {
+                        self.degraded.send_replace(None);
+                        tracing::info!(
+                            lasted_s = t.elapsed().as_secs_f64(),
+                            "database writable again ({what})"
+                        );
+                    }
+                    return Ok(v);
+                }
+                Err(e) if e.is_transient() && !self.stopping.load(Ordering::SeqCst) => {
+                    let cause = storage_cause(&e);
+                    if failing_since.is_none() {
+                        tracing::error!(cause = %cause, "storage error while {what}; retrying");
+                        failing_since = Some(Instant::now());
+                    }
+                    self.degraded
+                        .send_replace(Some(format!("storage: {cause}")));
+                    tokio::time::sleep(delay).await;
+                    delay = (delay * 2).min(self.cfg.storage_retry_max);
+                }
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
+    /// Closes the shutter, if the device answers (best effort: the light must not stay on,
+    /// but a device that cannot be reached has nothing to close).
+    async fn close_shutter(&self) {
+        if let Err(e) = self.bounded("SHUTTER", self.dev.set_shutter(false)).await {
+            tracing::debug!(error = %e, "closing the shutter failed");
+        }
     }
 
     /// Publishes progress. The ETA is the model time left (with the actual peak patches once
@@ -535,6 +706,7 @@ impl Engine {
             done: ctx.done,
             total: ctx.total,
             eta_s,
+            reason: None,
         }));
     }
 
@@ -542,37 +714,77 @@ impl Engine {
     async fn run_scan(&mut self, rec: ScanRecord, reason: &str) -> Result<(), EngineError> {
         let scan = rec.id;
         let identity = serde_json::to_string(&self.dev.identity()).unwrap_or_default();
+        let operator = self.cfg.operator.clone();
         let run = self
-            .store
-            .start_run_by(scan, reason, Some(&identity), self.cfg.operator.as_deref())
+            .durable("starting a run", |st| {
+                let (identity, operator) = (identity.clone(), operator.clone());
+                async move {
+                    st.start_run_by(scan, reason, Some(&identity), operator.as_deref())
+                        .await
+                }
+            })
             .await?;
-        let (end, why) = match self.prepare_and_measure(&rec, run).await {
+        // The scan runs again: whatever held it (pause, restart, shutdown) is over.
+        self.durable("ending open interruptions", |st| async move {
+            st.end_open_interruptions(scan).await
+        })
+        .await?;
+        tracing::info!(scan, run, reason, material = %rec.material, "scan started");
+        let mut rec = rec;
+        let outcome = loop {
+            match self.prepare_and_measure(&rec, run).await {
+                Err(Stop::Storage(e)) => match self.storage_outage(scan, run, &e).await {
+                    Ok(()) => {
+                        rec =
+                            self.durable("reading the scan back", |st| async move {
+                                st.scan(scan).await
+                            })
+                            .await?;
+                    }
+                    Err(stop) => break Err(stop),
+                },
+                other => break other,
+            }
+        };
+        // No segment is measured until the next one starts.
+        self.close_shutter().await;
+        let (end, why) = match outcome {
             Ok(()) => (RunState::Done, None),
             Err(Stop::Paused) => (RunState::Paused, Some("paused by operator".to_string())),
-            Err(Stop::Shutdown) => (
-                RunState::Queued,
-                Some("engine shut down; resumes at the next start".to_string()),
-            ),
+            Err(Stop::Shutdown) => match self.cfg.resume {
+                ResumePolicy::Ask => (
+                    RunState::Paused,
+                    Some(format!(
+                        "{AWAITING_OPERATOR}: the daemon stopped during the scan; \
+                         resume to continue from the last checkpoint"
+                    )),
+                ),
+                ResumePolicy::Auto => (
+                    RunState::Queued,
+                    Some("engine shut down; resumes at the next start".to_string()),
+                ),
+            },
             Err(Stop::Aborted(why)) => (RunState::Aborted, Some(why)),
             Err(Stop::Failed(why)) => (RunState::Failed, Some(why)),
+            Err(Stop::Storage(e)) => (RunState::Failed, Some(format!("store: {e}"))),
         };
         if end != RunState::Done {
-            self.store
-                .begin_interruption(
-                    scan,
-                    Some(run),
-                    end.as_str(),
-                    None,
-                    why.as_deref().unwrap_or(""),
-                )
-                .await?;
+            let (kind, msg) = (end.as_str(), why.clone().unwrap_or_default());
+            self.durable("recording the interruption", |st| {
+                let msg = msg.clone();
+                async move {
+                    st.begin_interruption(scan, Some(run), kind, None, &msg)
+                        .await
+                }
+            })
+            .await?;
         }
-        self.store
-            .set_scan_state(scan, end.as_str(), why.as_deref())
-            .await?;
-        self.store
-            .end_run(run, end.as_str(), why.as_deref())
-            .await?;
+        self.record_state(scan, end, why.as_deref()).await?;
+        self.durable("ending the run", |st| {
+            let why = why.clone();
+            async move { st.end_run(run, end.as_str(), why.as_deref()).await }
+        })
+        .await?;
         // Clone first: the watch's read guard must be gone before sending (edition 2021 keeps
         // temporaries of an `if let` scrutinee alive for the whole block).
         let last = self.progress.borrow().clone();
@@ -580,8 +792,78 @@ impl Engine {
             p.state = end;
             self.progress.send_replace(Some(p));
         }
-        if end == RunState::Paused {
-            tracing::info!(scan, "scan paused");
+        Ok(())
+    }
+
+    /// While the database refuses writes: the device stops, the shutter closes, the engine
+    /// reports itself degraded and the live progress says suspended with the cause; every
+    /// backoff step tries to record the outage, and the first write that succeeds ends it.
+    /// `Ok` means the scan continues from its last committed segment; an abort or a pause
+    /// asked for meanwhile, or a shutdown, is returned as the stop it is.
+    async fn storage_outage(
+        &mut self,
+        scan: i64,
+        run: i64,
+        first: &StoreError,
+    ) -> Result<(), Stop> {
+        let began = Instant::now();
+        let mut cause = storage_cause(first);
+        tracing::error!(scan, cause = %cause, "storage error: scan suspended until the database takes writes again");
+        let _ = self.bounded("STOP", self.dev.stop()).await;
+        self.close_shutter().await;
+        let mut delay = Duration::from_millis(500);
+        let mut abort: Option<String> = None;
+        let mut pause = false;
+        loop {
+            self.degraded
+                .send_replace(Some(format!("storage: {cause}")));
+            let why = format!("suspended: storage error: {cause}");
+            self.progress.send_modify(|p| {
+                if let Some(p) = p.as_mut().filter(|p| p.scan == scan) {
+                    p.state = RunState::Suspended;
+                    p.reason = Some(why.clone());
+                }
+            });
+            tokio::select! {
+                _ = tokio::time::sleep(delay) => {}
+                c = self.commands.recv() => {
+                    match c {
+                        Some(Command::Shutdown) | None => {
+                            self.shutdown = true;
+                            return Err(Stop::Shutdown);
+                        }
+                        Some(Command::Abort { scan: s, reason }) if s == scan => abort = Some(reason),
+                        Some(Command::Pause(s)) if s == scan => pause = true,
+                        Some(Command::Resume(s)) if s == scan => pause = false,
+                        Some(_) => {}
+                    }
+                    continue;
+                }
+            }
+            delay = (delay * 2).min(self.cfg.storage_retry_max);
+            let lasted = began.elapsed().as_secs_f64();
+            let msg = format!("storage error: {cause}");
+            match self
+                .store
+                .record_past_interruption(scan, Some(run), "storage", None, &msg, lasted)
+                .await
+            {
+                Ok(_) => break,
+                Err(e) if e.is_transient() => cause = storage_cause(&e),
+                Err(e) => return Err(Stop::Failed(format!("store: {e}"))),
+            }
+        }
+        self.degraded.send_replace(None);
+        tracing::info!(
+            scan,
+            lasted_s = began.elapsed().as_secs_f64(),
+            "database takes writes again; the scan continues from its last checkpoint"
+        );
+        if let Some(r) = abort {
+            return Err(Stop::Aborted(r));
+        }
+        if pause {
+            return Err(Stop::Paused);
         }
         Ok(())
     }
@@ -604,7 +886,39 @@ impl Engine {
     /// Homes, calibrates (or reuses the scan's calibration) and measures what is not stored.
     async fn prepare_and_measure(&mut self, rec: &ScanRecord, run: i64) -> Result<(), Stop> {
         let (plan, stored_model) = scan_plan(rec).map_err(|e| Stop::Failed(e.to_string()))?;
-        let model = stored_model.unwrap_or_else(|| self.instrument());
+        let device_model = self.instrument();
+        let model = match stored_model {
+            // A scan not measured yet is laid out on the device it runs on: it may have been
+            // submitted while the instrument was unreachable, against the nominal model.
+            Some(m) if rec.done_samples == 0 && m != device_model => {
+                let stored = StoredPlan {
+                    plan: plan.clone(),
+                    instrument: device_model.clone(),
+                    blocks: plan
+                        .blocks()
+                        .into_iter()
+                        .map(|(incident, hemisphere)| Block {
+                            incident,
+                            hemisphere,
+                        })
+                        .collect(),
+                };
+                let total: u64 = path::layout(&plan, &device_model)
+                    .iter()
+                    .map(|b| b.points())
+                    .sum();
+                let json = serde_json::to_string(&stored).unwrap_or_default();
+                self.store.set_scan_plan(rec.id, &json, total).await?;
+                tracing::info!(
+                    scan = rec.id,
+                    total,
+                    "scan laid out again on the device's own model"
+                );
+                device_model
+            }
+            Some(m) => m,
+            None => device_model,
+        };
         self.store
             .set_scan_state(rec.id, RunState::Running.as_str(), None)
             .await?;
@@ -653,7 +967,12 @@ impl Engine {
             plan_key: fnv(serde_json::to_string(&plan).unwrap_or_default().as_bytes()),
             plan,
             cal,
-            total: rec.total_samples.max(total),
+            // A scan never measured may just have been laid out again (above).
+            total: if rec.done_samples == 0 {
+                total
+            } else {
+                rec.total_samples.max(total)
+            },
             done: rec.done_samples,
             run_started: Instant::now(),
             layouts: layouts.clone(),
@@ -663,6 +982,7 @@ impl Engine {
             remaining_at_start_s: 0.0,
             remaining_model_s: 0.0,
             paused_requested: false,
+            shutter_open: true,
             model,
         };
         ctx.refresh_remaining();
@@ -797,8 +1117,11 @@ impl Engine {
                 Ok(())
             }
             Command::Shutdown => {
+                // Leave now: the unfinished segment is dropped (measured again on resume),
+                // every committed one is kept.
                 self.shutdown = true;
-                Ok(())
+                let _ = self.bounded("STOP", self.dev.stop()).await;
+                Err(Stop::Shutdown)
             }
             _ => Ok(()),
         }
@@ -830,6 +1153,14 @@ impl Engine {
                     continue;
                 }
             }
+            if !ctx.shutter_open {
+                if let Err(e) = self.bounded("SHUTTER", self.dev.set_shutter(true)).await {
+                    comms_tries += 1;
+                    self.comms_problem(ctx, seg, &e, comms_tries).await?;
+                    continue;
+                }
+                ctx.shutter_open = true;
+            }
             match self.sweep(ctx, seg).await? {
                 SweepResult::Complete { samples, lamp_end } => {
                     let sat = samples.iter().any(|s| s.flags & FLAG_SATURATED != 0);
@@ -860,6 +1191,8 @@ impl Engine {
                     }
                     if ctx.paused_requested {
                         ctx.paused_requested = false;
+                        self.close_shutter().await;
+                        ctx.shutter_open = false;
                         self.set_state(ctx, RunState::Paused, Some("paused by operator"))
                             .await?;
                         self.paused(ctx).await?;
@@ -938,6 +1271,8 @@ impl Engine {
             kind = which.kind(),
             "{msg}"
         );
+        self.close_shutter().await;
+        ctx.shutter_open = false;
         self.set_state(ctx, RunState::Suspended, Some(msg)).await?;
         let int = self
             .store
@@ -991,10 +1326,17 @@ impl Engine {
                 if self.bounded("MOVE", dev.move_to(to)).await.is_err() {
                     return false;
                 }
-                matches!(
-                    self.bounded("READ", dev.read()).await,
-                    Ok(r) if r.status != SampleStatus::Saturated
-                )
+                // The probe needs the light; the shutter is closed again right after.
+                if self
+                    .bounded("SHUTTER", dev.set_shutter(true))
+                    .await
+                    .is_err()
+                {
+                    return false;
+                }
+                let reading = self.bounded("READ", dev.read()).await;
+                self.close_shutter().await;
+                matches!(reading, Ok(r) if r.status != SampleStatus::Saturated)
             }
             Suspender::Comms => {
                 // Whatever was in flight is abandoned: the device must answer a STOP (and so

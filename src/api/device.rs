@@ -2,6 +2,8 @@
 
 use super::error::ApiError;
 use super::AppState;
+use crate::acquisition::state::RunState;
+use crate::device::supervised::Availability;
 use crate::device::Goniometer;
 use axum::extract::State;
 use axum::Json;
@@ -14,8 +16,13 @@ use utoipa::ToSchema;
 pub struct DeviceView {
     /// True when the driver answers.
     pub connected: bool,
-    /// `idle`, `moving`, `not-homed` or `disconnected`.
+    /// `idle`, `moving` (also for the whole of a running scan), `not-homed`, `connecting`,
+    /// `unavailable (retrying)` or `disconnected`.
     pub state: String,
+    /// The scan being measured, when one is.
+    pub scan: Option<i64>,
+    /// Seconds to the next connection attempt while unavailable.
+    pub retry_in_s: Option<f64>,
     #[schema(value_type = Object)]
     pub identity: Option<serde_json::Value>,
     /// Axis positions, degrees.
@@ -43,27 +50,56 @@ fn device(state: &AppState) -> Result<Arc<dyn Goniometer>, ApiError> {
     })
 }
 
+/// The scan the engine is measuring now (running or pausing), if any.
+fn measuring(state: &AppState) -> Option<i64> {
+    let p = state.engine_progress.as_ref()?.borrow().clone()?;
+    matches!(p.state, RunState::Running | RunState::Pausing).then_some(p.scan)
+}
+
+fn unreachable_view(state: String, error: Option<String>, retry_in_s: Option<f64>) -> DeviceView {
+    DeviceView {
+        connected: false,
+        state,
+        scan: None,
+        retry_in_s,
+        identity: None,
+        positions: None,
+        detector_range: None,
+        shutter_open: None,
+        lamp_a: None,
+        error,
+    }
+}
+
 /// Reads identity, status and lamp; a failing device yields `connected: false` and the error.
+/// The state is the same wherever the view is built (GET and the event stream): `moving`
+/// while the engine measures a scan, whatever instant the device is queried at.
 pub async fn view(state: &AppState) -> DeviceView {
     let Some(dev) = state.device.clone() else {
-        return DeviceView {
-            connected: false,
-            state: "disconnected".into(),
-            identity: None,
-            positions: None,
-            detector_range: None,
-            shutter_open: None,
-            lamp_a: None,
-            error: state.device_error.clone(),
-        };
+        return unreachable_view("disconnected".into(), state.device_error.clone(), None);
     };
+    if let Some(a) = &state.device_availability {
+        let a = a.borrow().clone();
+        match a {
+            Availability::Connected => {}
+            Availability::Connecting => return unreachable_view(a.label().into(), None, None),
+            Availability::Unavailable {
+                ref error,
+                retry_in_s,
+                ..
+            } => return unreachable_view(a.label().into(), Some(error.clone()), Some(retry_in_s)),
+        }
+    }
+    let scan = measuring(state);
     let identity = serde_json::to_value(dev.identity()).ok();
     match dev.status().await {
         Ok(st) => {
             let lamp = dev.lamp().await.ok().map(|l| l.current_a);
             DeviceView {
                 connected: true,
-                state: if st.moving {
+                scan,
+                retry_in_s: None,
+                state: if st.moving || scan.is_some() {
                     "moving"
                 } else if !st.homed {
                     "not-homed"
@@ -80,14 +116,8 @@ pub async fn view(state: &AppState) -> DeviceView {
             }
         }
         Err(e) => DeviceView {
-            connected: false,
-            state: "disconnected".into(),
             identity,
-            positions: None,
-            detector_range: None,
-            shutter_open: None,
-            lamp_a: None,
-            error: Some(e.to_string()),
+            ..unreachable_view("disconnected".into(), Some(e.to_string()), None)
         },
     }
 }
@@ -111,6 +141,10 @@ pub async fn home(State(state): State<AppState>) -> Result<Json<DeviceView>, Api
     dev.home()
         .await
         .map_err(|e| ApiError::Unavailable(format!("home failed: {e}")))?;
+    // No scan is measuring: the light stays off.
+    dev.set_shutter(false).await.map_err(|e| {
+        ApiError::Unavailable(format!("closing the shutter after homing failed: {e}"))
+    })?;
     let v = view(&state).await;
     state.events.publish(super::events::EventKind::Device, &v);
     Ok(Json(v))

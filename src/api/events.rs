@@ -46,6 +46,8 @@ pub struct ApiEvent {
 #[derive(Clone, Debug)]
 pub struct EventHub {
     tx: broadcast::Sender<ApiEvent>,
+    /// Set once at shutdown: every open stream ends, so the HTTP server can stop.
+    closed: std::sync::Arc<tokio::sync::watch::Sender<bool>>,
 }
 
 impl Default for EventHub {
@@ -57,7 +59,25 @@ impl Default for EventHub {
 impl EventHub {
     pub fn new(capacity: usize) -> EventHub {
         let (tx, _) = broadcast::channel(capacity.max(16));
-        EventHub { tx }
+        let (closed, _) = tokio::sync::watch::channel(false);
+        EventHub {
+            tx,
+            closed: std::sync::Arc::new(closed),
+        }
+    }
+
+    /// Ends every open event stream (and every one opened later).
+    pub fn close(&self) {
+        self.closed.send_replace(true);
+    }
+
+    /// A stream of SSE frames for one client, ending when the hub is closed.
+    pub fn stream(&self) -> impl Stream<Item = Result<Event, Infallible>> {
+        let mut closed = self.closed.subscribe();
+        let ended = async move {
+            let _ = closed.wait_for(|c| *c).await;
+        };
+        futures::StreamExt::take_until(sse_stream(self.subscribe()), ended)
     }
 
     /// Publishes `data` (serialised now); a hub with no subscribers drops it.
@@ -94,6 +114,22 @@ pub fn sse_stream(
 pub async fn events(
     State(hub): State<EventHub>,
 ) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
-    Sse::new(sse_stream(hub.subscribe()))
-        .keep_alive(KeepAlive::new().interval(Duration::from_secs(15)))
+    Sse::new(hub.stream()).keep_alive(KeepAlive::new().interval(Duration::from_secs(15)))
+}
+
+#[cfg(test)]
+mod close_tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn close_ends_open_and_later_streams() {
+        let hub = EventHub::default();
+        let mut open = Box::pin(hub.stream());
+        hub.publish(EventKind::Job, &serde_json::json!({"id": 1}));
+        assert!(open.next().await.is_some());
+        hub.close();
+        assert!(open.next().await.is_none());
+        let mut later = Box::pin(hub.stream());
+        assert!(later.next().await.is_none());
+    }
 }

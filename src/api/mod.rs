@@ -47,6 +47,10 @@ pub struct AppState {
     /// The instrument; `None` when it could not be reached (see `device_error`).
     pub device: Option<Arc<dyn Goniometer>>,
     pub device_error: Option<String>,
+    /// Whether the device can be reached (the daemon retries in the background).
+    pub device_availability: Option<watch::Receiver<crate::device::supervised::Availability>>,
+    /// Why the run engine cannot do its work right now (the database refuses writes).
+    pub engine_degraded: Option<watch::Receiver<Option<String>>>,
     /// The run engine; `None` without a device.
     pub engine: Option<Arc<EngineHandle>>,
     pub engine_progress: Option<watch::Receiver<Option<Progress>>>,

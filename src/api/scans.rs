@@ -103,6 +103,11 @@ pub async fn view(state: &AppState, rec: ScanRecord) -> ScanView {
         .and_then(|rx| rx.borrow().clone())
         .filter(|p| p.scan == rec.id);
     let final_state = RunState::parse(&rec.state).is_some_and(|s| s.is_final());
+    // While the database refuses writes the engine's live state is the true one.
+    let (state_now, reason_now) = match live.as_ref().filter(|p| p.reason.is_some()) {
+        Some(p) if !final_state => (p.state.as_str().to_string(), p.reason.clone()),
+        _ => (rec.state.clone(), rec.state_reason.clone()),
+    };
     let progress = match live {
         Some(p) if !final_state => ProgressView {
             done: p.done,
@@ -137,8 +142,8 @@ pub async fn view(state: &AppState, rec: ScanRecord) -> ScanView {
     ScanView {
         id: rec.id,
         material: rec.material,
-        state: rec.state,
-        state_reason: rec.state_reason,
+        state: state_now,
+        state_reason: reason_now,
         progress,
         source: rec.source,
         created_at: rec.created_at,

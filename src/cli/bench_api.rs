@@ -178,7 +178,7 @@ fn cpu_seconds(pid: u32) -> Option<f64> {
 }
 
 /// The `gonio-sim` child of the daemon.
-fn simulator_pid(daemon: u32) -> Option<u32> {
+pub(super) fn simulator_pid(daemon: u32) -> Option<u32> {
     let tasks = std::fs::read_dir(format!("/proc/{daemon}/task")).ok()?;
     for t in tasks.flatten() {
         let children = std::fs::read_to_string(t.path().join("children")).unwrap_or_default();
@@ -273,9 +273,9 @@ fn fit_files(dir: &Path, samples: usize) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
-struct DaemonProcess {
-    child: Child,
-    addr: SocketAddr,
+pub(super) struct DaemonProcess {
+    pub(super) child: Child,
+    pub(super) addr: SocketAddr,
 }
 
 impl Drop for DaemonProcess {
@@ -286,6 +286,15 @@ impl Drop for DaemonProcess {
 }
 
 fn start_daemon(dir: &Path, speed: f64) -> Result<DaemonProcess> {
+    start_daemon_with(dir, speed, &[])
+}
+
+/// A `goniod serve` in `dir` on a port the OS picks, with extra environment variables.
+pub(super) fn start_daemon_with(
+    dir: &Path,
+    speed: f64,
+    env: &[(&str, &str)],
+) -> Result<DaemonProcess> {
     let exe = std::env::current_exe()?;
     let mut child = Command::new(&exe)
         .arg("serve")
@@ -293,6 +302,7 @@ fn start_daemon(dir: &Path, speed: f64) -> Result<DaemonProcess> {
         .env("GONIOD_LISTEN", "127.0.0.1:0")
         .env("GONIOD_DEVICE__SPEED", speed.to_string())
         .env("RUST_LOG", "warn")
+        .envs(env.iter().copied())
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()

@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 
 mod bench_api;
 mod bench_device;
+mod bench_soak;
 mod bench_store;
 mod bench_walter;
 mod bench_ward;
@@ -93,6 +94,9 @@ pub enum BenchCommand {
     Walter(bench_walter::Args),
     /// Ward route speed and accuracy.
     Ward(bench_ward::Args),
+    /// Data safety under repeated faults: daemon and simulator kills, SIGTERM with event
+    /// streams open, second owners.
+    Soak(bench_soak::Args),
 }
 
 pub fn run(cli: Cli) -> Result<()> {
@@ -111,6 +115,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bench(BenchCommand::Store(a)) => bench_store::run(a),
         Command::Bench(BenchCommand::Walter(a)) => bench_walter::run(a),
         Command::Bench(BenchCommand::Ward(a)) => bench_ward::run(a),
+        Command::Bench(BenchCommand::Soak(a)) => bench_soak::run(a),
         Command::Serve(a) => serve::run(a),
         Command::Status(a) => status::run(a),
         Command::Results(a) => results::run(a),

@@ -3,6 +3,12 @@
 //! `scan run PLAN --material NAME` queues the plan and runs the engine until the queue is
 //! empty. Started again after a crash (`scan resume`, or any `scan run`), the engine first
 //! resumes whatever the dead process left running, from its last checkpoint.
+//!
+//! One process measures into a database at a time (`store::owner`). When a daemon owns the
+//! default database, `scan run` without `--database` hands the plan to that daemon through its
+//! API and follows the scan there (`--via URL` names a daemon explicitly); with `--database`
+//! naming an owned file it is refused, naming the owner. A scan that ends `aborted` or
+//! `failed` makes the command exit non-zero.
 
 use anyhow::{bail, Context, Result};
 use goniod::acquisition::connect::{connect_serial, sim_next_to, SimProcess};
@@ -12,6 +18,7 @@ use goniod::acquisition::engine::{
 use goniod::acquisition::kinematics::InstrumentModel;
 use goniod::acquisition::plan::{PlanFormat, ScanPlan};
 use goniod::device::Goniometer;
+use goniod::store::owner::{current_owner, Owner, OwnerLock};
 use goniod::store::{Store, DEFAULT_DB};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -44,9 +51,38 @@ pub enum ScanCommand {
 
 #[derive(clap::Args, Debug)]
 pub struct DbArgs {
-    /// SQLite database (created with its directory if missing).
-    #[arg(long, default_value = DEFAULT_DB)]
-    pub database: PathBuf,
+    /// SQLite database (created with its directory if missing) [default: data/goniod.db].
+    #[arg(long)]
+    pub database: Option<PathBuf>,
+}
+
+impl DbArgs {
+    fn path(&self) -> PathBuf {
+        self.database
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(DEFAULT_DB))
+    }
+}
+
+/// Takes the database's owner lock for this command, or says who holds it.
+fn own(db: &std::path::Path) -> Result<OwnerLock> {
+    OwnerLock::acquire(
+        db,
+        &Owner {
+            pid: std::process::id(),
+            role: "cli".into(),
+            address: None,
+        },
+    )
+    .map_err(|e| {
+        let hint = match &e {
+            goniod::store::owner::OwnerError::Owned { owner, .. } if owner.address.is_some() => {
+                " (give --via URL, or no --database, to hand the plan to that daemon)"
+            }
+            _ => "",
+        };
+        anyhow::anyhow!("{e}{hint}")
+    })
 }
 
 #[derive(clap::Args, Debug)]
@@ -103,6 +139,14 @@ pub struct RunArgs {
     /// A seed recorded with the scan (e.g. the simulator's).
     #[arg(long)]
     pub seed: Option<i64>,
+    /// Hand the plan to the daemon at this address (e.g. `http://127.0.0.1:8080`) and follow
+    /// the scan there. Without it, and without `--database`, a daemon that owns the default
+    /// database is used when one runs.
+    #[arg(long, conflicts_with_all = ["database", "device", "sim"])]
+    pub via: Option<String>,
+    /// The daemon's API token (for `--via`); default: the `GONIOD_API__TOKEN` variable.
+    #[arg(long)]
+    pub token: Option<String>,
     #[command(flatten)]
     pub device: DeviceArgs,
 }
@@ -113,23 +157,24 @@ pub fn run(args: Args) -> Result<()> {
         match args.command {
             ScanCommand::Run(a) => run_plan(a).await,
             ScanCommand::Resume(a) => {
-                let store = Store::open(&a.db.database).await?;
+                let _owner = own(&a.db.path())?;
+                let store = Store::open(&a.db.path()).await?;
                 run_queue(&store, &a).await
             }
             ScanCommand::Continue(a) => {
-                let store = Store::open(&a.db.database).await?;
+                let store = Store::open(&a.db.path()).await?;
                 continue_scan(&store, a.scan).await?;
                 println!("scan {} queued to continue", a.scan);
                 Ok(())
             }
             ScanCommand::Abort(a) => {
-                let store = Store::open(&a.db.database).await?;
+                let store = Store::open(&a.db.path()).await?;
                 let to = force_stop(&store, a.scan, &a.reason).await?;
                 println!("scan {} {to}", a.scan);
                 Ok(())
             }
             ScanCommand::List(a) => {
-                let store = Store::open(&a.database).await?;
+                let store = Store::open(&a.path()).await?;
                 for s in store.scans().await? {
                     println!(
                         "{:>5}  {:<10} {:<24} {:>10}/{:<10} {}",
@@ -172,7 +217,30 @@ async fn run_plan(a: RunArgs) -> Result<()> {
         .with_context(|| format!("cannot read plan {}", a.plan.display()))?;
     let name = a.plan.display().to_string();
     let plan = ScanPlan::parse(&text, PlanFormat::detect(&name, &text), &name)?;
-    let store = Store::open(&a.device.db.database).await?;
+    let daemon = match &a.via {
+        Some(url) => Some(url.clone()),
+        None if a.device.db.database.is_none() => current_owner(&a.device.db.path())
+            .filter(|o| o.role == "daemon")
+            .and_then(|o| {
+                let url = o.address.clone()?;
+                eprintln!(
+                    "{o} owns {}: handing the plan to it",
+                    a.device.db.path().display()
+                );
+                Some(url)
+            }),
+        None => None,
+    };
+    if let Some(url) = daemon {
+        let token = a
+            .token
+            .clone()
+            .or_else(|| std::env::var("GONIOD_API__TOKEN").ok())
+            .filter(|t| !t.is_empty());
+        return via_daemon(&url, token.as_deref(), &plan, &a).await;
+    }
+    let _owner = own(&a.device.db.path())?;
+    let store = Store::open(&a.device.db.path()).await?;
     let (dev, sim) = open_device(&a.device).await?;
     let model = InstrumentModel::measure(dev.as_ref()).await;
     let id = submit(
@@ -230,14 +298,95 @@ async fn run_engine(store: &Store, dev: Arc<dyn Goniometer>, a: &DeviceArgs) -> 
 
 async fn report(store: &Store, id: i64) -> Result<()> {
     let s = store.scan(id).await?;
-    println!(
-        "scan {id} {}: {}/{} samples{}",
-        s.state,
+    finish(
+        id,
+        &s.state,
         s.done_samples,
         s.total_samples,
-        s.state_reason
-            .map(|r| format!(" ({r})"))
-            .unwrap_or_default()
-    );
+        s.state_reason.as_deref(),
+    )
+}
+
+/// Prints how a scan ended; an aborted or failed scan is an error (non-zero exit).
+fn finish(id: i64, state: &str, done: u64, total: u64, reason: Option<&str>) -> Result<()> {
+    let reason = reason.map(|r| format!(" ({r})")).unwrap_or_default();
+    let line = format!("scan {id} {state}: {done}/{total} samples{reason}");
+    if state == "aborted" || state == "failed" {
+        bail!("{line}");
+    }
+    println!("{line}");
     Ok(())
+}
+
+/// Submits `plan` to the daemon at `url` and follows the scan until it is over (or waits for
+/// the operator), printing progress as the local engine does.
+async fn via_daemon(url: &str, token: Option<&str>, plan: &ScanPlan, a: &RunArgs) -> Result<()> {
+    let base = url.trim_end_matches('/').trim_end_matches("/api");
+    let client = reqwest::Client::builder()
+        .timeout(Duration::from_secs(30))
+        .build()
+        .context("cannot build the HTTP client")?;
+    let body = serde_json::json!({
+        "material": a.material,
+        "plan": plan,
+        "operator": a.device.operator,
+    });
+    let mut req = client
+        .post(format!("{base}/api/scans"))
+        .header(reqwest::header::CONTENT_TYPE, "application/json")
+        .body(body.to_string());
+    if let Some(t) = token {
+        req = req.bearer_auth(t);
+    }
+    let resp = req
+        .send()
+        .await
+        .with_context(|| format!("no goniod daemon answers at {base}"))?;
+    let status = resp.status();
+    let v: serde_json::Value = resp.json().await.unwrap_or(serde_json::Value::Null);
+    if !status.is_success() {
+        bail!(
+            "{base}: the daemon refused the scan ({status}): {}",
+            v["message"].as_str().unwrap_or("")
+        );
+    }
+    let Some(id) = v["id"].as_i64() else {
+        bail!("{base}: the daemon's answer has no scan id: {v}");
+    };
+    println!("scan {id} queued at {base}");
+    let mut last = String::new();
+    loop {
+        let s: serde_json::Value = client
+            .get(format!("{base}/api/scans/{id}"))
+            .send()
+            .await
+            .with_context(|| format!("{base}: lost the daemon while following scan {id}"))?
+            .json()
+            .await
+            .with_context(|| format!("{base}: scan {id}: the answer is not JSON"))?;
+        let state = s["state"].as_str().unwrap_or("?").to_string();
+        let (done, total) = (
+            s["progress"]["done"].as_u64().unwrap_or(0),
+            s["progress"]["total"].as_u64().unwrap_or(0),
+        );
+        let line = format!(
+            "scan {id} {state} {done}/{total} samples, eta {:.0} s",
+            s["progress"]["eta_s"].as_f64().unwrap_or(0.0)
+        );
+        if line != last {
+            eprintln!("{line}");
+            last = line;
+        }
+        let reason = s["state_reason"].as_str();
+        match state.as_str() {
+            "done" | "aborted" | "failed" => return finish(id, &state, done, total, reason),
+            "paused" if reason.is_some_and(|r| r.starts_with("awaiting operator")) => {
+                bail!(
+                    "scan {id} waits for the operator at {base}: {}",
+                    reason.unwrap_or("")
+                )
+            }
+            _ => tokio::time::sleep(Duration::from_millis(500)).await,
+        }
+    }
 }

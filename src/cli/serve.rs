@@ -10,17 +10,20 @@
 
 use anyhow::{Context, Result};
 use goniod::acquisition::connect::{connect_serial, sim_next_to, SimProcess};
-use goniod::acquisition::engine::{Engine, EngineConfig, EngineHandle, Mode};
+use goniod::acquisition::engine::{Engine, EngineConfig, Mode};
 use goniod::acquisition::kinematics::InstrumentModel;
 use goniod::api::events::{EventHub, EventKind};
 use goniod::api::{self, AppState};
 use goniod::config::{Config, DeviceKind, LogFormat};
 use goniod::device::driver::{Driver, DriverConfig};
+use goniod::device::supervised::{Availability, Backoff, Connector, Supervised};
 use goniod::device::transport::TcpTransport;
-use goniod::device::Goniometer;
+use goniod::device::{DetectorInfo, DeviceIdentity, Goniometer, Kinematics};
 use goniod::jobs::fits::FitRunner;
 use goniod::jobs::{self, Loader, Queue, WorkerConfig};
+use goniod::store::owner::{Owner, OwnerLock};
 use goniod::store::Store;
+use std::future::IntoFuture;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -88,12 +91,16 @@ pub fn run(args: Args) -> Result<()> {
         .context("cannot start the async runtime")?;
     let result = rt.block_on(serve(config));
     // Abandon anything still blocked (a serial read on a dead device) instead of waiting forever.
-    rt.shutdown_timeout(Duration::from_secs(5));
+    // The shutdown bound is spent by now: only a moment for tasks that are already ending.
+    rt.shutdown_timeout(Duration::from_millis(500));
     result
 }
 
-/// The device, and the simulator process behind it when simulated.
-async fn open_device(config: &Config) -> Result<(Arc<dyn Goniometer>, Option<SimProcess>)> {
+/// One attempt to reach the configured instrument: the device, and the simulator process
+/// behind it when simulated (kept alive as long as the link).
+async fn open_device(
+    config: &Config,
+) -> Result<(Arc<dyn Goniometer>, Option<Box<dyn Send + Sync>>)> {
     let d = &config.device;
     match d.kind {
         DeviceKind::Simulated => {
@@ -114,7 +121,8 @@ async fn open_device(config: &Config) -> Result<(Arc<dyn Goniometer>, Option<Sim
                 .await
                 .with_context(|| format!("simulated device on {}", sim.pty))?;
             tracing::info!(pty = %sim.pty, material = %d.material, seed = d.seed, speed = d.speed, "simulated pgII started");
-            Ok((Arc::new(driver), Some(sim)))
+            let keep: Box<dyn Send + Sync> = Box::new(sim);
+            Ok((Arc::new(driver), Some(keep)))
         }
         DeviceKind::Serial => {
             let driver = connect_serial(&d.port, d.baud)
@@ -132,6 +140,28 @@ async fn open_device(config: &Config) -> Result<(Arc<dyn Goniometer>, Option<Sim
             Ok((Arc::new(driver), None))
         }
     }
+}
+
+/// What the device wrapper reports before any device has answered: the nominal instrument.
+fn nominal_device() -> (DeviceIdentity, Kinematics, DetectorInfo) {
+    let m = InstrumentModel::nominal();
+    let identity = DeviceIdentity {
+        vendor: String::new(),
+        model: "not connected".into(),
+        serial: String::new(),
+        firmware: String::new(),
+        protocol: 0,
+    };
+    let detector = DetectorInfo {
+        gains: (0..m.ranges).map(|r| 10f64.powi(-(r as i32) - 6)).collect(),
+        full_scale: 1.0e6,
+        solid_angle_sr: 1.0e-4,
+        responsivity: 1.0,
+        rel_noise: 0.0,
+        dark_sd: 0.0,
+        shadow_deg: m.shadow_deg,
+    };
+    (identity, m.kinematics, detector)
 }
 
 /// Publishes a `scan` event at every engine progress update.
@@ -157,19 +187,48 @@ fn bridge_progress(
     });
 }
 
-/// Publishes a `device` event whenever the device reports one.
-fn bridge_device(state: AppState, dev: Arc<dyn Goniometer>) {
+/// Publishes a `device` event whenever the device reports one, its availability changes, or
+/// a scan starts or stops measuring (the view's state follows the engine), so the stream says
+/// what `GET /api/device` says.
+fn bridge_device(
+    state: AppState,
+    dev: Arc<dyn Goniometer>,
+    mut availability: watch::Receiver<Availability>,
+) {
     let mut rx = dev.subscribe();
+    let mut progress = state.engine_progress.clone();
     tokio::spawn(async move {
+        let mut last: Option<serde_json::Value> = None;
         loop {
-            match rx.recv().await {
-                Ok(ev) => {
-                    tracing::debug!(?ev, "device event");
-                    let v = api::device::view(&state).await;
-                    state.events.publish(EventKind::Device, &v);
+            let progress_changed = async {
+                match progress.as_mut() {
+                    Some(p) => p.changed().await.is_ok(),
+                    None => std::future::pending().await,
                 }
-                Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => continue,
-                Err(_) => return,
+            };
+            tokio::select! {
+                ev = rx.recv() => match ev {
+                    Ok(ev) => tracing::debug!(?ev, "device event"),
+                    Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => {}
+                    Err(_) => return,
+                },
+                r = availability.changed() => if r.is_err() { return },
+                ok = progress_changed => if !ok { progress = None },
+            }
+            let v = api::device::view(&state).await;
+            let json = serde_json::to_value(&v).ok();
+            // Progress ticks at every segment: publish only what changed.
+            let key = json.as_ref().map(|j| {
+                let mut j = j.clone();
+                if let Some(o) = j.as_object_mut() {
+                    o.remove("positions");
+                    o.remove("lamp_a");
+                }
+                j
+            });
+            if key != last {
+                last = key;
+                state.events.publish(EventKind::Device, &v);
             }
         }
     });
@@ -195,6 +254,17 @@ impl Drop for AcquisitionRuntime {
 }
 
 async fn serve(config: Config) -> Result<()> {
+    // Only one process measures into a database: refuse to start beside another owner.
+    let mut owner = OwnerLock::acquire(
+        &config.database,
+        &Owner {
+            pid: std::process::id(),
+            role: "daemon".into(),
+            address: None,
+        },
+    )
+    .inspect_err(|e| tracing::error!(error = %e, "refused: the database has another owner"))
+    .with_context(|| format!("database = {}", config.database.display()))?;
     let store = Store::open(&config.database)
         .await
         .with_context(|| format!("database = {}", config.database.display()))?;
@@ -219,45 +289,42 @@ async fn serve(config: Config) -> Result<()> {
             .context("cannot start the acquisition runtime")?,
     ));
     let acq_rt = acq.rt();
-    let dev_config = config.clone();
-    let opened = acq_rt
-        .spawn(async move { open_device(&dev_config).await })
-        .await
-        .context("the device task failed")?;
-    let (device, sim, device_error) = match opened {
-        Ok((d, s)) => (Some(d), s, None),
-        Err(e) => {
-            tracing::error!(error = %format!("{e:#}"), "the device is not available; the API runs without it");
-            (None, None, Some(format!("{e:#}")))
-        }
+    // The device is reached (and reached again after a loss) in the background, with backoff.
+    let dev_config = Arc::new(config.clone());
+    let connector: Connector = Arc::new(move || {
+        let c = dev_config.clone();
+        Box::pin(async move { open_device(&c).await.map_err(|e| format!("{e:#}")) })
+    });
+    let supervised = {
+        let _in_acquisition = acq_rt.enter();
+        Supervised::start(connector, nominal_device(), Backoff::default())
     };
-    let instrument = device
-        .as_deref()
-        .map(InstrumentModel::of_device)
-        .unwrap_or_else(InstrumentModel::nominal);
+    let mut availability = supervised.availability();
+    // Give the first attempt its chance, so plans are costed with the device's own model.
+    let _ = tokio::time::timeout(
+        Duration::from_secs(30),
+        availability.wait_for(|a| *a != Availability::Connecting),
+    )
+    .await;
+    let device: Arc<dyn Goniometer> = supervised.clone();
+    let instrument = InstrumentModel::of_device(device.as_ref());
     // The engine writes through connections of its own: on the shared pool its checkpoint
     // commits queued behind every API reader waiting for one of the pool's connections.
-    let engine_store = if device.is_some() {
-        let path = config.database.clone();
-        Some(
-            acq_rt
-                .spawn(async move { Store::open_with_connections(&path, 2).await })
-                .await
-                .context("the acquisition store task failed")?
-                .with_context(|| format!("database = {}", config.database.display()))?,
-        )
-    } else {
-        None
+    let path = config.database.clone();
+    let engine_store = acq_rt
+        .spawn(async move { Store::open_with_connections(&path, 2).await })
+        .await
+        .context("the acquisition store task failed")?
+        .with_context(|| format!("database = {}", config.database.display()))?;
+    let engine = {
+        let cfg = EngineConfig {
+            operator: std::env::var("USER").ok(),
+            resume: config.acquisition.resume,
+            ..EngineConfig::default()
+        };
+        let _in_acquisition = acq_rt.enter();
+        Arc::new(Engine::new(engine_store, device.clone(), cfg).spawn(Mode::Forever))
     };
-    let engine: Option<Arc<EngineHandle>> =
-        device.clone().zip(engine_store).map(|(dev, engine_store)| {
-            let cfg = EngineConfig {
-                operator: std::env::var("USER").ok(),
-                ..EngineConfig::default()
-            };
-            let _in_acquisition = acq_rt.enter();
-            Arc::new(Engine::new(engine_store, dev, cfg).spawn(Mode::Forever))
-        });
 
     let (stop_tx, stop_rx) = watch::channel(false);
     let loader: Loader = Arc::new(|store: Store, ids: Vec<i64>| {
@@ -283,64 +350,98 @@ async fn serve(config: Config) -> Result<()> {
         .await
         .with_context(|| format!("cannot listen on {} (key `listen`)", config.listen))?;
     let addr = listener.local_addr()?;
+    if let Err(e) = owner.set_address(&format!("http://{addr}")) {
+        tracing::warn!(error = %e, "cannot record the daemon's address in the owner file");
+    }
+    let shutdown_bound = Duration::from_secs_f64(config.api.shutdown_s);
     let state = AppState {
         config: Arc::new(config),
-        events,
+        events: events.clone(),
         started: Instant::now(),
         store: store.clone(),
         queue,
-        device: device.clone(),
-        device_error,
-        engine_progress: engine.as_ref().map(|e| e.progress()),
-        engine: engine.clone(),
+        device: Some(device.clone()),
+        device_error: None,
+        device_availability: Some(supervised.availability()),
+        engine_progress: Some(engine.progress()),
+        engine_degraded: Some(engine.degraded()),
+        engine: Some(engine.clone()),
         instrument,
         wake_workers: workers.wake.clone(),
     };
     if let Some(rx) = state.engine_progress.clone() {
         bridge_progress(state.clone(), rx);
     }
-    if let Some(dev) = device.clone() {
-        bridge_device(state.clone(), dev);
-    }
+    bridge_device(state.clone(), device.clone(), supervised.availability());
     let app = api::router(state);
     // Tests and scripts read this exact line to find a port chosen by the OS.
     println!("listening on http://{addr}");
     tracing::info!("listening on http://{addr}");
-    axum::serve(listener, app)
-        .with_graceful_shutdown(shutdown_signal())
-        .await
-        .context("server failed")?;
 
-    // Jobs go back to the queue; the engine leaves at its next checkpoint.
-    let _ = stop_tx.send(true);
-    for h in workers.handles {
-        let _ = tokio::time::timeout(Duration::from_secs(10), h).await;
-    }
-    if let Some(e) = engine {
-        match Arc::try_unwrap(e) {
-            Ok(handle) => {
-                match tokio::time::timeout(Duration::from_secs(120), handle.shutdown()).await {
-                    Ok(Ok(())) => tracing::info!("run engine stopped at a checkpoint"),
-                    Ok(Err(err)) => tracing::warn!(error = %err, "run engine ended with an error"),
-                    Err(_) => tracing::warn!("run engine did not stop within 120 s"),
-                }
-            }
-            Err(shared) => {
-                let _ = shared
-                    .send(goniod::acquisition::engine::Command::Shutdown)
-                    .await;
-                tokio::time::sleep(Duration::from_secs(2)).await;
-            }
+    let (signalled_tx, mut signalled) = watch::channel(false);
+    tokio::spawn(async move {
+        shutdown_signal().await;
+        let _ = signalled_tx.send(true);
+        // A second signal: leave at once. Every commit is atomic, so the data are safe.
+        shutdown_signal().await;
+        tracing::warn!("second signal: exiting at once");
+        std::process::exit(130);
+    });
+    let graceful = {
+        let mut s = signalled.clone();
+        async move {
+            let _ = s.wait_for(|v| *v).await;
         }
+    };
+    let server = axum::serve(listener, app).with_graceful_shutdown(graceful);
+    let mut server = std::pin::pin!(server.into_future());
+    tokio::select! {
+        r = &mut server => {
+            r.context("server failed")?;
+        }
+        _ = signalled.wait_for(|v| *v) => {}
     }
-    drop(sim);
+    let deadline = tokio::time::Instant::now() + shutdown_bound;
+    // Event streams end, so the server's graceful shutdown is not held by open console tabs.
+    events.close();
+    // The running scan stops at once and keeps its committed segments; jobs go back.
+    let _ = engine
+        .send(goniod::acquisition::engine::Command::Shutdown)
+        .await;
+    let _ = stop_tx.send(true);
+    let (server_done, engine_done, workers_done) = tokio::join!(
+        tokio::time::timeout_at(deadline, &mut server),
+        tokio::time::timeout_at(deadline, async {
+            while !engine.is_finished() {
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        }),
+        tokio::time::timeout_at(deadline, futures::future::join_all(workers.handles)),
+    );
+    if server_done.is_err() {
+        tracing::warn!("HTTP connections still open at the shutdown bound; closing them");
+    }
+    match engine_done {
+        Ok(()) => tracing::info!("run engine stopped"),
+        Err(_) => tracing::warn!("run engine did not stop within the shutdown bound"),
+    }
+    if workers_done.is_err() {
+        tracing::warn!(
+            "job workers did not stop within the shutdown bound; their leases will expire"
+        );
+    }
+    drop(supervised);
+    drop(device);
+    drop(engine);
     drop(acq);
-    if tokio::time::timeout(Duration::from_secs(5), store.close())
+    let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+    if tokio::time::timeout(left.max(Duration::from_millis(200)), store.close())
         .await
         .is_err()
     {
-        tracing::warn!("database connections still busy after 5 s; closing anyway");
+        tracing::warn!("database connections still busy; closing anyway");
     }
+    drop(owner);
     tracing::info!("stopped");
     Ok(())
 }

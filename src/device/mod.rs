@@ -6,6 +6,7 @@
 //! * [`replies`]: typed views of reply fields (pure).
 //! * [`transport`]: serial, TCP and in-memory links.
 //! * [`driver`]: [`Driver`], the async implementation of [`Goniometer`].
+//! * [`supervised`]: a [`Goniometer`] that connects in the background and reconnects.
 //! * [`calibration`]: raw counts → BSDF.
 
 pub mod calibration;
@@ -14,6 +15,7 @@ pub mod geometry;
 pub mod goniometer;
 pub mod protocol;
 pub mod replies;
+pub mod supervised;
 pub mod transport;
 
 pub use driver::{Driver, DriverConfig};

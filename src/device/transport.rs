@@ -124,10 +124,31 @@ impl Transport for TcpTransport {
         let s = std::net::TcpStream::connect(&self.addr)
             .map_err(|e| DeviceError::Transport(format!("{}: {e}", self.addr)))?;
         let _ = s.set_nodelay(true);
+        // As for the serial port: the reader thread wakes now and then, so it notices a
+        // dropped driver and lets the socket close (a device that serves one client at a time
+        // would otherwise wait for ever behind a connection nobody uses).
+        s.set_read_timeout(Some(Duration::from_millis(100)))
+            .map_err(|e| DeviceError::Transport(format!("{}: {e}", self.addr)))?;
         let r = s
             .try_clone()
             .map_err(|e| DeviceError::Transport(format!("{}: {e}", self.addr)))?;
-        Ok(spawn_blocking_link(r, s))
+        Ok(spawn_blocking_link(ClosingReader(r), s))
+    }
+}
+
+/// The reading half of a TCP link; it shuts the whole connection down when the link's reader
+/// ends, so the peer sees the end even while the writing half still waits for its channel.
+struct ClosingReader(std::net::TcpStream);
+
+impl Read for ClosingReader {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        self.0.read(buf)
+    }
+}
+
+impl Drop for ClosingReader {
+    fn drop(&mut self) {
+        let _ = self.0.shutdown(std::net::Shutdown::Both);
     }
 }
 

@@ -9,6 +9,7 @@
 
 pub mod codec;
 mod jobs;
+pub mod owner;
 pub mod pabopto_io;
 mod scans;
 mod segments;
@@ -36,6 +37,14 @@ pub enum StoreError {
         #[source]
         source: std::io::Error,
     },
+    #[error("database {path}: lock file: {source}")]
+    Lock {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Owner(#[from] owner::OwnerError),
     #[error("database {path}: {source}")]
     Open {
         path: PathBuf,
@@ -68,6 +77,60 @@ pub enum StoreError {
     },
     #[error("scan {scan}: segment {segment} is already stored")]
     DuplicateSegment { scan: i64, segment: u32 },
+}
+
+impl StoreError {
+    /// A failure of the medium or of contention (disk full, I/O error, locked for longer than
+    /// the busy timeout, no connection to be had) rather than of the data: the same write may
+    /// succeed later, so a caller that must not lose data waits and tries again.
+    pub fn is_transient(&self) -> bool {
+        match self {
+            StoreError::Sql(e) => sql_transient(e),
+            StoreError::Open { source, .. } => sql_transient(source),
+            StoreError::Lock { .. } => true,
+            _ => false,
+        }
+    }
+
+    /// The disk (or the database's size limit) is full.
+    pub fn is_disk_full(&self) -> bool {
+        match self {
+            StoreError::Sql(e) => sqlite_primary_code(e) == Some(SQLITE_FULL) || io_full(e),
+            _ => false,
+        }
+    }
+}
+
+const SQLITE_BUSY: i64 = 5;
+const SQLITE_LOCKED: i64 = 6;
+const SQLITE_IOERR: i64 = 10;
+const SQLITE_FULL: i64 = 13;
+const SQLITE_CANTOPEN: i64 = 14;
+
+/// The primary result code of an SQLite error (the extended code's low byte).
+fn sqlite_primary_code(e: &sqlx::Error) -> Option<i64> {
+    match e {
+        sqlx::Error::Database(d) => d
+            .code()
+            .and_then(|c| c.parse::<i64>().ok())
+            .map(|c| c & 0xff),
+        _ => None,
+    }
+}
+
+fn io_full(e: &sqlx::Error) -> bool {
+    matches!(e, sqlx::Error::Io(io) if io.raw_os_error() == Some(libc::ENOSPC))
+}
+
+fn sql_transient(e: &sqlx::Error) -> bool {
+    match e {
+        sqlx::Error::Io(_) | sqlx::Error::PoolTimedOut => true,
+        sqlx::Error::Database(_) => matches!(
+            sqlite_primary_code(e),
+            Some(SQLITE_BUSY | SQLITE_LOCKED | SQLITE_IOERR | SQLITE_FULL | SQLITE_CANTOPEN)
+        ),
+        _ => false,
+    }
 }
 
 /// A handle on the database; cheap to clone (it wraps a connection pool).
@@ -108,6 +171,18 @@ impl Store {
             .synchronous(SqliteSynchronous::Normal)
             .busy_timeout(Duration::from_secs(10))
             .foreign_keys(true);
+        // One opener at a time per file, across processes (see `owner`).
+        let lock_path = path.clone();
+        let _open_lock = tokio::task::spawn_blocking(move || owner::OpenLock::wait(&lock_path))
+            .await
+            .map_err(|e| StoreError::Lock {
+                path: path.clone(),
+                source: std::io::Error::other(e.to_string()),
+            })?
+            .map_err(|source| StoreError::Lock {
+                path: path.clone(),
+                source,
+            })?;
         let pool = SqlitePoolOptions::new()
             .max_connections(max_connections.max(1))
             .connect_with(opts)
@@ -116,30 +191,17 @@ impl Store {
                 path: path.clone(),
                 source,
             })?;
-        // SQLite migrations take no lock across processes: when two processes open a fresh
-        // file at once, the slower one can find a table the faster one just created. The
-        // faster one's migration commits atomically, so looking again sees it applied.
-        let migrator = sqlx::migrate!("./migrations");
-        let mut attempt = 0;
-        loop {
-            match migrator.run(&pool).await {
-                Ok(()) => break,
-                Err(_) if attempt < 20 => {
-                    attempt += 1;
-                    tokio::time::sleep(Duration::from_millis(50)).await;
-                }
-                Err(source) => {
-                    return Err(StoreError::Migrate {
-                        path: path.clone(),
-                        source,
-                    })
-                }
-            }
-        }
+        sqlx::migrate!("./migrations")
+            .run(&pool)
+            .await
+            .map_err(|source| StoreError::Migrate {
+                path: path.clone(),
+                source,
+            })?;
         Ok(Store { pool, path })
     }
 
-    /// The underlying pool, for the few callers (benchmarks, later issues) that need raw SQL.
+    /// The underlying pool, for callers that issue SQL of their own (the job queue, benchmarks).
     pub fn pool(&self) -> &SqlitePool {
         &self.pool
     }

@@ -233,6 +233,29 @@ impl Store {
         Ok(())
     }
 
+    /// Replaces the plan JSON and sample total of a scan that has no samples yet (it was
+    /// laid out on a model the device it finally runs on does not share).
+    pub async fn set_scan_plan(
+        &self,
+        id: i64,
+        plan_json: &str,
+        total_samples: u64,
+    ) -> Result<(), StoreError> {
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        sqlx::query(
+            "UPDATE scans SET plan_json = ?, total_samples = ?,
+                updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
+             WHERE id = ? AND done_samples = 0",
+        )
+        .bind(plan_json)
+        .bind(total_samples as i64)
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
     /// Opens a run of a scan (first start, resume after a crash, continue after an abort).
     pub async fn start_run(
         &self,
@@ -341,6 +364,52 @@ impl Store {
         .await?;
         tx.commit().await?;
         Ok(())
+    }
+
+    /// Ends every interruption of `scan` still open: the scan is running again, so whatever
+    /// held it (a pause, a restart, a shutdown) is over.
+    pub async fn end_open_interruptions(&self, scan: i64) -> Result<u64, StoreError> {
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        let n = sqlx::query(
+            "UPDATE interruptions SET ended_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
+             WHERE scan_id = ? AND ended_at IS NULL",
+        )
+        .bind(scan)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        tx.commit().await?;
+        Ok(n)
+    }
+
+    /// Records an interruption that is already over: it began `lasted_s` seconds ago and ends
+    /// now. Used for a storage outage, which could not be written while it lasted.
+    pub async fn record_past_interruption(
+        &self,
+        scan: i64,
+        run: Option<i64>,
+        kind: &str,
+        seg_index: Option<u32>,
+        message: &str,
+        lasted_s: f64,
+    ) -> Result<i64, StoreError> {
+        let ago = format!("-{:.3} seconds", lasted_s.max(0.0));
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO interruptions (scan_id, run_id, kind, seg_index, message, started_at, ended_at)
+             VALUES (?, ?, ?, ?, ?, strftime('%Y-%m-%dT%H:%M:%fZ', 'now', ?),
+                     strftime('%Y-%m-%dT%H:%M:%fZ', 'now')) RETURNING id",
+        )
+        .bind(scan)
+        .bind(run)
+        .bind(kind)
+        .bind(seg_index.map(i64::from))
+        .bind(message)
+        .bind(ago)
+        .fetch_one(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(id)
     }
 
     /// Interruptions of a scan, oldest first.

@@ -48,6 +48,9 @@ pub struct SimConfig {
     pub instrument: InstrumentConfig,
     pub kinematics: Kinematics,
     pub faults: FaultConfig,
+    /// Appends the verb of every request received to this file, one per line: a record of
+    /// what reached the instrument (for tests that must prove nothing moved).
+    pub command_log: Option<std::path::PathBuf>,
 }
 
 impl Default for SimConfig {
@@ -77,6 +80,7 @@ impl Default for SimConfig {
                 settle_s: 0.05,
             },
             faults: FaultConfig::default(),
+            command_log: None,
         }
     }
 }
