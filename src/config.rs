@@ -65,6 +65,10 @@ pub struct JobsConfig {
 #[serde(deny_unknown_fields)]
 pub struct ApiConfig {
     pub token: String,
+    /// Host names (optionally `name:port`) the API answers besides its `listen` address, e.g.
+    /// the name a reverse proxy or a lab DNS entry gives it. Any other `Host` header is refused.
+    #[serde(default)]
+    pub allowed_hosts: Vec<String>,
 }
 
 /// Log output style.
@@ -75,13 +79,23 @@ pub enum LogFormat {
     Json,
 }
 
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LogConfig {
+    /// `human` (plain text, coloured only on a terminal) or `json` (one object per line).
+    pub format: LogFormat,
+}
+
 /// The whole configuration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
     pub listen: SocketAddr,
     pub database: PathBuf,
-    pub log_format: LogFormat,
+    /// Deprecated spelling of `[log] format`; when set it wins, with a warning at start-up.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub log_format: Option<LogFormat>,
+    pub log: LogConfig,
     pub device: DeviceConfig,
     pub jobs: JobsConfig,
     pub api: ApiConfig,
@@ -151,6 +165,15 @@ impl Config {
                 format!("must be 1..=100, got {}", self.jobs.max_attempts),
             );
         }
+        for (i, h) in self.api.allowed_hosts.iter().enumerate() {
+            let h = h.trim();
+            if h.is_empty() || h.contains(['/', ' ', '@']) || h.contains("://") {
+                return bad(
+                    &format!("api.allowed_hosts[{i}]"),
+                    format!("must be a host name or name:port, got {h:?}"),
+                );
+            }
+        }
         if self.device.baud == 0 {
             return bad("device.baud", "must be > 0".into());
         }
@@ -164,6 +187,18 @@ impl Config {
             );
         }
         Ok(())
+    }
+
+    /// The log format in effect, and a warning to log when it came from the deprecated
+    /// top-level `log_format` key.
+    pub fn effective_log_format(&self) -> (LogFormat, Option<String>) {
+        match self.log_format {
+            Some(f) => (
+                f,
+                Some("configuration key `log_format` is deprecated; use `[log] format`".into()),
+            ),
+            None => (self.log.format, None),
+        }
     }
 
     /// A stable hash of the effective configuration (token excluded), for scan provenance.
@@ -229,6 +264,40 @@ mod tests {
         let e = env("GONIODT4_", &[("LISTEN", "0.0.0.0:8080")]);
         let msg = Config::load_with_env(None, e).unwrap_err().to_string();
         assert!(msg.contains("listen") && msg.contains("token"), "{msg}");
+    }
+
+    #[test]
+    fn log_format_has_a_section_and_a_deprecated_alias() {
+        let c = Config::load_with_env(None, Env::prefixed("GONIOD_NOTHING_SET_")).unwrap();
+        assert_eq!(c.effective_log_format(), (LogFormat::Human, None));
+        let e = env("GONIODT5_", &[("LOG__FORMAT", "json")]);
+        let c = Config::load_with_env(None, e).unwrap();
+        assert_eq!(c.effective_log_format(), (LogFormat::Json, None));
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("c.toml");
+        std::fs::write(&f, "log_format = \"json\"\n").unwrap();
+        let c = Config::load_with_env(Some(&f), Env::prefixed("GONIOD_NOTHING_SET_")).unwrap();
+        let (format, warning) = c.effective_log_format();
+        assert_eq!(format, LogFormat::Json);
+        assert!(warning.unwrap().contains("[log] format"));
+    }
+
+    #[test]
+    fn allowed_hosts_are_checked() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("c.toml");
+        std::fs::write(
+            &f,
+            "[api]\nallowed_hosts = [\"gonio.lab\", \"proxy:443\"]\n",
+        )
+        .unwrap();
+        let c = Config::load_with_env(Some(&f), Env::prefixed("GONIOD_NOTHING_SET_")).unwrap();
+        assert_eq!(c.api.allowed_hosts, ["gonio.lab", "proxy:443"]);
+        std::fs::write(&f, "[api]\nallowed_hosts = [\"ok\", \"http://x\"]\n").unwrap();
+        let msg = Config::load_with_env(Some(&f), Env::prefixed("GONIOD_NOTHING_SET_"))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("api.allowed_hosts[1]"), "{msg}");
     }
 
     #[test]

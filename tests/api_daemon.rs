@@ -179,6 +179,7 @@ fn scan_follow_export_import_fit() {
         // Resuming a done scan is an invalid state change.
         let r = c
             .post(format!("{base}/api/scans/1/resume"))
+            .header("content-type", "application/json")
             .send()
             .await
             .unwrap();

@@ -206,6 +206,7 @@ fn console_endpoints_on_a_daemon() {
         assert_eq!(plan["incident"]["theta"], json!([0.0, 30.0]));
         let r = c
             .post(d.url("/api/plans/parse?format=toml"))
+            .header("content-type", "text/plain")
             .body("step_deg = \n")
             .send()
             .await

@@ -54,6 +54,10 @@ async function request(method, path, body, contentType) {
   if (body !== undefined) {
     headers["Content-Type"] = contentType ?? "application/json";
     payload = contentType ? body : JSON.stringify(body);
+  } else if (method !== "GET") {
+    // The daemon accepts state-changing requests only with a JSON content type (a browser
+    // cannot send one cross-site without asking), even when there is no body.
+    headers["Content-Type"] = "application/json";
   }
   let res;
   try {

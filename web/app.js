@@ -67,16 +67,17 @@ function deviceBanner(v) {
 }
 
 let source = null;
-let everOpen = false;
 
 function connectEvents() {
   const badge = $("#stream-badge");
+  // The browser reconnects by itself and sends the id of the last event it saw; the daemon
+  // replays what came after it, or sends `reset` when it no longer has it.
   source = new EventSource("/api/events");
   source.addEventListener("open", () => {
     say(badge, "ok", "Live updates: on");
-    // After a reconnect, events may have been missed: read everything again.
-    if (everOpen) refreshAll();
-    everOpen = true;
+    // Events published before this stream opened (the first time, or while reconnecting) are
+    // not on it: read the REST views again.
+    refreshAll();
   });
   source.addEventListener("error", () => {
     say(badge, "warn", "Live updates: reconnecting\u2026");
@@ -108,11 +109,27 @@ function connectEvents() {
       for (const m of modules) m.onDevice?.(v);
     }
   });
-  source.addEventListener("lagged", () => refreshAll());
+  source.addEventListener("reset", () => refreshAll());
 }
 
 function refreshAll() {
   for (const m of modules) m.refresh?.();
+}
+
+/** Seconds between rereads of the REST views while a scan or job is moving. */
+const RECONCILE_MS = 3000;
+
+/**
+ * Events are the fast path; this is the guarantee. While any scan or job can change by itself,
+ * the scans, the jobs and the device are read again every few seconds, so a state whose event
+ * the page did not get (or got before an older REST answer) is shown within one period.
+ */
+function reconcile() {
+  if (document.visibilityState === "hidden") return;
+  if (!modules.some((m) => m.busy?.())) return;
+  live.refresh();
+  jobs.refresh();
+  device.refresh();
 }
 
 function initToken() {
@@ -140,6 +157,7 @@ function init() {
   show(location.hash.slice(1) || "device");
   connectEvents();
   refreshAll();
+  setInterval(reconcile, RECONCILE_MS);
 }
 
 if (document.readyState === "loading") document.addEventListener("DOMContentLoaded", init);

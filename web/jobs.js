@@ -66,20 +66,48 @@ function render() {
   fill($("#job-table tbody"), list.length ? list.map(row) : h("tr", {}, h("td", { colspan: 8 }, "No jobs yet.")));
 }
 
+const FINAL = new Set(["done", "failed"]);
+
+/**
+ * Keeps the newer of two views of one job. A job never leaves `done` or `failed`, so a view
+ * that is not final arriving after a final one (a REST answer overtaken by the job's event) is
+ * stale and dropped.
+ */
+function merge(j) {
+  const prev = jobs.get(j.id);
+  if (prev && FINAL.has(prev.state) && !FINAL.has(j.state)) return prev;
+  jobs.set(j.id, j);
+  return j;
+}
+
+/** True while a job is queued or running, so the page rereads the queue. */
+export function busy() {
+  for (const j of jobs.values()) if (!FINAL.has(j.state)) return true;
+  return false;
+}
+
 export async function refresh() {
   try {
     const list = await api.get("/api/jobs");
-    jobs.clear();
-    for (const j of list) jobs.set(j.id, j);
+    const seen = new Set(list.map((j) => j.id));
+    for (const id of [...jobs.keys()]) if (!seen.has(id)) jobs.delete(id);
+    const before = new Map([...jobs].map(([id, j]) => [id, j.state]));
+    for (const j of list) merge(j);
     render();
+    for (const [id, j] of jobs) {
+      if (j.state === "done" && before.has(id) && before.get(id) !== "done") {
+        ctx.bus.dispatchEvent(new CustomEvent("models-changed"));
+        break;
+      }
+    }
   } catch (e) {
     say($("#job-msg"), "error", e.describe ? e.describe() : String(e));
   }
 }
 
-export function onJob(j) {
-  const prev = jobs.get(j.id);
-  jobs.set(j.id, j);
+export function onJob(v) {
+  const prev = jobs.get(v.id);
+  const j = merge(v);
   render();
   if (j.state === "done" && prev?.state !== "done") ctx.bus.dispatchEvent(new CustomEvent("models-changed"));
 }

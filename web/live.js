@@ -213,6 +213,15 @@ export async function refresh() {
   ctx.bus.dispatchEvent(new CustomEvent("scans-changed", { detail: [...scans.values()] }));
 }
 
+/** Scan states that change by themselves (the engine moves them on), so the page rereads. */
+const MOVING = new Set(["queued", "running", "pausing", "suspended", "stopping"]);
+
+/** True while a known scan can change without the operator acting. */
+export function busy() {
+  for (const s of scans.values()) if (MOVING.has(s.state)) return true;
+  return false;
+}
+
 export function onScan(v) {
   const known = scans.has(v.id);
   scans.set(v.id, v);

@@ -1,12 +1,12 @@
 //! Jobs: queue a fit on one or more scans and follow it.
 
-use super::error::{ApiError, ApiJson};
+use super::error::{ApiError, ApiJson, ApiPath};
 use super::events::EventKind;
 use super::scans::{parse_id, Created};
 use super::AppState;
 use crate::jobs::fits::validate_options;
 use crate::jobs::JobView;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::StatusCode;
 use axum::Json;
 use serde::Deserialize;
@@ -57,7 +57,12 @@ pub async fn create(
     validate_options(&body.kind, &body.options)
         .map_err(|(field, message)| ApiError::validation(field, message))?;
     for (k, id) in scans.iter().enumerate() {
-        if state.store.scan(*id).await.is_err() {
+        let found = match state.store.scan(*id).await {
+            Ok(_) => true,
+            Err(crate::store::StoreError::NoScan(_)) => false,
+            Err(e) => return Err(ApiError::from_store(e)),
+        };
+        if !found {
             let field = if body.scan.is_some() {
                 "scan".to_string()
             } else {
@@ -78,7 +83,7 @@ pub async fn create(
             state.config.jobs.max_attempts,
         )
         .await
-        .map_err(ApiError::internal)?;
+        .map_err(ApiError::from_store)?;
     state.wake_workers.notify_waiters();
     if let Ok(Some(v)) = state.queue.get(id).await {
         state.events.publish(EventKind::Job, &v);
@@ -88,7 +93,9 @@ pub async fn create(
 
 #[utoipa::path(get, path = "/api/jobs", tag = "jobs", responses((status = 200, body = [JobView])))]
 pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<JobView>>, ApiError> {
-    Ok(Json(state.queue.list().await.map_err(ApiError::internal)?))
+    Ok(Json(
+        state.queue.list().await.map_err(ApiError::from_store)?,
+    ))
 }
 
 #[utoipa::path(get, path = "/api/jobs/{id}", tag = "jobs",
@@ -96,14 +103,14 @@ pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<JobView>>, A
     responses((status = 200, body = JobView), (status = 404, body = super::error::ErrorBody)))]
 pub async fn get(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<JobView>, ApiError> {
     let id = parse_id("job", &id)?;
     state
         .queue
         .get(id)
         .await
-        .map_err(ApiError::internal)?
+        .map_err(ApiError::from_store)?
         .map(Json)
         .ok_or_else(|| ApiError::NotFound(format!("no job {id}")))
 }

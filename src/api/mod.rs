@@ -2,14 +2,18 @@
 //!
 //! Handlers receive state handles (config, store, run engine, queue, event hub) through
 //! [`AppState`], never globals. Errors are one [`error::ApiError`] type with one mapping to
-//! status codes. The OpenAPI document is generated from the handlers' annotations and served at
-//! `GET /api/openapi.json`.
+//! status codes, and every rejection (axum's own included) has the JSON error body. Requests
+//! from other sites or for foreign host names are refused before routing (see [`guard`]). The
+//! OpenAPI document is generated from the handlers' annotations and served at
+//! `GET /api/openapi.json`; [`SecurityAddon`] adds the token scheme and the answers every
+//! operation can get from the middleware (401, 403, 415).
 
 pub mod auth;
 pub mod console;
 pub mod device;
 pub mod error;
 pub mod events;
+pub mod guard;
 pub mod health;
 pub mod jobs;
 pub mod models;
@@ -83,6 +87,7 @@ impl FromRef<AppState> for EventHub {
 /// The OpenAPI description of everything the router serves.
 #[derive(OpenApi)]
 #[openapi(
+    modifiers(&SecurityAddon),
     info(
         title = "goniod",
         description = "REST API of goniod, the pgII gonio-photometer daemon"
@@ -135,6 +140,84 @@ impl FromRef<AppState> for EventHub {
 )]
 pub struct ApiDoc;
 
+/// The name of the bearer-token scheme in the OpenAPI document.
+pub const TOKEN_SCHEME: &str = "bearer_token";
+
+/// Declares the `[api] token` bearer scheme, puts it on every state-changing operation with its
+/// 401 and the content-type rule's 415, and gives every operation the 403 of the Host and
+/// Origin checks, all from the one place where the middleware is layered.
+pub struct SecurityAddon;
+
+impl utoipa::Modify for SecurityAddon {
+    fn modify(&self, doc: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::security::{
+            HttpAuthScheme, HttpBuilder, SecurityRequirement, SecurityScheme,
+        };
+        use utoipa::openapi::{ContentBuilder, Ref, RefOr, ResponseBuilder};
+        let components = doc.components.get_or_insert_with(Default::default);
+        components.add_security_scheme(
+            TOKEN_SCHEME,
+            SecurityScheme::Http(
+                HttpBuilder::new()
+                    .scheme(HttpAuthScheme::Bearer)
+                    .description(Some(
+                        "`Authorization: Bearer <token>` with the `[api] token` of the daemon's \
+                         configuration; required on every state-changing request when a token is \
+                         set (always when the daemon listens beyond loopback).",
+                    ))
+                    .build(),
+            ),
+        );
+        let error = |description: &str| -> RefOr<utoipa::openapi::Response> {
+            RefOr::T(
+                ResponseBuilder::new()
+                    .description(description)
+                    .content(
+                        "application/json",
+                        ContentBuilder::new()
+                            .schema(Some(Ref::from_schema_name("ErrorBody")))
+                            .build(),
+                    )
+                    .build(),
+            )
+        };
+        for item in doc.paths.paths.values_mut() {
+            let ops = [
+                (&mut item.get, false),
+                (&mut item.head, false),
+                (&mut item.post, true),
+                (&mut item.put, true),
+                (&mut item.patch, true),
+                (&mut item.delete, true),
+            ];
+            for (op, mutating) in ops {
+                let Some(op) = op.as_mut() else { continue };
+                let r = &mut op.responses.responses;
+                r.entry("403".into()).or_insert_with(|| {
+                    error(if mutating {
+                        "the Host header is not this daemon's address, or the request comes \
+                         from another site (Origin, Sec-Fetch-Site)"
+                    } else {
+                        "the Host header is not this daemon's address"
+                    })
+                });
+                if mutating {
+                    r.entry("401".into()).or_insert_with(|| {
+                        error("missing or wrong API token (when `[api] token` is set)")
+                    });
+                    r.entry("415".into()).or_insert_with(|| {
+                        error("the request does not declare `Content-Type: application/json` (needed even without a body)")
+                    });
+                    op.security = Some(vec![SecurityRequirement::new(
+                        TOKEN_SCHEME,
+                        Vec::<String>::new(),
+                    )]);
+                }
+            }
+        }
+    }
+}
+
 async fn openapi() -> Json<utoipa::openapi::OpenApi> {
     Json(ApiDoc::openapi())
 }
@@ -143,7 +226,10 @@ async fn not_found() -> ApiError {
     ApiError::NotFound("no such endpoint".into())
 }
 
-/// The whole router with its layers: body limit, token check, JSON 404s.
+/// The whole router with its layers, outermost first: every error as JSON, the body limit,
+/// request-target length, Host and Origin checks, the token check, the content-type rule.
+/// Serve it with `into_make_service_with_connect_info::<guard::ServerAddr>()` so the Host check
+/// knows the port the OS chose.
 pub fn router(state: AppState) -> Router {
     Router::new()
         .route("/api/health", get(health::health))
@@ -172,10 +258,16 @@ pub fn router(state: AppState) -> Router {
         .route("/api/models/{id}/xml", get(models::xml))
         .merge(console::router())
         .fallback(not_found)
+        .layer(axum::middleware::from_fn(guard::require_json))
         .layer(axum::middleware::from_fn_with_state(
             state.clone(),
             auth::require_token,
         ))
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            guard::check_site,
+        ))
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
+        .layer(axum::middleware::from_fn(error::json_errors))
         .with_state(state)
 }

@@ -1,9 +1,9 @@
 //! Models: what the fits produced, with their errors, size, time and provenance.
 
-use super::error::ApiError;
+use super::error::{ApiError, ApiPath};
 use super::scans::parse_id;
 use super::AppState;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
@@ -95,7 +95,7 @@ pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<ModelView>>,
     responses((status = 200, body = ModelView), (status = 404, body = super::error::ErrorBody)))]
 pub async fn get(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<ModelView>, ApiError> {
     let id = parse_id("model", &id)?;
     let row = sqlx::query(concat!(select_models!(), " WHERE m.id = ?"))
@@ -113,7 +113,7 @@ pub async fn get(
         (status = 404, body = super::error::ErrorBody)))]
 pub async fn xml(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Response, ApiError> {
     let id = parse_id("model", &id)?;
     let xml = state

@@ -6,9 +6,8 @@
 //! comes back with the line and column the TOML/JSON parser reports. Nothing is stored or
 //! checked: validation and costing stay with `POST /api/plans/check`.
 
-use super::error::ApiError;
+use super::error::{ApiError, ApiQuery};
 use crate::acquisition::plan::{PlanFormat, ScanPlan};
-use axum::extract::Query;
 use axum::Json;
 use serde::Deserialize;
 use utoipa::IntoParams;
@@ -53,7 +52,7 @@ pub fn parse_text(q: &ParseQuery, body: &[u8]) -> Result<ScanPlan, ApiError> {
     responses((status = 200, description = "The plan as JSON (the body `POST /api/plans/check` takes)", body = Object),
         (status = 400, body = super::error::ErrorBody), (status = 422, body = super::error::ErrorBody)))]
 pub async fn parse_plan(
-    Query(q): Query<ParseQuery>,
+    ApiQuery(q): ApiQuery<ParseQuery>,
     body: axum::body::Bytes,
 ) -> Result<Json<ScanPlan>, ApiError> {
     Ok(Json(parse_text(&q, &body)?))

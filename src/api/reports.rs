@@ -10,10 +10,10 @@
 //!   `candidates.md`, `error_vs_time.svg`, `error_vs_storage.svg`, `per_incident.svg`,
 //!   `hemisphere_map.svg`) with its content type.
 
-use super::error::ApiError;
+use super::error::{ApiError, ApiPath};
 use super::scans::parse_id;
 use super::AppState;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
@@ -66,7 +66,7 @@ async fn report_model(state: &AppState, job: i64) -> Result<i64, ApiError> {
     responses((status = 200, body = ReportView), (status = 404, body = super::error::ErrorBody)))]
 pub async fn index(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<ReportView>, ApiError> {
     let id = parse_id("job", &id)?;
     let model = report_model(&state, id).await?;
@@ -114,7 +114,7 @@ pub async fn index(
         (status = 404, body = super::error::ErrorBody)))]
 pub async fn file(
     State(state): State<AppState>,
-    Path((id, name)): Path<(String, String)>,
+    ApiPath((id, name)): ApiPath<(String, String)>,
 ) -> Result<Response, ApiError> {
     let id = parse_id("job", &id)?;
     let model = report_model(&state, id).await?;

@@ -9,13 +9,12 @@
 //! Samples the head shadowed (`FLAG_BLIND`) and non-finite values are left out: they are not
 //! measurements.
 
-use super::error::ApiError;
+use super::error::{ApiError, ApiPath, ApiQuery};
 use super::scans::parse_id;
 use super::AppState;
 use crate::bsdf::Angles;
 use crate::store::codec::{self, FLAG_BLIND};
-use crate::store::StoreError;
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use axum::Json;
 use serde::{Deserialize, Serialize};
 use sqlx::Row;
@@ -89,14 +88,11 @@ fn significant4(x: f64) -> f64 {
     responses((status = 200, body = SamplesPage), (status = 404, body = super::error::ErrorBody)))]
 pub async fn samples(
     State(state): State<AppState>,
-    Path(id): Path<String>,
-    Query(q): Query<SamplesQuery>,
+    ApiPath(id): ApiPath<String>,
+    ApiQuery(q): ApiQuery<SamplesQuery>,
 ) -> Result<Json<SamplesPage>, ApiError> {
     let id = parse_id("scan", &id)?;
-    state.store.scan(id).await.map_err(|e| match e {
-        StoreError::NoScan(_) => ApiError::NotFound(format!("no scan {id}")),
-        other => ApiError::internal(other),
-    })?;
+    state.store.scan(id).await.map_err(ApiError::from_store)?;
     let max = q.max.unwrap_or(DEFAULT_MAX).clamp(1, LIMIT_MAX);
     let mut page = SamplesPage {
         scan: id,

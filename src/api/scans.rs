@@ -1,6 +1,6 @@
 //! Scans: create, list, follow, pause/resume/abort, interruptions and pab-opto files.
 
-use super::error::{ApiError, ApiJson};
+use super::error::{ApiError, ApiJson, ApiPath};
 use super::events::EventKind;
 use super::AppState;
 use crate::acquisition::check::check;
@@ -8,7 +8,7 @@ use crate::acquisition::engine::{self, Command, EngineError, Submission};
 use crate::acquisition::plan::ScanPlan;
 use crate::acquisition::state::RunState;
 use crate::store::{InterruptionRecord, ScanRecord, StoreError};
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
@@ -85,11 +85,13 @@ pub(crate) fn parse_id(kind: &str, raw: &str) -> Result<i64, ApiError> {
 }
 
 fn store_error(e: StoreError) -> ApiError {
-    match e {
-        StoreError::NoScan(id) => ApiError::NotFound(format!("no scan {id}")),
-        other => ApiError::internal(other),
-    }
+    ApiError::from_store(e)
 }
+
+/// Longest material name or operator the API stores.
+const MAX_NAME: usize = 200;
+/// Longest abort reason the API stores.
+const MAX_REASON: usize = 2000;
 
 async fn record(state: &AppState, id: i64) -> Result<ScanRecord, ApiError> {
     state.store.scan(id).await.map_err(store_error)
@@ -165,15 +167,30 @@ pub async fn create(
     ApiJson(body): ApiJson<NewScanBody>,
 ) -> Result<(StatusCode, Json<Created>), ApiError> {
     let material = body.material.trim();
-    if material.is_empty() || material.len() > 200 {
+    crate::text::check_name("material", material)?;
+    if material.is_empty() || material.len() > MAX_NAME {
         return Err(ApiError::validation(
             "material",
-            "must be 1 to 200 characters",
+            format!("must be 1 to {MAX_NAME} characters"),
         ));
+    }
+    let operator = body
+        .operator
+        .as_deref()
+        .map(str::trim)
+        .filter(|o| !o.is_empty());
+    if let Some(o) = operator {
+        crate::text::check_name("operator", o)?;
+        if o.len() > MAX_NAME {
+            return Err(ApiError::validation(
+                "operator",
+                format!("must be at most {MAX_NAME} characters"),
+            ));
+        }
     }
     let sub = Submission {
         material: material.to_string(),
-        operator: body.operator.clone(),
+        operator: operator.map(str::to_string),
         config_hash: Some(state.config.provenance_hash()),
         seed: Some(state.config.device.seed as i64),
     };
@@ -189,6 +206,7 @@ pub async fn create(
                     .join("; ");
                 ApiError::Validation { message, field }
             }
+            EngineError::Store(e) => ApiError::from_store(e),
             other => ApiError::internal(other),
         })?;
     if let Ok(rec) = state.store.scan(id).await {
@@ -213,7 +231,7 @@ pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<ScanView>>, 
     responses((status = 200, body = ScanView), (status = 404, body = super::error::ErrorBody)))]
 pub async fn get(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<ScanView>, ApiError> {
     let id = parse_id("scan", &id)?;
     let rec = record(&state, id).await?;
@@ -252,7 +270,7 @@ fn current(rec: &ScanRecord) -> Result<RunState, ApiError> {
         (status = 409, body = super::error::ErrorBody)))]
 pub async fn pause(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<ScanView>, ApiError> {
     let id = parse_id("scan", &id)?;
     let s = current(&record(&state, id).await?)?;
@@ -271,7 +289,7 @@ pub async fn pause(
         (status = 409, body = super::error::ErrorBody)))]
 pub async fn resume(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<ScanView>, ApiError> {
     let id = parse_id("scan", &id)?;
     let s = current(&record(&state, id).await?)?;
@@ -299,7 +317,7 @@ pub async fn resume(
         (status = 409, body = super::error::ErrorBody)))]
 pub async fn abort(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
     body: axum::body::Bytes,
 ) -> Result<Json<ScanView>, ApiError> {
     // The body is optional: none, or `{"reason": "..."}`.
@@ -314,6 +332,15 @@ pub async fn abort(
             }
         })?
     };
+    if let Some(r) = body.reason.as_deref() {
+        crate::text::check_note("reason", r)?;
+        if r.len() > MAX_REASON {
+            return Err(ApiError::validation(
+                "reason",
+                format!("must be at most {MAX_REASON} characters"),
+            ));
+        }
+    }
     let id = parse_id("scan", &id)?;
     let s = current(&record(&state, id).await?)?;
     if !s.can_go(RunState::Aborted) && !s.can_go(RunState::Stopping) {
@@ -335,7 +362,7 @@ pub async fn abort(
         (status = 404, body = super::error::ErrorBody)))]
 pub async fn interruptions(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<Vec<InterruptionRecord>>, ApiError> {
     let id = parse_id("scan", &id)?;
     record(&state, id).await?;
@@ -381,7 +408,7 @@ pub fn valid_file_name(name: &str) -> bool {
     responses((status = 200, body = [FileEntry]), (status = 404, body = super::error::ErrorBody)))]
 pub async fn files(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<Vec<FileEntry>>, ApiError> {
     let id = parse_id("scan", &id)?;
     Ok(Json(
@@ -402,7 +429,7 @@ pub async fn files(
         (status = 404, body = super::error::ErrorBody)))]
 pub async fn file(
     State(state): State<AppState>,
-    Path((id, name)): Path<(String, String)>,
+    ApiPath((id, name)): ApiPath<(String, String)>,
 ) -> Result<Response, ApiError> {
     let id = parse_id("scan", &id)?;
     if !valid_file_name(&name) {

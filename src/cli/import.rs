@@ -31,6 +31,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<()> {
+    goniod::text::check_name("--material", &a.material)?;
     let raw = match (a.scale, a.normalise) {
         (Some(s), _) => RawHandling::Scale(s),
         (None, true) => RawHandling::NormaliseToFrontIntegral,

@@ -13,6 +13,7 @@ use goniod::acquisition::kinematics::InstrumentModel;
 use goniod::acquisition::plan::{PlanFormat, ScanPlan};
 use goniod::device::Goniometer;
 use goniod::store::{Store, DEFAULT_DB};
+use goniod::text::{check_name, check_note, escape_controls};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
@@ -123,6 +124,7 @@ pub fn run(args: Args) -> Result<()> {
                 Ok(())
             }
             ScanCommand::Abort(a) => {
+                check_note("--reason", &a.reason)?;
                 let store = Store::open(&a.db.database).await?;
                 let to = force_stop(&store, a.scan, &a.reason).await?;
                 println!("scan {} {to}", a.scan);
@@ -135,10 +137,10 @@ pub fn run(args: Args) -> Result<()> {
                         "{:>5}  {:<10} {:<24} {:>10}/{:<10} {}",
                         s.id,
                         s.state,
-                        s.material,
+                        escape_controls(&s.material),
                         s.done_samples,
                         s.total_samples,
-                        s.state_reason.unwrap_or_default()
+                        escape_controls(&s.state_reason.unwrap_or_default())
                     );
                 }
                 Ok(())
@@ -168,6 +170,10 @@ async fn open_device(a: &DeviceArgs) -> Result<(Arc<dyn Goniometer>, Option<SimP
 }
 
 async fn run_plan(a: RunArgs) -> Result<()> {
+    check_name("--material", &a.material)?;
+    if let Some(o) = &a.device.operator {
+        check_name("--operator", o)?;
+    }
     let text = std::fs::read_to_string(&a.plan)
         .with_context(|| format!("cannot read plan {}", a.plan.display()))?;
     let name = a.plan.display().to_string();
@@ -202,6 +208,9 @@ async fn run_queue(store: &Store, a: &DeviceArgs) -> Result<()> {
 }
 
 async fn run_engine(store: &Store, dev: Arc<dyn Goniometer>, a: &DeviceArgs) -> Result<()> {
+    if let Some(o) = &a.operator {
+        check_name("--operator", o)?;
+    }
     let cfg = EngineConfig {
         lamp_tolerance: a.lamp_tolerance,
         lamp_recover: a.lamp_tolerance / 2.0,
@@ -236,7 +245,7 @@ async fn report(store: &Store, id: i64) -> Result<()> {
         s.done_samples,
         s.total_samples,
         s.state_reason
-            .map(|r| format!(" ({r})"))
+            .map(|r| format!(" ({})", escape_controls(&r)))
             .unwrap_or_default()
     );
     Ok(())

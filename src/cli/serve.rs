@@ -34,16 +34,24 @@ pub struct Args {
     pub config: Option<PathBuf>,
 }
 
-fn init_tracing(format: LogFormat) {
+/// Logs to stderr as `[log] format` says; human-readable text is coloured only when stderr is
+/// a terminal, so a log file or journal gets no ANSI escape sequences.
+fn init_tracing(config: &Config) {
+    use std::io::IsTerminal;
     use tracing_subscriber::EnvFilter;
+    let (format, deprecated) = config.effective_log_format();
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr);
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal());
     let _ = match format {
         LogFormat::Json => builder.json().try_init(),
         LogFormat::Human => builder.try_init(),
     };
+    if let Some(warning) = deprecated {
+        tracing::warn!("{warning}");
+    }
 }
 
 /// Resolves on SIGINT or SIGTERM.
@@ -71,7 +79,7 @@ async fn shutdown_signal() {
 
 pub fn run(args: Args) -> Result<()> {
     let config = Config::load(args.config.as_deref())?;
-    init_tracing(config.log_format);
+    init_tracing(&config);
     // The fits' data-parallel threads run at background priority (see jobs::worker).
     let _ = rayon::ThreadPoolBuilder::new()
         .thread_name(|i| format!("goniod-fit-{i}"))
@@ -306,10 +314,13 @@ async fn serve(config: Config) -> Result<()> {
     // Tests and scripts read this exact line to find a port chosen by the OS.
     println!("listening on http://{addr}");
     tracing::info!("listening on http://{addr}");
-    axum::serve(listener, app)
-        .with_graceful_shutdown(shutdown_signal())
-        .await
-        .context("server failed")?;
+    axum::serve(
+        listener,
+        app.into_make_service_with_connect_info::<api::guard::ServerAddr>(),
+    )
+    .with_graceful_shutdown(shutdown_signal())
+    .await
+    .context("server failed")?;
 
     // Jobs go back to the queue; the engine leaves at its next checkpoint.
     let _ = stop_tx.send(true);

@@ -2,9 +2,14 @@
 //!
 //! It speaks plain HTTP/1.1 to the daemon's loopback address from the same configuration the
 //! daemon reads, so `goniod status` with no arguments finds a default `goniod serve`.
+//!
+//! Every string from the daemon is printed through [`goniod::text`]'s escaping: a material
+//! name stored with an ANSI escape sequence or a bidi override shows as `\x1b[...` or
+//! `\u{202e}`, it never steers the terminal.
 
 use anyhow::{bail, Context, Result};
 use goniod::config::Config;
+use goniod::text::{escape_controls, json_for_terminal};
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::PathBuf;
@@ -81,55 +86,117 @@ pub fn run(a: Args) -> Result<()> {
     if a.json {
         let all =
             serde_json::json!({"health": health, "device": device, "scans": scans, "jobs": jobs});
-        println!("{}", serde_json::to_string_pretty(&all)?);
+        println!(
+            "{}",
+            json_for_terminal(&serde_json::to_string_pretty(&all)?)
+        );
         return Ok(());
     }
-    println!(
+    print!("{}", render(&health, &device, &scans, &jobs, addr));
+    Ok(())
+}
+
+/// A stored string for the terminal: `?` when absent, control characters escaped.
+fn text(v: &serde_json::Value) -> String {
+    escape_controls(v.as_str().unwrap_or("?")).into_owned()
+}
+
+/// The human-readable report.
+fn render(
+    health: &serde_json::Value,
+    device: &serde_json::Value,
+    scans: &serde_json::Value,
+    jobs: &serde_json::Value,
+    addr: SocketAddr,
+) -> String {
+    use std::fmt::Write as _;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
         "goniod {} at http://{addr}, up {:.0} s",
-        health["version"].as_str().unwrap_or("?"),
+        text(&health["version"]),
         health["uptime_s"].as_f64().unwrap_or(0.0)
     );
-    println!(
+    let _ = writeln!(
+        out,
         "device: {} ({} {}, firmware {})",
-        device["state"].as_str().unwrap_or("?"),
-        device["identity"]["vendor"].as_str().unwrap_or("?"),
-        device["identity"]["model"].as_str().unwrap_or("?"),
-        device["identity"]["firmware"].as_str().unwrap_or("?")
+        text(&device["state"]),
+        text(&device["identity"]["vendor"]),
+        text(&device["identity"]["model"]),
+        text(&device["identity"]["firmware"])
     );
-    if let Some(err) = device["error"].as_str() {
-        println!("  error: {err}");
+    if device["error"].is_string() {
+        let _ = writeln!(out, "  error: {}", text(&device["error"]));
     }
     let empty = Vec::new();
     let scans = scans.as_array().unwrap_or(&empty);
-    println!("scans: {}", scans.len());
+    let _ = writeln!(out, "scans: {}", scans.len());
     for s in scans.iter().rev().take(10) {
-        println!(
-            "  #{:<4} {:<10} {:>9}/{:<9} eta {:>7.0} s  {}",
+        let reason = s["state_reason"]
+            .as_str()
+            .map(|r| format!(" ({})", escape_controls(r)))
+            .unwrap_or_default();
+        let operator = s["provenance"]["operator"]
+            .as_str()
+            .map(|o| format!(" [operator {}]", escape_controls(o)))
+            .unwrap_or_default();
+        let _ = writeln!(
+            out,
+            "  #{:<4} {:<10} {:>9}/{:<9} eta {:>7.0} s  {}{operator}{reason}",
             s["id"],
-            s["state"].as_str().unwrap_or("?"),
+            text(&s["state"]),
             s["progress"]["done"],
             s["progress"]["total"],
             s["progress"]["eta_s"].as_f64().unwrap_or(0.0),
-            s["material"].as_str().unwrap_or("")
+            escape_controls(s["material"].as_str().unwrap_or(""))
         );
     }
     let jobs = jobs.as_array().unwrap_or(&empty);
-    println!("jobs: {}", jobs.len());
+    let _ = writeln!(out, "jobs: {}", jobs.len());
     for j in jobs.iter().rev().take(10) {
-        println!(
+        let _ = writeln!(
+            out,
             "  #{:<4} {:<8} {:<8} {:>4.0}%  {}",
             j["id"],
-            j["kind"].as_str().unwrap_or("?"),
-            j["state"].as_str().unwrap_or("?"),
+            text(&j["kind"]),
+            text(&j["state"]),
             100.0 * j["progress"].as_f64().unwrap_or(0.0),
-            j["error"].as_str().unwrap_or("")
+            escape_controls(j["error"].as_str().unwrap_or(""))
         );
     }
-    Ok(())
+    out
 }
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn stored_control_characters_never_reach_the_terminal() {
+        use goniod::text::{is_bidi_control, is_control};
+        let nasty = "x\u{1b}]0;owned\u{7}\u{1b}[2J\u{202e}gnp.exe\u{0}\u{9b}";
+        let scans = serde_json::json!([{"id": 1, "state": "done", "state_reason": nasty,
+            "material": nasty, "progress": {"done": 1, "total": 1, "eta_s": 0},
+            "provenance": {"operator": nasty}}]);
+        let jobs = serde_json::json!([{"id": 1, "kind": nasty, "state": "failed", "progress": 1, "error": nasty}]);
+        let device =
+            serde_json::json!({"state": "idle", "identity": {"vendor": nasty}, "error": nasty});
+        let out = super::render(
+            &serde_json::json!({"version": nasty, "uptime_s": 1}),
+            &device,
+            &scans,
+            &jobs,
+            "127.0.0.1:1".parse().unwrap(),
+        );
+        assert!(
+            !out.chars()
+                .any(|c| (is_control(c) && c != '\n') || is_bidi_control(c)),
+            "{out:?}"
+        );
+        assert!(
+            out.contains("\\x1b[2J") && out.contains("\\u{202e}"),
+            "{out}"
+        );
+    }
+
     #[test]
     fn dechunks() {
         assert_eq!(

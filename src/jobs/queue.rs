@@ -40,6 +40,13 @@ pub struct JobView {
     pub model: Option<i64>,
     #[schema(value_type = Object)]
     pub options: serde_json::Value,
+    /// When the job was queued (RFC 3339, UTC).
+    pub created_at: String,
+    /// When its latest run began; null while it has never run (or for jobs finished before
+    /// goniod recorded it).
+    pub started_at: Option<String>,
+    /// When it ended `done` or `failed`; null until then.
+    pub finished_at: Option<String>,
 }
 
 fn view_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<JobView, sqlx::Error> {
@@ -55,6 +62,9 @@ fn view_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<JobView, sqlx::Error> {
         error: r.try_get("last_error")?,
         model: r.try_get("model_id")?,
         options: serde_json::from_str(&opts).unwrap_or(serde_json::Value::Null),
+        created_at: r.try_get("created_at")?,
+        started_at: r.try_get("started_at")?,
+        finished_at: r.try_get("finished_at")?,
     })
 }
 
@@ -297,6 +307,48 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let s = Store::open(dir.path().join("q.db")).await.unwrap();
         (dir, Queue::new(s))
+    }
+
+    #[tokio::test]
+    async fn job_views_carry_created_started_and_finished_times() {
+        let (_d, q) = queue().await;
+        let id = q
+            .enqueue("walter", &[1], &serde_json::json!({}), 2)
+            .await
+            .unwrap();
+        let v = q.get(id).await.unwrap().unwrap();
+        assert!(
+            v.created_at.ends_with('Z') && v.created_at.contains('T'),
+            "{v:?}"
+        );
+        assert_eq!(
+            (v.started_at.as_deref(), v.finished_at.as_deref()),
+            (None, None)
+        );
+        q.claim("w", 60.0).await.unwrap().unwrap();
+        let v = q.get(id).await.unwrap().unwrap();
+        let first_start = v.started_at.clone().expect("started_at once claimed");
+        assert!(first_start >= v.created_at, "{v:?}");
+        assert!(v.finished_at.is_none());
+        // A retryable failure requeues: still no finish time.
+        let failed = Outcome::Failed {
+            error: "x".into(),
+            retry: true,
+        };
+        assert_eq!(q.finish(id, "w", &failed, 0.0).await.unwrap(), "queued");
+        assert!(q.get(id).await.unwrap().unwrap().finished_at.is_none());
+        q.claim("w", 60.0).await.unwrap().unwrap();
+        assert_eq!(q.finish(id, "w", &failed, 0.0).await.unwrap(), "failed");
+        let v = q.get(id).await.unwrap().unwrap();
+        let started = v.started_at.clone().unwrap();
+        let finished = v.finished_at.clone().expect("finished_at once failed");
+        assert!(started >= first_start && finished >= started, "{v:?}");
+        // The JSON view names them as the API documents.
+        let j = serde_json::to_value(&v).unwrap();
+        for k in ["created_at", "started_at", "finished_at"] {
+            assert!(j[k].is_string(), "{j}");
+        }
+        assert_eq!(q.list().await.unwrap()[0], v);
     }
 
     #[tokio::test]
