@@ -102,12 +102,14 @@ pub fn escape_controls(s: &str) -> Cow<'_, str> {
 /// is the same JSON value, safe to print on a terminal: such characters can only occur inside
 /// strings, where a `\u` escape means the same character.
 pub fn json_for_terminal(json: &str) -> Cow<'_, str> {
-    if !json.chars().any(|c| is_control(c) || is_bidi_control(c)) {
+    // Raw C0 characters in serde_json's output are its own line breaks and indentation.
+    let unescaped = |c: char| (is_control(c) && c >= '\u{7f}') || is_bidi_control(c);
+    if !json.chars().any(unescaped) {
         return Cow::Borrowed(json);
     }
     let mut out = String::with_capacity(json.len() + 8);
     for c in json.chars() {
-        if is_control(c) || is_bidi_control(c) {
+        if unescaped(c) {
             let _ = write!(out, "\\u{:04x}", c as u32);
         } else {
             out.push(c);

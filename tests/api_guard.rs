@@ -273,7 +273,7 @@ fn every_rejection_has_the_json_error_body() {
             .send()
             .await
             .unwrap();
-        let v = json_error(r, StatusCode::UNPROCESSABLE_ENTITY, "?max=-1").await;
+        let v = json_error(r, StatusCode::BAD_REQUEST, "?max=-1").await;
         assert_eq!(v["field"], "query.max", "{v}");
         let r = c
             .post(format!("{base}/api/plans/parse?format=yaml&format=toml"))
@@ -282,15 +282,15 @@ fn every_rejection_has_the_json_error_body() {
             .send()
             .await
             .unwrap();
-        assert!(r.status().is_client_error());
-        json_error(r, StatusCode::UNPROCESSABLE_ENTITY, "duplicate query key").await;
+        let v = json_error(r, StatusCode::BAD_REQUEST, "duplicate query key").await;
+        assert_eq!(v["error"], "bad_request", "{v}");
         // Path parameter that is not UTF-8.
         let r = c
             .get(format!("{base}/api/scans/%FF%FE"))
             .send()
             .await
             .unwrap();
-        let v = json_error(r, StatusCode::UNPROCESSABLE_ENTITY, "bad path").await;
+        let v = json_error(r, StatusCode::BAD_REQUEST, "bad path").await;
         assert_eq!(v["field"], "path.id", "{v}");
         // 404s, of the API and of the console.
         for p in ["/api/nope", "/api/scans/999", "/nope.js"] {

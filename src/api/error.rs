@@ -38,6 +38,12 @@ pub enum ApiError {
     /// 400: the body is not JSON or not well-formed.
     #[error("{0}")]
     Malformed(String),
+    /// 400: a query string or path parameter that does not parse; `field` names it.
+    #[error("{message}")]
+    BadRequest {
+        message: String,
+        field: Option<String>,
+    },
     /// 401: a mutating request without the configured token.
     #[error("missing or wrong API token")]
     Unauthorized,
@@ -194,6 +200,7 @@ impl ApiError {
     pub fn status_code(&self) -> StatusCode {
         match self {
             ApiError::Malformed(_) => StatusCode::BAD_REQUEST,
+            ApiError::BadRequest { .. } => StatusCode::BAD_REQUEST,
             ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
             ApiError::Forbidden(_) => StatusCode::FORBIDDEN,
             ApiError::NotFound(_) => StatusCode::NOT_FOUND,
@@ -212,6 +219,7 @@ impl ApiError {
     fn code(&self) -> &'static str {
         match self {
             ApiError::Malformed(_) => "malformed_json",
+            ApiError::BadRequest { .. } => "bad_request",
             ApiError::Unauthorized => "unauthorized",
             ApiError::Forbidden(_) => "forbidden",
             ApiError::NotFound(_) => "not_found",
@@ -234,7 +242,9 @@ impl IntoResponse for ApiError {
             tracing::error!(%detail, "internal error answering a request");
         }
         let field = match &self {
-            ApiError::Validation { field, .. } => field.clone(),
+            ApiError::Validation { field, .. } | ApiError::BadRequest { field, .. } => {
+                field.clone()
+            }
             _ => None,
         };
         let body = ErrorBody {
@@ -270,7 +280,7 @@ impl From<QueryRejection> for ApiError {
         let text = r.body_text();
         let (field, detail) = path_and_message(&text, "Failed to deserialize query string: ");
         let field = field.map(|f| format!("query.{f}"));
-        ApiError::Validation {
+        ApiError::BadRequest {
             message: format!("query string: {detail}"),
             field: field.or_else(|| Some("query".into())),
         }
@@ -288,7 +298,7 @@ impl From<PathRejection> for ApiError {
                     | ErrorKind::DeserializeError { key, .. } => Some(key.clone()),
                     _ => None,
                 };
-                ApiError::Validation {
+                ApiError::BadRequest {
                     message: format!("path: {}", e.body_text()),
                     field: Some(key.map_or_else(|| "path".to_string(), |k| format!("path.{k}"))),
                 }
@@ -400,7 +410,10 @@ pub async fn json_errors(req: Request, next: Next) -> Response {
             ApiError::Unavailable(text.unwrap_or_else(|| "service unavailable".into()))
         }
         s if s.is_server_error() => ApiError::Internal(text.unwrap_or_else(|| s.to_string())),
-        _ => ApiError::Malformed(text.unwrap_or_else(|| status.to_string())),
+        _ => ApiError::BadRequest {
+            message: text.unwrap_or_else(|| status.to_string()),
+            field: None,
+        },
     };
     let mut out = err.into_response();
     // The rewritten answer keeps the original status (a 400-family code without a variant of

@@ -175,6 +175,7 @@ pub async fn check_site(State(state): State<AppState>, req: Request, next: Next)
             tracing::warn!(
                 host = %host,
                 origin = req.headers().get(header::ORIGIN).and_then(|v| v.to_str().ok()).unwrap_or(""),
+                sec_fetch_site = req.headers().get("sec-fetch-site").and_then(|v| v.to_str().ok()).unwrap_or(""),
                 method = %req.method(),
                 path = %req.uri().path(),
                 "refused a cross-site request"
