@@ -2,7 +2,8 @@
 //! daemon keeps to itself: `EventHub::close` ends an open `/api/events` stream so the HTTP
 //! server's graceful shutdown completes although the client never hangs up (the daemon calls
 //! `close()` when it is told to stop); a database that cannot grow answers 507 naming the cause
-//! and a locked one 503, with real SQLite errors.
+//! and a locked one 503, with real SQLite errors; jobs stored before goniod recorded job times
+//! get the best time known.
 
 use futures::StreamExt;
 use goniod::acquisition::kinematics::InstrumentModel;
@@ -248,4 +249,79 @@ async fn a_locked_database_answers_503_naming_the_cause() {
         .enqueue("walter", &[1], &serde_json::json!({}), 1)
         .await
         .unwrap();
+}
+
+#[tokio::test]
+async fn jobs_from_before_job_times_get_the_best_known_time() {
+    // A database as the previous release left it: every migration before 0005_job_times.
+    let dir = tempfile::tempdir().unwrap();
+    let old = dir.path().join("migrations");
+    std::fs::create_dir(&old).unwrap();
+    let all = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("migrations");
+    for e in std::fs::read_dir(&all).unwrap().flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        if name.ends_with(".sql") && name.as_str() < "0005" {
+            std::fs::copy(e.path(), old.join(&name)).unwrap();
+        }
+    }
+    let path = dir.path().join("old.db");
+    {
+        let opts = sqlx::sqlite::SqliteConnectOptions::new()
+            .filename(&path)
+            .create_if_missing(true);
+        let pool = sqlx::SqlitePool::connect_with(opts).await.unwrap();
+        sqlx::migrate::Migrator::new(old.as_path())
+            .await
+            .unwrap()
+            .run(&pool)
+            .await
+            .unwrap();
+        for (state, updated) in [
+            ("done", "2026-01-02T03:04:05.000Z"),
+            ("failed", "2026-01-03T00:00:00.000Z"),
+            ("queued", "2026-01-04T00:00:00.000Z"),
+        ] {
+            sqlx::query(
+                "INSERT INTO jobs (kind, scan_ids_json, state, created_at, updated_at) VALUES ('walter', '[1]', ?, '2026-01-01T00:00:00.000Z', ?)",
+            )
+            .bind(state)
+            .bind(updated)
+            .execute(&pool)
+            .await
+            .unwrap();
+        }
+        pool.close().await;
+    }
+    // Opening it applies 0005; the views say what is known and nothing more.
+    let store = Store::open(&path).await.unwrap();
+    let jobs = Queue::new(store).list().await.unwrap();
+    let times: Vec<_> = jobs
+        .iter()
+        .map(|j| {
+            (
+                j.state.as_str(),
+                j.created_at.as_str(),
+                j.started_at.as_deref(),
+                j.finished_at.as_deref(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        times,
+        [
+            (
+                "done",
+                "2026-01-01T00:00:00.000Z",
+                None,
+                Some("2026-01-02T03:04:05.000Z")
+            ),
+            (
+                "failed",
+                "2026-01-01T00:00:00.000Z",
+                None,
+                Some("2026-01-03T00:00:00.000Z")
+            ),
+            ("queued", "2026-01-01T00:00:00.000Z", None, None),
+        ]
+    );
 }

@@ -430,3 +430,35 @@ pub async fn json_errors(req: Request, next: Next) -> Response {
     );
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn io_errors_are_classified_by_errno() {
+        let full = sqlx::Error::Io(std::io::Error::from_raw_os_error(ENOSPC));
+        assert_eq!(storage_cause(&full), StorageCause::Full);
+        let e = ApiError::from_store(StoreError::Sql(full));
+        assert_eq!(e.status_code(), StatusCode::INSUFFICIENT_STORAGE);
+        assert!(e.to_string().contains("disk is full"), "{e}");
+        let other = sqlx::Error::Io(std::io::Error::from_raw_os_error(5));
+        assert_eq!(storage_cause(&other), StorageCause::Io);
+        assert_eq!(
+            ApiError::from_store(StoreError::Sql(other)).status_code(),
+            StatusCode::SERVICE_UNAVAILABLE
+        );
+        assert_eq!(
+            storage_cause(&sqlx::Error::PoolTimedOut),
+            StorageCause::Busy
+        );
+        assert_eq!(
+            ApiError::from_store(StoreError::NoScan(3)).status_code(),
+            StatusCode::NOT_FOUND
+        );
+        assert_eq!(
+            ApiError::from_store(StoreError::Sql(sqlx::Error::RowNotFound)).status_code(),
+            StatusCode::INTERNAL_SERVER_ERROR
+        );
+    }
+}
