@@ -624,3 +624,60 @@ fn openapi_declares_the_token_and_the_guard_answers() {
         assert!(get["responses"]["403"].is_object());
     });
 }
+
+/// Starts `goniod serve` with its stderr on a pipe (not a terminal) and returns the log lines
+/// up to the one that reports the listening address.
+fn log_until_listening(env: &[(&str, &str)]) -> Vec<String> {
+    use std::io::BufRead;
+    let dir = common::tempdir();
+    let mut cmd = std::process::Command::new(common::goniod_bin());
+    cmd.arg("serve")
+        .current_dir(dir.path())
+        .env("GONIOD_LISTEN", "127.0.0.1:0")
+        .env("GONIOD_DEVICE__SPEED", "1000")
+        .env_remove("RUST_LOG")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped());
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    let mut child = cmd.spawn().unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut lines = Vec::new();
+        for line in std::io::BufReader::new(stderr).lines() {
+            let Ok(line) = line else { break };
+            let done = line.contains("listening on");
+            lines.push(line);
+            if done {
+                break;
+            }
+        }
+        let _ = tx.send(lines);
+    });
+    let lines = rx.recv_timeout(Duration::from_secs(60));
+    let _ = child.kill();
+    let _ = child.wait();
+    let lines = lines.expect("the daemon logged its address");
+    assert!(lines.last().unwrap().contains("listening on"), "{lines:?}");
+    lines
+}
+
+#[test]
+fn logs_are_plain_off_a_terminal_and_json_on_request() {
+    let human = log_until_listening(&[]);
+    assert!(
+        human.iter().all(|l| !l.contains('\u{1b}')),
+        "ANSI escapes in a piped log: {human:?}"
+    );
+    let json = log_until_listening(&[("GONIOD_LOG__FORMAT", "json")]);
+    for l in &json {
+        let v: Value = serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}"));
+        assert!(v["level"].is_string(), "{l}");
+    }
+    // The older key still works, and says it is deprecated.
+    let old = log_until_listening(&[("GONIOD_LOG_FORMAT", "json")]);
+    assert!(old.iter().all(|l| serde_json::from_str::<Value>(l).is_ok()), "{old:?}");
+    assert!(old.iter().any(|l| l.contains("deprecated")), "{old:?}");
+}
