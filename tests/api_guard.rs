@@ -678,6 +678,9 @@ fn logs_are_plain_off_a_terminal_and_json_on_request() {
     }
     // The older key still works, and says it is deprecated.
     let old = log_until_listening(&[("GONIOD_LOG_FORMAT", "json")]);
-    assert!(old.iter().all(|l| serde_json::from_str::<Value>(l).is_ok()), "{old:?}");
+    assert!(
+        old.iter().all(|l| serde_json::from_str::<Value>(l).is_ok()),
+        "{old:?}"
+    );
     assert!(old.iter().any(|l| l.contains("deprecated")), "{old:?}");
 }
