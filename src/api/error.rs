@@ -192,6 +192,11 @@ impl ApiError {
         }
     }
 
+    /// As [`ApiError::from_store`] for a query the handler ran itself.
+    pub fn from_sql(e: sqlx::Error) -> ApiError {
+        Self::from_store(StoreError::Sql(e))
+    }
+
     /// A 405 naming the method and path.
     pub fn method_not_allowed(method: &axum::http::Method, path: &str) -> ApiError {
         ApiError::MethodNotAllowed(format!("{path} does not accept {method}"))

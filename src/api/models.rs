@@ -81,7 +81,7 @@ pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<ModelView>>,
     let rows = sqlx::query(concat!(select_models!(), " ORDER BY m.id"))
         .fetch_all(state.store.pool())
         .await
-        .map_err(ApiError::internal)?;
+        .map_err(ApiError::from_sql)?;
     let v = rows
         .iter()
         .map(view_from_row)
@@ -102,7 +102,7 @@ pub async fn get(
         .bind(id)
         .fetch_optional(state.store.pool())
         .await
-        .map_err(ApiError::internal)?
+        .map_err(ApiError::from_sql)?
         .ok_or_else(|| ApiError::NotFound(format!("no model {id}")))?;
     Ok(Json(view_from_row(&row).map_err(ApiError::internal)?))
 }
@@ -120,7 +120,7 @@ pub async fn xml(
         .store
         .model_xml(id)
         .await
-        .map_err(ApiError::internal)?
+        .map_err(ApiError::from_store)?
         .ok_or_else(|| ApiError::NotFound(format!("model {id} has no XML (or does not exist)")))?;
     Ok((
         [

@@ -48,7 +48,7 @@ async fn report_model(state: &AppState, job: i64) -> Result<i64, ApiError> {
         .store
         .job(job)
         .await
-        .map_err(ApiError::internal)?
+        .map_err(ApiError::from_store)?
         .ok_or_else(|| ApiError::NotFound(format!("no job {job}")))?;
     if rec.kind != "compare" {
         return Err(ApiError::NotFound(format!(
@@ -77,7 +77,7 @@ pub async fn index(
     .bind(model)
     .fetch_all(state.store.pool())
     .await
-    .map_err(ApiError::internal)?;
+    .map_err(ApiError::from_sql)?;
     let files = rows
         .iter()
         .map(|r| {
@@ -96,7 +96,7 @@ pub async fn index(
             .bind(model)
             .fetch_optional(state.store.pool())
             .await
-            .map_err(ApiError::internal)?;
+            .map_err(ApiError::from_sql)?;
     Ok(Json(ReportView {
         job: id,
         model,
@@ -124,7 +124,7 @@ pub async fn file(
             .bind(&name)
             .fetch_optional(state.store.pool())
             .await
-            .map_err(ApiError::internal)?
+            .map_err(ApiError::from_sql)?
             .ok_or_else(|| ApiError::NotFound(format!("job {id}'s report has no file {name:?}")))?;
     let ct: String = row.try_get("content_type").map_err(ApiError::internal)?;
     let body: Vec<u8> = row.try_get("body").map_err(ApiError::internal)?;

@@ -111,7 +111,7 @@ pub async fn samples(
         .bind(ROUND)
         .fetch_all(state.store.pool())
         .await
-        .map_err(ApiError::internal)?;
+        .map_err(ApiError::from_sql)?;
         let n_rows = rows.len();
         for r in rows {
             let seg = r
@@ -162,7 +162,7 @@ pub async fn samples(
                 .bind(i64::from(page.next))
                 .fetch_optional(state.store.pool())
                 .await
-                .map_err(ApiError::internal)?;
+                .map_err(ApiError::from_sql)?;
                 page.more = left.is_some();
                 break 'rounds;
             }
