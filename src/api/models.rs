@@ -1,9 +1,9 @@
 //! Models: what the fits produced, with their errors, size, time and provenance.
 
-use super::error::ApiError;
+use super::error::{ApiError, ApiPath};
 use super::scans::parse_id;
 use super::AppState;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
@@ -81,7 +81,7 @@ pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<ModelView>>,
     let rows = sqlx::query(concat!(select_models!(), " ORDER BY m.id"))
         .fetch_all(state.store.pool())
         .await
-        .map_err(ApiError::internal)?;
+        .map_err(ApiError::from_sql)?;
     let v = rows
         .iter()
         .map(view_from_row)
@@ -95,14 +95,14 @@ pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<ModelView>>,
     responses((status = 200, body = ModelView), (status = 404, body = super::error::ErrorBody)))]
 pub async fn get(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<ModelView>, ApiError> {
     let id = parse_id("model", &id)?;
     let row = sqlx::query(concat!(select_models!(), " WHERE m.id = ?"))
         .bind(id)
         .fetch_optional(state.store.pool())
         .await
-        .map_err(ApiError::internal)?
+        .map_err(ApiError::from_sql)?
         .ok_or_else(|| ApiError::NotFound(format!("no model {id}")))?;
     Ok(Json(view_from_row(&row).map_err(ApiError::internal)?))
 }
@@ -113,14 +113,14 @@ pub async fn get(
         (status = 404, body = super::error::ErrorBody)))]
 pub async fn xml(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Response, ApiError> {
     let id = parse_id("model", &id)?;
     let xml = state
         .store
         .model_xml(id)
         .await
-        .map_err(ApiError::internal)?
+        .map_err(ApiError::from_store)?
         .ok_or_else(|| ApiError::NotFound(format!("model {id} has no XML (or does not exist)")))?;
     Ok((
         [

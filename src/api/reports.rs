@@ -10,10 +10,10 @@
 //!   `candidates.md`, `error_vs_time.svg`, `error_vs_storage.svg`, `per_incident.svg`,
 //!   `hemisphere_map.svg`) with its content type.
 
-use super::error::ApiError;
+use super::error::{ApiError, ApiPath};
 use super::scans::parse_id;
 use super::AppState;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
@@ -48,7 +48,7 @@ async fn report_model(state: &AppState, job: i64) -> Result<i64, ApiError> {
         .store
         .job(job)
         .await
-        .map_err(ApiError::internal)?
+        .map_err(ApiError::from_store)?
         .ok_or_else(|| ApiError::NotFound(format!("no job {job}")))?;
     if rec.kind != "compare" {
         return Err(ApiError::NotFound(format!(
@@ -66,7 +66,7 @@ async fn report_model(state: &AppState, job: i64) -> Result<i64, ApiError> {
     responses((status = 200, body = ReportView), (status = 404, body = super::error::ErrorBody)))]
 pub async fn index(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<ReportView>, ApiError> {
     let id = parse_id("job", &id)?;
     let model = report_model(&state, id).await?;
@@ -77,7 +77,7 @@ pub async fn index(
     .bind(model)
     .fetch_all(state.store.pool())
     .await
-    .map_err(ApiError::internal)?;
+    .map_err(ApiError::from_sql)?;
     let files = rows
         .iter()
         .map(|r| {
@@ -96,7 +96,7 @@ pub async fn index(
             .bind(model)
             .fetch_optional(state.store.pool())
             .await
-            .map_err(ApiError::internal)?;
+            .map_err(ApiError::from_sql)?;
     Ok(Json(ReportView {
         job: id,
         model,
@@ -114,7 +114,7 @@ pub async fn index(
         (status = 404, body = super::error::ErrorBody)))]
 pub async fn file(
     State(state): State<AppState>,
-    Path((id, name)): Path<(String, String)>,
+    ApiPath((id, name)): ApiPath<(String, String)>,
 ) -> Result<Response, ApiError> {
     let id = parse_id("job", &id)?;
     let model = report_model(&state, id).await?;
@@ -124,7 +124,7 @@ pub async fn file(
             .bind(&name)
             .fetch_optional(state.store.pool())
             .await
-            .map_err(ApiError::internal)?
+            .map_err(ApiError::from_sql)?
             .ok_or_else(|| ApiError::NotFound(format!("job {id}'s report has no file {name:?}")))?;
     let ct: String = row.try_get("content_type").map_err(ApiError::internal)?;
     let body: Vec<u8> = row.try_get("body").map_err(ApiError::internal)?;

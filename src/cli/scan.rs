@@ -20,6 +20,7 @@ use goniod::acquisition::plan::{PlanFormat, ScanPlan};
 use goniod::device::Goniometer;
 use goniod::store::owner::{current_owner, Owner, OwnerLock};
 use goniod::store::{Store, DEFAULT_DB};
+use goniod::text::{check_name, check_note, escape_controls};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
@@ -168,6 +169,7 @@ pub fn run(args: Args) -> Result<()> {
                 Ok(())
             }
             ScanCommand::Abort(a) => {
+                check_note("--reason", &a.reason)?;
                 let store = Store::open(&a.db.path()).await?;
                 let to = force_stop(&store, a.scan, &a.reason).await?;
                 println!("scan {} {to}", a.scan);
@@ -180,10 +182,10 @@ pub fn run(args: Args) -> Result<()> {
                         "{:>5}  {:<10} {:<24} {:>10}/{:<10} {}",
                         s.id,
                         s.state,
-                        s.material,
+                        escape_controls(&s.material),
                         s.done_samples,
                         s.total_samples,
-                        s.state_reason.unwrap_or_default()
+                        escape_controls(&s.state_reason.unwrap_or_default())
                     );
                 }
                 Ok(())
@@ -213,6 +215,10 @@ async fn open_device(a: &DeviceArgs) -> Result<(Arc<dyn Goniometer>, Option<SimP
 }
 
 async fn run_plan(a: RunArgs) -> Result<()> {
+    check_name("--material", &a.material)?;
+    if let Some(o) = &a.device.operator {
+        check_name("--operator", o)?;
+    }
     let text = std::fs::read_to_string(&a.plan)
         .with_context(|| format!("cannot read plan {}", a.plan.display()))?;
     let name = a.plan.display().to_string();
@@ -270,6 +276,9 @@ async fn run_queue(store: &Store, a: &DeviceArgs) -> Result<()> {
 }
 
 async fn run_engine(store: &Store, dev: Arc<dyn Goniometer>, a: &DeviceArgs) -> Result<()> {
+    if let Some(o) = &a.operator {
+        check_name("--operator", o)?;
+    }
     let cfg = EngineConfig {
         lamp_tolerance: a.lamp_tolerance,
         lamp_recover: a.lamp_tolerance / 2.0,
@@ -309,7 +318,9 @@ async fn report(store: &Store, id: i64) -> Result<()> {
 
 /// Prints how a scan ended; an aborted or failed scan is an error (non-zero exit).
 fn finish(id: i64, state: &str, done: u64, total: u64, reason: Option<&str>) -> Result<()> {
-    let reason = reason.map(|r| format!(" ({r})")).unwrap_or_default();
+    let reason = reason
+        .map(|r| format!(" ({})", escape_controls(r)))
+        .unwrap_or_default();
     let line = format!("scan {id} {state}: {done}/{total} samples{reason}");
     if state == "aborted" || state == "failed" {
         bail!("{line}");
