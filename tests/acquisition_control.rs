@@ -8,6 +8,7 @@ use goniod::acquisition::engine::{
 };
 use goniod::acquisition::kinematics::InstrumentModel;
 use goniod::acquisition::plan::{PlanFormat, ScanPlan};
+use goniod::acquisition::state::RunState;
 use goniod::device::Goniometer;
 use goniod::store::{ScanRecord, Store};
 use std::path::Path;
@@ -362,13 +363,23 @@ async fn forced_abort_reaches_a_running_engine_and_frees_a_stuck_scan() {
         .unwrap();
     let r = b.wait(a, "aborted", |r| r.state == "aborted").await;
     assert_eq!(r.state_reason.as_deref(), Some("forced by operator"));
-    // The engine noticed at its next checkpoint and stopped measuring.
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    // The engine noticed at its next checkpoint and ended the run as aborted (its last
+    // progress says so); after that nothing more is stored.
+    let mut progress = h.progress();
+    tokio::time::timeout(
+        Duration::from_secs(60),
+        progress.wait_for(|p| {
+            p.as_ref()
+                .is_some_and(|p| p.scan == a && p.state == RunState::Aborted)
+        }),
+    )
+    .await
+    .expect("the engine did not end the forced-out run")
+    .unwrap();
     let n = b.store.sample_count(a).await.unwrap();
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    h.shutdown().await.unwrap();
     assert_eq!(b.store.sample_count(a).await.unwrap(), n);
     assert!(n < r.total_samples);
-    h.shutdown().await.unwrap();
 
     // A scan stuck in `stopping` with no engine at all is freed too.
     let stuck = b.submit(SMALL).await;

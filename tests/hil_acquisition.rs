@@ -3,6 +3,7 @@
 
 use goniod::acquisition::check::check;
 use goniod::acquisition::connect::{connect_serial, sim_next_to, SimProcess};
+use goniod::acquisition::duration::{home_position, DurationModel};
 use goniod::acquisition::engine::{scan_plan, submit, Engine, EngineConfig, Mode, Submission};
 use goniod::acquisition::kinematics::InstrumentModel;
 use goniod::acquisition::path::{self, Pass};
@@ -12,7 +13,7 @@ use goniod::device::Goniometer;
 use goniod::store::Store;
 use std::path::Path;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 fn sim_exe() -> std::path::PathBuf {
     let p = sim_next_to(Path::new(env!("CARGO_BIN_EXE_goniod")));
@@ -29,7 +30,6 @@ struct Run {
     scan: i64,
     model: InstrumentModel,
     plan: ScanPlan,
-    wall_s: f64,
     _dir: tempfile::TempDir,
 }
 
@@ -39,7 +39,8 @@ async fn run_plan(sim_args: &[&str], plan_json: &str) -> Run {
     let args: Vec<String> = sim_args.iter().map(|s| s.to_string()).collect();
     let sim = SimProcess::spawn(&sim_exe(), &args).unwrap();
     let dev: Arc<dyn Goniometer> = Arc::new(connect_serial(&sim.pty, 115200).await.unwrap());
-    let model = InstrumentModel::measure(dev.as_ref()).await;
+    // What the device reports about itself (`LIMITS?`, `DET?`): the same every time.
+    let model = InstrumentModel::of_device(dev.as_ref());
     let plan = ScanPlan::parse(plan_json, PlanFormat::Json, "test").unwrap();
     let scan = submit(
         &store,
@@ -53,19 +54,17 @@ async fn run_plan(sim_args: &[&str], plan_json: &str) -> Run {
     .await
     .unwrap();
     let engine = Engine::new(store.clone(), dev, EngineConfig::default());
-    let t = Instant::now();
-    tokio::time::timeout(Duration::from_secs(120), engine.run(Mode::UntilIdle))
+    // Bounds a hang only: these runs take well under a minute even on a loaded machine.
+    tokio::time::timeout(Duration::from_secs(600), engine.run(Mode::UntilIdle))
         .await
-        .expect("scan finished in time")
+        .expect("the engine hung")
         .unwrap();
-    let wall_s = t.elapsed().as_secs_f64();
     drop(sim);
     Run {
         store,
         scan,
         model,
         plan,
-        wall_s,
         _dir: dir,
     }
 }
@@ -89,7 +88,7 @@ async fn hil_scan_stores_every_sample() {
     .await;
     let rec = r.store.scan(r.scan).await.unwrap();
     assert_eq!(rec.state, "done", "{:?}", rec.state_reason);
-    let report = check(&r.plan, &r.model);
+    let report = check(&r.plan, DurationModel::new(&r.model, 20.0), "device");
     assert_eq!(rec.total_samples, report.points);
     assert_eq!(rec.done_samples, report.points);
     assert_eq!(r.store.sample_count(r.scan).await.unwrap(), report.points);
@@ -128,21 +127,36 @@ async fn hil_scan_stores_every_sample() {
     }
 }
 
-/// Planned duration against the simulated time of the run: device clock from the first to the
-/// last sample, plus the planned move from home to the first segment (the device clock is not
-/// sampled before it). Returns (planned, simulated, relative error).
+/// Planned duration against the simulated time of the run, both on the device's clock: the
+/// simulator runs with `--clock busy`, which counts only the device's own work (moves,
+/// settling, sampling) and not the time it waits for the host, so the measured figure is a
+/// function of what the engine asked for, whatever the load on the machine; the planned figure
+/// comes from the model the device reports, which does not depend on timing either. Measured:
+/// device clock from the first to the last sample, plus the planned move from home to the
+/// first segment (the clock is not sampled before it). Returns (planned, simulated, relative
+/// error).
 async fn duration_error(material: &str, seed: &str, plan: &str) -> (f64, f64, f64) {
     let speed = "20";
     let r = run_plan(
-        &["--material", material, "--seed", seed, "--speed", speed],
+        &[
+            "--material",
+            material,
+            "--seed",
+            seed,
+            "--speed",
+            speed,
+            "--clock",
+            "busy",
+        ],
         plan,
     )
     .await;
     let rec = r.store.scan(r.scan).await.unwrap();
     assert_eq!(rec.state, "done", "{:?}", rec.state_reason);
-    let report = check(&r.plan, &r.model);
+    let planned = DurationModel::new(&r.model, 20.0).plan(&r.plan).device_s;
     let (plan, model) = scan_plan(&rec).unwrap();
     let model = model.unwrap();
+    assert_eq!(model, r.model);
     let segs = r.store.segments(r.scan, None).await.unwrap();
     let first_move = report_first_move(&plan, &model);
     let times: Vec<f64> = segs
@@ -152,15 +166,12 @@ async fn duration_error(material: &str, seed: &str, plan: &str) -> (f64, f64, f6
     let first = times.iter().cloned().fold(f64::MAX, f64::min);
     let last = times.iter().cloned().fold(f64::MIN, f64::max);
     let measured = last - first + first_move;
-    let err = (measured - report.duration_s).abs() / report.duration_s;
+    let err = (measured - planned).abs() / planned;
     eprintln!(
-        "{material}: planned {:.1} s, simulated {:.1} s ({:+.1}%), wall {:.1} s at speed {speed}",
-        report.duration_s,
-        measured,
-        100.0 * (report.duration_s - measured) / measured,
-        r.wall_s
+        "{material}: planned {planned:.2} s, simulated {measured:.2} s ({:+.2}%) of device time",
+        100.0 * (planned - measured) / measured,
     );
-    (report.duration_s, measured, err)
+    (planned, measured, err)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -192,10 +203,9 @@ async fn hil_plan_duration_with_peak_refinement_matches_the_simulated_run() {
 
 fn report_first_move(plan: &ScanPlan, model: &InstrumentModel) -> f64 {
     let l = path::layout(plan, model);
-    model.kinematics.move_time(
-        goniod::acquisition::check::home_position(),
-        l[0].coarse[0].start(),
-    )
+    model
+        .kinematics
+        .move_time(home_position(), l[0].coarse[0].start())
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -273,4 +283,16 @@ async fn hil_peak_patch_finds_the_redirected_beam() {
             .fold(f64::MIN, f64::max)
     };
     assert!(max_of("peak") >= max_of("coarse"));
+}
+
+/// `goniod plan check` without a device plans with `InstrumentModel::simulator()`: it must be
+/// exactly what a default gonio-sim reports, or the offline figure is not the daemon's.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_offline_model_is_what_a_default_simulator_reports() {
+    let sim = SimProcess::spawn(&sim_exe(), &[]).unwrap();
+    let dev = connect_serial(&sim.pty, 115200).await.unwrap();
+    assert_eq!(
+        InstrumentModel::of_device(&dev),
+        InstrumentModel::simulator()
+    );
 }

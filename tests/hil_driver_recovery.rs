@@ -139,8 +139,14 @@ async fn hil_dropped_stream_frees_the_driver_for_the_next_sweep() {
     let (samples, _, err) = collect(d.sweep(p.clone()).await.expect("sweep starts")).await;
     assert!(err.is_none(), "{err:?}");
     assert_complete(&samples, expected(&p));
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    assert_eq!(d.pending_requests(), 0);
+    // The last sweep's bookkeeping finishes on the driver's own tasks: wait for it (bounded).
+    tokio::time::timeout(BOUND, async {
+        while d.pending_requests() != 0 {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .expect("reply tags left pending");
 }
 
 /// Samples that fell out of the device's replay buffer before the driver asked for them are

@@ -33,6 +33,24 @@ fn path(plan: u64) -> SweepPath {
     }
 }
 
+/// Device events from `ev` until `done` holds for all of them so far (bounded by `BOUND`): a
+/// reply that arrives late on a loaded machine is waited for, not raced with a sleep.
+async fn events_until(
+    ev: &mut tokio::sync::broadcast::Receiver<DeviceEvent>,
+    done: impl Fn(&[DeviceEvent]) -> bool,
+) -> Vec<DeviceEvent> {
+    let mut events = drain(ev);
+    let deadline = tokio::time::Instant::now() + BOUND;
+    while !done(&events) {
+        match tokio::time::timeout_at(deadline, ev.recv()).await {
+            Ok(Ok(e)) => events.push(e),
+            Ok(Err(tokio::sync::broadcast::error::RecvError::Lagged(_))) => {}
+            Ok(Err(_)) | Err(_) => break,
+        }
+    }
+    events
+}
+
 fn expected(p: &SweepPath) -> u64 {
     p.segments
         .iter()
@@ -182,8 +200,11 @@ async fn hil_delayed_replies_are_retried_and_stale_ones_dropped() {
         let s = d.status().await.expect("status despite delays");
         assert!(s.homed);
     }
-    tokio::time::sleep(Duration::from_millis(600)).await;
-    let events = drain(&mut ev);
+    let events = events_until(&mut ev, |e| {
+        e.iter().any(|e| matches!(e, DeviceEvent::Retried { .. }))
+            && e.iter().any(|e| matches!(e, DeviceEvent::StaleReply { .. }))
+    })
+    .await;
     assert!(
         events
             .iter()
@@ -227,8 +248,19 @@ async fn hil_stall_and_limit_switch_fail_clearly() {
     assert_eq!(e.code(), Some(ErrorCode::NotHomed));
     d.home().await.unwrap();
     assert_eq!(d.move_to(target).await.unwrap(), target);
-    tokio::time::sleep(Duration::from_millis(100)).await;
-    let events = drain(&mut ev);
+    let events = events_until(&mut ev, |e| {
+        e.contains(&DeviceEvent::LimitHit(Axis::DetTheta))
+            && e.iter().any(|e| {
+                matches!(
+                    e,
+                    DeviceEvent::Fault {
+                        code: ErrorCode::Stall,
+                        ..
+                    }
+                )
+            })
+    })
+    .await;
     assert!(
         events.contains(&DeviceEvent::LimitHit(Axis::DetTheta)),
         "{events:?}"

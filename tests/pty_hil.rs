@@ -232,12 +232,22 @@ async fn pty_stop_ends_a_sweep_cleanly() {
         segments: fan(&[180.0], 10.0, 170.0, 20.0),
         rate_hz: 200.0,
     };
-    let stream = d.sweep(path).await.unwrap();
-    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    let mut stream = d.sweep(path).await.unwrap();
+    // Stop once the sweep is under way (its first sample is in), however long that takes;
+    // the sweep itself lasts 8 s.
+    let mut samples = Vec::new();
+    while samples.is_empty() {
+        match tokio::time::timeout(BOUND, stream.next()).await {
+            Ok(Some(Ok(SweepEvent::Sample(s)))) => samples.push(s),
+            Ok(Some(Ok(_))) => {}
+            other => panic!("no first sample: {other:?}"),
+        }
+    }
     d.stop().await.unwrap();
-    let (samples, _, err) = collect(stream).await;
+    let (rest, _, err) = collect(stream).await;
     assert!(matches!(err, Some(DeviceError::Stopped(_))), "{err:?}");
-    assert!(!samples.is_empty());
+    samples.extend(rest);
+    assert!(samples.len() < 1601, "{} samples: not stopped", samples.len());
     for (k, s) in samples.iter().enumerate() {
         assert_eq!(s.seq, k as u64);
     }

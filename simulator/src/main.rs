@@ -25,6 +25,10 @@ struct Args {
     /// Simulated clock speed relative to real time.
     #[arg(long)]
     speed: Option<f64>,
+    /// What the device clock counts: `real` (time since power-up) or `busy` (only the time the
+    /// device works, so a run's device time does not depend on the host's speed).
+    #[arg(long, value_enum)]
+    clock: Option<gonio_sim::device::ClockMode>,
     /// Pace output at this baud rate (0: unpaced).
     #[arg(long)]
     baud: Option<u32>,
@@ -94,6 +98,7 @@ fn main() -> Result<()> {
     }
     set!(a.seed, cfg.seed);
     set!(a.speed, cfg.speed);
+    set!(a.clock, cfg.clock);
     set!(a.baud, cfg.baud);
     set!(a.aperture, cfg.instrument.aperture_deg);
     set!(a.divergence, cfg.instrument.divergence_deg);

@@ -1,18 +1,15 @@
-//! The dry-run report of a plan: how many samples, how long, how many bytes, and what is wrong.
+//! The dry-run report of a plan: how many samples, how long, how many bytes, what is wrong and
+//! what deserves a second look.
 //!
 //! `goniod plan check` and the API return this without touching the instrument. The duration
-//! walks the same segments the engine will run through the kinematic model, so it lands close
-//! to the real (or simulated) run time.
+//! comes from the one duration model ([`super::duration`]), which also gives the queued and
+//! the live ETA, so all of them agree for the same plan, instrument model and clock factor.
 
-use super::kinematics::InstrumentModel;
-use super::path::{self, BlockLayout, Segment};
+use super::duration::{DurationModel, LARGE_SCAN_BYTES, LONG_RUN_WALL_S};
+use super::path;
 use super::plan::ScanPlan;
 use super::validate::{validate, Violation};
-use crate::bsdf::{Dir, Side};
-use crate::device::AxisPositions;
-use glam::DVec3;
 use serde::{Deserialize, Serialize};
-use std::collections::{HashMap, HashSet};
 
 /// Bytes the store spends per segment beyond its samples (row, key, page slack), measured
 /// on `goniod bench store` databases.
@@ -27,216 +24,85 @@ pub const BYTES_PER_SAMPLE: u64 = 36;
 pub struct PlanReport {
     /// Samples the scan will store (coarse and peak passes).
     pub points: u64,
-    /// Estimated run time from the kinematic model, seconds.
+    /// Estimated run time in wall seconds: what the operator waits.
     pub duration_s: f64,
+    /// The same run on the device's clock, seconds (motion, settling, sampling).
+    pub device_s: f64,
+    /// Device seconds per wall second the estimate assumed: 1 for an instrument, the
+    /// configured `[device] speed` for the simulator.
+    pub clock_factor: f64,
+    /// Which instrument model the estimate used.
+    pub instrument: String,
     /// Estimated database growth, bytes.
     pub bytes: u64,
     pub violations: Vec<Violation>,
+    /// Things that do not stop the plan but deserve a look (a run longer than 8 h, more than
+    /// 1 GB stored).
+    #[serde(default)]
+    pub warnings: Vec<Warning>,
 }
 
-/// Validates and costs a plan.
-pub fn check(plan: &ScanPlan, instrument: &InstrumentModel) -> PlanReport {
-    let violations = validate(plan, instrument);
-    if !violations.is_empty() {
-        return PlanReport {
-            points: 0,
-            duration_s: 0.0,
-            bytes: 0,
-            violations,
-        };
+/// A reason to look at a plan again that does not make it invalid.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Warning {
+    /// The report figure it is about (`duration_s`, `bytes`).
+    pub field: String,
+    pub message: String,
+}
+
+/// Validates and costs a plan with `model`; `instrument` names the model in the report.
+pub fn check(plan: &ScanPlan, model: DurationModel<'_>, instrument: &str) -> PlanReport {
+    let mut report = PlanReport {
+        points: 0,
+        duration_s: 0.0,
+        device_s: 0.0,
+        clock_factor: model.clock_factor,
+        instrument: instrument.to_string(),
+        bytes: 0,
+        violations: validate(plan, model.instrument),
+        warnings: Vec::new(),
+    };
+    if !report.violations.is_empty() {
+        return report;
     }
-    let layouts = path::layout(plan, instrument);
-    let points: u64 = layouts.iter().map(|b| b.points()).sum();
+    let layouts = path::layout(plan, model.instrument);
+    report.points = layouts.iter().map(|b| b.points()).sum();
     let segments: u64 = layouts.iter().map(|b| b.segments() as u64).sum();
-    PlanReport {
-        points,
-        duration_s: duration(plan, &layouts, instrument),
-        bytes: points * BYTES_PER_SAMPLE + segments * SEGMENT_OVERHEAD_BYTES,
-        violations,
+    report.bytes = report.points * BYTES_PER_SAMPLE + segments * SEGMENT_OVERHEAD_BYTES;
+    let t = model.plan(plan);
+    report.duration_s = t.wall_s;
+    report.device_s = t.device_s;
+    if t.wall_s > LONG_RUN_WALL_S {
+        report.warnings.push(Warning {
+            field: "duration_s".into(),
+            message: format!(
+                "the run takes about {:.1} h at clock factor {}, more than {:.0} h: the lamp drifts over \
+                 that long and the run outlasts a working day; consider splitting the plan",
+                t.wall_s / 3600.0,
+                model.clock_factor,
+                LONG_RUN_WALL_S / 3600.0
+            ),
+        });
     }
-}
-
-/// Time the engine spends on one segment coming from axis positions `from`: the move to its
-/// start (all axes at once, plus settling) and the sweep at the DAQ rate.
-pub fn segment_time(from: AxisPositions, seg: &Segment, instrument: &InstrumentModel) -> f64 {
-    instrument.kinematics.move_time(from, seg.start())
-        + seg.sweep_time(seg.rate(instrument))
-        + instrument.overhead_s
-}
-
-/// Where the instrument is after homing.
-pub fn home_position() -> AxisPositions {
-    AxisPositions::from_array([0.0; 4])
-}
-
-fn duration(plan: &ScanPlan, layouts: &[BlockLayout], m: &InstrumentModel) -> f64 {
-    remaining_time(
-        plan,
-        layouts,
-        m,
-        home_position(),
-        &HashSet::new(),
-        &HashMap::new(),
-    )
-}
-
-/// Model time of what is left of a scan, from axis positions `from`: every segment not in
-/// `done`, in the engine's order. A block's peak patch is costed at its actual rows when they
-/// are known (`patches`, by block: the coarse pass has run), and otherwise by
-/// [`expected_patch_time`], which does not depend on where the patch will land.
-pub fn remaining_time(
-    plan: &ScanPlan,
-    layouts: &[BlockLayout],
-    m: &InstrumentModel,
-    from: AxisPositions,
-    done: &HashSet<u32>,
-    patches: &HashMap<u32, Vec<Segment>>,
-) -> f64 {
-    let mut t = 0.0;
-    let mut at = from;
-    for (k, b) in layouts.iter().enumerate() {
-        for s in b.coarse.iter().filter(|s| !done.contains(&s.index)) {
-            t += segment_time(at, s, m);
-            at = s.end();
-        }
-        let rows_left = (0..b.peak_rows).any(|r| !done.contains(&(b.first_peak_index + r)));
-        let Some(peak) = plan.peak.filter(|_| rows_left) else {
-            continue;
-        };
-        match patches.get(&b.block) {
-            Some(rows) => {
-                for s in rows.iter().filter(|s| !done.contains(&s.index)) {
-                    t += segment_time(at, s, m);
-                    at = s.end();
-                }
-            }
-            None => {
-                // The next block's start is included in the expectation (the move there
-                // depends on where the patch ends); its own first segment then starts in place.
-                let next = layouts[k + 1..]
-                    .iter()
-                    .find_map(|n| n.coarse.first())
-                    .map(|s| s.start());
-                t += expected_patch_time(b, peak.step_deg, plan.theta_out_max_deg, at, next, m);
-                if let Some(n) = next {
-                    at = n;
-                }
-            }
-        }
+    if report.bytes > LARGE_SCAN_BYTES {
+        report.warnings.push(Warning {
+            field: "bytes".into(),
+            message: format!(
+                "the scan stores about {:.1} GB, more than {:.0} GB; check the free space of the \
+                 database's disk",
+                report.bytes as f64 / 1e9,
+                LARGE_SCAN_BYTES as f64 / 1e9
+            ),
+        });
     }
-    t
-}
-
-/// Candidate patch centres per block for [`expected_patch_time`].
-const PATCH_CANDIDATES: usize = 48;
-
-/// The expected cost of a block's peak patch before the coarse pass has found it: the mean,
-/// over centres spread evenly by solid angle over the block's detector hemisphere (within
-/// `theta_out_max_deg`), of the move from `from` to the patch, its rows, and the move on to
-/// `next`. The peak of a material can be anywhere (a redirecting film's beam, the sheen of a
-/// paper at grazing angles, the noise maximum of an opaque sample's transmission), and the
-/// rows' speed and the travel to and from them depend on where it is; costing it at the mirror
-/// direction was 19 % short on diffuse paper.
-pub fn expected_patch_time(
-    b: &BlockLayout,
-    step_deg: f64,
-    theta_out_max_deg: f64,
-    from: AxisPositions,
-    next: Option<AxisPositions>,
-    m: &InstrumentModel,
-) -> f64 {
-    let side = path::detector_side(b.incident, b.hemisphere);
-    let theta_max = theta_out_max_deg.clamp(1.0, 90.0);
-    let cos_max = theta_max.to_radians().cos();
-    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
-    let mut sum = 0.0;
-    for k in 0..PATCH_CANDIDATES {
-        // Equal solid angle per candidate: z uniform in [cos theta_max, 1].
-        let z = 1.0 - (k as f64 + 0.5) / PATCH_CANDIDATES as f64 * (1.0 - cos_max);
-        let r = (1.0 - z * z).max(0.0).sqrt();
-        let phi = golden * k as f64;
-        let v = DVec3::new(r * phi.cos(), r * phi.sin(), z);
-        let v = match side {
-            Side::Front => v,
-            Side::Back => DVec3::new(v.x, v.y, -v.z),
-        };
-        let Some(centre) = Dir::new(v) else { continue };
-        let rows = path::peak_rows(b, centre, step_deg, m);
-        let mut at = from;
-        let mut t = 0.0;
-        for s in &rows {
-            t += segment_time(at, s, m);
-            at = s.end();
-        }
-        if let Some(n) = next {
-            t += m.kinematics.move_time(at, n);
-        }
-        sum += t;
-    }
-    sum / PATCH_CANDIDATES as f64
+    report
 }
 
 #[cfg(test)]
 mod tests {
+    use super::super::kinematics::InstrumentModel;
     use super::super::plan::{PlanFormat, ScanPlan};
     use super::*;
-
-    /// The patch estimate does not depend on where the patch will land, lies between the
-    /// cheapest and the dearest placement, and a placed patch is costed where it is.
-    #[test]
-    fn patch_cost_is_an_expectation_and_placed_patches_are_costed_exactly() {
-        let p = ScanPlan::parse(
-            r#"{"incident": [{"theta": 20, "phi": 0}], "hemispheres": ["reflection"],
-            "path_spacing_deg": 12, "step_deg": 1.0, "peak": {"radius_deg": 2, "step_deg": 0.2}}"#,
-            PlanFormat::Json,
-            "t",
-        )
-        .unwrap();
-        let m = InstrumentModel::nominal();
-        let l = path::layout(&p, &m);
-        let b = &l[0];
-        let from = b.coarse.last().unwrap().end();
-        let expected = expected_patch_time(b, 0.2, p.theta_out_max_deg, from, None, &m);
-        let placed = |c: crate::bsdf::Angles| {
-            let rows = path::peak_rows(b, c.dir(), 0.2, &m);
-            let mut at = from;
-            let mut t = 0.0;
-            for s in &rows {
-                t += segment_time(at, s, &m);
-                at = s.end();
-            }
-            (rows, t)
-        };
-        let costs: Vec<f64> = [(5.0, 0.0), (20.0, 180.0), (60.0, 90.0), (80.0, 0.0)]
-            .iter()
-            .map(|&(t, ph)| placed(crate::bsdf::Angles::new(t, ph)).1)
-            .collect();
-        let lo = costs.iter().cloned().fold(f64::MAX, f64::min);
-        let hi = costs.iter().cloned().fold(f64::MIN, f64::max);
-        assert!(lo < expected && expected < hi, "{lo} {expected} {hi}");
-        // Whole plan: coarse + expected patch; with the patch placed, coarse + its rows.
-        let done = HashSet::new();
-        let total = remaining_time(&p, &l, &m, home_position(), &done, &HashMap::new());
-        let coarse: f64 = {
-            let mut at = home_position();
-            b.coarse
-                .iter()
-                .map(|s| {
-                    let t = segment_time(at, s, &m);
-                    at = s.end();
-                    t
-                })
-                .sum()
-        };
-        assert!((total - (coarse + expected)).abs() < 1e-9);
-        let (rows, cost) = placed(crate::bsdf::Angles::new(60.0, 90.0));
-        let patches = HashMap::from([(b.block, rows)]);
-        let with = remaining_time(&p, &l, &m, home_position(), &done, &patches);
-        assert!((with - (coarse + cost)).abs() < 1e-9);
-        // Nothing left, nothing to cost.
-        let all: HashSet<u32> = (0..b.first_peak_index + b.peak_rows).collect();
-        assert_eq!(remaining_time(&p, &l, &m, from, &all, &patches), 0.0);
-    }
 
     #[test]
     fn issue_plan_report() {
@@ -248,8 +114,10 @@ mod tests {
             "t",
         )
         .unwrap();
-        let r = check(&p, &InstrumentModel::nominal());
+        let m = InstrumentModel::nominal();
+        let r = check(&p, DurationModel::new(&m, 1.0), "nominal");
         assert!(r.violations.is_empty());
+        assert!(r.warnings.is_empty());
         // Per block: ~1800 * sum of sin over 28 rings + a 101 x 101 patch.
         assert!(
             r.points > 4 * 40_000 && r.points < 4 * 60_000,
@@ -257,11 +125,47 @@ mod tests {
             r.points
         );
         // At 1 kHz the samples alone take points/1000 seconds.
-        assert!(r.duration_s > r.points as f64 / 1000.0, "{r:?}");
+        assert!(r.device_s > r.points as f64 / 1000.0, "{r:?}");
+        assert!(r.duration_s > r.device_s, "{r:?}");
         assert!(r.bytes > r.points * BYTES_PER_SAMPLE);
         let json = serde_json::to_value(&r).unwrap();
-        for k in ["points", "duration_s", "bytes", "violations"] {
-            assert!(json.get(k).is_some());
+        for k in [
+            "points",
+            "duration_s",
+            "device_s",
+            "clock_factor",
+            "instrument",
+            "bytes",
+            "violations",
+            "warnings",
+        ] {
+            assert!(json.get(k).is_some(), "{k}");
         }
+    }
+
+    /// A plan of many hours and gigabytes is still valid, with one warning for each.
+    #[test]
+    fn long_and_large_plans_are_warned_about_not_refused() {
+        let p = ScanPlan::parse(
+            r#"{"incident": {"theta": [0, 10, 20, 30, 40, 50, 60, 70], "phi": [0, 45, 90, 135]},
+            "hemispheres": ["reflection", "transmission"], "path_spacing_deg": 1.0,
+            "step_deg": 0.04}"#,
+            PlanFormat::Json,
+            "t",
+        )
+        .unwrap();
+        let m = InstrumentModel::simulator();
+        let r = check(&p, DurationModel::new(&m, 1.0), "sim");
+        assert!(r.violations.is_empty(), "{:?}", r.violations);
+        assert!(r.duration_s > LONG_RUN_WALL_S && r.bytes > LARGE_SCAN_BYTES, "{r:?}");
+        let fields: Vec<&str> = r.warnings.iter().map(|w| w.field.as_str()).collect();
+        assert_eq!(fields, ["duration_s", "bytes"]);
+        assert!(r.warnings[0].message.contains("8 h"), "{:?}", r.warnings);
+        // The same plan on a simulator fast enough to finish within the 8 h keeps the bytes
+        // warning only.
+        let fast = check(&p, DurationModel::new(&m, 1000.0), "sim");
+        assert!(fast.duration_s < LONG_RUN_WALL_S, "{fast:?}");
+        let fields: Vec<&str> = fast.warnings.iter().map(|w| w.field.as_str()).collect();
+        assert_eq!(fields, ["bytes"]);
     }
 }

@@ -15,7 +15,8 @@
 //! * Aborted and failed scans can be continued ([`continue_scan`]) as a new run.
 
 use super::calibration::Calibration;
-use super::check::{check, home_position, remaining_time};
+use super::check::check;
+use super::duration::{self, home_position, DurationModel};
 use super::kinematics::InstrumentModel;
 use super::path::{self, BlockLayout, Pass, Segment};
 use super::peak::find_peak;
@@ -84,6 +85,8 @@ pub struct EngineConfig {
     pub call_timeout: Duration,
     /// Operator recorded with new runs.
     pub operator: Option<String>,
+    /// Device seconds per wall second, for the live ETA (see [`super::duration`]).
+    pub clock_factor: f64,
 }
 
 impl Default for EngineConfig {
@@ -98,6 +101,7 @@ impl Default for EngineConfig {
             event_timeout: Duration::from_secs(10),
             call_timeout: Duration::from_secs(120),
             operator: None,
+            clock_factor: 1.0,
         }
     }
 }
@@ -158,7 +162,7 @@ pub async fn submit(
     instrument: &InstrumentModel,
     sub: &Submission,
 ) -> Result<i64, EngineError> {
-    let report = check(plan, instrument);
+    let report = check(plan, DurationModel::new(instrument, 1.0), "");
     if !report.violations.is_empty() {
         return Err(EngineError::Invalid(report.violations));
     }
@@ -342,23 +346,26 @@ struct Ctx {
     patches: HashMap<u32, Vec<Segment>>,
     /// Where the head is after the last committed segment.
     at: AxisPositions,
-    /// Model time left when this run started, and now (device seconds).
+    /// Device seconds per wall second.
+    clock_factor: f64,
+    /// Model time left when this run started, and now (wall seconds).
     remaining_at_start_s: f64,
     remaining_model_s: f64,
     paused_requested: bool,
 }
 
 impl Ctx {
-    /// Re-costs what is left with the kinematic model: actual patches where placed.
+    /// Re-costs what is left with the duration model: actual patches where placed.
     fn refresh_remaining(&mut self) {
-        self.remaining_model_s = remaining_time(
-            &self.plan,
-            &self.layouts,
-            &self.model,
-            self.at,
-            &self.committed,
-            &self.patches,
-        );
+        self.remaining_model_s = DurationModel::new(&self.model, self.clock_factor)
+            .remaining(
+                &self.plan,
+                &self.layouts,
+                self.at,
+                &self.committed,
+                &self.patches,
+            )
+            .wall_s;
     }
 }
 
@@ -517,18 +524,16 @@ impl Engine {
         Ok(())
     }
 
-    /// Publishes progress. The ETA is the model time left (with the actual peak patches once
-    /// the coarse passes have placed them) at the pace this run has kept against the model so
-    /// far: wall seconds per model second of work done. Before any segment is done it is the
-    /// model time itself.
+    /// Publishes progress. The ETA is the duration model's wall time left (with the actual
+    /// peak patches once the coarse passes have placed them), at the pace this run has kept
+    /// against the model so far ([`duration::live_eta_s`]). Before any segment is done it is
+    /// the model's figure itself, the one `plan check` and the queued scan's view give.
     fn publish(&self, ctx: &Ctx, state: RunState) {
-        let elapsed = ctx.run_started.elapsed().as_secs_f64();
-        let worked = ctx.remaining_at_start_s - ctx.remaining_model_s;
-        let eta_s = if worked > 0.0 && elapsed > 0.0 {
-            ctx.remaining_model_s * elapsed / worked
-        } else {
-            ctx.remaining_model_s
-        };
+        let eta_s = duration::live_eta_s(
+            ctx.remaining_model_s,
+            ctx.remaining_at_start_s - ctx.remaining_model_s,
+            ctx.run_started.elapsed().as_secs_f64(),
+        );
         self.progress.send_replace(Some(Progress {
             scan: ctx.scan,
             state,
@@ -660,6 +665,7 @@ impl Engine {
             committed: committed.clone(),
             patches: HashMap::new(),
             at: home_position(),
+            clock_factor: self.cfg.clock_factor,
             remaining_at_start_s: 0.0,
             remaining_model_s: 0.0,
             paused_requested: false,

@@ -1,19 +1,15 @@
 //! The instrument model the planner works with: the device's own kinematics plus the few
 //! detector facts that shape paths (ranges, the shadowed cone around the lamp).
 //!
-//! Plan durations and soft-limit checks come from here, before anything moves. The numbers are
-//! the ones the device reports about itself (`Goniometer::kinematics`, `detector_info`), so an
-//! estimate made from them matches what the hardware (or `gonio-sim`) will take: moves follow
-//! the trapezoidal profile of [`crate::device::AxisLimits::move_time`], sweeps run at constant
-//! head speed sampling at the DAQ rate.
+//! Plan durations ([`super::duration`]) and soft-limit checks come from here, before anything
+//! moves. The numbers are the ones the device reports about itself (`Goniometer::kinematics`,
+//! `detector_info`), which do not depend on timing, so an estimate made from them is the same
+//! every time and matches what the hardware (or `gonio-sim`) will take: moves follow the
+//! trapezoidal profile of [`crate::device::AxisLimits::move_time`], sweeps run at constant head
+//! speed sampling at the DAQ rate.
 
 use crate::device::{Axis, AxisLimits, DetectorInfo, Goniometer, Kinematics};
 use serde::{Deserialize, Serialize};
-
-/// Wall time the host spends per segment besides device round trips: measured as the
-/// unexplained gap between consecutive peak rows in `tests/hil_acquisition.rs` (0.15-0.16
-/// device s at simulator speed 20 on the 2-core CI machine, debug and release alike).
-pub const HOST_SEGMENT_WALL_S: f64 = 0.008;
 
 /// What the engine and the plan checker need to know about the instrument.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -23,10 +19,6 @@ pub struct InstrumentModel {
     pub ranges: u8,
     /// Angular radius around the lamp direction where the head shadows the beam, degrees.
     pub shadow_deg: f64,
-    /// Device time the engine's own commands cost per segment (lamp check, move and sweep
-    /// requests, replies), seconds; measured by [`InstrumentModel::measure`].
-    #[serde(default)]
-    pub overhead_s: f64,
 }
 
 impl InstrumentModel {
@@ -53,7 +45,34 @@ impl InstrumentModel {
             },
             ranges: 8,
             shadow_deg: 2.0,
-            overhead_s: 0.0,
+        }
+    }
+
+    /// What gonio-sim reports about itself with its default configuration (`LIMITS?`, `DET?`):
+    /// the model the daemon plans with when `[device] kind = "simulated"`, and so the one
+    /// `goniod plan check` uses without a device. The simulator takes its default kinematics
+    /// from here.
+    pub fn simulator() -> InstrumentModel {
+        let axis = |axis, min, max, vmax, amax| AxisLimits {
+            axis,
+            min,
+            max,
+            vmax,
+            amax,
+        };
+        InstrumentModel {
+            kinematics: Kinematics {
+                axes: vec![
+                    axis(Axis::SampleTheta, 0.0, 180.0, 30.0, 60.0),
+                    axis(Axis::SamplePhi, -360.0, 360.0, 30.0, 60.0),
+                    axis(Axis::DetTheta, 0.0, 180.0, 170.0, 400.0),
+                    axis(Axis::DetPhi, -360.0, 360.0, 90.0, 200.0),
+                ],
+                daq_rate_hz: 1000.0,
+                settle_s: 0.05,
+            },
+            ranges: 8,
+            shadow_deg: 3.0,
         }
     }
 
@@ -68,45 +87,7 @@ impl InstrumentModel {
             kinematics,
             ranges: det.gains.len().min(u8::MAX as usize) as u8,
             shadow_deg: det.shadow_deg,
-            overhead_s: 0.0,
         }
-    }
-
-    /// The model of a connected device, with the per-segment command overhead measured on the
-    /// device's own clock: the median spacing of consecutive lamp readings is one round trip,
-    /// and a segment costs about three (lamp check, move, sweep) plus the commit.
-    ///
-    /// The host's own work per segment (committing the segment, reading the scan back,
-    /// publishing progress, task scheduling) takes wall time, about [`HOST_SEGMENT_WALL_S`]; it
-    /// is added in device seconds at the device clock's rate against the wall clock (1 for an
-    /// instrument, the `--speed` of a simulator, where it is what shifts a plan's duration).
-    pub async fn measure(dev: &dyn Goniometer) -> InstrumentModel {
-        let mut m = InstrumentModel::of_device(dev);
-        let mut times = Vec::new();
-        let wall = std::time::Instant::now();
-        for _ in 0..7 {
-            match dev.lamp().await {
-                Ok(l) => times.push(l.time_s),
-                Err(_) => break,
-            }
-        }
-        let wall_s = wall.elapsed().as_secs_f64();
-        let mut d: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
-        d.sort_by(f64::total_cmp);
-        if let Some(&rtt) = d.get(d.len() / 2) {
-            if rtt.is_finite() && rtt > 0.0 {
-                m.overhead_s = 3.5 * rtt;
-            }
-        }
-        if let (Some(first), Some(last)) = (times.first(), times.last()) {
-            // The first reading was taken within the first round trip: the span of device
-            // time over (nearly) the span of wall time.
-            let rate = (last - first) / wall_s;
-            if rate.is_finite() && rate > 0.0 && times.len() > 2 {
-                m.overhead_s += HOST_SEGMENT_WALL_S * rate;
-            }
-        }
-        m
     }
 
     /// Limits of one axis; a device that does not report an axis gets an unbounded,

@@ -4,13 +4,15 @@
 //! * [`validate`]: field-level violations, checked before anything moves;
 //! * [`path`]: the sweep segments a plan turns into;
 //! * [`kinematics`]: soft limits and motion dynamics, for durations and limit checks;
-//! * [`check`]: the dry-run report `{points, duration_s, bytes, violations}`;
+//! * [`duration`]: the one duration model (plan check, queued and live ETA);
+//! * [`check`]: the dry-run report `{points, duration_s, bytes, violations, warnings}`;
 //! * [`calibration`]: raw counts to BSDF;
 //! * [`peak`]: where the dense patch goes, from the stored coarse samples.
 
 pub mod calibration;
 pub mod check;
 pub mod connect;
+pub mod duration;
 pub mod engine;
 pub mod kinematics;
 pub mod path;

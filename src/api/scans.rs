@@ -3,7 +3,7 @@
 use super::error::{ApiError, ApiJson};
 use super::events::EventKind;
 use super::AppState;
-use crate::acquisition::check::check;
+use crate::acquisition::duration::DurationModel;
 use crate::acquisition::engine::{self, Command, EngineError, Submission};
 use crate::acquisition::plan::ScanPlan;
 use crate::acquisition::state::RunState;
@@ -95,7 +95,8 @@ async fn record(state: &AppState, id: i64) -> Result<ScanRecord, ApiError> {
     state.store.scan(id).await.map_err(store_error)
 }
 
-/// Builds the view; the running scan's ETA comes from the engine, others' from the plan.
+/// Builds the view; the running scan's ETA comes from the engine, a queued or paused one's from
+/// the same duration model over its plan (the part not yet stored).
 pub async fn view(state: &AppState, rec: ScanRecord) -> ScanView {
     let live = state
         .engine_progress
@@ -117,8 +118,9 @@ pub async fn view(state: &AppState, rec: ScanRecord) -> ScanView {
                     .ok()
                     .map(|(plan, inst)| {
                         let inst = inst.unwrap_or_else(|| state.instrument.clone());
+                        let clock = super::plans::duration_model(state).clock_factor;
                         let left = 1.0 - rec.done_samples as f64 / rec.total_samples as f64;
-                        check(&plan, &inst).duration_s * left.clamp(0.0, 1.0)
+                        DurationModel::new(&inst, clock).plan(&plan).wall_s * left.clamp(0.0, 1.0)
                     })
                     .unwrap_or(0.0)
             };

@@ -145,7 +145,7 @@ pub fn run(args: Args) -> Result<()> {
             }
             ScanCommand::Model(a) => {
                 let (dev, _sim) = open_device(&a).await?;
-                let m = InstrumentModel::measure(dev.as_ref()).await;
+                let m = InstrumentModel::of_device(dev.as_ref());
                 println!("{}", serde_json::to_string_pretty(&m)?);
                 Ok(())
             }
@@ -174,7 +174,7 @@ async fn run_plan(a: RunArgs) -> Result<()> {
     let plan = ScanPlan::parse(&text, PlanFormat::detect(&name, &text), &name)?;
     let store = Store::open(&a.device.db.database).await?;
     let (dev, sim) = open_device(&a.device).await?;
-    let model = InstrumentModel::measure(dev.as_ref()).await;
+    let model = InstrumentModel::of_device(dev.as_ref());
     let id = submit(
         &store,
         &plan,

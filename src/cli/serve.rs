@@ -234,7 +234,7 @@ async fn serve(config: Config) -> Result<()> {
     let instrument = device
         .as_deref()
         .map(InstrumentModel::of_device)
-        .unwrap_or_else(InstrumentModel::nominal);
+        .unwrap_or_else(|| goniod::acquisition::duration::offline_instrument(&config.device).0);
     // The engine writes through connections of its own: on the shared pool its checkpoint
     // commits queued behind every API reader waiting for one of the pool's connections.
     let engine_store = if device.is_some() {
@@ -253,6 +253,7 @@ async fn serve(config: Config) -> Result<()> {
         device.clone().zip(engine_store).map(|(dev, engine_store)| {
             let cfg = EngineConfig {
                 operator: std::env::var("USER").ok(),
+                clock_factor: goniod::acquisition::duration::clock_factor(&config.device),
                 ..EngineConfig::default()
             };
             let _in_acquisition = acq_rt.enter();

@@ -19,8 +19,8 @@ mod sweep;
 use crate::faults::FaultConfig;
 use crate::instrument::{Instrument, InstrumentConfig};
 use crate::material::Material;
-use goniod::device::geometry::{Axis, AxisPositions, DetectorPos, SamplePose};
-use goniod::device::goniometer::{AxisLimits, Kinematics, RangeMode, SampleStatus};
+use goniod::device::geometry::{AxisPositions, DetectorPos, SamplePose};
+use goniod::device::goniometer::{Kinematics, RangeMode, SampleStatus};
 use goniod::device::protocol::{
     encode, sanitize_text, Command, ErrorCode, Event, Field, Frame, Outcome,
 };
@@ -39,6 +39,8 @@ pub struct SimConfig {
     pub seed: u64,
     /// Simulated clock speed relative to real time (motion, DAQ), e.g. 1000.
     pub speed: f64,
+    /// What the device clock (the `t` of `LAMP?`, the sample times) counts.
+    pub clock: ClockMode,
     /// Line pacing in baud (10 bit times per byte); 0 disables pacing.
     pub baud: u32,
     /// Sweep output buffer, lines. When full the sweep slows.
@@ -50,32 +52,33 @@ pub struct SimConfig {
     pub faults: FaultConfig,
 }
 
+/// What the simulated device clock counts.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ClockMode {
+    /// Time since power-up at `speed` times real time, as an instrument's clock runs.
+    #[default]
+    Real,
+    /// Only the time the device spends working (homing, moves with settling, run-ups,
+    /// sampling at the DAQ period), not the time it waits for the host's next request. A
+    /// run's device time is then a function of what it was asked to do, whatever the load on
+    /// the host: for tests that compare a plan's duration with a run. Fault timings (lamp
+    /// drift and excursion, link outage) keep the real clock.
+    Busy,
+}
+
 impl Default for SimConfig {
     fn default() -> Self {
-        let ax = |axis, min, max, vmax, amax| AxisLimits {
-            axis,
-            min,
-            max,
-            vmax,
-            amax,
-        };
         SimConfig {
             seed: 1,
             speed: 1.0,
+            clock: ClockMode::Real,
             baud: 0,
             buffer_lines: 256,
             replay_samples: 8192,
             instrument: InstrumentConfig::default(),
-            kinematics: Kinematics {
-                axes: vec![
-                    ax(Axis::SampleTheta, 0.0, 180.0, 30.0, 60.0),
-                    ax(Axis::SamplePhi, -360.0, 360.0, 30.0, 60.0),
-                    ax(Axis::DetTheta, 0.0, 180.0, 170.0, 400.0),
-                    ax(Axis::DetPhi, -360.0, 360.0, 90.0, 200.0),
-                ],
-                daq_rate_hz: 1000.0,
-                settle_s: 0.05,
-            },
+            // One home for the numbers: goniod plans offline with exactly these.
+            kinematics: goniod::acquisition::kinematics::InstrumentModel::simulator().kinematics,
             faults: FaultConfig::default(),
         }
     }
@@ -124,6 +127,8 @@ pub struct Device {
     replay: Mutex<VecDeque<(u64, Vec<u8>)>>,
     out: SyncSender<Vec<u8>>,
     boot: Instant,
+    /// Device seconds spent working ([`ClockMode::Busy`]).
+    busy_s: Mutex<f64>,
 }
 
 impl Device {
@@ -155,6 +160,7 @@ impl Device {
             replay: Mutex::new(VecDeque::new()),
             out,
             boot: Instant::now(),
+            busy_s: Mutex::new(0.0),
         })
     }
 
@@ -163,14 +169,34 @@ impl Device {
         self.state.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// Device clock, seconds since power-up, at the simulated speed.
+    /// Device clock, seconds, as the device reports it (see [`ClockMode`]).
     pub fn clock(&self) -> f64 {
+        match self.cfg.clock {
+            ClockMode::Real => self.real_clock(),
+            ClockMode::Busy => *self.busy_s.lock().unwrap_or_else(|e| e.into_inner()),
+        }
+    }
+
+    /// Seconds since power-up at the simulated speed.
+    fn real_clock(&self) -> f64 {
         self.boot.elapsed().as_secs_f64() * self.cfg.speed
+    }
+
+    /// Counts `sim_s` device seconds of work on the busy clock.
+    fn worked(&self, sim_s: f64) {
+        if sim_s.is_finite() && sim_s > 0.0 {
+            *self.busy_s.lock().unwrap_or_else(|e| e.into_inner()) += sim_s;
+        }
+    }
+
+    /// Sets the busy clock (a sweep's sample slots).
+    fn set_busy_clock(&self, t: f64) {
+        *self.busy_s.lock().unwrap_or_else(|e| e.into_inner()) = t;
     }
 
     /// Lamp monitor current now (with the drift and excursion faults, if any).
     pub fn lamp_now(&self) -> f64 {
-        let now = self.clock();
+        let now = self.real_clock();
         let excursion = match (self.cfg.faults.lamp_excursion, self.excursion_started()) {
             (Some(e), Some(t0)) => e.offset(now - t0),
             _ => 0.0,
@@ -188,7 +214,7 @@ impl Device {
     pub fn link_down(&self) -> bool {
         let t0 = *self.outage_t0.lock().unwrap_or_else(|e| e.into_inner());
         match (self.cfg.faults.link_outage, t0) {
-            (Some(o), Some(t0)) => self.clock() - t0 < o.duration_s,
+            (Some(o), Some(t0)) => self.real_clock() - t0 < o.duration_s,
             _ => false,
         }
     }
@@ -199,7 +225,7 @@ impl Device {
         let n = self.samples_total.fetch_add(1, Ordering::SeqCst) + 1;
         if let Some(o) = self.cfg.faults.link_outage {
             if n >= o.after_samples {
-                let now = self.clock();
+                let now = self.real_clock();
                 self.outage_t0
                     .lock()
                     .unwrap_or_else(|e| e.into_inner())
@@ -208,7 +234,7 @@ impl Device {
         }
         if let Some(e) = self.cfg.faults.lamp_excursion {
             if n >= e.after_samples && self.excursion_started().is_none() {
-                let now = self.clock();
+                let now = self.real_clock();
                 self.excursion_t0
                     .lock()
                     .unwrap_or_else(|e| e.into_inner())
@@ -259,17 +285,21 @@ impl Device {
         self.reply(tag, Outcome::Ok(fields));
     }
 
-    /// Sleeps `sim_s` seconds of device time; false if a stop or reset cut it short.
+    /// Works `sim_s` seconds of device time; false if a stop or reset cut it short (the busy
+    /// clock then counts the part done).
     fn wait(&self, sim_s: f64, generation: u64) -> bool {
-        let end = Instant::now() + Duration::from_secs_f64((sim_s / self.cfg.speed).max(0.0));
+        let start = Instant::now();
+        let end = start + Duration::from_secs_f64((sim_s / self.cfg.speed).max(0.0));
         loop {
             if self.stop.load(Ordering::SeqCst)
                 || self.generation.load(Ordering::SeqCst) != generation
             {
+                self.worked((start.elapsed().as_secs_f64() * self.cfg.speed).min(sim_s));
                 return false;
             }
             let now = Instant::now();
             if now >= end {
+                self.worked(sim_s);
                 return true;
             }
             std::thread::sleep((end - now).min(Duration::from_millis(5)));

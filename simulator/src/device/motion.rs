@@ -85,7 +85,8 @@ impl Device {
                 )
             };
         }
-        let done = self.wait(t + self.cfg.kinematics.settle_s, g);
+        // `move_time` includes the settling time.
+        let done = self.wait(t, g);
         if !done {
             return self.reply_err(tag, ErrorCode::Busy, "move interrupted");
         }

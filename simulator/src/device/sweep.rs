@@ -1,7 +1,7 @@
 //! Streaming sweeps: `SWEEP` (validation and the generator thread) and `RESEND` (the replay
 //! buffer).
 
-use super::{f, Device};
+use super::{f, ClockMode, Device};
 use goniod::device::geometry::{Axis, AxisPositions, DetectorPos};
 use goniod::device::goniometer::{RangeMode, SampleStatus};
 use goniod::device::protocol::{encode, ErrorCode, Event, Frame, SampleFrame, SweepCmd};
@@ -66,6 +66,20 @@ impl Device {
         std::thread::spawn(move || dev.sweep(c, count));
     }
 
+    /// The device clock at the `k`th sample of a sweep that started sampling at device time
+    /// `clock0`: now on the real clock; on the busy clock the sample's DAQ slot, to which the
+    /// clock then moves (a host that reads slowly does not lengthen the device's work).
+    fn sample_clock(&self, clock0: f64, k: u32, rate_hz: f64) -> f64 {
+        match self.cfg.clock {
+            ClockMode::Real => self.clock(),
+            ClockMode::Busy => {
+                let t = clock0 + k as f64 / rate_hz;
+                self.set_busy_clock(t);
+                t
+            }
+        }
+    }
+
     /// Whether each detector axis' share of the sweep speed is within its `vmax`.
     pub(super) fn speed_ok(&self, c: &SweepCmd) -> bool {
         let len = c.path.length();
@@ -110,6 +124,7 @@ impl Device {
         }
         let period = 1.0 / (c.rate_hz * self.cfg.speed);
         let t0 = Instant::now();
+        let clock0 = self.clock();
         let mut throttled = false;
         let mut idx = c.start;
         while idx < count {
@@ -159,7 +174,7 @@ impl Device {
                 seq,
                 segment: c.segment,
                 index: idx,
-                time_us: (self.clock() * 1e6) as u64,
+                time_us: (self.sample_clock(clock0, idx - c.start, c.rate_hz) * 1e6) as u64,
                 det_theta_mdeg: dt,
                 det_phi_mdeg: dp,
                 centicounts: (r.counts * 100.0).round().clamp(0.0, u32::MAX as f64) as u32,
