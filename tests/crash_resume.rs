@@ -3,6 +3,9 @@
 //! uninterrupted run with the same simulator seed, by count and content.
 
 use goniod::acquisition::connect::{sim_next_to, SimProcess};
+use goniod::acquisition::kinematics::InstrumentModel;
+use goniod::acquisition::path;
+use goniod::acquisition::plan::{PlanFormat, ScanPlan};
 use goniod::store::Store;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -16,7 +19,7 @@ fn goniod() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_goniod"))
 }
 
-fn sim(seed: &str) -> SimProcess {
+fn sim(seed: &str, extra: &[&str]) -> SimProcess {
     let exe = sim_next_to(&goniod());
     assert!(
         exe.exists(),
@@ -32,6 +35,7 @@ fn sim(seed: &str) -> SimProcess {
         "40",
     ]
     .iter()
+    .chain(extra)
     .map(|s| s.to_string())
     .collect();
     SimProcess::spawn(&exe, &args).unwrap()
@@ -98,7 +102,7 @@ async fn crash_mid_scan_resumes_from_checkpoint_and_matches_an_uninterrupted_run
     // The uninterrupted reference run.
     let reference = dir.path().join("reference.db");
     {
-        let s = sim("11");
+        let s = sim("11", &[]);
         run_to_end(
             &[
                 "scan",
@@ -115,11 +119,17 @@ async fn crash_mid_scan_resumes_from_checkpoint_and_matches_an_uninterrupted_run
         );
     }
 
-    // The same plan, killed with SIGKILL once a few segments are committed.
+    // The same plan, killed with SIGKILL once a few segments are committed. The simulator's
+    // line goes dead after the samples of the first ten segments, so the run cannot finish
+    // before the kill however slowly this test polls.
     let crashed = dir.path().join("crashed.db");
     let before_kill;
     {
-        let s = sim("11");
+        let p = ScanPlan::parse(PLAN, PlanFormat::Json, "plan").unwrap();
+        let layout = path::layout(&p, &InstrumentModel::simulator());
+        let ten: u32 = layout[0].coarse.iter().take(10).map(|s| s.points).sum();
+        let outage = format!("{ten},1000000");
+        let s = sim("11", &["--fault-link-outage", &outage]);
         let mut child = Command::new(goniod())
             .args([
                 "scan",
@@ -161,9 +171,12 @@ async fn crash_mid_scan_resumes_from_checkpoint_and_matches_an_uninterrupted_run
         let _ = child.wait();
         let store = Store::open(&crashed).await.unwrap();
         let sc = store.scans().await.unwrap().remove(0);
-        assert_eq!(
-            sc.state, "running",
-            "the dead process left the scan running"
+        // Running, or suspended if the dead line was noticed before the kill: either way a
+        // state the next start resumes from.
+        assert!(
+            sc.state == "running" || sc.state == "suspended",
+            "the dead process left the scan {}",
+            sc.state
         );
         before_kill = store.committed_segments(sc.id).await.unwrap();
         assert!(before_kill.len() >= 6);
@@ -173,7 +186,7 @@ async fn crash_mid_scan_resumes_from_checkpoint_and_matches_an_uninterrupted_run
 
     // Restart on a fresh simulator with the same seed: no operator action beyond starting it.
     {
-        let s = sim("11");
+        let s = sim("11", &[]);
         run_to_end(
             &[
                 "scan",
