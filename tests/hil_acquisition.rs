@@ -180,6 +180,9 @@ async fn hil_plan_duration_matches_the_simulated_run() {
         "hemispheres": ["reflection", "transmission"], "path_spacing_deg": 12, "step_deg": 1.0}"#;
     let (planned, measured, err) = duration_error("frosted-glass", "2", plan).await;
     assert!(err < 0.10, "planned {planned} s vs simulated {measured} s");
+    // Without a peak patch the plan knows every segment in advance: the model and the
+    // simulator's busy clock agree to the clock's microsecond stamps.
+    assert!(err < 1e-3, "planned {planned} s vs simulated {measured} s");
 }
 
 /// With peak refinement the patch lands where the coarse pass finds the peak, which the plan

@@ -202,7 +202,8 @@ async fn hil_delayed_replies_are_retried_and_stale_ones_dropped() {
     }
     let events = events_until(&mut ev, |e| {
         e.iter().any(|e| matches!(e, DeviceEvent::Retried { .. }))
-            && e.iter().any(|e| matches!(e, DeviceEvent::StaleReply { .. }))
+            && e.iter()
+                .any(|e| matches!(e, DeviceEvent::StaleReply { .. }))
     })
     .await;
     assert!(

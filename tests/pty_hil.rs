@@ -247,7 +247,11 @@ async fn pty_stop_ends_a_sweep_cleanly() {
     let (rest, _, err) = collect(stream).await;
     assert!(matches!(err, Some(DeviceError::Stopped(_))), "{err:?}");
     samples.extend(rest);
-    assert!(samples.len() < 1601, "{} samples: not stopped", samples.len());
+    assert!(
+        samples.len() < 1601,
+        "{} samples: not stopped",
+        samples.len()
+    );
     for (k, s) in samples.iter().enumerate() {
         assert_eq!(s.seq, k as u64);
     }

@@ -48,15 +48,25 @@ fn unknown_material_is_an_error() {
 /// it holds both ends of its pty, so nothing else would ever end it.
 #[test]
 fn exits_when_its_parent_dies() {
-    // `sh` starts the simulator in the background, prints its pid and exits a second later.
+    // `sh` starts the simulator in the background, prints its pid, waits (bounded) until the
+    // simulator is up (its `pty` line: it noted its parent before printing it) and exits. A
+    // simulator that started only after its parent was gone would have nothing to notice.
+    let out_file =
+        std::env::temp_dir().join(format!("gonio-sim-parent-{}.out", std::process::id()));
     let out = Command::new("sh")
         .arg("-c")
         .arg(format!(
-            "{} --material mirror >/dev/null 2>&1 & echo $!; sleep 1",
-            env!("CARGO_BIN_EXE_gonio-sim")
+            "{} --material mirror >{f} 2>/dev/null & echo $!; \
+             n=0; while [ ! -s {f} ] && [ $n -lt 1200 ]; do sleep 0.05; n=$((n+1)); done",
+            env!("CARGO_BIN_EXE_gonio-sim"),
+            f = out_file.display()
         ))
         .output()
         .expect("run sh");
+    assert!(
+        std::fs::metadata(&out_file).is_ok_and(|m| m.len() > 0),
+        "gonio-sim did not start within 60 s"
+    );
     let pid: u32 = String::from_utf8_lossy(&out.stdout)
         .trim()
         .parse()
@@ -74,5 +84,6 @@ fn exits_when_its_parent_dies() {
     if still {
         let _ = Command::new("kill").arg(pid.to_string()).status();
     }
+    let _ = std::fs::remove_file(&out_file);
     assert!(!still, "gonio-sim {pid} outlived its parent by 10 s");
 }

@@ -157,7 +157,10 @@ mod tests {
         let m = InstrumentModel::simulator();
         let r = check(&p, DurationModel::new(&m, 1.0), "sim");
         assert!(r.violations.is_empty(), "{:?}", r.violations);
-        assert!(r.duration_s > LONG_RUN_WALL_S && r.bytes > LARGE_SCAN_BYTES, "{r:?}");
+        assert!(
+            r.duration_s > LONG_RUN_WALL_S && r.bytes > LARGE_SCAN_BYTES,
+            "{r:?}"
+        );
         let fields: Vec<&str> = r.warnings.iter().map(|w| w.field.as_str()).collect();
         assert_eq!(fields, ["duration_s", "bytes"]);
         assert!(r.warnings[0].message.contains("8 h"), "{:?}", r.warnings);

@@ -27,11 +27,12 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 use std::collections::{HashMap, HashSet};
 
-/// Wall time the host spends per segment besides the device's own work: the lamp check, move
-/// and sweep requests with their replies over the serial line, the segment's commit and the
-/// progress update. Measured with `goniod bench device` style runs of gonio-sim at several
-/// clock factors (see docs/benchmarks.md, "Per-segment host time").
-pub const SEGMENT_HOST_WALL_S: f64 = 0.012;
+/// Wall time per segment besides the modelled motion and sampling: the lamp check, move and
+/// sweep requests with their replies over the serial line, the segment's commit and the
+/// progress update. Measured on gonio-sim runs of the daemon (docs/benchmarks.md, "Plan
+/// duration"); part of the measured gap grows as the clock factor falls, so the figure is the
+/// one at clock factor 3.
+pub const SEGMENT_HOST_WALL_S: f64 = 0.02;
 
 /// A run longer than this (wall seconds) gets a warning in the plan report: lamp drift over a
 /// working day, and an operator who cannot watch it end.
@@ -317,7 +318,10 @@ mod tests {
         assert_eq!(with.segments, b.coarse.len() as f64 + n_rows);
         // Nothing left, nothing to cost.
         let all: HashSet<u32> = (0..b.first_peak_index + b.peak_rows).collect();
-        assert_eq!(d.remaining(&p, &l, from, &all, &patches), Estimate::default());
+        assert_eq!(
+            d.remaining(&p, &l, from, &all, &patches),
+            Estimate::default()
+        );
     }
 
     /// Wall time is device time over the clock factor plus the host's time per segment, which

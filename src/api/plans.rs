@@ -38,7 +38,10 @@ pub fn instrument_label(state: &AppState) -> String {
     match &state.device {
         Some(d) => {
             let id = d.identity();
-            format!("{} {} {} (as it reports itself)", id.vendor, id.model, id.serial)
+            format!(
+                "{} {} {} (as it reports itself)",
+                id.vendor, id.model, id.serial
+            )
         }
         None => duration::offline_instrument(&state.config.device).1,
     }
