@@ -315,7 +315,13 @@ async fn serve(config: Config) -> Result<()> {
     )
     .await;
     let device: Arc<dyn Goniometer> = supervised.clone();
-    let instrument = InstrumentModel::of_device(device.as_ref());
+    // Before any device has answered, plans are costed on the model the configured device
+    // would report (the simulator's own for a simulated one).
+    let instrument = if *availability.borrow() == Availability::Connected {
+        InstrumentModel::of_device(device.as_ref())
+    } else {
+        goniod::acquisition::duration::offline_instrument(&config.device).0
+    };
     // The engine writes through connections of its own: on the shared pool its checkpoint
     // commits queued behind every API reader waiting for one of the pool's connections.
     let path = config.database.clone();
@@ -328,6 +334,7 @@ async fn serve(config: Config) -> Result<()> {
         let cfg = EngineConfig {
             operator: std::env::var("USER").ok(),
             resume: config.acquisition.resume,
+            clock_factor: goniod::acquisition::duration::clock_factor(&config.device),
             ..EngineConfig::default()
         };
         let _in_acquisition = acq_rt.enter();
