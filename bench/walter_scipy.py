@@ -11,6 +11,13 @@ from the same points goniod's grid chose. The local solver is scipy.optimize.lea
 
 Input: a little-endian float64 file of N x 8 values (ix iy iz ox oy oz value solid_angle) and a
 JSON config written by the benchmark. Output: one JSON object on stdout.
+
+End to end (`--files F... --out PARAMS.json`): the peer reads the pab-opto files itself (header
+keys as goniod's reader, data parsed by numpy), computes each file's solid-angle weights the way
+goniod does (Voronoi cells after the Lambert equal-area projection, scipy.spatial.Voronoi with
+the same ring of ghost points, cells clipped exactly to the horizon disk, duplicates sharing a
+cell, capped at 25 x the median), fits as above and writes a PARAMS.json-like file. Its
+process wall time is the benchmark's end-to-end time.
 Run it from its own venv (numpy + scipy, see bench/requirements-walter.txt).
 """
 import argparse
@@ -21,6 +28,7 @@ import time
 
 import numpy as np
 from scipy.optimize import least_squares, nnls
+from scipy.spatial import Voronoi
 
 LOG_EPS = 0.01 / math.pi
 ALPHA_MIN, ALPHA_MAX = 0.0015, 1.0
@@ -126,13 +134,127 @@ def fit_component(fun, starts, lo, hi):
     return best, nfev
 
 
+def angles_to_dir(theta, phi):
+    t, p = np.radians(theta), np.radians(phi)
+    st = np.sin(t)
+    return np.stack([st * np.cos(p), st * np.sin(p), np.cos(t)], axis=-1)
+
+
+def read_pabopto(path):
+    """One pab-opto file: (incident unit vector, outgoing unit vectors, BSDF values)."""
+    with open(path) as f:
+        text = f.read()
+    head, fmt, upphi, inc = 0, None, 0.0, [None, None]
+    lines = text.split("\n")
+    for line in lines:
+        if not line.startswith("#"):
+            break
+        head += len(line) + 1
+        key, _, val = line[1:].partition(" ")
+        val = val.strip()
+        if key == "format:":
+            fmt = val.split()[-1]
+        elif key == "upphi":
+            upphi = float(val)
+        elif key == "intheta":
+            inc[0] = float(val)
+        elif key == "inphi":
+            inc[1] = float(val)
+        elif key == "incident_angle":
+            inc = [float(v) for v in val.split()[:2]]
+    if fmt not in ("BSDF", "DSF", "BRDF", "BTDF") or None in inc:
+        raise SystemExit(f"{path}: unsupported header")
+    d = np.array(text[head:].split(), dtype=float).reshape(-1, 3)
+    d = d[d[:, 0] != 90.0]
+    i = angles_to_dir(np.array(inc[0]), np.array(inc[1]) + 90.0 - upphi)
+    o = angles_to_dir(d[:, 0], d[:, 1] + 90.0 - upphi)
+    y = d[:, 2] / np.abs(o[:, 2]) if fmt == "DSF" else d[:, 2]
+    return i, o, y
+
+
+DISK_R = math.sqrt(2.0)
+
+
+def edge_disk_area(a, b, r):
+    """Signed area of triangle (origin, a, b) intersected with the disk of radius r, per row."""
+    d = b - a
+    qa = np.sum(d * d, axis=1)
+    qb = 2.0 * np.sum(a * d, axis=1)
+    qc = np.sum(a * a, axis=1) - r * r
+    disc = qb * qb - 4.0 * qa * qc
+    sq = np.sqrt(np.maximum(disc, 0.0))
+    with np.errstate(all="ignore"):
+        t1 = np.where(qa > 0, (-qb - sq) / (2.0 * qa), 0.0)
+        t2 = np.where(qa > 0, (-qb + sq) / (2.0 * qa), 1.0)
+    ok = (qa > 0) & (disc > 0)
+    t1 = np.where(ok & (t1 > 0) & (t1 < 1), t1, 0.0)
+    t2 = np.where(ok & (t2 > 0) & (t2 < 1), t2, 1.0)
+    total = np.zeros(len(a))
+    for t0, tn in ((np.zeros(len(a)), t1), (t1, t2), (t2, np.ones(len(a)))):
+        p = a + t0[:, None] * d
+        q = a + tn[:, None] * d
+        m = a + (0.5 * (t0 + tn))[:, None] * d
+        cross = p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]
+        dot = np.sum(p * q, axis=1)
+        inside = np.sum(m * m, axis=1) <= r * r
+        seg = np.where(inside, 0.5 * cross, 0.5 * r * r * np.arctan2(cross, dot))
+        total += np.where(tn > t0, seg, 0.0)
+    return total
+
+
+def solid_angle_weights(o, cap_factor=25.0):
+    z = np.minimum(np.abs(o[:, 2]), 1.0)
+    s = np.sqrt(2.0 / (1.0 + z))
+    pts = np.stack([o[:, 0] * s, o[:, 1] * s], axis=1)
+    uniq, inverse, counts = np.unique(pts, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    g = 2.0 * math.pi * (np.arange(64) + 0.5) / 64
+    ghosts = 10.0 * DISK_R * np.stack([np.cos(g), np.sin(g)], axis=1)
+    n = len(uniq)
+    vor = Voronoi(np.vstack([uniq, ghosts]))
+    regions = [vor.regions[k] for k in vor.point_region[:n]]
+    lens = np.fromiter((len(r) for r in regions), dtype=np.int64, count=n)
+    flat = np.fromiter((v for r in regions for v in r), dtype=np.int64, count=int(lens.sum()))
+    owner = np.repeat(np.arange(n), lens)
+    verts = vor.vertices[flat]
+    ang = np.arctan2(verts[:, 1] - uniq[owner, 1], verts[:, 0] - uniq[owner, 0])
+    order = np.lexsort((ang, owner))
+    verts = verts[order]
+    start = np.concatenate([[0], np.cumsum(lens)[:-1]])
+    nxt = np.arange(len(verts)) + 1
+    last = start + lens - 1
+    nxt[last] = start
+    area = np.zeros(n)
+    np.add.at(area, owner, edge_disk_area(verts, verts[nxt], DISK_R))
+    area = np.abs(area)
+    cap = cap_factor * np.median(area)
+    per_unique = np.minimum(area, cap) / counts
+    return per_unique[inverse]
+
+
+def read_files(files):
+    rows = []
+    for f in files:
+        i, o, y = read_pabopto(f)
+        w = solid_angle_weights(o)
+        rows.append(np.column_stack([np.tile(i, (len(y), 1)), o, y, w]))
+    return np.vstack(rows)
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--data", required=True)
+    ap.add_argument("--data")
+    ap.add_argument("--files", nargs="+")
+    ap.add_argument("--out")
     ap.add_argument("--config", required=True)
     args = ap.parse_args()
     cfg = json.load(open(args.config))
-    a = np.fromfile(args.data, dtype="<f8").reshape(-1, 8)
+    t_read = time.perf_counter()
+    if args.files:
+        a = read_files(args.files)
+    else:
+        a = np.fromfile(args.data, dtype="<f8").reshape(-1, 8)
+    read_seconds = time.perf_counter() - t_read
     R, T, wsum = prepare(a, cfg["exclude_above"], cfg["objective"])
 
     # Objective at fixed nonlinear parameters (linear weights by NNLS), for the cross-check.
@@ -163,7 +285,20 @@ def main():
         "eta": 1.0 + math.exp(tb.x[1]),
         "kd": c[0], "a": c[1], "b": c[2], "K": k[0],
         "samples": int(len(R["y"]) + len(T["y"])),
+        "read_seconds": read_seconds,
     }
+    if args.out:
+        eta = out["eta"]
+        f0t = ((eta - 1.0) / (eta + 1.0)) ** 2
+        ksr = out["a"] + out["b"]
+        params = {"model": "walter", "front": {
+            "kd": out["kd"], "ksr": ksr, "f0r": out["a"] / ksr if ksr > 0 else 0.0,
+            "alpha_r": out["alpha_r"], "kst": out["K"] / (1.0 - f0t), "eta_i": 1.0,
+            "eta_o": eta, "f0t": f0t, "alpha_t": out["alpha_t"]},
+            "back": None, "fit": {"samples": out["samples"], "seconds": seconds,
+                                  "objective": objective, "metric": "ngan_l2"}}
+        with open(args.out, "w") as f:
+            json.dump(params, f, indent=2)
     json.dump(out, sys.stdout)
     print()
 

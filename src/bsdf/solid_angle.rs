@@ -36,6 +36,8 @@
 //! ```
 
 use super::geom::{Dir, Side};
+use rayon::prelude::*;
+use spade::handles::{FixedFaceHandle, FixedVertexHandle, InnerTag};
 use spade::{DelaunayTriangulation, HasPosition, Point2, Triangulation};
 use std::f64::consts::{PI, SQRT_2};
 use thiserror::Error;
@@ -138,6 +140,8 @@ pub fn common_side(dirs: &[Dir]) -> Result<Side, SolidAngleError> {
 #[derive(Clone, Copy, Debug)]
 struct Site {
     p: Point2<f64>,
+    /// Index into the unique positions; `u32::MAX` for a ghost.
+    unique: u32,
 }
 
 impl HasPosition for Site {
@@ -154,6 +158,10 @@ const DISK_R: f64 = SQRT_2;
 /// polygon contains the disk with room to spare.
 const GHOST_R: f64 = 10.0 * SQRT_2;
 const GHOSTS: usize = 64;
+/// Below this many unique positions one thread does the sorting and the cells.
+const PARALLEL_MIN: usize = 20_000;
+/// The first insertion round of the biased randomised order holds at most this many points.
+const FIRST_ROUND: usize = 256;
 
 /// Lambert azimuthal equal-area projection of the hemisphere of `d` onto the disk of radius √2.
 fn project(d: Dir) -> Point2<f64> {
@@ -164,7 +172,62 @@ fn project(d: Dir) -> Point2<f64> {
     Point2::new(fix(d.x() * s), fix(d.y() * s))
 }
 
+/// Z-order (Morton) key of a point of the disk on a 2^16 x 2^16 grid.
+fn morton(p: Point2<f64>) -> u32 {
+    let q = |v: f64| (((v + DISK_R) / (2.0 * DISK_R)).clamp(0.0, 1.0) * 65535.0) as u32;
+    let spread = |mut v: u32| {
+        v = (v | (v << 8)) & 0x00FF_00FF;
+        v = (v | (v << 4)) & 0x0F0F_0F0F;
+        v = (v | (v << 2)) & 0x3333_3333;
+        (v | (v << 1)) & 0x5555_5555
+    };
+    spread(q(p.x)) | (spread(q(p.y)) << 1)
+}
+
+/// The order in which the unique positions are inserted into the triangulation: a biased
+/// randomised insertion order (rounds of doubling size drawn from a fixed-seed permutation,
+/// each round in Z-order). pgII samples lie on rings of constant theta and in regular peak
+/// patches, so nearly every quadruple of neighbours is close to cocircular; inserted in sorted
+/// or sweep order, each new point starts long cascades of edge flips and exact-arithmetic
+/// circle tests, while this order keeps both local (about 8x fewer operations on pgII scans).
+/// The order depends only on the positions, never on timing.
+fn insertion_order(sites: &[Point2<f64>]) -> Vec<u32> {
+    let n = sites.len();
+    let mut perm: Vec<u32> = (0..n as u32).collect();
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    for i in (1..n).rev() {
+        // xorshift64*: any fixed generator will do; only determinism matters.
+        state ^= state >> 12;
+        state ^= state << 25;
+        state ^= state >> 27;
+        let r = state.wrapping_mul(0x2545_F491_4F6C_DD1D);
+        perm.swap(i, (r % (i as u64 + 1)) as usize);
+    }
+    let mut bounds = vec![n];
+    let mut m = n;
+    while m > FIRST_ROUND {
+        m /= 2;
+        bounds.push(m);
+    }
+    bounds.push(0);
+    bounds.reverse();
+    let keys: Vec<u32> = sites.iter().map(|&p| morton(p)).collect();
+    for w in bounds.windows(2) {
+        let round = &mut perm[w[0]..w[1]];
+        if round.len() >= PARALLEL_MIN {
+            round.par_sort_unstable_by_key(|&k| (keys[k as usize], k));
+        } else {
+            round.sort_unstable_by_key(|&k| (keys[k as usize], k));
+        }
+    }
+    perm
+}
+
 /// Solid-angle weights with explicit options; see [`solid_angle_weights`].
+///
+/// The Delaunay triangulation is built by incremental insertion in [`insertion_order`]; the
+/// Voronoi cells (circumcentres around each site) are measured in parallel for large inputs.
+/// Every step depends only on the input, so the weights do not depend on the thread count.
 pub fn solid_angle_weights_with(
     dirs: &[Dir],
     opts: &SolidAngleOptions,
@@ -177,13 +240,18 @@ pub fn solid_angle_weights_with(
     // Deduplicate on the projected position: spade would merge them silently.
     let pts: Vec<Point2<f64>> = dirs.iter().map(|&d| project(d)).collect();
     let mut order: Vec<usize> = (0..pts.len()).collect();
-    order.sort_unstable_by(|&a, &b| {
+    let by_position = |&a: &usize, &b: &usize| {
         (pts[a].x, pts[a].y)
             .partial_cmp(&(pts[b].x, pts[b].y))
             .unwrap_or(std::cmp::Ordering::Equal)
-    });
+    };
+    if pts.len() >= PARALLEL_MIN {
+        order.par_sort_unstable_by(by_position);
+    } else {
+        order.sort_unstable_by(by_position);
+    }
     let mut unique_of = vec![0usize; pts.len()];
-    let mut sites: Vec<Site> = Vec::with_capacity(pts.len() + GHOSTS);
+    let mut unique: Vec<Point2<f64>> = Vec::with_capacity(pts.len());
     let mut multiplicity: Vec<u32> = Vec::with_capacity(pts.len());
     for (n, &k) in order.iter().enumerate() {
         let dup = n > 0 && {
@@ -191,23 +259,33 @@ pub fn solid_angle_weights_with(
             prev.x == pts[k].x && prev.y == pts[k].y
         };
         if !dup {
-            sites.push(Site { p: pts[k] });
+            unique.push(pts[k]);
             multiplicity.push(0);
         }
-        let u = sites.len() - 1;
+        let u = unique.len() - 1;
         unique_of[k] = u;
         multiplicity[u] += 1;
     }
-    let n_real = sites.len();
+    let n_real = unique.len();
+
+    // Ghosts first: every real site then falls inside the hull, so no insertion extends it.
+    let mut tri = DelaunayTriangulation::<Site>::new();
+    let tri_err = |e: spade::InsertionError| SolidAngleError::Triangulation(format!("{e:?}"));
     for g in 0..GHOSTS {
         let a = 2.0 * PI * (g as f64 + 0.5) / GHOSTS as f64;
-        sites.push(Site {
+        tri.insert(Site {
             p: Point2::new(GHOST_R * a.cos(), GHOST_R * a.sin()),
-        });
+            unique: u32::MAX,
+        })
+        .map_err(tri_err)?;
     }
-
-    let tri = DelaunayTriangulation::<Site>::bulk_load_stable(sites)
-        .map_err(|e| SolidAngleError::Triangulation(format!("{e:?}")))?;
+    for k in insertion_order(&unique) {
+        tri.insert(Site {
+            p: unique[k as usize],
+            unique: k,
+        })
+        .map_err(tri_err)?;
+    }
     if tri.num_vertices() != n_real + GHOSTS {
         return Err(SolidAngleError::Triangulation(format!(
             "expected {} vertices after deduplication, triangulation kept {}",
@@ -217,31 +295,49 @@ pub fn solid_angle_weights_with(
     }
 
     // Circumcentres (Voronoi vertices) by face index; face 0 is the outer face.
+    let faces: Vec<FixedFaceHandle<InnerTag>> = tri.fixed_inner_faces().collect();
+    let centres: Vec<Point2<f64>> = if n_real >= PARALLEL_MIN {
+        faces
+            .par_iter()
+            .map(|&f| tri.face(f).circumcenter())
+            .collect()
+    } else {
+        faces.iter().map(|&f| tri.face(f).circumcenter()).collect()
+    };
     let mut centre = vec![Point2::new(f64::NAN, f64::NAN); tri.num_all_faces()];
-    for f in tri.inner_faces() {
-        centre[f.fix().index()] = f.circumcenter();
+    for (f, c) in faces.iter().zip(centres) {
+        centre[f.index()] = c;
     }
 
-    let mut cell: Vec<Option<f64>> = Vec::with_capacity(n_real);
-    let mut poly: Vec<(f64, f64)> = Vec::with_capacity(16);
-    for v in tri.vertices().take(n_real) {
+    // One cell per real site, by vertex index (ghosts were inserted first).
+    let cell_of = |poly: &mut Vec<(f64, f64)>, v: usize| -> (u32, Option<f64>) {
+        let v = tri.vertex(FixedVertexHandle::from_index(v));
         poly.clear();
-        let mut bounded = true;
         for e in v.out_edges() {
             let f = e.face();
             if f.is_outer() {
-                bounded = false;
-                break;
+                return (v.data().unique, None);
             }
             let c = centre[f.fix().index()];
             poly.push((c.x, c.y));
         }
-        let area = if bounded && poly.len() >= 3 {
-            Some(polygon_disk_area(&poly, DISK_R))
-        } else {
-            None
-        };
-        cell.push(area.filter(|a| a.is_finite() && *a >= 0.0));
+        let area = (poly.len() >= 3).then(|| polygon_disk_area(poly, DISK_R));
+        (v.data().unique, area.filter(|a| a.is_finite() && *a >= 0.0))
+    };
+    let cells: Vec<(u32, Option<f64>)> = if n_real >= PARALLEL_MIN {
+        (GHOSTS..GHOSTS + n_real)
+            .into_par_iter()
+            .map_init(|| Vec::with_capacity(16), cell_of)
+            .collect()
+    } else {
+        let mut poly = Vec::with_capacity(16);
+        (GHOSTS..GHOSTS + n_real)
+            .map(|v| cell_of(&mut poly, v))
+            .collect()
+    };
+    let mut cell: Vec<Option<f64>> = vec![None; n_real];
+    for (u, a) in cells {
+        cell[u as usize] = a;
     }
 
     // Cells that could not be measured (never expected: ghosts bound every real cell) fall back

@@ -6,6 +6,13 @@
 //! scans and the goniod starts go to the peer through a raw float64 file and a JSON config in
 //! `--work-dir`. The cross-check evaluates both objectives at the true nonlinear parameters
 //! (linear weights by NNLS) and reports their relative difference.
+//!
+//! End to end (files in, PARAMS.json out): the same scans are written as pab-opto files; the
+//! files are read in this process through the shared reader (read time and rate), then
+//! `goniod fit walter FILES --out PARAMS.json` runs as a child process and so does the peer with
+//! `--files ... --out` (it reads the files and computes the weights itself). Both are timed as
+//! whole processes (wall, and CPU from `getrusage(RUSAGE_CHILDREN)`); the fit's own time comes
+//! from goniod's PARAMS.json.
 
 use anyhow::{bail, Context, Result};
 use goniod::bsdf::walter::{WalterModel, WalterParams};
@@ -13,6 +20,8 @@ use goniod::bsdf::{Angles, Dir, Hemisphere, Side};
 use goniod::fit::metrics::score;
 use goniod::fit::walter::synth::{scan, ScanPlan, SynthScan};
 use goniod::fit::walter::{fit_weighted, FitOptions, Prepared};
+use goniod::formats::pabopto::{self, ReadOptions, WriteFormat, WriteHeader};
+use goniod::store::pabopto_io::read_files;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -43,6 +52,9 @@ pub struct Args {
     pub restarts: usize,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Skip the end-to-end runs (files in, PARAMS.json out).
+    #[arg(long)]
+    pub no_e2e: bool,
 }
 
 fn truth() -> WalterParams {
@@ -120,6 +132,169 @@ fn write_exchange(dir: &Path, s: &SynthScan) -> Result<PathBuf> {
     Ok(path)
 }
 
+/// Writes the scan as pab-opto BSDF files (one per set) into `dir`, replacing earlier ones.
+fn write_files(dir: &Path, s: &SynthScan) -> Result<Vec<PathBuf>> {
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).with_context(|| format!("cannot clear {}", dir.display()))?;
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let h = WriteHeader {
+        sample_name: Some("bench walter".into()),
+        format: WriteFormat::Bsdf,
+    };
+    let mut files = Vec::with_capacity(s.sets.len());
+    for (k, set) in s.sets.iter().enumerate() {
+        let p = dir.join(format!("set{k:02}.txt"));
+        let f =
+            std::fs::File::create(&p).with_context(|| format!("cannot create {}", p.display()))?;
+        let mut w = std::io::BufWriter::new(f);
+        pabopto::write(set, &h, &mut w).with_context(|| format!("cannot write {}", p.display()))?;
+        w.flush()?;
+        files.push(p);
+    }
+    Ok(files)
+}
+
+/// User + system CPU seconds of the waited-for children of this process.
+fn children_cpu_seconds() -> f64 {
+    // SAFETY: getrusage only writes the struct we pass; a zeroed rusage is a valid value.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    let rc = unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut u) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
+    tv(u.ru_utime) + tv(u.ru_stime)
+}
+
+/// Runs `cmd` to completion: (wall seconds, CPU seconds, stdout).
+fn timed(cmd: &mut Command, what: &str) -> Result<(f64, f64, Vec<u8>)> {
+    let c0 = children_cpu_seconds();
+    let t0 = Instant::now();
+    let out = cmd.output().with_context(|| format!("cannot run {what}"))?;
+    let wall = t0.elapsed().as_secs_f64();
+    let cpu = children_cpu_seconds() - c0;
+    if !out.status.success() {
+        bail!(
+            "{what} failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    Ok((wall, cpu, out.stdout))
+}
+
+/// End-to-end figures at one size.
+struct E2e {
+    files: usize,
+    /// Samples in the files (before the fit's exclusions).
+    samples: usize,
+    /// Reading the files in this process through the shared reader (best of 3).
+    read_s: f64,
+    /// `goniod fit walter` as a whole process.
+    wall: f64,
+    cpu: f64,
+    /// The fit's own time, from its PARAMS.json.
+    fit_s: f64,
+    objective: f64,
+    peer: Option<PeerE2e>,
+}
+
+struct PeerE2e {
+    wall: f64,
+    read_s: f64,
+    objective: f64,
+}
+
+fn end_to_end(
+    args: &Args,
+    s: &SynthScan,
+    peer: Option<(&Path, (&[Vec<f64>], &[Vec<f64>]))>,
+) -> Result<E2e> {
+    let dir = args.work_dir.join("files");
+    let files = write_files(&dir, s)?;
+    let samples = s.samples();
+    let mut read_s = f64::INFINITY;
+    for _ in 0..3 {
+        let t = Instant::now();
+        let r = read_files(&files, &ReadOptions::default())?;
+        read_s = read_s.min(t.elapsed().as_secs_f64());
+        let n: usize = r.iter().map(|f| f.data.set.samples.len()).sum();
+        if n != samples {
+            bail!("read back {n} samples, wrote {samples}");
+        }
+    }
+    let exe = std::env::current_exe().context("cannot locate the goniod binary")?;
+    let out = args.work_dir.join("PARAMS-goniod.json");
+    let (wall, cpu, _) = timed(
+        Command::new(&exe)
+            .args(["fit", "walter"])
+            .args(&files)
+            .arg("--out")
+            .arg(&out)
+            .arg("--restarts")
+            .arg(args.restarts.to_string())
+            .arg("--seed")
+            .arg(args.seed.to_string()),
+        "goniod fit walter",
+    )?;
+    let params: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&out).with_context(|| format!("cannot read {}", out.display()))?,
+    )?;
+    let fit_s = params["fit"]["seconds"].as_f64().unwrap_or(f64::NAN);
+    let objective = params["fit"]["objective"].as_f64().unwrap_or(f64::NAN);
+    eprintln!(
+        "goniod end to end: {} files, {samples} samples, read {:.3} s ({:.1} M samples/s), process {wall:.2} s wall, {cpu:.2} s CPU ({:.2} cores), fit {fit_s:.2} s ({:.2}x)",
+        files.len(),
+        read_s,
+        samples as f64 / read_s / 1e6,
+        cpu / wall,
+        wall / fit_s
+    );
+    let peer = match peer {
+        None => None,
+        Some((python, starts)) => {
+            let cfg_path = peer_config(&args.work_dir, starts)?;
+            let pout = args.work_dir.join("PARAMS-scipy.json");
+            let (pwall, _, stdout) = timed(
+                Command::new(python)
+                    .arg(&args.script)
+                    .arg("--config")
+                    .arg(&cfg_path)
+                    .arg("--out")
+                    .arg(&pout)
+                    .arg("--files")
+                    .args(&files),
+                "the scipy peer (end to end)",
+            )?;
+            let v: serde_json::Value = serde_json::from_slice(&stdout)
+                .with_context(|| "the peer's output is not JSON".to_string())?;
+            let p = PeerE2e {
+                wall: pwall,
+                read_s: v["read_seconds"].as_f64().unwrap_or(f64::NAN),
+                objective: v["objective"].as_f64().unwrap_or(f64::NAN),
+            };
+            eprintln!(
+                "scipy end to end: process {pwall:.2} s wall (reading and weights {:.2} s), objective {:.9e}; goniod {:.1}x faster",
+                p.read_s,
+                p.objective,
+                pwall / wall
+            );
+            Some(p)
+        }
+    };
+    Ok(E2e {
+        files: files.len(),
+        samples,
+        read_s,
+        wall,
+        cpu,
+        fit_s,
+        objective,
+        peer,
+    })
+}
+
 struct Row {
     n: usize,
     seconds: f64,
@@ -128,6 +303,7 @@ struct Row {
     converged: bool,
     evals: usize,
     peer: Option<Peer>,
+    e2e: Option<E2e>,
 }
 
 struct Peer {
@@ -138,14 +314,8 @@ struct Peer {
     rel_rms: f64,
 }
 
-fn run_peer(
-    python: &Path,
-    script: &Path,
-    dir: &Path,
-    data: &Path,
-    starts: (&[Vec<f64>], &[Vec<f64>]),
-    check: f64,
-) -> Result<(serde_json::Value, f64)> {
+/// The peer's JSON config: options, the truth for the cross-check, and goniod's starts.
+fn peer_config(dir: &Path, starts: (&[Vec<f64>], &[Vec<f64>])) -> Result<PathBuf> {
     let t = truth();
     let cfg = serde_json::json!({
         "exclude_above": 85.0,
@@ -154,8 +324,21 @@ fn run_peer(
         "refl_starts": starts.0,
         "trans_starts": starts.1,
     });
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let cfg_path = dir.join("config.json");
     std::fs::write(&cfg_path, serde_json::to_string_pretty(&cfg)?)?;
+    Ok(cfg_path)
+}
+
+fn run_peer(
+    python: &Path,
+    script: &Path,
+    dir: &Path,
+    data: &Path,
+    starts: (&[Vec<f64>], &[Vec<f64>]),
+    check: f64,
+) -> Result<(serde_json::Value, f64)> {
+    let cfg_path = peer_config(dir, starts)?;
     let out = Command::new(python)
         .arg(script)
         .arg("--data")
@@ -227,6 +410,7 @@ pub fn run(args: Args) -> Result<()> {
             converged: f.fit.converged,
             evals,
             peer: None,
+            e2e: None,
         };
         if have_peer && n <= args.scipy_max {
             let data = write_exchange(&args.work_dir, &s)?;
@@ -278,6 +462,12 @@ pub fn run(args: Args) -> Result<()> {
                 check_rel,
                 rel_rms: prel,
             });
+        }
+        if !args.no_e2e {
+            let d = &f.details[0];
+            let starts = (&d.reflection.starts[..], &d.transmission.starts[..]);
+            let peer = (have_peer && n <= args.scipy_max).then_some((python.as_path(), starts));
+            row.e2e = Some(end_to_end(&args, &s, peer)?);
         }
         rows.push(row);
     }
@@ -348,6 +538,49 @@ fn markdown(rows: &[Row], args: &Args) -> String {
         s.push_str(&format!(
             "| {} | {:.2} | {:.9e} | {:.5} | {} | {} | {peer} |\n",
             r.n, r.seconds, r.objective, r.rel_rms, r.converged, r.evals
+        ));
+    }
+    if rows.iter().any(|r| r.e2e.is_some()) {
+        s.push_str(&e2e_markdown(rows));
+    }
+    s
+}
+
+fn e2e_markdown(rows: &[Row]) -> String {
+    let mut s = String::new();
+    s.push_str(
+        "\n### Walter end to end (files in, PARAMS.json out)\n\nThe same scans as pab-opto BSDF files \
+         (one per incident direction and hemisphere). \"read\" is the shared reader in the bench's \
+         process (best of 3, page cache warm); \"process\" is `goniod fit walter FILES --out \
+         PARAMS.json` as a child process (wall; cores = CPU / wall); \"fit\" is the fit's own time \
+         from that PARAMS.json; the peer runs `bench/walter_scipy.py --files ... --out` (it reads \
+         the files and computes the weights itself; starts from goniod's grid as above).\n\n",
+    );
+    s.push_str("| samples | files | read s | read M samples/s | process s | cores | fit s | process / fit | goniod objective | scipy process s | scipy read+weights s | scipy objective | speed-up end to end |\n");
+    s.push_str("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    for r in rows {
+        let Some(e) = &r.e2e else { continue };
+        let peer = match &e.peer {
+            Some(p) => format!(
+                "{:.2} | {:.2} | {:.9e} | {:.0}x",
+                p.wall,
+                p.read_s,
+                p.objective,
+                p.wall / e.wall
+            ),
+            None => "- | - | - | -".into(),
+        };
+        s.push_str(&format!(
+            "| {} | {} | {:.3} | {:.1} | {:.2} | {:.2} | {:.2} | {:.2} | {:.9e} | {peer} |\n",
+            e.samples,
+            e.files,
+            e.read_s,
+            e.samples as f64 / e.read_s / 1e6,
+            e.wall,
+            e.cpu / e.wall,
+            e.fit_s,
+            e.wall / e.fit_s,
+            e.objective
         ));
     }
     s

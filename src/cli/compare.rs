@@ -98,7 +98,7 @@ pub fn load(input: &InputArgs) -> Result<Loaded> {
             })
         }
         (None, false) => {
-            let sets = super::fit_ward::read_sets(&input.files, input.flip)?;
+            let sets = super::input::read_sets(&input.files, &super::input::flip_only(input.flip))?;
             let material = sets.iter().find_map(|s| s.label.clone());
             Ok(Loaded {
                 sets,

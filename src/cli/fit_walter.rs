@@ -5,11 +5,11 @@ use anyhow::{bail, Context, Result};
 use goniod::bsdf::walter::WalterModel;
 use goniod::bsdf::Bsdf;
 use goniod::fit::export;
-use goniod::fit::walter::{fit, FitOptions, Objective, WalterFit};
-use goniod::formats::pabopto::{self, ReadOptions};
+use goniod::fit::walter::{fit_weighted, weights_for, FitOptions, Objective, WalterFit};
 use goniod::formats::xml::{self, Metadata};
-use std::io::{BufReader, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// Arguments of `goniod fit walter`.
 #[derive(clap::Args, Debug)]
@@ -57,20 +57,9 @@ fn parse_objective(s: &str) -> Result<Objective, String> {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let read_opts = ReadOptions {
-        flip: args.flip,
-        ..ReadOptions::default()
-    };
-    let mut sets = Vec::with_capacity(args.files.len());
-    for f in &args.files {
-        let file =
-            std::fs::File::open(f).with_context(|| format!("cannot open {}", f.display()))?;
-        let p = pabopto::read(BufReader::new(file), &f.display().to_string(), &read_opts)?;
-        for w in &p.warnings {
-            eprintln!("warning: {}: {w}", f.display());
-        }
-        sets.push(p.set);
-    }
+    let t_read = Instant::now();
+    let sets = super::input::read_sets(&args.files, &super::input::flip_only(args.flip))?;
+    let read_s = t_read.elapsed().as_secs_f64();
     let opts = FitOptions {
         exclude_above: args.exclude_above,
         restarts: args.restarts,
@@ -83,7 +72,15 @@ pub fn run(args: Args) -> Result<()> {
     if opts.restarts == 0 {
         bail!("--restarts must be at least 1");
     }
-    let result = fit(&sets, &opts)?;
+    let t_weights = Instant::now();
+    let weights = weights_for(&sets)?;
+    let weights_s = t_weights.elapsed().as_secs_f64();
+    println!(
+        "read {} samples from {} files in {read_s:.3} s; solid-angle weights in {weights_s:.3} s",
+        sets.iter().map(|s| s.samples.len()).sum::<usize>(),
+        sets.len()
+    );
+    let result = fit_weighted(&sets, &weights, &opts)?;
     write_params(&args.out, &result)?;
     report(&result, &args.out);
     let model = result.model();

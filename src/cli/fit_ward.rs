@@ -7,14 +7,10 @@
 //! route groups them itself.
 
 use anyhow::{bail, Context, Result};
-use goniod::bsdf::measured::IncidentSet;
 use goniod::bsdf::ttree::Prune;
 use goniod::fit::ward::{self, output, Symmetry, WardOptions};
-use goniod::formats::pabopto::{self, ReadOptions};
 use goniod::formats::xml::{self, Metadata};
-use rayon::prelude::*;
 use serde::Serialize;
-use std::io::BufReader;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -108,26 +104,6 @@ fn parse_prune(s: &str) -> Result<Prune> {
     bail!("--prune must be `radiance`, `none` or `error:REL`, got `{s}`")
 }
 
-/// Reads every file (in parallel; each is streamed).
-pub fn read_sets(files: &[PathBuf], flip: bool) -> Result<Vec<IncidentSet>> {
-    let opts = ReadOptions {
-        flip,
-        ..ReadOptions::default()
-    };
-    files
-        .par_iter()
-        .map(|f| {
-            let file =
-                std::fs::File::open(f).with_context(|| format!("cannot open {}", f.display()))?;
-            let p = pabopto::read(BufReader::new(file), &f.display().to_string(), &opts)?;
-            for w in &p.warnings {
-                eprintln!("warning: {}: {w}", f.display());
-            }
-            Ok(p.set)
-        })
-        .collect()
-}
-
 pub fn run(args: Args) -> Result<()> {
     let t_all = Instant::now();
     let symmetry = Symmetry::parse(&args.symmetry).map_err(anyhow::Error::msg)?;
@@ -136,7 +112,7 @@ pub fn run(args: Args) -> Result<()> {
         bail!("--klems-strata must be at least 1");
     }
     let t0 = Instant::now();
-    let sets = read_sets(&args.files, args.flip)?;
+    let sets = super::input::read_sets(&args.files, &super::input::flip_only(args.flip))?;
     let read_s = t0.elapsed().as_secs_f64();
     let samples: usize = sets.iter().map(|s| s.samples.len()).sum();
     if !(args.neighbourhood_cost.is_finite() && args.neighbourhood_cost >= 0.0) {

@@ -15,6 +15,7 @@ mod fit_walter;
 mod fit_ward;
 mod import;
 mod info;
+mod input;
 mod plan;
 mod query;
 mod results;

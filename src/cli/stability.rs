@@ -61,7 +61,7 @@ pub fn run(args: Args) -> Result<()> {
             (study_material(&name, &opts, args.quick)?, name)
         }
         (None, false) => {
-            let sets = super::fit_ward::read_sets(&args.files, args.flip)?;
+            let sets = super::input::read_sets(&args.files, &super::input::flip_only(args.flip))?;
             (
                 study_files(&sets, &opts)?,
                 format!("{} files", args.files.len()),

@@ -14,6 +14,7 @@ use super::codec::{StoredSample, FLAG_BLIND, FLAG_IMPORTED, FLAG_SATURATED};
 use super::{NewScan, ScanSource, SegmentRow, Store, StoreError};
 use crate::bsdf::{Angles, Hemisphere, Side};
 use crate::formats::pabopto::{self, PabOpto, PabOptoError, ReadOptions};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::fs::File;
 use std::io::{BufRead, BufReader, Write};
@@ -133,14 +134,42 @@ fn written_angles(
     Ok(same.then_some(out))
 }
 
+/// Read-buffer size: large enough that a file's lines are parsed from memory in few `read`
+/// calls, small enough to stay in the cache of the core doing the parsing.
+const READ_BUFFER: usize = 256 * 1024;
+
 /// Opens `path` for streaming.
 fn open(path: &Path) -> Result<BufReader<File>, ExchangeError> {
     File::open(path)
-        .map(BufReader::new)
+        .map(|f| BufReader::with_capacity(READ_BUFFER, f))
         .map_err(|source| ExchangeError::Io {
             path: path.to_path_buf(),
             source,
         })
+}
+
+/// One file read by [`read_files`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReadFile {
+    /// The path as given, as it appears in messages.
+    pub name: String,
+    pub data: PabOpto,
+}
+
+/// Reads pab-opto files through the core reader, several at once (one rayon task per file,
+/// each file streamed). The result is in the order of `files`; on failure, the error of the
+/// first failing file in that order, so messages do not depend on thread scheduling. Every
+/// route that starts from files (the fits, comparison, stability, import) reads through here.
+pub fn read_files(files: &[PathBuf], opts: &ReadOptions) -> Result<Vec<ReadFile>, ExchangeError> {
+    let each: Vec<Result<ReadFile, ExchangeError>> = files
+        .par_iter()
+        .map(|f| {
+            let name = f.display().to_string();
+            let data = pabopto::read(open(f)?, &name, opts)?;
+            Ok(ReadFile { name, data })
+        })
+        .collect();
+    each.into_iter().collect()
 }
 
 /// Imports pab-opto files as one new scan of `material`.
@@ -153,17 +182,21 @@ pub async fn import(
     if files.is_empty() {
         return Err(ExchangeError::NoFiles);
     }
-    let mut read = Vec::with_capacity(files.len());
-    for f in files {
-        // Streamed, never read whole: real exports run to 100,000+ lines per file.
-        let name = f.display().to_string();
-        let p = pabopto::read(open(f)?, &name, opts)?;
-        let angles = written_angles(open(f)?, &p, opts).map_err(|source| ExchangeError::Io {
-            path: f.clone(),
-            source,
-        })?;
-        read.push((name, p, angles));
-    }
+    // Streamed, never read whole: real exports run to 100,000+ lines per file.
+    let read: Vec<(String, PabOpto, Option<Vec<Angles>>)> = read_files(files, opts)?
+        .into_par_iter()
+        .zip(files)
+        .map(|(r, f)| {
+            let angles =
+                written_angles(open(f)?, &r.data, opts).map_err(|source| ExchangeError::Io {
+                    path: f.clone(),
+                    source,
+                })?;
+            Ok((r.name, r.data, angles))
+        })
+        .collect::<Vec<Result<_, ExchangeError>>>()
+        .into_iter()
+        .collect::<Result<_, _>>()?;
     let mut plan = ImportPlan {
         imported_from: Vec::new(),
         blocks: Vec::new(),

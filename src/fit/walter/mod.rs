@@ -321,9 +321,12 @@ pub fn fit(sets: &[IncidentSet], opts: &FitOptions) -> Result<WalterFit, FitErro
     fit_weighted(sets, &weights, opts)
 }
 
-/// Solid-angle weights of each set's outgoing directions.
+/// Solid-angle weights of each set's outgoing directions, the sets in parallel. Each set's
+/// weights depend on that set alone, so the result does not depend on the thread count; on
+/// failure the error is the first failing set's.
 pub fn weights_for(sets: &[IncidentSet]) -> Result<Vec<Vec<f64>>, FitError> {
-    sets.iter()
+    let each: Vec<Result<Vec<f64>, FitError>> = sets
+        .par_iter()
         .enumerate()
         .map(|(k, s)| {
             if s.samples.is_empty() {
@@ -336,7 +339,8 @@ pub fn weights_for(sets: &[IncidentSet]) -> Result<Vec<Vec<f64>>, FitError> {
                 message: e.to_string(),
             })
         })
-        .collect()
+        .collect();
+    each.into_iter().collect()
 }
 
 /// Fits `sets` with explicit per-sample solid-angle weights (`weights[k][j]` for sample `j` of
