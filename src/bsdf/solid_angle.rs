@@ -309,35 +309,55 @@ pub fn solid_angle_weights_with(
         centre[f.index()] = c;
     }
 
-    // One cell per real site, by vertex index (ghosts were inserted first).
-    let cell_of = |poly: &mut Vec<(f64, f64)>, v: usize| -> (u32, Option<f64>) {
-        let v = tri.vertex(FixedVertexHandle::from_index(v));
-        poly.clear();
-        for e in v.out_edges() {
-            let f = e.face();
-            if f.is_outer() {
-                return (v.data().unique, None);
+    // Cell areas by the shoelace formula, one pass over the Delaunay edges: the Voronoi edge
+    // dual to v -> w runs from the circumcentre right of it to the one left of it, and adds
+    // cross(right, left) / 2 to v's cell and the opposite to w's. Cells with a vertex outside
+    // the disk (those on the horizon, or beside the ghosts) are measured again below, walking
+    // their polygon and clipping it to the disk. Vertex k is the k-th inserted: ghosts first.
+    let mut twice_area = vec![0.0f64; GHOSTS + n_real];
+    let mut clip = vec![false; GHOSTS + n_real];
+    let r2 = DISK_R * DISK_R;
+    for e in tri.undirected_edges() {
+        let d = e.as_directed();
+        let (from, to) = (d.from().fix().index(), d.to().fix().index());
+        match (d.face().as_inner(), d.rev().face().as_inner()) {
+            (Some(l), Some(r)) => {
+                let (cl, cr) = (centre[l.fix().index()], centre[r.fix().index()]);
+                let cross = cr.x * cl.y - cl.x * cr.y;
+                twice_area[from] += cross;
+                twice_area[to] -= cross;
+                if cl.x * cl.x + cl.y * cl.y > r2 || cr.x * cr.x + cr.y * cr.y > r2 {
+                    clip[from] = true;
+                    clip[to] = true;
+                }
             }
-            let c = centre[f.fix().index()];
-            poly.push((c.x, c.y));
+            _ => {
+                clip[from] = true;
+                clip[to] = true;
+            }
         }
-        let area = (poly.len() >= 3).then(|| polygon_disk_area(poly, DISK_R));
-        (v.data().unique, area.filter(|a| a.is_finite() && *a >= 0.0))
-    };
-    let cells: Vec<(u32, Option<f64>)> = if n_real >= PARALLEL_MIN {
-        (GHOSTS..GHOSTS + n_real)
-            .into_par_iter()
-            .map_init(|| Vec::with_capacity(16), cell_of)
-            .collect()
-    } else {
-        let mut poly = Vec::with_capacity(16);
-        (GHOSTS..GHOSTS + n_real)
-            .map(|v| cell_of(&mut poly, v))
-            .collect()
-    };
+    }
     let mut cell: Vec<Option<f64>> = vec![None; n_real];
-    for (u, a) in cells {
-        cell[u as usize] = a;
+    let mut poly: Vec<(f64, f64)> = Vec::with_capacity(16);
+    for k in GHOSTS..GHOSTS + n_real {
+        let v = tri.vertex(FixedVertexHandle::from_index(k));
+        let area = if clip[k] {
+            poly.clear();
+            let mut bounded = true;
+            for e in v.out_edges() {
+                let f = e.face();
+                if f.is_outer() {
+                    bounded = false;
+                    break;
+                }
+                let c = centre[f.fix().index()];
+                poly.push((c.x, c.y));
+            }
+            (bounded && poly.len() >= 3).then(|| polygon_disk_area(&poly, DISK_R))
+        } else {
+            Some(0.5 * twice_area[k].abs())
+        };
+        cell[v.data().unique as usize] = area.filter(|a| a.is_finite() && *a >= 0.0);
     }
 
     // Cells that could not be measured (never expected: ghosts bound every real cell) fall back
