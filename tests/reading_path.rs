@@ -27,10 +27,13 @@ use std::process::Command;
 // ---------------------------------------------------------------------------------------------
 // Reference reader: one file at a time, every line split and parsed as written.
 
+/// One file as the reference reads it: incident, outgoing directions, BSDF values.
+type RefSet = (Dir, Vec<Dir>, Vec<f64>);
+
 /// (incident, outgoing directions, BSDF values) of one pab-opto file in plain RADIANCE
 /// coordinates; handles the header keys the fixtures use (`#format`, `#intheta`, `#inphi`,
 /// `#upphi`) and DSF or BSDF values.
-fn reference_read(path: &Path) -> (Dir, Vec<Dir>, Vec<f64>) {
+fn reference_read(path: &Path) -> RefSet {
     let text = std::fs::read_to_string(path).unwrap();
     let (mut dsf, mut upphi, mut theta, mut phi) = (false, 0.0, f64::NAN, f64::NAN);
     let mut out = Vec::new();
@@ -230,7 +233,7 @@ fn fixture_files(dir: &Path) -> Vec<Vec<PathBuf>> {
 }
 
 /// The reference path: files one at a time, weights one set at a time.
-fn reference_sets(files: &[PathBuf]) -> (Vec<(Dir, Vec<Dir>, Vec<f64>)>, Vec<Vec<f64>>) {
+fn reference_sets(files: &[PathBuf]) -> (Vec<RefSet>, Vec<Vec<f64>>) {
     let read: Vec<_> = files.iter().map(|f| reference_read(f)).collect();
     let weights = read.iter().map(|(_, o, _)| reference_weights(o)).collect();
     (read, weights)
@@ -242,7 +245,7 @@ fn bits(w: &[Vec<f64>]) -> Vec<Vec<u64>> {
         .collect()
 }
 
-fn same_sets(new: &[IncidentSet], reference: &[(Dir, Vec<Dir>, Vec<f64>)]) {
+fn same_sets(new: &[IncidentSet], reference: &[RefSet]) {
     assert_eq!(new.len(), reference.len());
     for (k, (s, (i, o, v))) in new.iter().zip(reference).enumerate() {
         assert_eq!(s.incident, *i, "set {k}");

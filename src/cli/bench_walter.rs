@@ -206,11 +206,10 @@ struct PeerE2e {
     objective: f64,
 }
 
-fn end_to_end(
-    args: &Args,
-    s: &SynthScan,
-    peer: Option<(&Path, (&[Vec<f64>], &[Vec<f64>]))>,
-) -> Result<E2e> {
+/// goniod's starts for the peer: reflection, then transmission.
+type Starts<'a> = (&'a [Vec<f64>], &'a [Vec<f64>]);
+
+fn end_to_end(args: &Args, s: &SynthScan, peer: Option<(&Path, Starts<'_>)>) -> Result<E2e> {
     let dir = args.work_dir.join("files");
     let files = write_files(&dir, s)?;
     let samples = s.samples();
@@ -315,7 +314,7 @@ struct Peer {
 }
 
 /// The peer's JSON config: options, the truth for the cross-check, and goniod's starts.
-fn peer_config(dir: &Path, starts: (&[Vec<f64>], &[Vec<f64>])) -> Result<PathBuf> {
+fn peer_config(dir: &Path, starts: Starts<'_>) -> Result<PathBuf> {
     let t = truth();
     let cfg = serde_json::json!({
         "exclude_above": 85.0,
