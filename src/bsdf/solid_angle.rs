@@ -19,6 +19,9 @@
 //! * A ring of far-away ghost points makes every real cell bounded and keeps the triangulation
 //!   two-dimensional, so collinear inputs (one detector path) and single samples work.
 //! * Exact duplicate directions share their cell equally.
+//! * Cost: about 1 µs per sample on pgII-like scans (O(n log n)); see `insertion_order` for why
+//!   the order of insertion matters on rings and regular patches. `goniod bench walter`
+//!   measures it end to end.
 //! * A cell can still be huge where the samples leave a gap (the sample holder, the shadow of the
 //!   detector head). [`SolidAngleOptions::cap_factor`] caps each weight at a multiple of the
 //!   median weight so that one sample at the edge of a gap does not stand for the whole gap.
@@ -225,9 +228,9 @@ fn insertion_order(sites: &[Point2<f64>]) -> Vec<u32> {
 
 /// Solid-angle weights with explicit options; see [`solid_angle_weights`].
 ///
-/// The Delaunay triangulation is built by incremental insertion in [`insertion_order`]; the
-/// Voronoi cells (circumcentres around each site) are measured in parallel for large inputs.
-/// Every step depends only on the input, so the weights do not depend on the thread count.
+/// The Delaunay triangulation is built by incremental insertion in `insertion_order`; for
+/// large inputs the sort and the circumcentres run in parallel. Every step depends only on the
+/// input, so the weights do not depend on the thread count.
 pub fn solid_angle_weights_with(
     dirs: &[Dir],
     opts: &SolidAngleOptions,
