@@ -29,6 +29,8 @@ fn app_state(store: Store, events: EventHub) -> AppState {
         queue: Queue::new(store.clone()),
         device: None,
         device_error: Some("no device in this test".into()),
+        device_availability: None,
+        engine_degraded: None,
         engine: None,
         engine_progress: None,
         instrument: InstrumentModel::nominal(),
