@@ -87,7 +87,17 @@ pub async fn view(state: &AppState) -> DeviceView {
                 ref error,
                 retry_in_s,
                 ..
-            } => return unreachable_view(a.label().into(), Some(error.clone()), Some(retry_in_s)),
+            } => {
+                // A device that answered before keeps its identity: it is lost, not unknown.
+                let id = dev.identity();
+                let identity = (!id.serial.is_empty())
+                    .then(|| serde_json::to_value(id).ok())
+                    .flatten();
+                return DeviceView {
+                    identity,
+                    ..unreachable_view(a.label().into(), Some(error.clone()), Some(retry_in_s))
+                };
+            }
         }
     }
     let scan = measuring(state);

@@ -414,9 +414,13 @@ async fn serve(config: Config) -> Result<()> {
     )
     .with_graceful_shutdown(graceful);
     let mut server = std::pin::pin!(server.into_future());
+    // The server also ends by itself once the signal has come: remember it, so it is not
+    // polled again after completion below.
+    let mut server_ended = false;
     tokio::select! {
         r = &mut server => {
             r.context("server failed")?;
+            server_ended = true;
         }
         _ = signalled.wait_for(|v| *v) => {}
     }
@@ -429,7 +433,11 @@ async fn serve(config: Config) -> Result<()> {
         .await;
     let _ = stop_tx.send(true);
     let (server_done, engine_done, workers_done) = tokio::join!(
-        tokio::time::timeout_at(deadline, &mut server),
+        tokio::time::timeout_at(deadline, async {
+            if !server_ended {
+                let _ = (&mut server).await;
+            }
+        }),
         tokio::time::timeout_at(deadline, async {
             while !engine.is_finished() {
                 tokio::time::sleep(Duration::from_millis(20)).await;

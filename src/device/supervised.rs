@@ -56,6 +56,9 @@ impl Availability {
     }
 }
 
+/// How often an idle link is checked.
+const HEARTBEAT: Duration = Duration::from_secs(2);
+
 /// Backoff between connection attempts.
 #[derive(Clone, Copy, Debug)]
 pub struct Backoff {
@@ -120,12 +123,28 @@ impl Supervised {
             let mut generation = 0u64;
             loop {
                 let Some(me) = weak.upgrade() else { return };
-                let connected = me.link.read().map(|l| l.is_some()).unwrap_or(false);
-                if connected {
-                    // Wait until a call reports the link closed.
+                let link = me.link.read().ok().and_then(|l| l.clone());
+                if let Some(link) = link {
+                    // Wait until a call reports the link closed; while nobody calls, a status
+                    // query now and then notices a link that went away unseen.
                     let lost = me.lost.clone();
                     drop(me);
-                    lost.notified().await;
+                    tokio::select! {
+                        _ = lost.notified() => {
+                            // A lost link is tried again after the first backoff step, not
+                            // at once: what broke it may take a moment to go away.
+                            tokio::time::sleep(backoff.first).await;
+                        }
+                        _ = tokio::time::sleep(HEARTBEAT) => {
+                            let probe = tokio::time::timeout(HEARTBEAT, link.dev.status()).await;
+                            if let Ok(Err(e @ DeviceError::Closed)) = probe {
+                                if let Some(me) = weak.upgrade() {
+                                    me.drop_link(&link, &e);
+                                }
+                                tokio::time::sleep(backoff.first).await;
+                            }
+                        }
+                    }
                     continue;
                 }
                 match connector().await {
@@ -211,7 +230,7 @@ impl Supervised {
             self.availability.send_replace(Availability::Unavailable {
                 error: format!("link lost: {why}"),
                 attempts: 0,
-                retry_in_s: 0.0,
+                retry_in_s: 0.5,
             });
             self.lost.notify_one();
         }

@@ -462,7 +462,7 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
       noProblems("pause/resume/abort");
     });
 
-    await step("a lost device is announced on every panel", async () => {
+    await step("a lost device is announced, and the daemon reconnects to it", async () => {
       assert.ok(DAEMON_PID > 0, "GONIOD_PID must name the daemon");
       const sims = childrenOf(DAEMON_PID).filter((c) => c.cmd.includes("gonio-sim"));
       assert.equal(sims.length, 1, `gonio-sim child of ${DAEMON_PID}: ${JSON.stringify(sims)}`);
@@ -471,10 +471,10 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
       await alert.waitFor({ timeout: 30_000 });
       assert.match(await page.locator("#device-badge").innerText(), /lost/);
       await screenshot("device-lost-results");
+      // The daemon reconnects by itself (it starts a new simulator): the alert goes away.
+      await alert.waitFor({ state: "detached", timeout: 60_000 });
+      await page.locator("#device-badge", { hasText: /^Device: (?!lost)/ }).waitFor({ timeout: 30_000 });
       await panel("device", "Device");
-      await page.locator("#device-info", { hasText: "lost" }).waitFor();
-      assert.equal(await page.getByRole("button", { name: "Home axes" }).isDisabled(), true);
-      assert.equal(await alert.isVisible(), true);
       await screenshot("device-lost");
       await fits("device lost");
       await axe("device panel, device lost");
