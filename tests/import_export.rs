@@ -171,7 +171,7 @@ fn raw_mountain_exports_import_with_a_scale_and_are_refused_without() {
     let raw = dir.path().join("raw.txt");
     let mut text = String::from(
         "#sample_name \"film\"\n#format: theta phi [uA]\n#measured_at 2020-01-01\n#lamp halogen\n\
-         #upphi 90\n#intheta 30\n#inphi 0\n#datapoints_in_file 999\n",
+         #upphi 90\n#intheta 30\n#inphi 0\n#datapoints_in_file 50\n",
     );
     for k in 0..50 {
         text.push_str(&format!(
@@ -195,7 +195,11 @@ fn raw_mountain_exports_import_with_a_scale_and_are_refused_without() {
         .output()
         .unwrap();
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("raw.txt"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("raw.txt"), "{err}");
+    for choice in ["--beam-signal", "--reference", "--scale", "--relative"] {
+        assert!(err.contains(choice), "{err}");
+    }
 
     let said = run(&[
         "import",

@@ -29,6 +29,9 @@ pub struct ModelView {
     pub storage_bytes: Option<i64>,
     /// Compute time, seconds.
     pub seconds: Option<f64>,
+    /// What the model's values are in: `1/sr`, or `relative units` when its scans were raw
+    /// detector values kept uncalibrated on purpose.
+    pub units: String,
     #[schema(value_type = Object)]
     pub provenance: serde_json::Value,
     pub created_at: String,
@@ -52,6 +55,7 @@ fn view_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<ModelView, sqlx::Error> 
         metrics: json_col(r, "metrics_json"),
         storage_bytes: r.try_get("bytes")?,
         seconds: r.try_get("seconds")?,
+        units: r.try_get("units")?,
         provenance: serde_json::json!({
             "scans": scans,
             "options": options,
@@ -69,7 +73,7 @@ fn view_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<ModelView, sqlx::Error> 
 macro_rules! select_models {
     () => {
         "SELECT m.id, m.kind, m.scan_ids_json, m.params_json, m.summary_json,
-    m.metrics_json, m.bytes, m.seconds, m.goniod_version, m.git_hash, m.config_hash, m.created_at,
+    m.metrics_json, m.bytes, m.seconds, m.goniod_version, m.git_hash, m.config_hash, m.created_at, m.units,
     (SELECT j.options_json FROM jobs j WHERE j.model_id = m.id ORDER BY j.id LIMIT 1) AS options_json,
     (SELECT j.id FROM jobs j WHERE j.model_id = m.id ORDER BY j.id LIMIT 1) AS job_id
     FROM models m"

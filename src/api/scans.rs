@@ -55,6 +55,9 @@ pub struct ScanView {
     pub progress: ProgressView,
     /// `device` or `import`.
     pub source: String,
+    /// What the stored values are in: `1/sr`, or `relative units` for raw detector values
+    /// imported without a flux reference (`goniod import --relative`).
+    pub units: String,
     pub created_at: String,
     pub started_at: Option<String>,
     pub finished_at: Option<String>,
@@ -141,6 +144,7 @@ pub async fn view(state: &AppState, rec: ScanRecord) -> ScanView {
         state_reason: rec.state_reason,
         progress,
         source: rec.source,
+        units: rec.units,
         created_at: rec.created_at,
         started_at: rec.started_at,
         finished_at: rec.finished_at,
@@ -153,6 +157,8 @@ pub async fn view(state: &AppState, rec: ScanRecord) -> ScanView {
             "operator": rec.operator,
             "seed": rec.seed,
             "calibration": rec.calibration_json.as_deref().and_then(|c| serde_json::from_str::<serde_json::Value>(c).ok()),
+            "import_calibration": rec.import_calibration_json.as_deref().and_then(|c| serde_json::from_str::<serde_json::Value>(c).ok()),
+            "content_hash": rec.content_hash,
         }),
     }
 }
@@ -348,7 +354,7 @@ pub async fn interruptions(
 async fn exported(state: &AppState, id: i64) -> Result<Vec<(String, Vec<u8>)>, ApiError> {
     record(state, id).await?;
     let dir = tempfile::tempdir().map_err(ApiError::internal)?;
-    crate::store::pabopto_io::export(&state.store, id, dir.path())
+    crate::store::pabopto_io::export(&state.store, id, dir.path(), false)
         .await
         .map_err(|e| ApiError::Conflict(format!("scan {id} cannot be exported: {e}")))?;
     let mut files = Vec::new();

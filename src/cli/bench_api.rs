@@ -26,7 +26,7 @@
 //! and time and stays on loopback.
 
 use anyhow::{bail, Context, Result};
-use goniod::formats::pabopto::{self, ReadOptions, WriteFormat, WriteHeader};
+use goniod::formats::pabopto::{self, WriteFormat, WriteHeader};
 use goniod::store::Store;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -346,8 +346,13 @@ fn measure(
     // The fits' data set is scan 1; the measured scan is scan 2, in every condition alike.
     rt.block_on(async {
         let store = Store::open(&db).await?;
-        goniod::store::pabopto_io::import(&store, files, "fit data", &ReadOptions::default())
-            .await?;
+        goniod::store::pabopto_io::import(
+            &store,
+            files,
+            "fit data",
+            &goniod::store::pabopto_io::ImportOptions::default(),
+        )
+        .await?;
         store.close().await;
         anyhow::Ok(())
     })?;

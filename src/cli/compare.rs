@@ -46,6 +46,11 @@ pub struct InputArgs {
     /// Apply pabopto2bsdf's -t flip to every file.
     #[arg(long)]
     pub flip: bool,
+    /// Held-out figures leave out samples with an outgoing theta above this, degrees.
+    #[arg(long, default_value_t = goniod::fit::compare::heldout::MAX_THETA_OUT_DEG)]
+    pub max_theta_out: f64,
+    #[command(flatten)]
+    pub calibration: super::calibration_args::CalibrationArgs,
 }
 
 /// Arguments of `goniod compare`.
@@ -67,6 +72,8 @@ pub struct Loaded {
     pub sets: Vec<IncidentSet>,
     pub material: Option<String>,
     pub stored_blob_bytes: Option<u64>,
+    /// `1/sr` or `relative units`.
+    pub units: String,
 }
 
 /// Reads the files or the scan.
@@ -79,6 +86,7 @@ pub fn load(input: &InputArgs) -> Result<Loaded> {
                     .await
                     .with_context(|| format!("cannot open {}", input.database.display()))?;
                 let rec = store.scan(id).await?;
+                let units = store.units_of(&[id]).await?;
                 let sets = goniod::jobs::data::load_sets(&store, &[id])
                     .await
                     .map_err(|e| anyhow::anyhow!("scan {id}: {e}"))?;
@@ -94,16 +102,21 @@ pub fn load(input: &InputArgs) -> Result<Loaded> {
                     sets,
                     material: Some(rec.material),
                     stored_blob_bytes: Some(blob as u64),
+                    units,
                 })
             })
         }
         (None, false) => {
-            let sets = super::fit_ward::read_sets(&input.files, input.flip)?;
+            let (sets, units) = input
+                .calibration
+                .resolve(input.flip)?
+                .read_sets(&input.files)?;
             let material = sets.iter().find_map(|s| s.label.clone());
             Ok(Loaded {
                 sets,
                 material,
                 stored_blob_bytes: None,
+                units: units.to_string(),
             })
         }
         (None, true) => bail!("give pab-opto FILES or --scan ID"),
@@ -121,6 +134,7 @@ pub fn options(input: &InputArgs) -> Result<CompareOptions> {
         bail!("--grid must be 1..=128, got {}", input.grid);
     }
     o.walter.seed = input.seed;
+    o.max_theta_out = input.max_theta_out;
     o.candidates = if input.quick && input.candidates == "all" {
         CandidateSpec::quick()
     } else {
@@ -155,6 +169,10 @@ pub fn run_into(input: &InputArgs, out: &Path, map_incident: Option<&str>) -> Re
         .map(|s| parse_angles(s, "--map-incident"))
         .transpose()?;
     let loaded = load(input)?;
+    let opts = CompareOptions {
+        units: loaded.units.clone(),
+        ..opts
+    };
     let truth = match &input.truth {
         Some(p) => Some((super::load_material(p)?, p.display().to_string())),
         None => None,

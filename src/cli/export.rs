@@ -17,13 +17,16 @@ pub struct Args {
     /// SQLite database.
     #[arg(long, default_value = DEFAULT_DB)]
     pub database: PathBuf,
+    /// Write into a folder that already holds files (refused otherwise).
+    #[arg(long)]
+    pub force: bool,
 }
 
 pub fn run(a: Args) -> Result<()> {
     let rt = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
     rt.block_on(async {
         let store = Store::open(&a.database).await?;
-        let r = export(&store, a.scan, &a.dir).await?;
+        let r = export(&store, a.scan, &a.dir, a.force).await?;
         for (p, n) in &r.files {
             println!("{} {n}", p.display());
         }

@@ -6,9 +6,9 @@ use goniod::bsdf::walter::WalterModel;
 use goniod::bsdf::Bsdf;
 use goniod::fit::export;
 use goniod::fit::walter::{fit, FitOptions, Objective, WalterFit};
-use goniod::formats::pabopto::{self, ReadOptions};
+use goniod::formats::pabopto::calibration::RELATIVE_UNITS;
 use goniod::formats::xml::{self, Metadata};
-use std::io::{BufReader, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Arguments of `goniod fit walter`.
@@ -50,6 +50,8 @@ pub struct Args {
     /// Keep samples that deviate from the fit by more than 25% (no outlier rejection).
     #[arg(long)]
     pub keep_outliers: bool,
+    #[command(flatten)]
+    pub calibration: super::calibration_args::CalibrationArgs,
 }
 
 fn parse_objective(s: &str) -> Result<Objective, String> {
@@ -57,20 +59,10 @@ fn parse_objective(s: &str) -> Result<Objective, String> {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let read_opts = ReadOptions {
-        flip: args.flip,
-        ..ReadOptions::default()
-    };
-    let mut sets = Vec::with_capacity(args.files.len());
-    for f in &args.files {
-        let file =
-            std::fs::File::open(f).with_context(|| format!("cannot open {}", f.display()))?;
-        let p = pabopto::read(BufReader::new(file), &f.display().to_string(), &read_opts)?;
-        for w in &p.warnings {
-            eprintln!("warning: {}: {w}", f.display());
-        }
-        sets.push(p.set);
-    }
+    let (sets, units) = args
+        .calibration
+        .resolve(args.flip)?
+        .read_sets(&args.files)?;
     let opts = FitOptions {
         exclude_above: args.exclude_above,
         restarts: args.restarts,
@@ -84,22 +76,29 @@ pub fn run(args: Args) -> Result<()> {
         bail!("--restarts must be at least 1");
     }
     let result = fit(&sets, &opts)?;
-    write_params(&args.out, &result)?;
+    write_params(&args.out, &result, units)?;
     report(&result, &args.out);
+    if units == RELATIVE_UNITS {
+        println!("values are in {RELATIVE_UNITS} (raw detector signal, no flux reference)");
+    }
     let model = result.model();
     if let Some(cal) = &args.cal {
         write_cal(cal, &model)?;
     }
     if let Some(tt) = &args.ttree {
-        write_ttree(tt, &model, args.ttree_res)?;
+        write_ttree(tt, &model, args.ttree_res, units)?;
         println!("wrote {}", tt.display());
     }
     Ok(())
 }
 
-/// Writes PARAMS.json (pretty, with a trailing newline).
-pub fn write_params(path: &Path, fit: &WalterFit) -> Result<()> {
-    let text = serde_json::to_string_pretty(&fit.params_file())?;
+/// Writes PARAMS.json (pretty, with a trailing newline); `units` is recorded when relative.
+pub fn write_params(path: &Path, fit: &WalterFit, units: &str) -> Result<()> {
+    let mut params = fit.params_file();
+    if units == RELATIVE_UNITS {
+        params.units = Some(units.to_string());
+    }
+    let text = serde_json::to_string_pretty(&params)?;
     std::fs::write(path, text + "\n").with_context(|| format!("cannot write {}", path.display()))
 }
 
@@ -146,11 +145,12 @@ pub fn write_cal(path: &Path, model: &WalterModel) -> Result<()> {
 /// Samples the model into a TensorTree3 XML, one tree per component it holds, as
 /// `bsdf2ttree -t3 -g log2_res` samples the `--cal` file's function (see
 /// `goniod::fit::export::tensor_tree_xml`), so the two trees hold the same values.
-pub fn write_ttree(path: &Path, model: &WalterModel, log2_res: u32) -> Result<()> {
+pub fn write_ttree(path: &Path, model: &WalterModel, log2_res: u32, units: &str) -> Result<()> {
     if model.components().is_empty() {
         bail!("the fitted model has no component with a nonzero weight; no tree to write");
     }
-    let x = export::tensor_tree_xml(model, 3, log2_res, &Metadata::default())?;
+    let meta = Metadata::default().with_units(units);
+    let x = export::tensor_tree_xml(model, 3, log2_res, &meta)?;
     let mut f =
         std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     xml::write(&x, &mut f).with_context(|| format!("cannot write {}", path.display()))?;

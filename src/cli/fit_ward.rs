@@ -7,14 +7,10 @@
 //! route groups them itself.
 
 use anyhow::{bail, Context, Result};
-use goniod::bsdf::measured::IncidentSet;
 use goniod::bsdf::ttree::Prune;
 use goniod::fit::ward::{self, output, Symmetry, WardOptions};
-use goniod::formats::pabopto::{self, ReadOptions};
 use goniod::formats::xml::{self, Metadata};
-use rayon::prelude::*;
 use serde::Serialize;
-use std::io::BufReader;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -59,6 +55,8 @@ pub struct Args {
     /// Material name written into the XML.
     #[arg(long, default_value = "goniod Ward fit")]
     pub name: String,
+    #[command(flatten)]
+    pub calibration: super::calibration_args::CalibrationArgs,
 }
 
 #[derive(Serialize)]
@@ -74,6 +72,8 @@ struct Seconds {
 
 #[derive(Serialize)]
 struct Summary {
+    /// `1/sr` or `relative units`.
+    units: &'static str,
     seconds: Seconds,
     files: usize,
     samples: usize,
@@ -108,26 +108,6 @@ fn parse_prune(s: &str) -> Result<Prune> {
     bail!("--prune must be `radiance`, `none` or `error:REL`, got `{s}`")
 }
 
-/// Reads every file (in parallel; each is streamed).
-pub fn read_sets(files: &[PathBuf], flip: bool) -> Result<Vec<IncidentSet>> {
-    let opts = ReadOptions {
-        flip,
-        ..ReadOptions::default()
-    };
-    files
-        .par_iter()
-        .map(|f| {
-            let file =
-                std::fs::File::open(f).with_context(|| format!("cannot open {}", f.display()))?;
-            let p = pabopto::read(BufReader::new(file), &f.display().to_string(), &opts)?;
-            for w in &p.warnings {
-                eprintln!("warning: {}: {w}", f.display());
-            }
-            Ok(p.set)
-        })
-        .collect()
-}
-
 pub fn run(args: Args) -> Result<()> {
     let t_all = Instant::now();
     let symmetry = Symmetry::parse(&args.symmetry).map_err(anyhow::Error::msg)?;
@@ -136,7 +116,10 @@ pub fn run(args: Args) -> Result<()> {
         bail!("--klems-strata must be at least 1");
     }
     let t0 = Instant::now();
-    let sets = read_sets(&args.files, args.flip)?;
+    let (sets, units) = args
+        .calibration
+        .resolve(args.flip)?
+        .read_sets(&args.files)?;
     let read_s = t0.elapsed().as_secs_f64();
     let samples: usize = sets.iter().map(|s| s.samples.len()).sum();
     if !(args.neighbourhood_cost.is_finite() && args.neighbourhood_cost >= 0.0) {
@@ -182,7 +165,8 @@ pub fn run(args: Args) -> Result<()> {
             report.edges
         )),
         ..Metadata::default()
-    };
+    }
+    .with_units(units);
     let t1 = Instant::now();
     let doc = output::tensor_tree_xml(&model, rank, resolution, prune, &meta)?;
     let text = xml::to_string(&doc);
@@ -219,8 +203,12 @@ pub fn run(args: Args) -> Result<()> {
         report.lobes,
         report.edges
     );
+    if units == goniod::formats::pabopto::calibration::RELATIVE_UNITS {
+        println!("values are in {units} (raw detector signal, no flux reference)");
+    }
     if let Some(path) = &args.summary {
         let s = Summary {
+            units,
             seconds: Seconds {
                 read: read_s,
                 lobes: report.seconds_lobes,

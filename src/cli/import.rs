@@ -1,9 +1,10 @@
 //! `goniod import FILES... --material NAME`: make a scan from pab-opto files, including raw
-//! Mountain exports (given `--scale` or `--normalise`).
+//! Mountain exports (with one of the calibrations of `calibration_args`).
 
+use super::calibration_args::CalibrationArgs;
 use anyhow::{Context, Result};
-use goniod::formats::pabopto::{RawHandling, ReadOptions};
-use goniod::store::pabopto_io::import;
+use goniod::formats::pabopto::calibration::RELATIVE_UNITS;
+use goniod::store::pabopto_io::{import, ImportOptions};
 use goniod::store::{Store, DEFAULT_DB};
 use std::path::PathBuf;
 
@@ -19,24 +20,24 @@ pub struct Args {
     /// SQLite database (created with its directory if missing).
     #[arg(long, default_value = DEFAULT_DB)]
     pub database: PathBuf,
-    /// Raw Mountain exports: multiply the detector values by this to get DSF.
-    #[arg(long, conflicts_with = "normalise")]
-    pub scale: Option<f64>,
-    /// Raw Mountain exports: scale so the DSF integral equals the file's `#front_integral`.
-    #[arg(long)]
-    pub normalise: bool,
     /// Flip angles (theta, phi) -> (180 - theta, 360 - phi), as `pabopto2bsdf -t`.
     #[arg(long)]
     pub flip: bool,
+    /// Import even if the same samples are already stored (refused otherwise, naming the scan).
+    #[arg(long)]
+    pub again: bool,
+    #[command(flatten)]
+    pub calibration: CalibrationArgs,
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let raw = match (a.scale, a.normalise) {
-        (Some(s), _) => RawHandling::Scale(s),
-        (None, true) => RawHandling::NormaliseToFrontIntegral,
-        (None, false) => RawHandling::Reject,
+    let cal = a.calibration.resolve(a.flip)?;
+    let opts = ImportOptions {
+        flip: a.flip,
+        calibration: cal.calibration.clone(),
+        policy: cal.policy,
+        again: a.again,
     };
-    let opts = ReadOptions { flip: a.flip, raw };
     let rt = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
     rt.block_on(async {
         let store = Store::open(&a.database).await?;
@@ -45,11 +46,19 @@ pub fn run(a: Args) -> Result<()> {
             eprintln!("warning: {w}");
         }
         println!(
-            "scan {} imported: {} files, {} samples",
+            "scan {} imported: {} files, {} samples, values in {} ({})",
             r.scan,
             a.files.len(),
-            r.samples
+            r.samples,
+            r.units,
+            r.calibration.note()
         );
+        if r.units == RELATIVE_UNITS {
+            println!(
+                "scan {} holds {RELATIVE_UNITS}: its models and reports are labelled so",
+                r.scan
+            );
+        }
         Ok(())
     })
 }

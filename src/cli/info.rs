@@ -7,6 +7,7 @@
 use super::load_model;
 use anyhow::Result;
 use goniod::bsdf::{Bsdf, Dir, Hemisphere, Side};
+use goniod::formats::pabopto::calibration::RELATIVE_UNITS;
 use serde::Serialize;
 use std::path::PathBuf;
 
@@ -32,12 +33,15 @@ struct NormalIncidence {
 struct Info {
     file: String,
     representation: String,
+    /// What the values are in: `1/sr`, or `relative units` for a model of raw detector
+    /// values kept uncalibrated on purpose.
+    units: &'static str,
     components: Vec<String>,
     normal_incidence: Vec<NormalIncidence>,
     health: goniod::bsdf::health::HealthReport,
 }
 
-fn gather(path: &std::path::Path, model: &dyn Bsdf) -> Info {
+fn gather(path: &std::path::Path, model: &dyn Bsdf, units: &'static str) -> Info {
     let normal_incidence = [
         (Side::Front, Dir::FRONT_NORMAL),
         (Side::Back, Dir::BACK_NORMAL),
@@ -52,6 +56,7 @@ fn gather(path: &std::path::Path, model: &dyn Bsdf) -> Info {
     Info {
         file: path.display().to_string(),
         representation: model.describe(),
+        units,
         components: model.components().iter().map(|c| c.name()).collect(),
         normal_incidence,
         health: goniod::bsdf::health::health(model),
@@ -60,13 +65,23 @@ fn gather(path: &std::path::Path, model: &dyn Bsdf) -> Info {
 
 pub fn run(args: Args) -> Result<()> {
     let model = load_model(&args.model)?;
-    let info = gather(&args.model, model.as_bsdf());
+    let text = std::fs::read_to_string(&args.model).unwrap_or_default();
+    let units = goniod::formats::model::units_of(&model, &text);
+    let info = gather(&args.model, model.as_bsdf(), units);
     if args.json {
         println!("{}", serde_json::to_string_pretty(&info)?);
         return Ok(());
     }
     println!("file: {}", info.file);
     println!("representation: {}", info.representation);
+    if units == RELATIVE_UNITS {
+        println!(
+            "units: {RELATIVE_UNITS} (raw detector signal, no flux reference): R and T below \
+             are relative numbers, not reflectance or transmittance"
+        );
+    } else {
+        println!("units: {units}");
+    }
     println!("components: {}", info.components.join(", "));
     for n in &info.normal_incidence {
         let z = if n.source == Side::Front { "+Z" } else { "-Z" };

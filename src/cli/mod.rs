@@ -8,6 +8,7 @@ mod bench_device;
 mod bench_store;
 mod bench_walter;
 mod bench_ward;
+mod calibration_args;
 mod choose;
 mod compare;
 mod export;

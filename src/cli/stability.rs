@@ -40,6 +40,8 @@ pub struct Args {
     /// Apply pab-opto's 180-degree flip when reading FILES.
     #[arg(long)]
     pub flip: bool,
+    #[command(flatten)]
+    pub calibration: super::calibration_args::CalibrationArgs,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -61,10 +63,18 @@ pub fn run(args: Args) -> Result<()> {
             (study_material(&name, &opts, args.quick)?, name)
         }
         (None, false) => {
-            let sets = super::fit_ward::read_sets(&args.files, args.flip)?;
+            let (sets, units) = args
+                .calibration
+                .resolve(args.flip)?
+                .read_sets(&args.files)?;
+            let unit_note = if units == goniod::formats::pabopto::calibration::RELATIVE_UNITS {
+                format!(", {units}")
+            } else {
+                String::new()
+            };
             (
                 study_files(&sets, &opts)?,
-                format!("{} files", args.files.len()),
+                format!("{} files{unit_note}", args.files.len()),
             )
         }
         (Some(_), false) => bail!("give either --material or FILES, not both"),

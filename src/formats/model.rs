@@ -70,6 +70,30 @@ struct ParamsFile {
     #[serde(default)]
     #[allow(dead_code)]
     fit: Option<serde_json::Value>,
+    #[serde(default)]
+    #[allow(dead_code)]
+    units: Option<String>,
+}
+
+/// What a model file's values are in: [`RELATIVE_UNITS`](crate::formats::pabopto::calibration::RELATIVE_UNITS)
+/// when its PARAMS.json says `"units": "relative units"` or its XML `<Material>` carries the
+/// relative-values note, else `1/sr`.
+pub fn units_of(model: &Model, text: &str) -> &'static str {
+    use crate::formats::pabopto::calibration::{ABSOLUTE_UNITS, RELATIVE_UNITS};
+    let relative = match model {
+        Model::Walter(_) => serde_json::from_str::<serde_json::Value>(text)
+            .ok()
+            .and_then(|v| v.get("units").and_then(|u| u.as_str()).map(str::to_owned))
+            .is_some_and(|u| u == RELATIVE_UNITS),
+        Model::Xml(x) => x
+            .material_field("Comments")
+            .is_some_and(|c| c.starts_with("values in relative units")),
+    };
+    if relative {
+        RELATIVE_UNITS
+    } else {
+        ABSOLUTE_UNITS
+    }
 }
 
 /// Parses Walter JSON: the bare nine-parameter object or a `PARAMS.json`.

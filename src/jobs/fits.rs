@@ -287,7 +287,11 @@ impl FitRunner {
             .map_err(|e| JobError::permanent(format!("Walter fit: {e}")))?;
         progress(0.7);
         let model = fit.model();
-        let params = serde_json::to_string_pretty(&fit.params_file())
+        let mut params_file = fit.params_file();
+        if input.units == crate::formats::pabopto::calibration::RELATIVE_UNITS {
+            params_file.units = Some(input.units.clone());
+        }
+        let params = serde_json::to_string_pretty(&params_file)
             .map_err(|e| JobError::permanent(e.to_string()))?;
         let meta = Metadata {
             name: input
@@ -296,7 +300,8 @@ impl FitRunner {
                 .and_then(|s| s.label.clone())
                 .unwrap_or_default(),
             ..Metadata::default()
-        };
+        }
+        .with_units(&input.units);
         let xml = tensor_tree_xml_text(&model, 3, opts.ttree_res.unwrap_or(6), &meta)
             .map_err(|e| JobError::permanent(e.to_string()))?;
         progress(0.95);
@@ -319,6 +324,7 @@ impl FitRunner {
             metrics_json: Some(metrics.to_string()),
             seconds: Some(started.elapsed().as_secs_f64()),
             config_hash: self.config_hash.clone(),
+            units: Some(input.units.clone()),
         })
     }
 }
@@ -363,7 +369,8 @@ impl FitRunner {
                 report.edges
             )),
             ..Metadata::default()
-        };
+        }
+        .with_units(&input.units);
         let doc = output::tensor_tree_xml(&model, rank, resolution, plan.prune, &meta)
             .map_err(|e| JobError::permanent(format!("tensor tree: {e}")))?;
         let xml = crate::formats::xml::to_string(&doc);
@@ -393,6 +400,7 @@ impl FitRunner {
             metrics_json: Some(metrics.to_string()),
             seconds: Some(started.elapsed().as_secs_f64()),
             config_hash: self.config_hash.clone(),
+            units: Some(input.units.clone()),
         })
     }
 }
@@ -423,7 +431,11 @@ impl FitRunner {
             material: input.sets.first().and_then(|s| s.label.clone()),
             stored_blob_bytes: None,
         };
-        let outcome = compare::compare(&inp, &plan.opts, &crate::memory::AllocMeter, &|f, _| {
+        let copts = compare::CompareOptions {
+            units: input.units.clone(),
+            ..plan.opts.clone()
+        };
+        let outcome = compare::compare(&inp, &copts, &crate::memory::AllocMeter, &|f, _| {
             progress(0.95 * f)
         })
         .map_err(|e| JobError::permanent(format!("comparison: {e}")))?;
@@ -456,6 +468,7 @@ impl FitRunner {
             metrics_json: Some(metrics.to_string()),
             seconds: Some(started.elapsed().as_secs_f64()),
             config_hash: self.config_hash.clone(),
+            units: Some(input.units.clone()),
         })
     }
 }

@@ -44,6 +44,8 @@ pub struct JobInput {
     pub options: serde_json::Value,
     /// The scans' calibrated samples, grouped by incident direction and component.
     pub sets: Vec<IncidentSet>,
+    /// What the sets' values are in: `1/sr` or `relative units` (from the scans' records).
+    pub units: String,
 }
 
 /// Loads the measured sets of the given scans.
@@ -282,7 +284,19 @@ async fn compute(
             }
         }
     };
-    let input = JobInput { job, options, sets };
+    // A job named scans that the loader found; their units only label the outputs, so a
+    // store error here is not worth failing the job for.
+    let units = queue
+        .store()
+        .units_of(&job.scan_ids)
+        .await
+        .unwrap_or_else(|_| crate::formats::pabopto::calibration::ABSOLUTE_UNITS.to_string());
+    let input = JobInput {
+        job,
+        options,
+        sets,
+        units,
+    };
     let runner = runner.clone();
     // Progress goes from the blocking thread to the database through a channel.
     let (ptx, mut prx) = tokio::sync::mpsc::unbounded_channel::<f64>();

@@ -124,6 +124,7 @@ mod tests {
                 pabopto_gzip_bytes: 2000,
                 stored_blob_bytes: Some(800),
             },
+            units: "1/sr".into(),
             heldout: HeldoutInfo::default(),
             candidates: vec![
                 candidate("a", Method::Walter, 0.1, 1000, 0.5),

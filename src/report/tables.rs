@@ -3,7 +3,7 @@
 use crate::fit::compare::{Candidate, Comparison};
 
 /// Column names, in order.
-pub const COLUMNS: [&str; 18] = [
+pub const COLUMNS: [&str; 19] = [
     "label",
     "method",
     "format",
@@ -20,6 +20,7 @@ pub const COLUMNS: [&str; 18] = [
     "error_source",
     "truth_rel_rms",
     "heldout_rel_rms",
+    "noise_rel_rms",
     "pareto",
     "file",
 ];
@@ -63,6 +64,7 @@ fn cells(c: &Comparison, r: &Candidate) -> Vec<String> {
         r.error_source.clone(),
         opt(r.truth_error.map(|e| f(e.rel_rms))),
         opt(r.heldout_error.map(|e| f(e.rel_rms))),
+        opt(r.heldout_error.and(c.heldout.noise).map(|e| f(e.rel_rms))),
         pareto.join("+"),
         r.file.clone(),
     ]
@@ -144,6 +146,7 @@ pub fn markdown(c: &Comparison) -> String {
         100.0 * c.heldout.sample_fraction,
         c.heldout.seed,
     );
+    out += &heldout_note(c);
     out += &format!("| {} |\n", COLUMNS.join(" | "));
     out += &format!("|{}\n", "---|".repeat(COLUMNS.len()));
     let esc = |s: &str| s.replace('|', "\\|");
@@ -159,4 +162,57 @@ pub fn markdown(c: &Comparison) -> String {
         out += &format!("\nFailed: {label}: {why}\n");
     }
     out
+}
+
+/// The paragraph under the title: units, the outgoing-θ limit, and the held-out figures next
+/// to the measurement's own noise level.
+fn heldout_note(c: &Comparison) -> String {
+    let mut out = String::new();
+    if c.units == crate::formats::pabopto::calibration::RELATIVE_UNITS {
+        out += "Values are in **relative units** (raw detector signal, no flux reference): \
+                errors are relative numbers, hemispherical figures are not reflectances.\n\n";
+    }
+    if c.candidates.iter().all(|r| r.heldout_error.is_none()) {
+        return out;
+    }
+    out += &format!(
+        "Held-out figures weigh samples by projected solid angle and leave out {} samples with \
+         outgoing theta above {} degrees. Noise level (what a perfect model would score, from the \
+         local scatter of neighbouring samples): {}.\n\n",
+        c.heldout.beyond_limit,
+        c.heldout.max_theta_out,
+        match c.heldout.noise {
+            Some(n) => format!(
+                "rel_rms {}, log_rms {}, hemi_err {}",
+                f(n.rel_rms),
+                f(n.log_rms),
+                f(n.hemi_err)
+            ),
+            None => "not estimated (too few neighbouring samples)".into(),
+        }
+    );
+    out += "| label | held-out rel_rms | noise | log_rms | noise | samples rel_rms | noise | directions rel_rms | noise |\n|---|---|---|---|---|---|---|---|---|\n";
+    let g = |e: Option<crate::fit::compare::error::ErrorSummary>,
+             pick: fn(&crate::fit::compare::error::ErrorSummary) -> f64| {
+        e.map(|e| f(pick(&e))).unwrap_or_default()
+    };
+    let h = &c.heldout;
+    for r in &c.candidates {
+        if r.heldout_error.is_none() {
+            continue;
+        }
+        out += &format!(
+            "| `{}` | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            r.label.replace('|', "\\|"),
+            g(r.heldout_error, |e| e.rel_rms),
+            g(h.noise, |e| e.rel_rms),
+            g(r.heldout_error, |e| e.log_rms),
+            g(h.noise, |e| e.log_rms),
+            g(r.heldout_samples_error, |e| e.rel_rms),
+            g(h.noise_samples, |e| e.rel_rms),
+            g(r.heldout_directions_error, |e| e.rel_rms),
+            g(h.noise_directions, |e| e.rel_rms),
+        );
+    }
+    out + "\n"
 }

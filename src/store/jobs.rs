@@ -33,6 +33,9 @@ pub struct NewModel {
     pub metrics_json: Option<String>,
     pub seconds: Option<f64>,
     pub config_hash: Option<String>,
+    /// What the model's values are in (`1/sr` when `None`; `relative units` for a model of
+    /// relatively calibrated scans).
+    pub units: Option<String>,
 }
 
 /// A stored model (without its XML).
@@ -46,6 +49,8 @@ pub struct ModelRecord {
     pub seconds: Option<f64>,
     pub goniod_version: String,
     pub git_hash: String,
+    /// `1/sr` or `relative units`.
+    pub units: String,
 }
 
 fn job_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<JobRecord, sqlx::Error> {
@@ -149,8 +154,8 @@ impl Store {
         let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
         let id: i64 = sqlx::query_scalar(
             "INSERT INTO models (kind, scan_ids_json, params_json, summary_json, xml, metrics_json,
-                bytes, seconds, goniod_version, git_hash, config_hash)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+                bytes, seconds, goniod_version, git_hash, config_hash, units)
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, COALESCE(?, '1/sr')) RETURNING id",
         )
         .bind(&m.kind)
         .bind(ids)
@@ -163,6 +168,7 @@ impl Store {
         .bind(crate::VERSION)
         .bind(crate::GIT_HASH)
         .bind(&m.config_hash)
+        .bind(&m.units)
         .fetch_one(&mut *tx)
         .await?;
         tx.commit().await?;
@@ -172,7 +178,8 @@ impl Store {
     /// One model's record.
     pub async fn model(&self, id: i64) -> Result<Option<ModelRecord>, StoreError> {
         let row = sqlx::query(
-            "SELECT id, kind, scan_ids_json, params_json, bytes, seconds, goniod_version, git_hash
+            "SELECT id, kind, scan_ids_json, params_json, bytes, seconds, goniod_version, git_hash,
+                units
              FROM models WHERE id = ?",
         )
         .bind(id)
@@ -189,6 +196,7 @@ impl Store {
             seconds: r.try_get("seconds")?,
             goniod_version: r.try_get("goniod_version")?,
             git_hash: r.try_get("git_hash")?,
+            units: r.try_get("units")?,
         }))
     }
 

@@ -1,20 +1,28 @@
 //! Moving scans between the store and pab-opto files (REFERENCE §3).
 //!
 //! * Import: each file goes through the core reader ([`crate::formats::pabopto::read`]), which
-//!   validates it, decides its component and calibrates raw Mountain exports. The file becomes
-//!   one block (and one segment) of a new scan. Angles are kept exactly as written whenever the
-//!   file is in plain RADIANCE coordinates (`#upphi 90`, no flip), so export → import is exact.
+//!   validates it and decides its component, and then through the core calibration
+//!   ([`crate::formats::pabopto::calibration`]), which turns raw Mountain exports into DSF (or
+//!   keeps them in relative units on purpose) and refuses truncated copies. The file becomes
+//!   one block (and one segment) of a new scan; the scan records the calibration, the units
+//!   and a content hash of the samples as read, and content already stored is refused unless
+//!   asked for again. Angles are kept exactly as written whenever the file is in plain
+//!   RADIANCE coordinates (`#upphi 90`, no flip), so export → import is exact.
 //! * Export: one file per (incident direction, hemisphere) block, named only from the block
-//!   (`front-reflection-theta30-phi0.txt`), never from ids or times, with exactly three numbers
-//!   per record. Range, time and sequence stay in the database: `pabopto2bsdf` misreads extra
+//!   (`front-reflection-theta30-phi0.txt`; incident angles rounded to the instrument's 0.001°
+//!   in the name and the header), never from ids or times, with exactly three numbers per
+//!   record, each the shortest text that reads back as the stored value. An export never
+//!   writes into a folder that holds anything unless forced. Range, time and sequence stay in the database: `pabopto2bsdf` misreads extra
 //!   columns. Blind and saturated samples are left out (they are not measurements of the
 //!   sample's BSDF), as is anything on the other side of the surface.
 
 use super::codec::{StoredSample, FLAG_BLIND, FLAG_IMPORTED, FLAG_SATURATED};
 use super::{NewScan, ScanSource, SegmentRow, Store, StoreError};
 use crate::bsdf::{Angles, Hemisphere, Side};
-use crate::formats::pabopto::{self, PabOpto, PabOptoError, ReadOptions};
+use crate::formats::pabopto::calibration::{self, Calibration, CalibrationError, InputPolicy};
+use crate::formats::pabopto::{self, PabOpto, PabOptoError, RawHandling, ReadOptions};
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 use std::fs::File;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
@@ -37,6 +45,31 @@ pub enum ExchangeError {
     NoFiles,
     #[error("scan {scan}: {message}")]
     Plan { scan: i64, message: String },
+    #[error(transparent)]
+    Calibration(#[from] CalibrationError),
+    #[error(
+        "these samples are already stored as scan {scan} (material {material}, imported \
+         {created_at}); pass --again to import them once more"
+    )]
+    AlreadyImported {
+        scan: i64,
+        material: String,
+        created_at: String,
+    },
+    #[error("{}: the folder is not empty; pass --force to write into it", .0.display())]
+    NotEmpty(PathBuf),
+}
+
+/// How to import.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ImportOptions {
+    /// RADIANCE's `pabopto2bsdf -t`.
+    pub flip: bool,
+    /// How raw exports become DSF; `None` refuses raw files with the list of choices.
+    pub calibration: Option<Calibration>,
+    pub policy: InputPolicy,
+    /// Import even if the same samples are already stored.
+    pub again: bool,
 }
 
 /// One (incident direction, hemisphere) block of a scan.
@@ -62,14 +95,14 @@ impl Block {
             Hemisphere::Transmission => self.source().other(),
         }
     }
-    /// The export file name: only side, hemisphere, theta and phi.
+    /// The export file name: only side, hemisphere, theta and phi (to 0.001°).
     pub fn file_name(&self) -> String {
         format!(
             "{}-{}-theta{}-phi{}.txt",
             self.source().as_str(),
             self.hemisphere.as_str(),
-            num(self.incident.theta),
-            num(self.incident.phi)
+            angle(self.incident.theta),
+            angle(self.incident.phi)
         )
     }
 }
@@ -79,8 +112,11 @@ impl Block {
 pub struct ImportPlan {
     pub imported_from: Vec<String>,
     pub blocks: Vec<Block>,
-    /// The reader's calibration note per file.
+    /// The calibration note per file.
     pub calibration: Vec<String>,
+    /// What the values are in (`1/sr` or `relative units`).
+    #[serde(default)]
+    pub units: Option<String>,
 }
 
 /// Result of an import.
@@ -89,6 +125,41 @@ pub struct ImportReport {
     pub scan: i64,
     pub samples: u64,
     pub warnings: Vec<String>,
+    /// `1/sr` or `relative units`.
+    pub units: String,
+    /// The calibration applied to the raw files (`AsMeasured` when none was raw).
+    pub calibration: Calibration,
+    pub content_hash: String,
+}
+
+/// SHA-256 of one file's samples as read (before calibration): incident direction,
+/// component, then every outgoing direction and value, bit for bit.
+fn file_digest(p: &PabOpto) -> [u8; 32] {
+    let mut h = Sha256::new();
+    let i = p.set.incident.vec();
+    for x in [i.x, i.y, i.z] {
+        h.update(x.to_bits().to_le_bytes());
+    }
+    h.update(p.set.component.name().as_bytes());
+    for s in &p.set.samples {
+        let o = s.outgoing.vec();
+        for x in [o.x, o.y, o.z, s.value] {
+            h.update(x.to_bits().to_le_bytes());
+        }
+    }
+    h.finalize().into()
+}
+
+/// The content hash of a set of files: SHA-256 of their sorted file digests, so the order in
+/// which the files are named does not matter.
+fn content_hash(mut digests: Vec<[u8; 32]>) -> String {
+    digests.sort();
+    let mut h = Sha256::new();
+    for d in &digests {
+        h.update(d);
+    }
+    let out: [u8; 32] = h.finalize().into();
+    out.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// Exact angles as written in the file's data lines, when the reader applied no transform
@@ -148,28 +219,60 @@ pub async fn import(
     store: &Store,
     files: &[PathBuf],
     material: &str,
-    opts: &ReadOptions,
+    iopts: &ImportOptions,
 ) -> Result<ImportReport, ExchangeError> {
     if files.is_empty() {
         return Err(ExchangeError::NoFiles);
     }
+    let opts = &ReadOptions {
+        flip: iopts.flip,
+        raw: RawHandling::Uncalibrated,
+    };
     let mut read = Vec::with_capacity(files.len());
+    let mut digests = Vec::with_capacity(files.len());
+    let mut applied = Vec::with_capacity(files.len());
+    let mut warnings = Vec::new();
     for f in files {
         // Streamed, never read whole: real exports run to 100,000+ lines per file.
         let name = f.display().to_string();
-        let p = pabopto::read(open(f)?, &name, opts)?;
+        let mut p = pabopto::read(open(f)?, &name, opts)?;
+        digests.push(file_digest(&p));
+        let c = calibration::calibrate(&mut p, &name, iopts.calibration.as_ref(), &iopts.policy)?;
+        warnings.extend(c.warnings.iter().map(|w| format!("{name}: {w}")));
+        applied.push(c.applied);
         let angles = written_angles(open(f)?, &p, opts).map_err(|source| ExchangeError::Io {
             path: f.clone(),
             source,
         })?;
         read.push((name, p, angles));
     }
+    let hash = content_hash(digests);
+    if !iopts.again {
+        if let Some(rec) = store.scans_with_content(&hash).await?.into_iter().next() {
+            return Err(ExchangeError::AlreadyImported {
+                scan: rec.id,
+                material: rec.material,
+                created_at: rec.created_at,
+            });
+        }
+    }
+    let relative = applied.iter().any(Calibration::is_relative);
+    let units = if relative {
+        calibration::RELATIVE_UNITS
+    } else {
+        calibration::ABSOLUTE_UNITS
+    };
+    let scan_calibration = applied
+        .iter()
+        .find(|c| **c != Calibration::AsMeasured)
+        .cloned()
+        .unwrap_or(Calibration::AsMeasured);
     let mut plan = ImportPlan {
         imported_from: Vec::new(),
         blocks: Vec::new(),
-        calibration: Vec::new(),
+        calibration: applied.iter().map(Calibration::note).collect(),
+        units: Some(units.to_string()),
     };
-    let mut warnings = Vec::new();
     for (name, p, _) in &read {
         let incident = match (
             opts.flip,
@@ -184,7 +287,6 @@ pub async fn import(
             incident,
             hemisphere: p.set.component.kind,
         });
-        plan.calibration.push(p.calibration.note());
         warnings.extend(p.warnings.iter().map(|w| format!("{name}: {w}")));
     }
     let total: u64 = read
@@ -237,11 +339,22 @@ pub async fn import(
         };
         store.commit_segment(scan, None, &row, &samples).await?;
     }
+    store
+        .set_scan_import(
+            scan,
+            units,
+            &serde_json::to_string(&scan_calibration).unwrap_or_default(),
+            &hash,
+        )
+        .await?;
     store.set_scan_state(scan, "done", Some("imported")).await?;
     Ok(ImportReport {
         scan,
         samples: total,
         warnings,
+        units: units.to_string(),
+        calibration: scan_calibration,
+        content_hash: hash,
     })
 }
 
@@ -305,10 +418,31 @@ pub async fn blocks_of(
     Ok(seen.into_iter().map(|(_, b)| b).collect())
 }
 
-/// Writes one pab-opto file per block of `scan` into `dir` (created if missing).
-pub async fn export(store: &Store, scan: i64, dir: &Path) -> Result<ExportReport, ExchangeError> {
+/// Writes one pab-opto file per block of `scan` into `dir` (created if missing). A folder that
+/// holds anything is refused unless `force`: an export never mixes its files with others.
+pub async fn export(
+    store: &Store,
+    scan: i64,
+    dir: &Path,
+    force: bool,
+) -> Result<ExportReport, ExchangeError> {
     let rec = store.scan(scan).await?;
     let blocks = blocks_of(store, scan, &rec.plan_json).await?;
+    if !force {
+        let occupied = match std::fs::read_dir(dir) {
+            Ok(mut entries) => entries.next().is_some(),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
+            Err(source) => {
+                return Err(ExchangeError::Io {
+                    path: dir.to_path_buf(),
+                    source,
+                })
+            }
+        };
+        if occupied {
+            return Err(ExchangeError::NotEmpty(dir.to_path_buf()));
+        }
+    }
     std::fs::create_dir_all(dir).map_err(|source| ExchangeError::Io {
         path: dir.to_path_buf(),
         source,
@@ -333,8 +467,8 @@ pub async fn export(store: &Store, scan: i64, dir: &Path) -> Result<ExportReport
         write!(
             out,
             "#sample_name \"{name}\"\n#format: theta phi BSDF\n#upphi 90\n#intheta {}\n#inphi {}\n",
-            num(block.incident.theta),
-            num(block.incident.phi)
+            angle(block.incident.theta),
+            angle(block.incident.phi)
         )
         .map_err(io)?;
         let mut written = 0usize;
@@ -366,6 +500,14 @@ pub async fn export(store: &Store, scan: i64, dir: &Path) -> Result<ExportReport
         report.files.push((path, written));
     }
     Ok(report)
+}
+
+/// An incident angle at the instrument's resolution (0.001°), shortest text: `26.842`, not
+/// `26.842099999999995`.
+fn angle(deg: f64) -> String {
+    let r = (deg * 1000.0).round() / 1000.0;
+    // -0.0 would print as "-0".
+    num(if r == 0.0 { 0.0 } else { r })
 }
 
 /// Shortest text that reads back to the same f64; exponent form for tiny and huge magnitudes

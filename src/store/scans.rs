@@ -58,6 +58,13 @@ pub struct ScanRecord {
     pub operator: Option<String>,
     pub calibration_json: Option<String>,
     pub seed: Option<i64>,
+    /// What the values are in: `1/sr`, or `relative units` for raw detector values kept on
+    /// purpose (see migration 0006).
+    pub units: String,
+    /// An import's calibration (`formats::pabopto::calibration::Calibration` as JSON).
+    pub import_calibration_json: Option<String>,
+    /// An import's content hash (its samples as read).
+    pub content_hash: Option<String>,
     pub created_at: String,
     pub started_at: Option<String>,
     pub finished_at: Option<String>,
@@ -78,8 +85,8 @@ pub struct InterruptionRecord {
 const SCAN_COLUMNS: &str =
     "s.id, m.name AS material, s.source, s.plan_json, s.state, s.state_reason,
     s.total_samples, s.done_samples, s.goniod_version, s.git_hash, s.config_hash, s.device_json,
-    s.device_firmware, s.operator, s.calibration_json, s.seed, s.created_at, s.started_at,
-    s.finished_at";
+    s.device_firmware, s.operator, s.calibration_json, s.seed, s.units,
+    s.import_calibration_json, s.content_hash, s.created_at, s.started_at, s.finished_at";
 
 fn scan_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<ScanRecord, sqlx::Error> {
     Ok(ScanRecord {
@@ -99,6 +106,9 @@ fn scan_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<ScanRecord, sqlx::Error>
         operator: r.try_get("operator")?,
         calibration_json: r.try_get("calibration_json")?,
         seed: r.try_get("seed")?,
+        units: r.try_get("units")?,
+        import_calibration_json: r.try_get("import_calibration_json")?,
+        content_hash: r.try_get("content_hash")?,
         created_at: r.try_get("created_at")?,
         started_at: r.try_get("started_at")?,
         finished_at: r.try_get("finished_at")?,
@@ -132,6 +142,67 @@ impl Store {
         .await?;
         tx.commit().await?;
         Ok(id)
+    }
+
+    /// Records how an imported scan's values were calibrated and what its samples hash to.
+    pub async fn set_scan_import(
+        &self,
+        id: i64,
+        units: &str,
+        calibration_json: &str,
+        content_hash: &str,
+    ) -> Result<(), StoreError> {
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        let n = sqlx::query(
+            "UPDATE scans SET units = ?, import_calibration_json = ?, content_hash = ?,
+                updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
+             WHERE id = ?",
+        )
+        .bind(units)
+        .bind(calibration_json)
+        .bind(content_hash)
+        .bind(id)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        tx.commit().await?;
+        if n == 0 {
+            return Err(StoreError::NoScan(id));
+        }
+        Ok(())
+    }
+
+    /// The scans whose content hash is `hash`, oldest first.
+    pub async fn scans_with_content(&self, hash: &str) -> Result<Vec<ScanRecord>, StoreError> {
+        let sql = format!(
+            "SELECT {SCAN_COLUMNS} FROM scans s JOIN materials m ON m.id = s.material_id
+             WHERE s.content_hash = ? ORDER BY s.id"
+        );
+        let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
+            .bind(hash)
+            .fetch_all(&self.pool)
+            .await?;
+        Ok(rows
+            .iter()
+            .map(scan_from_row)
+            .collect::<Result<Vec<_>, _>>()?)
+    }
+
+    /// The units of a data set made of `scans`: relative if any of them is.
+    pub async fn units_of(&self, scans: &[i64]) -> Result<String, StoreError> {
+        let mut units = crate::formats::pabopto::calibration::ABSOLUTE_UNITS.to_string();
+        for &id in scans {
+            let u: Option<String> = sqlx::query_scalar("SELECT units FROM scans WHERE id = ?")
+                .bind(id)
+                .fetch_optional(&self.pool)
+                .await?;
+            match u {
+                None => return Err(StoreError::NoScan(id)),
+                Some(u) if u != units => units = u,
+                Some(_) => {}
+            }
+        }
+        Ok(units)
     }
 
     /// One scan.

@@ -9,8 +9,9 @@
 //! * `hemi_err`: the largest `|Σo w |cosθo| (f̂ − f)|` over incident directions and components
 //!   (the error in hemispherical reflectance or transmittance).
 //!
-//! On the grid `w` is the cell's projected solid angle divided by `|cosθo|` (so `w |cosθo|`
-//! is `π/n²`); at measured samples `w` is the sample's solid angle.
+//! On the grid every cell has the same projected solid angle `π/n²` (weight 1 in the RMS
+//! sums); at measured samples the RMS sums weigh each sample by its projected solid angle,
+//! solid angle × |cosθo| ([`Sums::add_projected`]), so both references weigh directions alike.
 
 use crate::bsdf::shirley_chiu::square_to_dir;
 use crate::bsdf::{Bsdf, Component, Dir};
@@ -77,6 +78,18 @@ impl Sums {
         self.sq_log += w * l * l;
         self.weight += w;
         self.hemi_diff += w * cos_o * (fh - f);
+    }
+
+    /// Adds one measured sample of solid angle `w` at `|cos θo|`: the RMS sums weigh it by
+    /// its projected solid angle `w |cos θo|`, the hemispherical sum by the same.
+    pub fn add_projected(&mut self, f: f64, fh: f64, w: f64, cos_o: f64) {
+        let wp = w * cos_o;
+        self.sq_err += wp * (fh - f) * (fh - f);
+        self.sq_ref += wp * f * f;
+        let l = ((fh.max(0.0) + LOG_EPS) / (f.max(0.0) + LOG_EPS)).log10();
+        self.sq_log += wp * l * l;
+        self.weight += wp;
+        self.hemi_diff += wp * (fh - f);
     }
 
     fn rel(&self) -> f64 {

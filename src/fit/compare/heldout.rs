@@ -8,8 +8,13 @@
 //! * **random samples**: a seeded [`SAMPLE_FRACTION`] of every set's samples, left out of one
 //!   fit and predicted by it.
 //!
-//! Errors are computed at the held-out samples with their solid-angle weights (see
-//! [`super::error`]).
+//! Errors are computed at the held-out samples with their projected solid-angle weights
+//! (solid angle × |cos θout|, so the RMS sums weigh samples as the truth grid's equal
+//! projected-solid-angle cells do; see [`super::error`]). Samples with an outgoing θ beyond a
+//! limit ([`MAX_THETA_OUT_DEG`] by default) are left out of every held-out figure: near the
+//! horizon raw detector noise divided by |cos θout| exceeds the real signal many times over
+//! (REFERENCE §4: beyond ~80-85° samples are unreliable), and would hide any difference
+//! between models. How many were left out is reported with the comparison.
 
 use super::error::{ErrorKind, IncidentError, Sums};
 use crate::bsdf::measured::{IncidentSet, Sample};
@@ -19,6 +24,27 @@ use crate::bsdf::{Bsdf, Dir};
 pub const MAX_LEFT_OUT: usize = 5;
 /// Share of samples held out at random.
 pub const SAMPLE_FRACTION: f64 = 0.1;
+/// Outgoing θ (degrees from the normal of the detector's side) above which samples are left
+/// out of the held-out figures.
+pub const MAX_THETA_OUT_DEG: f64 = 85.0;
+
+/// `|cos θout|` below which a sample is beyond `max_theta_out_deg`.
+pub fn min_cos(max_theta_out_deg: f64) -> f64 {
+    max_theta_out_deg
+        .clamp(0.0, 90.0)
+        .to_radians()
+        .cos()
+        .max(0.0)
+}
+
+/// Samples of `sets` beyond `max_theta_out_deg`.
+pub fn beyond_limit(sets: &[IncidentSet], max_theta_out_deg: f64) -> usize {
+    let c = min_cos(max_theta_out_deg);
+    sets.iter()
+        .flat_map(|s| s.samples.iter())
+        .filter(|x| x.outgoing.z().abs() < c)
+        .count()
+}
 
 /// The distinct incident directions of `sets`, sorted by (theta, phi).
 pub fn distinct_directions(sets: &[IncidentSet]) -> Vec<Dir> {
@@ -110,28 +136,38 @@ pub fn split_samples(
 }
 
 /// Error of `model` at samples `idx` of `set` (all samples when `idx` is `None`), with
-/// solid-angle weights `w`. The hemispherical difference is scaled from the held-out samples'
-/// share of the set's solid angle to the whole hemisphere.
+/// solid-angle weights `w`, leaving out samples with `|cos θout| < min_cos` (see [`min_cos`]).
+/// The RMS sums weigh each sample by its projected solid angle `w |cos θout|`. The
+/// hemispherical difference is scaled from the used samples' share of the set's solid angle
+/// (within the limit) to the whole of it.
 pub fn sample_error(
     model: &dyn Bsdf,
     set: &IncidentSet,
     w: &[f64],
     idx: Option<&[usize]>,
     kind: ErrorKind,
+    min_cos: f64,
 ) -> Option<IncidentError> {
     let mut s = Sums::default();
     let mut w_used = 0.0;
-    let total: f64 = w.iter().filter(|x| x.is_finite()).sum();
+    let total: f64 = set
+        .samples
+        .iter()
+        .zip(w)
+        .filter(|(x, w)| w.is_finite() && x.outgoing.z().abs() >= min_cos)
+        .map(|(_, w)| w)
+        .sum();
     let mut add = |j: usize| {
         let (Some(x), Some(&wj)) = (set.samples.get(j), w.get(j)) else {
             return;
         };
-        if !(wj.is_finite() && wj >= 0.0 && x.value.is_finite()) {
+        let c = x.outgoing.z().abs();
+        if !(wj.is_finite() && wj >= 0.0 && x.value.is_finite()) || c < min_cos {
             return;
         }
         let fh = model.eval(set.incident, x.outgoing);
         let fh = if fh.is_finite() { fh } else { 0.0 };
-        s.add(x.value, fh, wj, x.outgoing.z().abs());
+        s.add_projected(x.value, fh, wj, c);
         w_used += wj;
     };
     match idx {

@@ -5,6 +5,7 @@
 //! * [`candidates`]: the candidate list and building each file from a fit;
 //! * [`error`]: rel_rms / log_rms / hemi_err against truth (grid) or held-out samples;
 //! * [`heldout`]: which data is held out (left-out directions, a random share of samples);
+//! * [`noise`]: the measurement's own noise level, shown next to each held-out figure;
 //! * [`quantize`]: a candidate's cell structure applied to a held-out model;
 //! * [`estimate`]: a candidate's error at unmeasured scene directions;
 //! * [`pareto`], [`choose`], [`scene`], [`suggest`]: the decision;
@@ -21,6 +22,7 @@ pub mod error;
 pub mod estimate;
 pub mod heldout;
 pub mod map;
+pub mod noise;
 pub mod pareto;
 pub mod quantize;
 pub mod scene;
@@ -73,6 +75,11 @@ pub struct CompareOptions {
     pub klems_strata: usize,
     /// Material name written into the XML files.
     pub name: String,
+    /// Outgoing θ (degrees) above which samples are left out of every held-out figure.
+    pub max_theta_out: f64,
+    /// What the data's values are in (`1/sr` or `relative units`); labels the report and
+    /// the model files.
+    pub units: String,
 }
 
 impl Default for CompareOptions {
@@ -87,6 +94,8 @@ impl Default for CompareOptions {
             seed: 1,
             klems_strata: 3,
             name: "goniod comparison".into(),
+            max_theta_out: heldout::MAX_THETA_OUT_DEG,
+            units: crate::formats::pabopto::calibration::ABSOLUTE_UNITS.into(),
         }
     }
 }
@@ -158,6 +167,32 @@ pub struct HeldoutInfo {
     pub seed: u64,
     /// Fits that could not be made on reduced data (and why).
     pub notes: Vec<String>,
+    /// Outgoing θ limit of the held-out figures, degrees.
+    #[serde(default = "default_max_theta_out")]
+    pub max_theta_out: f64,
+    /// Measured samples beyond that limit, left out of every held-out figure.
+    #[serde(default)]
+    pub beyond_limit: usize,
+    /// The measurement's own noise level in the held-out metrics (what a perfect model would
+    /// score; see [`noise`]): over every held-out figure, the random samples only and the
+    /// left-out directions only. `None` where the noise could not be estimated.
+    #[serde(default)]
+    pub noise: Option<ErrorSummary>,
+    #[serde(default)]
+    pub noise_samples: Option<ErrorSummary>,
+    #[serde(default)]
+    pub noise_directions: Option<ErrorSummary>,
+    /// The estimated noise model of each set (DSF units), in set order.
+    #[serde(default)]
+    pub noise_models: Vec<Option<noise::NoiseModel>>,
+}
+
+fn default_max_theta_out() -> f64 {
+    heldout::MAX_THETA_OUT_DEG
+}
+
+fn default_units() -> String {
+    crate::formats::pabopto::calibration::ABSOLUTE_UNITS.into()
 }
 
 /// A comparison: `candidates.json`.
@@ -171,6 +206,10 @@ pub struct Comparison {
     /// `truth` or `heldout`: where each candidate's headline `error` comes from.
     pub error_source: String,
     pub measured: MeasuredSize,
+    /// What every value and error in the comparison is in: `1/sr`, or `relative units` for
+    /// raw detector values kept uncalibrated on purpose.
+    #[serde(default = "default_units")]
+    pub units: String,
     pub heldout: HeldoutInfo,
     pub candidates: Vec<Candidate>,
     /// Candidates that could not be built, with the reason.
@@ -354,7 +393,8 @@ pub fn compare(
         manufacturer: "goniod".into(),
         comment: Some(format!("goniod {} comparison candidate", crate::VERSION)),
         ..Metadata::default()
-    };
+    }
+    .with_units(&opts.units);
     let measured_dirs = heldout::distinct_directions(sets);
     let mut comps: Vec<Component> = sets.iter().map(|s| s.component).collect();
     comps.sort();
@@ -449,9 +489,20 @@ pub fn compare(
 
     // Held-out errors: the routes refitted without a random share of samples, and without
     // each left-out direction; every candidate's cells applied to those fits.
+    if !(opts.max_theta_out > 0.0 && opts.max_theta_out <= 90.0) {
+        return Err(CompareError::BadOption {
+            name: "max-theta-out",
+            message: format!("must be in (0, 90] degrees, got {}", opts.max_theta_out),
+        });
+    }
+    let min_cos = heldout::min_cos(opts.max_theta_out);
+    let noise_models: Vec<Option<noise::NoiseModel>> =
+        sets.iter().map(noise::NoiseModel::estimate).collect();
     let mut info = HeldoutInfo {
         sample_fraction: opts.sample_fraction,
         seed: opts.seed,
+        max_theta_out: opts.max_theta_out,
+        beyond_limit: heldout::beyond_limit(sets, opts.max_theta_out),
         ..HeldoutInfo::default()
     };
     let specs: Vec<CandidateSpec> = rows.iter().filter_map(|r| r.label.parse().ok()).collect();
@@ -461,7 +512,26 @@ pub fn compare(
     let f = fit_routes(&train, None, opts, need);
     info.notes
         .extend(f.notes.iter().map(|n| format!("samples held out: {n}")));
-    score_heldout(&f, &specs, sets, &weights, Some(&idx), None, &mut held);
+    let heldout_at = HeldoutAt {
+        sets,
+        weights: &weights,
+        min_cos,
+    };
+    score_heldout(&f, &specs, &heldout_at, Some(&idx), None, &mut held);
+    let mut noise_entries: Vec<IncidentError> = Vec::new();
+    for (j, s) in sets.iter().enumerate() {
+        if let Some(m) = &noise_models[j] {
+            let sums = m.sums(s, &weights[j], Some(&idx[j]), min_cos);
+            if sums.weight > 0.0 {
+                noise_entries.push(IncidentError::from_sums(
+                    s.incident,
+                    s.component,
+                    ErrorKind::Samples,
+                    sums,
+                ));
+            }
+        }
+    }
     let left = heldout::left_out_directions(sets, opts.left_out.min(heldout::MAX_LEFT_OUT));
     for (k, &d) in left.iter().enumerate() {
         progress(
@@ -475,8 +545,36 @@ pub fn compare(
                 .iter()
                 .map(|n| format!("without {}: {n}", d.angles())),
         );
-        score_heldout(&f, &specs, sets, &weights, None, Some(d), &mut held);
+        score_heldout(&f, &specs, &heldout_at, None, Some(d), &mut held);
+        for (j, s) in sets.iter().enumerate() {
+            if s.incident.angle_to(d) >= 1e-6 {
+                continue;
+            }
+            if let Some(m) = &noise_models[j] {
+                let sums = m.sums(s, &weights[j], None, min_cos);
+                if sums.weight > 0.0 {
+                    noise_entries.push(IncidentError::from_sums(
+                        s.incident,
+                        s.component,
+                        ErrorKind::Direction,
+                        sums,
+                    ));
+                }
+            }
+        }
     }
+    if !noise_entries.is_empty() {
+        let of = |k: ErrorKind| {
+            noise_entries
+                .iter()
+                .any(|e| e.kind == k)
+                .then(|| error::summarise(noise_entries.iter().filter(|e| e.kind == k)))
+        };
+        info.noise = Some(error::summarise(&noise_entries));
+        info.noise_samples = of(ErrorKind::Samples);
+        info.noise_directions = of(ErrorKind::Direction);
+    }
+    info.noise_models = noise_models;
     info.left_out = left.iter().map(|d| d.angles()).collect();
     for (row, h) in rows.iter_mut().zip(held) {
         if h.is_empty() {
@@ -524,6 +622,7 @@ pub fn compare(
             }
             .into(),
             measured: measured_size(sets, input.stored_blob_bytes),
+            units: opts.units.clone(),
             heldout: info,
             candidates: rows,
             failed,
@@ -535,13 +634,20 @@ pub fn compare(
     })
 }
 
+/// The measured data the held-out figures are taken at.
+struct HeldoutAt<'a> {
+    sets: &'a [IncidentSet],
+    weights: &'a [Vec<f64>],
+    /// Samples with a smaller `|cos θout|` are left out.
+    min_cos: f64,
+}
+
 /// Held-out entries of every candidate for one reduced fit: at the held-out samples `idx`
 /// of every set, or at every sample of the sets at direction `left`.
 fn score_heldout(
     f: &Fits,
     specs: &[CandidateSpec],
-    sets: &[IncidentSet],
-    weights: &[Vec<f64>],
+    at: &HeldoutAt<'_>,
     idx: Option<&[Vec<usize>]>,
     left: Option<Dir>,
     out: &mut [Vec<IncidentError>],
@@ -558,15 +664,17 @@ fn score_heldout(
             cells: spec.cells(),
         };
         use rayon::prelude::*;
-        let entries: Vec<IncidentError> = sets
+        let (weights, c) = (at.weights, at.min_cos);
+        let entries: Vec<IncidentError> = at
+            .sets
             .par_iter()
             .enumerate()
             .filter_map(|(j, s)| match (idx, left) {
                 (Some(idx), _) => {
-                    heldout::sample_error(&q, s, &weights[j], Some(&idx[j]), ErrorKind::Samples)
+                    heldout::sample_error(&q, s, &weights[j], Some(&idx[j]), ErrorKind::Samples, c)
                 }
                 (None, Some(d)) if s.incident.angle_to(d) < 1e-6 => {
-                    heldout::sample_error(&q, s, &weights[j], None, ErrorKind::Direction)
+                    heldout::sample_error(&q, s, &weights[j], None, ErrorKind::Direction, c)
                 }
                 _ => None,
             })

@@ -251,6 +251,10 @@ pub struct ParamsFile {
     pub front: Option<WalterParams>,
     pub back: Option<WalterParams>,
     pub fit: FitReport,
+    /// `relative units` when the fitted data were raw detector values kept uncalibrated on
+    /// purpose; absent for BSDF in 1/sr.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub units: Option<String>,
 }
 
 impl WalterFit {
@@ -266,6 +270,7 @@ impl WalterFit {
             front: self.front,
             back: self.back,
             fit: self.fit.clone(),
+            units: None,
         }
     }
     pub fn has_warning(&self, code: WarningCode) -> bool {

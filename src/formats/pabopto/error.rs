@@ -66,8 +66,11 @@ pub enum ErrorKind {
     #[error("no data points")]
     NoData,
     #[error(
-        "raw detector signal `{unit}` needs calibration: pass a scale (value x scale = DSF) or \
-         ask to normalise to `#front_integral`{hint}"
+        "raw detector signal `{unit}` needs a calibration; choose one of: --beam-signal UA \
+         --aperture-sr SR (DSF = raw / (beam x aperture)); --reference FILE \
+         --reference-reflectance R (a diffuse standard measured the same way); --scale S (pass \
+         a scale: value x S = DSF); --relative (keep relative units). #front_integral{hint} is \
+         the integral of the raw values (uA sr), not a reflectance, so it calibrates nothing"
     )]
     RawNeedsCalibration { unit: String, hint: &'static str },
     #[error("cannot normalise: {0}")]

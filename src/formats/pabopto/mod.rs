@@ -44,10 +44,12 @@
 //! * An outgoing θ of exactly 90 (the horizon; RADIANCE aborts on it, and a DSF there has no
 //!   BSDF) is dropped and counted in [`Warning::DroppedHorizon`].
 //! * Raw Mountain exports (`#format: theta phi [uA]`, any bracketed unit) are rejected unless
-//!   [`ReadOptions::raw`] says how to calibrate them: an explicit scale (value × scale = DSF) or
-//!   normalisation so that ∫ DSF dω over the measured hemisphere equals `#front_integral`, the
-//!   integral taken with uncapped [`solid_angle_weights_with`](crate::bsdf::solid_angle::solid_angle_weights_with)
-//!   (each sample stands for its Voronoi cell, so gaps take their neighbours' values).
+//!   [`ReadOptions::raw`] says what to do with them. The commands read them
+//!   [`RawHandling::Uncalibrated`] and calibrate the parsed file in a second step
+//!   ([`calibration`]: beam signal and aperture, a reference standard, a scale, or relative
+//!   units on purpose). `#front_integral` is the integral of the raw column itself (µA·sr),
+//!   not a reflectance: [`RawHandling::NormaliseToFrontIntegral`] reproduces it and calibrates
+//!   nothing.
 //! * A `#datapoints_in_file N` that disagrees with the real count is a [`Warning`].
 //!
 //! # Writing
@@ -56,6 +58,7 @@
 //! with shortest round-trip number formatting so that reading it back gives the same numbers.
 //! See [`write`] for the horizon rule.
 
+pub mod calibration;
 mod error;
 mod header;
 mod read;

@@ -20,6 +20,9 @@ pub enum RawHandling {
     /// uncapped solid-angle weights: each sample stands for its Voronoi cell, so gaps in the
     /// sampling take their nearest samples' values and the weights cover the hemisphere.
     NormaliseToFrontIntegral,
+    /// Keep raw values in the detector's unit (BSDF = raw / |cos θout|) for the caller to
+    /// calibrate on the parsed file ([`super::calibration::calibrate`]).
+    Uncalibrated,
 }
 
 /// Reader options.
@@ -249,6 +252,7 @@ impl DataState {
             (ValueFormat::Bsdf, _) => Conversion::Bsdf,
             (ValueFormat::Dsf, _) => Conversion::Dsf { scale: 1.0 },
             (ValueFormat::Raw { .. }, RawHandling::Scale(s)) => Conversion::Dsf { scale: s },
+            (ValueFormat::Raw { .. }, RawHandling::Uncalibrated) => Conversion::Dsf { scale: 1.0 },
             (ValueFormat::Raw { .. }, RawHandling::NormaliseToFrontIntegral) => {
                 if h.front_integral.is_none() {
                     return Err(ErrorKind::Normalise(
@@ -264,7 +268,7 @@ impl DataState {
                     hint: if h.front_integral.is_some() {
                         " (this file has one)"
                     } else {
-                        " (this file has none, so only a scale will do)"
+                        " (this file has none)"
                     },
                 })
             }
@@ -403,7 +407,7 @@ impl DataState {
             (Conversion::Deferred, _) => self.normalise(&header)?,
         };
         let raw_file = matches!(header.format, Some(ValueFormat::Raw { .. }));
-        if !raw_file && opts.raw != RawHandling::Reject {
+        if !raw_file && !matches!(opts.raw, RawHandling::Reject | RawHandling::Uncalibrated) {
             warnings.push(Warning::CalibrationIgnored);
         }
         header.data_points = self.samples.len();

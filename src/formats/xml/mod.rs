@@ -129,6 +129,30 @@ pub struct Metadata {
     pub device_type: String,
     /// A comment written at the top of the file (provenance).
     pub comment: Option<String>,
+    /// What the values are in, when they are not BSDF in 1/sr: written as a second comment at
+    /// the top and as the `<Material>`'s `<Comments>` (see [`Metadata::relative`]).
+    pub values_note: Option<String>,
+}
+
+/// The note a model of relatively calibrated data carries (its `<Comments>` begins with it).
+pub const RELATIVE_VALUES_NOTE: &str = "values in relative units: raw detector signal kept \
+    without a flux reference (no beam signal or reference standard), not BSDF in 1/sr";
+
+impl Metadata {
+    /// The same metadata for a model whose values are in relative units.
+    pub fn relative(mut self) -> Metadata {
+        self.values_note = Some(RELATIVE_VALUES_NOTE.to_string());
+        self
+    }
+
+    /// [`Metadata::relative`] when `units` is relative, else unchanged.
+    pub fn with_units(self, units: &str) -> Metadata {
+        if units == crate::formats::pabopto::calibration::RELATIVE_UNITS {
+            self.relative()
+        } else {
+            self
+        }
+    }
 }
 
 impl Default for Metadata {
@@ -141,6 +165,7 @@ impl Default for Metadata {
             height_mm: None,
             device_type: "Other".into(),
             comment: Some(format!("written by goniod {}", env!("CARGO_PKG_VERSION"))),
+            values_note: None,
         }
     }
 }
@@ -664,6 +689,9 @@ impl XmlBsdf {
         if let Some(c) = &meta.comment {
             let _ = writeln!(x, "<!-- {} -->", c.replace("--", "- -"));
         }
+        if let Some(n) = &meta.values_note {
+            let _ = writeln!(x, "<!-- {} -->", n.replace("--", "- -"));
+        }
         x.push_str("<WindowElement xmlns=\"http://windows.lbl.gov\" xmlns:xsi=\"http://www.w3.org/2001/XMLSchema-instance\" xsi:schemaLocation=\"http://windows.lbl.gov/BSDF-v1.4.xsd\">\n<WindowElementType>System</WindowElementType>\n<FileType>BSDF</FileType>\n<Optical>\n<Layer>\n\t<Material>\n");
         let _ = writeln!(x, "\t\t<Name>{}</Name>", esc(&meta.name));
         let _ = writeln!(
@@ -684,6 +712,9 @@ impl XmlBsdf {
             }
         }
         let _ = writeln!(x, "\t\t<DeviceType>{}</DeviceType>", esc(&meta.device_type));
+        if let Some(n) = &meta.values_note {
+            let _ = writeln!(x, "\t\t<Comments>{}</Comments>", esc(n));
+        }
         x.push_str("\t</Material>\n\t<DataDefinition>\n");
         x.push_str(data_definition);
         x.push_str("\t</DataDefinition>\n");
