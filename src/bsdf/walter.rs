@@ -36,6 +36,37 @@ pub struct WalterParams {
     pub alpha_t: f64,
 }
 
+/// Strata per dimension of the microfacet-normal sampling in
+/// [`WalterParams::hemispherical_front`].
+const HEMI_STRATA: usize = 24;
+/// Grid (|cos θo| strata, φ strata) of the transmitted pairs the microfacet sampling does not
+/// cover.
+const HEMI_BAND_MU: usize = 24;
+const HEMI_BAND_PHI: usize = 48;
+
+/// Microfacet normal `(ku, kv)` of an `n x n` stratification and its weight. The CDF
+/// coordinate is u = 1 − (1 − s)² of a midpoint grid in s (weight du/ds = 2 (1 − s)), so the
+/// strata crowd toward the distribution's long tail of steep facets, where grazing outgoing
+/// directions make the integrand change fastest.
+#[inline(always)]
+fn ggx_stratum(a: f64, ku: usize, kv: usize, n: usize) -> (DVec3, f64) {
+    let inv = 1.0 / n as f64;
+    let s = (ku as f64 + 0.5) * inv;
+    let u = 1.0 - (1.0 - s) * (1.0 - s);
+    (ggx_normal(a, u, (kv as f64 + 0.5) * inv), 2.0 * (1.0 - s))
+}
+
+/// The GGX microfacet normal at `(u, v)` of the unit square under the inverse CDF of the
+/// density D(m) m.z: tan² θm = α² u / (1 − u), φm = 2π v.
+#[inline(always)]
+fn ggx_normal(a: f64, u: f64, v: f64) -> DVec3 {
+    let t2 = a * a * u / (1.0 - u);
+    let cos = 1.0 / (1.0 + t2).sqrt();
+    let sin = (1.0 - cos * cos).max(0.0).sqrt();
+    let (s, c) = (2.0 * PI * v).sin_cos();
+    DVec3::new(sin * c, sin * s, cos)
+}
+
 /// Smith G1 for GGX; `x` is a cosine to the normal (its sign does not matter).
 #[inline(always)]
 pub fn g1(x: f64, a: f64) -> f64 {
@@ -163,6 +194,104 @@ impl WalterParams {
         }
     }
 
+    /// Hemispherical reflectance or transmittance, ∫ f |cos θo| dω, for a unit `i` with
+    /// `i.z > 0`.
+    ///
+    /// Microfacet normals m are drawn on an [`HEMI_STRATA`]² midpoint grid of the GGX
+    /// distribution's inverse CDF (pdf D(m) m.z), each mapped to its reflected or refracted
+    /// direction o and weighted by `f |o.z| / pdf(o)` with Walter's Jacobians (1 / (4 |o·m|)
+    /// for reflection, η_o² |o·m| / (η_i i·m + η_o o·m)² for refraction). The ratio is
+    /// smooth, so the estimate is accurate to ~1e-4 for any roughness. In transmission the
+    /// model also answers pairs whose half vector −(η_i i + η_o o) is not a refracting
+    /// microfacet (it points below the surface: outgoing directions in a band above the
+    /// horizon); those values are summed on a grid of that band.
+    pub fn hemispherical_front(&self, i: DVec3, kind: Hemisphere) -> f64 {
+        let n = HEMI_STRATA;
+        let inv = 1.0 / n as f64;
+        match kind {
+            Hemisphere::Reflection => {
+                if self.ksr == 0.0 {
+                    return self.kd;
+                }
+                let a = self.alpha_r;
+                let mut sum = 0.0;
+                for ku in 0..n {
+                    for kv in 0..n {
+                        let (m, wu) = ggx_stratum(a, ku, kv, n);
+                        let c = i.dot(m);
+                        if c <= 0.0 {
+                            continue;
+                        }
+                        let o = 2.0 * c * m - i;
+                        if o.z <= 0.0 {
+                            continue;
+                        }
+                        let spec = self.eval_reflection(i, o) - self.kd / PI;
+                        let pdf = ggx_d(m.z, a) * m.z / (4.0 * c);
+                        if pdf > 0.0 && spec.is_finite() {
+                            sum += wu * spec * o.z / pdf;
+                        }
+                    }
+                }
+                self.kd + sum * inv * inv
+            }
+            Hemisphere::Transmission => {
+                if self.kst == 0.0 {
+                    return 0.0;
+                }
+                let a = self.alpha_t;
+                let eta = self.eta_i / self.eta_o;
+                let covered = |o: DVec3| {
+                    let h = -(self.eta_i * i + self.eta_o * o);
+                    h.z > 0.0 && i.dot(h) > 0.0
+                };
+                let mut sum = 0.0;
+                for ku in 0..n {
+                    for kv in 0..n {
+                        let (m, wu) = ggx_stratum(a, ku, kv, n);
+                        let c = i.dot(m);
+                        let k = 1.0 + eta * eta * (c * c - 1.0);
+                        if c <= 0.0 || k < 0.0 {
+                            continue;
+                        }
+                        let o = ((eta * c - k.sqrt()) * m - eta * i).normalize();
+                        if o.z >= 0.0 || !covered(o) {
+                            continue;
+                        }
+                        let om = o.dot(m);
+                        let den = self.eta_i * c + self.eta_o * om;
+                        let pdf =
+                            ggx_d(m.z, a) * m.z * self.eta_o * self.eta_o * om.abs() / (den * den);
+                        let f = self.eval_transmission(i, o);
+                        if pdf > 0.0 && f.is_finite() {
+                            sum += wu * f * (-o.z) / pdf;
+                        }
+                    }
+                }
+                // The pairs the sampling leaves out have h.z <= 0, that is |o.z| <= μb =
+                // iz η_i / η_o: a band above the horizon, integrated on a midpoint grid in
+                // (|o.z|, φ) whose edge is the band's own (pairs with i·h <= 0 give 0: the
+                // Fresnel factor clamps them).
+                let mu_b = (i.z * self.eta_i / self.eta_o).min(1.0);
+                let (nm, np) = (HEMI_BAND_MU, HEMI_BAND_PHI);
+                let mut rest = 0.0;
+                for km in 0..nm {
+                    let mu = mu_b * (km as f64 + 0.5) / nm as f64;
+                    let r = (1.0 - mu * mu).max(0.0).sqrt();
+                    for kp in 0..np {
+                        let (sp, cp) = (2.0 * PI * (kp as f64 + 0.5) / np as f64).sin_cos();
+                        let o = DVec3::new(r * cp, r * sp, -mu);
+                        if !covered(o) {
+                            rest += self.eval_transmission(i, o) * mu;
+                        }
+                    }
+                }
+                let rest = rest * mu_b / nm as f64 * 2.0 * PI / np as f64;
+                sum * inv * inv + rest
+            }
+        }
+    }
+
     /// Evaluates many pairs at once. The loop has no branches across samples' data layout and
     /// no allocation, so it vectorises and parallelises well; `out` must be as long as the inputs.
     pub fn eval_batch(&self, incident: &[DVec3], outgoing: &[DVec3], out: &mut [f64]) {
@@ -283,12 +412,28 @@ impl Bsdf for WalterModel {
         "Walter et al. 2007 microfacet model".to_string()
     }
 
-    /// A 512 x 512 Shirley-Chiu grid (cells of ~0.35 degree near the normal), fine enough for
-    /// the narrowest lobes the fit allows; the diffuse part is exact on any grid.
+    /// The diffuse part exactly (`kd`), the specular lobes by stratified sampling of the
+    /// GGX microfacet normals (see [`WalterParams::hemispherical_front`]): a few hundred model
+    /// evaluations per call where a Shirley-Chiu grid fine enough for narrow lobes needs
+    /// hundreds of thousands.
     fn hemispherical(&self, incident: Dir, kind: Hemisphere) -> f64 {
-        crate::bsdf::shirley_chiu::integrate_hemisphere(incident, kind, 512, |o| {
-            self.eval(incident, o)
-        })
+        let Some(p) = self.params_for(incident) else {
+            return 0.0;
+        };
+        let i = incident.vec();
+        if i.z.abs() < 1e-9 {
+            return crate::bsdf::shirley_chiu::integrate_hemisphere(incident, kind, 128, |o| {
+                self.eval(incident, o)
+            });
+        }
+        // The formulas see z only through products of i and o together (squares, dot
+        // products), so a source on -Z integrates as its mirror image on +Z.
+        let i = if i.z < 0.0 {
+            DVec3::new(i.x, i.y, -i.z)
+        } else {
+            i
+        };
+        p.hemispherical_front(i, kind)
     }
 }
 
@@ -296,6 +441,43 @@ impl Bsdf for WalterModel {
 mod tests {
     use super::*;
     use crate::bsdf::geom::Angles;
+
+    /// The sampled hemispherical integrals agree with a fine grid (the reference) for broad
+    /// and narrow lobes, both source sides, reflection and transmission.
+    #[test]
+    fn sampled_hemispherical_matches_a_fine_grid() {
+        use crate::bsdf::shirley_chiu::integrate_hemisphere;
+        let mut worst: f64 = 0.0;
+        for (alpha_r, alpha_t, eta_o) in [(0.3, 0.4, 1.5), (0.08, 0.1, 1.52), (0.5, 0.6, 1.2)] {
+            let p = WalterParams {
+                kd: 0.2,
+                ksr: 0.6,
+                f0r: 0.04,
+                alpha_r,
+                kst: 0.7,
+                eta_i: 1.0,
+                eta_o,
+                f0t: 0.04,
+                alpha_t,
+            };
+            let m = WalterModel::both_sides(p);
+            for theta in [0.0, 30.0, 60.0, 80.0, 150.0] {
+                let i = Angles::new(theta, 40.0).dir();
+                for kind in [Hemisphere::Reflection, Hemisphere::Transmission] {
+                    let fast = m.hemispherical(i, kind);
+                    let grid = integrate_hemisphere(i, kind, 1024, |o| m.eval(i, o));
+                    let err = (fast - grid).abs();
+                    worst = worst.max(err);
+                    assert!(
+                        err < 2e-3 * grid.max(0.05),
+                        "alpha {alpha_r}/{alpha_t} eta {eta_o} theta {theta} {kind:?}: \
+                         sampled {fast} grid {grid}"
+                    );
+                }
+            }
+        }
+        println!("largest difference from the 1024 grid: {worst:.2e}");
+    }
 
     fn glass() -> WalterParams {
         WalterParams {
