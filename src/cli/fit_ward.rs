@@ -55,6 +55,8 @@ pub struct Args {
     /// Material name written into the XML.
     #[arg(long, default_value = "goniod Ward fit")]
     pub name: String,
+    #[command(flatten)]
+    pub calibration: super::calibration_args::CalibrationArgs,
 }
 
 #[derive(Serialize)]
@@ -70,6 +72,8 @@ struct Seconds {
 
 #[derive(Serialize)]
 struct Summary {
+    /// `1/sr` or `relative units`.
+    units: &'static str,
     seconds: Seconds,
     files: usize,
     samples: usize,
@@ -112,7 +116,10 @@ pub fn run(args: Args) -> Result<()> {
         bail!("--klems-strata must be at least 1");
     }
     let t0 = Instant::now();
-    let sets = super::input::read_sets(&args.files, &super::input::flip_only(args.flip))?;
+    let (sets, units) = args
+        .calibration
+        .resolve(args.flip)?
+        .read_sets(&args.files)?;
     let read_s = t0.elapsed().as_secs_f64();
     let samples: usize = sets.iter().map(|s| s.samples.len()).sum();
     if !(args.neighbourhood_cost.is_finite() && args.neighbourhood_cost >= 0.0) {
@@ -158,7 +165,8 @@ pub fn run(args: Args) -> Result<()> {
             report.edges
         )),
         ..Metadata::default()
-    };
+    }
+    .with_units(units);
     let t1 = Instant::now();
     let doc = output::tensor_tree_xml(&model, rank, resolution, prune, &meta)?;
     let text = xml::to_string(&doc);
@@ -195,8 +203,12 @@ pub fn run(args: Args) -> Result<()> {
         report.lobes,
         report.edges
     );
+    if units == goniod::formats::pabopto::calibration::RELATIVE_UNITS {
+        println!("values are in {units} (raw detector signal, no flux reference)");
+    }
     if let Some(path) = &args.summary {
         let s = Summary {
+            units,
             seconds: Seconds {
                 read: read_s,
                 lobes: report.seconds_lobes,
