@@ -514,6 +514,17 @@ impl Engine {
                 .into_iter()
                 .next();
             match next {
+                Some(_) if mode == Mode::Forever && !self.device_answers().await => {
+                    // The instrument is not answering (it is being reconnected): the scan
+                    // waits in the queue instead of failing at its first move.
+                    match tokio::time::timeout(Duration::from_millis(500), self.commands.recv())
+                        .await
+                    {
+                        Ok(Some(c)) => self.idle_command(c).await?,
+                        Ok(None) => return Ok(()),
+                        Err(_) => {}
+                    }
+                }
                 Some(rec) => {
                     let reason = if rec.done_samples > 0 {
                         "continue"
@@ -581,6 +592,14 @@ impl Engine {
                     .await?;
                 continue;
             }
+            // A device still being reconnected is waited for, not failed at the first move.
+            let waiting = Instant::now();
+            while !self.device_answers().await
+                && !self.stopping.load(Ordering::SeqCst)
+                && waiting.elapsed() < self.cfg.max_suspend
+            {
+                tokio::time::sleep(Duration::from_millis(500)).await;
+            }
             tracing::info!(
                 scan = rec.id,
                 "resuming a scan the previous process left running"
@@ -591,6 +610,11 @@ impl Engine {
             }
         }
         Ok(())
+    }
+
+    /// Whether the device answers a status query now.
+    async fn device_answers(&self) -> bool {
+        self.bounded("STATUS", self.dev.status()).await.is_ok()
     }
 
     async fn drain_idle_commands(&mut self) -> Result<(), EngineError> {
