@@ -150,6 +150,8 @@ pub fn run(a: Args) -> Result<()> {
     std::fs::create_dir_all(&dir)?;
     std::fs::write(dir.join("plan.json"), plan().to_string())?;
     let rt = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
+    // The HTTP client and the streams it opens belong to this runtime.
+    let _in_runtime = rt.enter();
     let started = Instant::now();
     let mut sched = Schedule(a.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1);
     let mut tally = Tally::default();
