@@ -11,6 +11,7 @@
 //!   of each XML at the measured incident directions and at unmeasured ones between them.
 
 use anyhow::{bail, Context, Result};
+use goniod::bsdf::walter::{WalterModel, WalterParams};
 use goniod::bsdf::{Angles, Bsdf, Component, Dir, Hemisphere, Side};
 use goniod::fit::metrics;
 use goniod::fit::ward::synth::{scan, PeakBsdf, ScanPlan};
@@ -19,6 +20,8 @@ use goniod::formats::pabopto::{self, WriteHeader};
 use goniod::formats::xml;
 use std::path::PathBuf;
 use std::sync::Arc;
+
+mod battery;
 
 /// Arguments of `goniod bench ward`.
 #[derive(clap::Args, Debug)]
@@ -40,6 +43,8 @@ pub enum Action {
         #[arg(long)]
         step: Option<f64>,
     },
+    /// Every battery case through goniod and RADIANCE, timed and scored (Markdown table).
+    Battery(battery::Args),
     /// Truth metrics of XML files against the case's truth.
     Score {
         #[arg(long)]
@@ -250,8 +255,160 @@ fn case(name: &str, step: Option<f64>) -> Result<Case> {
                 patch: (6.0, 0.25),
             }
         }
-        other => bail!("unknown case `{other}`: use frosted-glass, redirecting-film, iso or aniso"),
+        other => match battery_case(other, step) {
+            Some(c) => c,
+            None => bail!(
+                "unknown case `{other}`: use frosted-glass, redirecting-film, iso, aniso or one of {}",
+                battery::CASES.join(", ")
+            ),
+        },
     })
+}
+
+/// A Walter material (the simulator's model) restricted to one component.
+fn walter_truth(p: WalterParams, component: Component) -> Arc<dyn Bsdf> {
+    Arc::new(OneComponent {
+        inner: Arc::new(WalterModel::both_sides(p)),
+        component,
+    })
+}
+
+/// Incidences `thetas` at phi 0 and the unmeasured ones half way between them at phi 90.
+fn chain(thetas: &[f64]) -> (Vec<Angles>, Vec<Angles>) {
+    let measured = thetas.iter().map(|&t| Angles::new(t, 0.0)).collect();
+    let unmeasured = thetas
+        .windows(2)
+        .map(|w| Angles::new(0.5 * (w[0] + w[1]), 90.0))
+        .collect();
+    (measured, unmeasured)
+}
+
+/// The materials of the battery that the presets above do not cover, each one component of
+/// a Walter material (the simulator's model) or a Lambertian, scanned along pgII-like
+/// paths 3 degrees apart.
+fn battery_case(name: &str, step: Option<f64>) -> Option<Case> {
+    let refl = Component::new(Side::Front, Hemisphere::Reflection);
+    let trans = Component::new(Side::Front, Hemisphere::Transmission);
+    let six = [0.0, 15.0, 30.0, 45.0, 60.0, 75.0];
+    let noisy = |step_deg: f64| ScanPlan {
+        step_deg: step.unwrap_or(step_deg),
+        noise: 0.01,
+        additive_noise: 1e-4,
+        blind_deg: 3.0,
+        ..ScanPlan::default()
+    };
+    let walter = |kd, ksr, f0r, alpha_r, kst, alpha_t| WalterParams {
+        kd,
+        ksr,
+        f0r,
+        alpha_r,
+        kst,
+        eta_i: 1.0,
+        eta_o: 1.5,
+        f0t: 0.04,
+        alpha_t,
+    };
+    let translucent = walter(0.35, 0.06, 0.04, 0.4, 0.45, 0.45);
+    let glossy_dielectric = walter(0.02, 1.0, 0.04, 0.08, 0.9, 0.12);
+    let (truth, component, (measured, unmeasured), plan, patch) = match name {
+        // A pure Lambertian, noise-free: every stage of the route should be near exact.
+        "lambertian" => (
+            walter_truth(walter(0.75, 0.0, 0.04, 0.3, 0.0, 0.3), refl),
+            refl,
+            chain(&six),
+            ScanPlan {
+                step_deg: step.unwrap_or(0.15),
+                ..ScanPlan::default()
+            },
+            (6.0, 0.5),
+        ),
+        // Matte paper: a Lambertian body with a weak broad sheen (the preset).
+        "matte" => (
+            walter_truth(walter(0.75, 0.03, 0.04, 0.35, 0.0, 0.3), refl),
+            refl,
+            chain(&six),
+            noisy(0.15),
+            (8.0, 0.25),
+        ),
+        "translucent-r" => (
+            walter_truth(translucent, refl),
+            refl,
+            chain(&[0.0, 25.0, 50.0, 70.0]),
+            noisy(0.1),
+            (8.0, 0.25),
+        ),
+        "translucent-t" => (
+            walter_truth(translucent, trans),
+            trans,
+            chain(&[0.0, 25.0, 50.0, 70.0]),
+            noisy(0.1),
+            (8.0, 0.25),
+        ),
+        "glossy-dielectric-r" => (
+            walter_truth(glossy_dielectric, refl),
+            refl,
+            chain(&six),
+            noisy(0.15),
+            (8.0, 0.1),
+        ),
+        "glossy-dielectric-t" => (
+            walter_truth(glossy_dielectric, trans),
+            trans,
+            chain(&six),
+            noisy(0.15),
+            (8.0, 0.1),
+        ),
+        "glossy-metal" => (
+            walter_truth(walter(0.02, 1.0, 0.9, 0.1, 0.0, 0.3), refl),
+            refl,
+            chain(&six),
+            noisy(0.15),
+            (8.0, 0.1),
+        ),
+        // Measured out to 80 degrees incidence: the horizon stresses lobes cut by it.
+        "grazing" => (
+            walter_truth(walter(0.5, 0.3, 0.04, 0.2, 0.0, 0.3), refl),
+            refl,
+            chain(&[0.0, 20.0, 40.0, 60.0, 70.0, 80.0]),
+            noisy(0.15),
+            (8.0, 0.2),
+        ),
+        _ => return None,
+    };
+    Some(Case {
+        truth,
+        component,
+        measured,
+        unmeasured,
+        plan,
+        patch,
+    })
+}
+
+/// Writes the case's pab-opto files into `dir`; returns their paths and the sample count.
+fn generate(c: &Case, name: &str, dir: &std::path::Path) -> Result<(Vec<PathBuf>, usize)> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let mut total = 0;
+    let mut files = Vec::new();
+    for (k, a) in c.measured.iter().enumerate() {
+        let inc = a.dir();
+        let mut plan = c.plan.clone();
+        plan.seed = 1000 + k as u64;
+        let peak = find_peak(c.truth.as_ref(), inc, c.component);
+        plan.patch = Some((peak, c.patch.0, c.patch.1));
+        let mut set = scan(c.truth.as_ref(), inc, c.component, &plan);
+        // pabopto2bsdf aborts on an outgoing theta of exactly 90; synth never makes one.
+        set.label = Some(format!("bench-{name}"));
+        let path = dir.join(format!("{name}_{k:02}.txt"));
+        let mut f = std::io::BufWriter::new(
+            std::fs::File::create(&path)
+                .with_context(|| format!("cannot write {}", path.display()))?,
+        );
+        pabopto::write(&set, &WriteHeader::default(), &mut f)?;
+        total += set.samples.len();
+        files.push(path);
+    }
+    Ok((files, total))
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -262,35 +419,17 @@ pub fn run(args: Args) -> Result<()> {
             step,
         } => {
             let c = case(&name, step)?;
-            std::fs::create_dir_all(&dir)
-                .with_context(|| format!("cannot create {}", dir.display()))?;
-            let mut total = 0;
-            for (k, a) in c.measured.iter().enumerate() {
-                let inc = a.dir();
-                let mut plan = c.plan.clone();
-                plan.seed = 1000 + k as u64;
-                let peak = find_peak(c.truth.as_ref(), inc, c.component);
-                plan.patch = Some((peak, c.patch.0, c.patch.1));
-                let mut set = scan(c.truth.as_ref(), inc, c.component, &plan);
-                // pabopto2bsdf aborts on an outgoing theta of exactly 90; synth never makes one.
-                set.label = Some(format!("bench-{name}"));
-                let path = dir.join(format!("{name}_{k:02}.txt"));
-                let mut f = std::io::BufWriter::new(
-                    std::fs::File::create(&path)
-                        .with_context(|| format!("cannot write {}", path.display()))?,
-                );
-                pabopto::write(&set, &WriteHeader::default(), &mut f)?;
-                total += set.samples.len();
-            }
+            let (files, total) = generate(&c, &name, &dir)?;
             println!(
                 "wrote {} files, {} points ({} per file) to {}",
-                c.measured.len(),
+                files.len(),
                 total,
-                total / c.measured.len().max(1),
+                total / files.len().max(1),
                 dir.display()
             );
             Ok(())
         }
+        Action::Battery(a) => battery::run(a),
         Action::Score {
             case: name,
             grid,

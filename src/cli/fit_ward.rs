@@ -49,6 +49,10 @@ pub struct Args {
     /// Write a JSON summary (per-stage seconds, lobes, edges, XML bytes, per-incident errors).
     #[arg(long)]
     pub summary: Option<PathBuf>,
+    /// Also report leave-one-out interpolation errors on anisotropic data (one more mesh
+    /// and transport per measured incidence; isotropic data always gets them).
+    #[arg(long)]
+    pub leave_one_out: bool,
     /// Apply pabopto2bsdf's -t flip to every file.
     #[arg(long)]
     pub flip: bool,
@@ -86,6 +90,68 @@ struct Summary {
     klems_bytes: Option<usize>,
     meshes: Vec<(String, String, String)>,
     per_incident: Vec<ward::IncidentReport>,
+    stages: Stages,
+}
+
+/// Where the error comes from, stage by stage (the per-incident numbers are also in
+/// `per_incident`): what a reader checks first when a model scores badly.
+#[derive(Serialize)]
+struct Stages {
+    /// Per incident direction: the lobe fit against its samples, the background lobes
+    /// against their cell means, and the incidence predicted from the others.
+    per_incident: Vec<StageRow>,
+    /// The tree against the model it was sampled from, at the measured incidences (32 x 32
+    /// grid of `goniod score`): the tree's own quantisation and pruning.
+    tree_vs_model: Option<goniod::fit::metrics::Scores>,
+    /// Why `tree_vs_model` is missing, if it is.
+    tree_vs_model_note: Option<String>,
+}
+
+#[derive(Serialize)]
+struct StageRow {
+    component: String,
+    theta: f64,
+    phi: f64,
+    lobe_fit: ward::StageError,
+    background_rel_rms: f64,
+    diffuse: f64,
+    interpolation: Option<ward::StageError>,
+}
+
+fn stages(
+    report: &ward::FitReport,
+    model: &ward::WardModel,
+    tree: &dyn goniod::bsdf::Bsdf,
+    sets: &[goniod::bsdf::measured::IncidentSet],
+) -> Stages {
+    let per_incident = report
+        .per_incident
+        .iter()
+        .map(|r| StageRow {
+            component: r.component.clone(),
+            theta: r.theta,
+            phi: r.phi,
+            lobe_fit: ward::StageError {
+                rel_rms: r.rel_rms,
+                log_rms: r.log_rms,
+            },
+            background_rel_rms: r.background_rel_rms,
+            diffuse: r.diffuse,
+            interpolation: r.interpolation,
+        })
+        .collect();
+    let mut incident: Vec<goniod::bsdf::Dir> = sets.iter().map(|s| s.incident).collect();
+    incident.dedup_by(|a, b| a.angle_to(*b) < 1e-9);
+    let (tree_vs_model, tree_vs_model_note) =
+        match goniod::fit::metrics::score(model, tree, &incident, 32) {
+            Ok(s) => (Some(s), None),
+            Err(e) => (None, Some(e.to_string())),
+        };
+    Stages {
+        per_incident,
+        tree_vs_model,
+        tree_vs_model_note,
+    }
 }
 
 fn parse_prune(s: &str) -> Result<Prune> {
@@ -131,6 +197,7 @@ pub fn run(args: Args) -> Result<()> {
     let opts = WardOptions {
         symmetry,
         neighbourhood_cost: args.neighbourhood_cost,
+        leave_one_out: args.leave_one_out,
         ..WardOptions::default()
     };
     let (model, report) = ward::fit(&sets, &opts)?;
@@ -229,6 +296,7 @@ pub fn run(args: Args) -> Result<()> {
             klems_bytes,
             meshes: report.meshes.clone(),
             per_incident: report.per_incident.clone(),
+            stages: stages(&report, &model, &doc, &sets),
         };
         write(path, &(serde_json::to_string_pretty(&s)? + "\n"))?;
     }

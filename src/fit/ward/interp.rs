@@ -117,6 +117,16 @@ pub fn plan_between_weighted(
     b: &[Lobe],
     weight: f64,
 ) -> Result<Plan, transport::TransportError> {
+    if a.is_empty() || b.is_empty() {
+        // A set that is all constant part has no lobes to move: nothing flows, and
+        // `along_edge` fades the other side's lobes in place.
+        return Ok(Plan {
+            n: a.len(),
+            m: b.len(),
+            flows: Vec::new(),
+            cost: 0.0,
+        });
+    }
     let sa: Vec<f64> = a.iter().map(|l| l.volume()).collect();
     let sb: Vec<f64> = b.iter().map(|l| l.volume()).collect();
     let (na, nb) = if weight > 0.0 {
@@ -141,6 +151,20 @@ pub fn plan_between_weighted(
         }
     }
     transport::solve(&sa, &sb, &c)
+}
+
+/// The vertices' own lobes, each scaled by its vertex's weight, without displacement: the
+/// blend where some vertex has no lobes (nothing to transport to or from).
+fn faded(sets: &[(&LobeSet, f64)]) -> Vec<Lobe> {
+    sets.iter()
+        .filter(|(_, w)| *w > 0.0)
+        .flat_map(|(s, w)| {
+            s.lobes.iter().map(move |l| Lobe {
+                peak: l.peak * w,
+                ..*l
+            })
+        })
+        .collect()
 }
 
 /// Weighted spherical mean (Karcher mean) of unit vectors; exact slerp for two.
@@ -172,6 +196,9 @@ fn spherical_mean(ds: &[DVec3], ws: &[f64]) -> DVec3 {
 
 /// Lobes displaced between two lobe sets at fraction `t`.
 fn along_edge(a: &LobeSet, b: &LobeSet, plan: &Plan, t: f64) -> Vec<Lobe> {
+    if a.lobes.is_empty() || b.lobes.is_empty() {
+        return faded(&[(a, 1.0 - t), (b, t)]);
+    }
     let total = (1.0 - t) * a.volume() + t * b.volume();
     plan.flows
         .iter()
@@ -199,7 +226,7 @@ impl ComponentModel {
         // Sets without any lobe (nothing measured above zero) carry no mass to move; keep them
         // as zero-volume vertices by giving them one empty-volume lobe would break the plan,
         // so drop them unless every set is empty.
-        vertices.retain(|v| v.volume() > 0.0);
+        vertices.retain(|v| v.volume() > 0.0 || v.diffuse > 0.0);
         if vertices.is_empty() {
             return Err(mesh_err(
                 "no incident direction has positive measured values".into(),
@@ -261,6 +288,7 @@ impl ComponentModel {
                     peaks: 0,
                     error: nearest.error,
                     floor: nearest.floor,
+                    diffuse: nearest.diffuse,
                 };
                 vertices.insert(0, normal);
                 synthesised_normal = true;
@@ -369,6 +397,25 @@ impl ComponentModel {
         lobes
     }
 
+    /// The constant BSDF part at a canonical-frame incident direction: the vertices' own
+    /// blended with the location's weights (the weights the lobes' totals blend with).
+    pub fn diffuse_at(&self, incident: Dir) -> f64 {
+        let (loc, _) = self.locate(incident);
+        let w = &loc.weights;
+        match w.len() {
+            0 => 0.0,
+            2 if !self.plans.contains_key(&(w[0].0, w[1].0)) => {
+                self.vertices[if w[0].1 >= w[1].1 { w[0].0 } else { w[1].0 }].diffuse
+            }
+            3 if !(self.plans.contains_key(&(w[0].0, w[1].0))
+                && self.plans.contains_key(&(w[0].0, w[2].0))) =>
+            {
+                self.vertices[w[0].0].diffuse
+            }
+            _ => w.iter().map(|&(k, x)| x * self.vertices[k].diffuse).sum(),
+        }
+    }
+
     /// Interpolated lobes at mesh location `loc` (data frame).
     pub fn lobes_at_location(&self, loc: &Location) -> Vec<Lobe> {
         let w = &loc.weights;
@@ -398,6 +445,9 @@ impl ComponentModel {
             &self.vertices[b.0],
             &self.vertices[c.0],
         );
+        if va.lobes.is_empty() || vb.lobes.is_empty() || vc.lobes.is_empty() {
+            return faded(&[(va, a.1), (vb, b.1), (vc, c.1)]);
+        }
         let total = a.1 * va.volume() + b.1 * vb.volume() + c.1 * vc.volume();
         // Flows of each plan grouped by source lobe (plans are row-major, so contiguous).
         let mut by_source_ac: Vec<Vec<(usize, f64)>> = vec![Vec::new(); va.lobes.len()];
@@ -492,6 +542,8 @@ const CUTOFF: f64 = -20.0;
 #[derive(Debug)]
 pub struct LobeField {
     pub lobes: Vec<Lobe>,
+    /// Constant BSDF part (1/sr), added to the lobes (see [`LobeSet::diffuse`]).
+    pub diffuse: f64,
     zsign: f64,
     buckets: Vec<Vec<u32>>,
     /// Sum of the broad lobes at the table nodes (row-major, y slowest), if tabulated.
@@ -548,12 +600,19 @@ fn catmull_rom(t: f64) -> [f64; 4] {
 }
 
 impl LobeField {
+    /// The field of `lobes` alone.
     pub fn new(lobes: Vec<Lobe>) -> LobeField {
+        LobeField::with_diffuse(lobes, 0.0)
+    }
+
+    /// The field of `lobes` plus a constant BSDF `diffuse`.
+    pub fn with_diffuse(lobes: Vec<Lobe>, diffuse: f64) -> LobeField {
         let up = lobes.iter().filter(|l| l.dir.z() >= 0.0).count();
         let zsign = if 2 * up >= lobes.len() { 1.0 } else { -1.0 };
         if lobes.len() < 48 {
             return LobeField {
                 lobes,
+                diffuse,
                 zsign,
                 buckets: Vec::new(),
                 table: Vec::new(),
@@ -637,6 +696,7 @@ impl LobeField {
         }
         LobeField {
             lobes,
+            diffuse,
             zsign,
             buckets,
             table,
@@ -686,8 +746,13 @@ impl LobeField {
         s
     }
 
-    /// DSF toward `w`.
+    /// DSF toward `w`: the lobes and the constant part.
     pub fn dsf(&self, w: DVec3) -> f64 {
+        self.lobe_dsf(w) + self.diffuse * lobes::dsf_weight(w.z)
+    }
+
+    /// DSF of the lobes alone toward `w`.
+    fn lobe_dsf(&self, w: DVec3) -> f64 {
         if self.buckets.is_empty() || w.z * self.zsign < 0.0 {
             return lobes::dsf(&self.lobes, w);
         }
@@ -754,8 +819,8 @@ impl WardModel {
         }) {
             return hit;
         }
-        let lobes = match self.component(c) {
-            None => Vec::new(),
+        let (lobes, diffuse) = match self.component(c) {
+            None => (Vec::new(), 0.0),
             Some(m) => {
                 let canon = super::uncanonical_dir(incident, c.source);
                 let mut l = m.lobes_at(canon);
@@ -764,10 +829,10 @@ impl WardModel {
                         x.dir = x.dir.flipped_z();
                     }
                 }
-                l
+                (l, m.diffuse_at(canon))
             }
         };
-        let lobes = Arc::new(LobeField::new(lobes));
+        let lobes = Arc::new(LobeField::with_diffuse(lobes, diffuse));
         CACHE.with(|cache| {
             let mut cache = cache.borrow_mut();
             if cache.len() >= 8 {

@@ -214,10 +214,21 @@ pub fn dsf(lobes: &[Lobe], w: DVec3) -> f64 {
     lobes.iter().map(|l| l.value(w)).sum()
 }
 
-/// RADIANCE's DSF to BSDF division, regularised at grazing angles (REFERENCE §5).
+/// The factor between BSDF and DSF toward a direction of height `z`: `0.98 |z| + 0.02`,
+/// RADIANCE's regularised cosine (REFERENCE §5). Samples are multiplied by it before the
+/// lobes are fitted and the lobes' sum is divided by it, so the two conversions cancel
+/// exactly: with the plain cosine on one side and the regularised one on the other, a
+/// Lambertian came back 17% low at 85 degrees, and dividing by the plain cosine would turn
+/// the lobes' small errors near the horizon into large ones.
+#[inline]
+pub fn dsf_weight(z: f64) -> f64 {
+    0.98 * z.abs() + 0.02
+}
+
+/// DSF to BSDF (the inverse of multiplying a BSDF by [`dsf_weight`]).
 #[inline]
 pub fn dsf_to_bsdf(dsf: f64, w: DVec3) -> f64 {
-    dsf / (0.98 * w.z.abs() + 0.02)
+    dsf / dsf_weight(w.z)
 }
 
 /// How to fit lobes; the defaults suit pgII scans (paths ~3 degrees apart).
@@ -278,6 +289,10 @@ pub struct FitError {
     pub rel_rms: f64,
     /// Solid-angle weighted RMS of ln((m + f) / (d + f)) over samples with d > 0, f the floor.
     pub log_rms: f64,
+    /// The background lobes against what they represent (the cell means left after the
+    /// peaks and the constant part), relative to the RMS of the set's own cell means: zero
+    /// when the peaks and the constant part explain the data.
+    pub background_rel_rms: f64,
     /// Measured hemispherical integral of the DSF (grid estimate).
     pub measured_integral: f64,
     /// Sum of the lobes' volumes.
@@ -298,6 +313,12 @@ pub struct LobeSet {
     /// full percentile sits at the diffuse level of a matte sample, where `max(model, floor)`
     /// would clip the lobes' ripples and bias hemispherical integrals upward.
     pub floor: f64,
+    /// Constant (Lambertian) part of the BSDF, 1/sr: the level the measured values do not
+    /// go below. It is held as a number, not as lobes, because a sum of Gaussian lobes is a
+    /// poor constant: a Lambertian made of background blocks came back 9% low near the normal
+    /// and up to 30% high toward the horizon. It is interpolated linearly between incident
+    /// directions, with the same weights as the lobes' totals.
+    pub diffuse: f64,
 }
 
 impl LobeSet {
@@ -364,7 +385,7 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
             });
         }
         pts.push(w);
-        vals.push(s.value * w.z.abs());
+        vals.push(s.value * dsf_weight(w.z));
     }
     let floor = floor_of(set);
 
@@ -458,7 +479,14 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
     }
     let peaks = lobes.len();
 
-    // 2. Background on the grid.
+    // 2. The constant part, then the background on the grid.
+    let diffuse = diffuse_level(&pts, &resid, &cells, n * n);
+    if diffuse > 0.0 {
+        resid
+            .par_iter_mut()
+            .zip(pts.par_iter())
+            .for_each(|(r, &w)| *r -= diffuse * dsf_weight(w.z));
+    }
     let mut sum = vec![0.0f64; n * n];
     let mut sum2 = vec![0.0f64; n * n];
     for (&c, &r) in cells.iter().zip(&resid) {
@@ -503,11 +531,22 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
     let known: Vec<bool> = mean.iter().map(|m| m.is_some()).collect();
     let zsign = detector_sign;
     let mut tol = opts.merge_tolerance;
-    let mut leaves = quadtree_leaves(&bg, &se, &known, n, tol);
+    let under: Vec<f64> = (0..n * n)
+        .map(|c| {
+            let w = from_square(
+                ((c % n) as f64 + 0.5) / n as f64,
+                ((c / n) as f64 + 0.5) / n as f64,
+                zsign,
+            );
+            diffuse * dsf_weight(w.z)
+        })
+        .collect();
+    let mut leaves = quadtree_leaves(&bg, &se, &known, &under, n, tol);
     while leaves.len() > opts.max_background.max(1) && tol < 100.0 {
         tol *= 1.5;
-        leaves = quadtree_leaves(&bg, &se, &known, n, tol);
+        leaves = quadtree_leaves(&bg, &se, &known, &under, n, tol);
     }
+    let mut background: Vec<Lobe> = Vec::with_capacity(leaves.len());
     for (x0, y0, size) in leaves {
         let mut vol = 0.0;
         let mut centroid = DVec3::ZERO;
@@ -525,7 +564,8 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
                 }
             }
         }
-        if vol <= 0.0 {
+        // Rounding residue (what is left of a set the constant part explains) is no lobe.
+        if vol <= 1e-9 * measured_integral {
             continue;
         }
         let Some(dir) = Dir::new(centroid) else {
@@ -539,31 +579,24 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
         // 0.089 / 0.075 at 0.7, 0.080 / 0.067 at 0.55; the aniso case 0.069 / 0.079 and
         // 0.058 / 0.079; the film unchanged.
         let r2 = (BACKGROUND_SIGMA * width).powi(2);
-        lobes.push(Lobe::from_volume(dir, r2, vol));
+        background.push(Lobe::from_volume(dir, r2, vol));
     }
+    let targets = background_targets(&bg, &mean, &cells, &pts, n, zsign);
+    refit_background(&mut background, &targets);
+    let background_rel_rms = background_error(&background, &targets, &cells, &vals);
+    lobes.extend(background);
 
     // 3. Per-incident error, with solid-angle weights 1 / (samples in the cell).
     // Through the bucketed field the interpolated sets use (the broad lobes tabulated, ~1e-3
     // of their sum): the error report needs no more, and a plain sum over every lobe at
     // every sample was a sixth of the fit.
-    let field = LobeField::new(lobes);
-    let model: Vec<f64> = pts.par_iter().map(|&w| field.dsf(w)).collect();
+    let field = LobeField::with_diffuse(lobes, diffuse);
+    let (rel_rms, log_rms) = weighted_error(&pts, &vals, &cells, &count, floor, |w| field.dsf(w));
     let lobes = field.lobes;
-    let (mut num, mut den, mut lsum, mut lw) = (0.0, 0.0, 0.0, 0.0);
-    for i in 0..pts.len() {
-        let w = 1.0 / count[cells[i]] as f64;
-        let (m, d) = (model[i], vals[i]);
-        num += w * (m - d).powi(2);
-        den += w * d * d;
-        if d > 0.0 {
-            let f = floor * pts[i].z.abs();
-            lsum += w * ((m + f) / (d + f)).ln().powi(2);
-            lw += w;
-        }
-    }
     let error = FitError {
-        rel_rms: if den > 0.0 { (num / den).sqrt() } else { 0.0 },
-        log_rms: if lw > 0.0 { (lsum / lw).sqrt() } else { 0.0 },
+        rel_rms,
+        log_rms,
+        background_rel_rms,
         measured_integral,
         model_volume: lobes.iter().map(|l| l.volume()).sum(),
     };
@@ -574,7 +607,260 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
         peaks,
         error,
         floor,
+        diffuse,
     })
+}
+
+/// Relative and log RMS of a model DSF against a set's values `vals` at `pts`, each sample
+/// weighted by the solid angle it stands for (1 / the samples in its grid cell):
+/// `sqrt(sum w (m - d)^2 / sum w d^2)` and the RMS of `ln((m + f) / (d + f))` over samples
+/// with `d > 0`, `f` the floor as a DSF.
+fn weighted_error(
+    pts: &[DVec3],
+    vals: &[f64],
+    cells: &[usize],
+    count: &[usize],
+    floor: f64,
+    model: impl Fn(DVec3) -> f64 + Sync,
+) -> (f64, f64) {
+    let model: Vec<f64> = pts.par_iter().map(|&w| model(w)).collect();
+    let (mut num, mut den, mut lsum, mut lw) = (0.0, 0.0, 0.0, 0.0);
+    for i in 0..pts.len() {
+        let w = 1.0 / count[cells[i]].max(1) as f64;
+        let (m, d) = (model[i], vals[i]);
+        num += w * (m - d).powi(2);
+        den += w * d * d;
+        if d > 0.0 {
+            let f = floor * dsf_weight(pts[i].z);
+            lsum += w * ((m + f) / (d + f)).ln().powi(2);
+            lw += w;
+        }
+    }
+    (
+        if den > 0.0 { (num / den).sqrt() } else { 0.0 },
+        if lw > 0.0 { (lsum / lw).sqrt() } else { 0.0 },
+    )
+}
+
+/// A set's samples prepared as the lobe fit sees them: directions, DSF values, grid cells
+/// and samples per cell.
+pub(crate) struct Prepared {
+    pts: Vec<DVec3>,
+    vals: Vec<f64>,
+    cells: Vec<usize>,
+    count: Vec<usize>,
+    floor: f64,
+}
+
+impl Prepared {
+    /// `set` on a `background_res` grid; samples on the wrong side or not finite are left
+    /// out (the fit refuses them; this only scores).
+    pub(crate) fn new(set: &IncidentSet, background_res: usize) -> Prepared {
+        let detector_sign = set.component.detector().sign();
+        let n = background_res.max(4);
+        let mut pts = Vec::with_capacity(set.samples.len());
+        let mut vals = Vec::with_capacity(set.samples.len());
+        let mut cells = Vec::with_capacity(set.samples.len());
+        let mut count = vec![0usize; n * n];
+        for s in &set.samples {
+            let w = s.outgoing.vec();
+            if !s.value.is_finite() || w.z * detector_sign < 0.0 {
+                continue;
+            }
+            let (sx, sy) = to_square(w);
+            let ix = ((sx * n as f64) as usize).min(n - 1);
+            let iy = ((sy * n as f64) as usize).min(n - 1);
+            pts.push(w);
+            vals.push(s.value * dsf_weight(w.z));
+            cells.push(iy * n + ix);
+            count[iy * n + ix] += 1;
+        }
+        Prepared {
+            pts,
+            vals,
+            cells,
+            count,
+            floor: floor_of(set),
+        }
+    }
+
+    /// Relative and log RMS of `field` against these samples (as [`FitError`]'s).
+    pub(crate) fn error(&self, field: &LobeField) -> (f64, f64) {
+        weighted_error(
+            &self.pts,
+            &self.vals,
+            &self.cells,
+            &self.count,
+            self.floor,
+            |w| field.dsf(w),
+        )
+    }
+}
+
+/// RMS misfit of the background lobes at their targets, relative to the RMS of the set's
+/// cell means (see [`FitError::background_rel_rms`]).
+fn background_error(
+    background: &[Lobe],
+    targets: &[(DVec3, f64, f64)],
+    cells: &[usize],
+    vals: &[f64],
+) -> f64 {
+    let ncell = cells.iter().copied().max().map_or(0, |c| c + 1);
+    let mut sum = vec![0.0f64; ncell];
+    let mut count = vec![0usize; ncell];
+    for (&c, &v) in cells.iter().zip(vals) {
+        sum[c] += v;
+        count[c] += 1;
+    }
+    let scale2: f64 = sum
+        .iter()
+        .zip(&count)
+        .filter(|(_, &k)| k > 0)
+        .map(|(s, &k)| (s / k as f64).powi(2))
+        .sum::<f64>();
+    let misfit2: f64 = targets
+        .iter()
+        .filter(|t| t.2 >= 1.0)
+        .map(|&(w, y, _)| (dsf(background, w) - y).powi(2))
+        .sum();
+    if scale2 > 0.0 {
+        (misfit2 / scale2).sqrt()
+    } else {
+        0.0
+    }
+}
+
+/// Share of the grid cells (lowest first) whose mean sets the constant level.
+const DIFFUSE_PERCENTILE: f64 = 0.02;
+
+/// Outgoing theta beyond which cells do not take part in the constant level: grazing
+/// values carry the most noise once divided by the cosine.
+const DIFFUSE_MAX_THETA_DEG: f64 = 80.0;
+
+/// The constant BSDF level below what remains after the peaks (`resid`, DSF): the
+/// [`DIFFUSE_PERCENTILE`] point of the grid cells' mean BSDF, over cells with at least
+/// three samples within [`DIFFUSE_MAX_THETA_DEG`]. Cell means average the noise, so the
+/// level is not pulled down by single negative samples; zero when the cells' low end is at
+/// or below zero.
+fn diffuse_level(pts: &[DVec3], resid: &[f64], cells: &[usize], ncells: usize) -> f64 {
+    let zmin = DIFFUSE_MAX_THETA_DEG.to_radians().cos();
+    let mut sum = vec![0.0f64; ncells];
+    let mut count = vec![0usize; ncells];
+    for ((w, &r), &c) in pts.iter().zip(resid).zip(cells) {
+        if w.z.abs() >= zmin {
+            sum[c] += r / dsf_weight(w.z);
+            count[c] += 1;
+        }
+    }
+    let mut means: Vec<f64> = sum
+        .iter()
+        .zip(&count)
+        .filter(|(_, &k)| k >= 3)
+        .map(|(s, &k)| s / k as f64)
+        .collect();
+    if means.len() < 8 {
+        return 0.0;
+    }
+    let k = ((means.len() as f64 * DIFFUSE_PERCENTILE) as usize).min(means.len() - 1);
+    means.select_nth_unstable_by(k, |a, b| a.total_cmp(b));
+    let level = means[k];
+    if level.is_finite() && level > 0.0 {
+        level
+    } else {
+        0.0
+    }
+}
+
+/// Where and how much the background lobes must match: one target per grid cell with a
+/// value, at the mean direction of the cell's samples (the point whose value the cell mean
+/// estimates; pgII rings cross a cell off its centre), or at the cell centre for a cell
+/// filled from its neighbours, which counts a quarter as much.
+fn background_targets(
+    bg: &[f64],
+    mean: &[Option<f64>],
+    cells: &[usize],
+    pts: &[DVec3],
+    n: usize,
+    zsign: f64,
+) -> Vec<(DVec3, f64, f64)> {
+    let mut centroid = vec![DVec3::ZERO; n * n];
+    for (&c, &w) in cells.iter().zip(pts) {
+        centroid[c] += w;
+    }
+    (0..n * n)
+        .filter(|&c| mean[c].is_some())
+        .map(|c| match centroid[c].try_normalize() {
+            Some(w) => (w, bg[c], 1.0),
+            None => {
+                let (ix, iy) = (c % n, c / n);
+                let w = from_square(
+                    (ix as f64 + 0.5) / n as f64,
+                    (iy as f64 + 0.5) / n as f64,
+                    zsign,
+                );
+                (w, bg[c], 0.25)
+            }
+        })
+        .collect()
+}
+
+/// Refits the background lobes' heights by non-negative least squares so that their sum
+/// matches the residual's cell means (`targets`: direction, value, weight; every cell has
+/// the same solid angle).
+///
+/// Each block's lobe starts with exactly the block's integral, but a sum of Gaussians with
+/// those heights is a blurred copy of the background, not the background: where blocks of
+/// different sizes meet, near the horizon (where half of a lobe's mass is cut off and the
+/// rest is raised to keep its volume), and on a sloped plateau. A pure Lambertian came back
+/// 9% low near the normal and up to 30% high toward the horizon. Matching the values
+/// (RADIANCE's `make_rbfrep` iterates toward the same end) removes that bias; the
+/// integral then follows from the values. The moment-matched heights stay when the
+/// system cannot be solved.
+fn refit_background(lobes: &mut Vec<Lobe>, targets: &[(DVec3, f64, f64)]) {
+    let k = lobes.len();
+    if k == 0 || targets.len() < k {
+        return;
+    }
+    let mut g = nalgebra::DMatrix::<f64>::zeros(k, k);
+    let mut b = nalgebra::DVector::<f64>::zeros(k);
+    let mut row = vec![0.0f64; k];
+    for &(w, y, wt) in targets {
+        for (j, l) in lobes.iter().enumerate() {
+            let e = (l.dir.vec().dot(w) - 1.0) / l.r2;
+            row[j] = if e > -40.0 { fast_exp(e.min(0.0)) } else { 0.0 };
+        }
+        for i in 0..k {
+            if row[i] == 0.0 {
+                continue;
+            }
+            b[i] += wt * row[i] * y;
+            for j in i..k {
+                g[(i, j)] += wt * row[i] * row[j];
+            }
+        }
+    }
+    for i in 0..k {
+        for j in 0..i {
+            g[(i, j)] = g[(j, i)];
+        }
+    }
+    // A light pull toward the moment-matched heights keeps neighbouring lobes from trading
+    // height where the targets cannot tell them apart (as many lobes as cells).
+    for i in 0..k {
+        let pull = BACKGROUND_RIDGE * g[(i, i)];
+        g[(i, i)] += pull;
+        b[i] += pull * lobes[i].peak;
+    }
+    let Some(x) = nnls_gram(&g, &b) else {
+        return;
+    };
+    if x.iter().any(|v| !v.is_finite()) {
+        return;
+    }
+    for (l, &h) in lobes.iter_mut().zip(&x) {
+        l.peak = h;
+    }
+    lobes.retain(|l| l.peak > 0.0);
 }
 
 /// An elongated peak as a chain of isotropic lobes, when that fits clearly better than the
@@ -703,6 +989,10 @@ fn elongate(pts: &[DVec3], resid: &[f64], lobe: &Lobe, b: f64, min_r2: f64) -> O
         .collect();
     (!chain.is_empty()).then_some(chain)
 }
+
+/// Weight of the pull toward the moment-matched heights in [`refit_background`], relative
+/// to each lobe's own term of the normal equations.
+const BACKGROUND_RIDGE: f64 = 0.05;
 
 /// Background lobe sigma as a fraction of its quadtree block's width (see `fit_lobes`).
 const BACKGROUND_SIGMA: f64 = 0.55;
@@ -908,14 +1198,14 @@ fn fit_tails(
                 for (r, &w) in chunk.iter().enumerate() {
                     let k = si * SPAN + bi * BLOCK + r;
                     let (y, cell) = (vals[k], cells[k]);
-                    let scale = y.max(0.0) + eps * w.z.abs();
+                    let scale = y.max(0.0) + eps * dsf_weight(w.z);
                     let wt = (1.0 / (scale * scale) + abs_w) / count[cell].max(1) as f64;
                     let sq = wt.sqrt();
                     for (j, (d, inv_r2)) in columns.iter().enumerate() {
                         let e = (d.dot(w) - 1.0) * inv_r2;
                         a[(r, j)] = if e > -40.0 { sq * fast_exp(e) } else { 0.0 };
                     }
-                    a[(r, m - 1)] = sq * w.z.abs();
+                    a[(r, m - 1)] = sq * dsf_weight(w.z);
                     ys[r] = sq * y;
                     c += wt * y * y;
                 }
@@ -1118,11 +1408,15 @@ fn inpaint(mean: &mut [Option<f64>], n: usize, passes: usize) {
 /// Leaves `(x0, y0, size)` of a quadtree over the `n x n` grid: 2x2 blocks of equal-size leaves
 /// merge while their values agree within `tol` of their mean plus three standard errors (so
 /// noise alone does not keep blocks apart) plus a small absolute allowance (so near-zero
-/// regions merge), up to 8x8 cells.
+/// regions merge), up to 8x8 cells. `base` is what lies under `v` in each cell (the constant
+/// part, as a DSF): `tol` is relative to the whole value, `v + base`, because that is what
+/// the model's relative error is measured against; a small sheen on a bright diffuse body
+/// needs no more blocks than the sheen alone on a dark one.
 fn quadtree_leaves(
     v: &[f64],
     se: &[f64],
     known: &[bool],
+    base: &[f64],
     n: usize,
     tol: f64,
 ) -> Vec<(usize, usize, usize)> {
@@ -1130,8 +1424,9 @@ fn quadtree_leaves(
     let abs_tol = 1e-3 * vmax;
     // Level 0: each cell is a leaf with its own value and standard error.
     let mut size = 1;
-    let mut level: Vec<Option<(f64, f64, bool)>> =
-        (0..n * n).map(|c| Some((v[c], se[c], known[c]))).collect();
+    let mut level: Vec<Option<(f64, f64, bool, f64)>> = (0..n * n)
+        .map(|c| Some((v[c], se[c], known[c], base[c])))
+        .collect();
     let mut leaves = Vec::new();
     let mut side = n;
     while side > 1 && size < 8 {
@@ -1145,20 +1440,21 @@ fn quadtree_leaves(
                     level[(2 * by + 1) * side + 2 * bx],
                     level[(2 * by + 1) * side + 2 * bx + 1],
                 ];
-                let merged = if kids.iter().all(|k| matches!(k, Some((_, _, true)))) {
+                let merged = if kids.iter().all(|k| matches!(k, Some((_, _, true, _)))) {
                     let vs: Vec<(f64, f64)> = kids.iter().flatten().map(|k| (k.0, k.1)).collect();
+                    let under = kids.iter().flatten().map(|k| k.3).sum::<f64>() / 4.0;
                     let mx = vs.iter().map(|x| x.0).fold(f64::MIN, f64::max);
                     let mn = vs.iter().map(|x| x.0).fold(f64::MAX, f64::min);
                     let mean = vs.iter().map(|x| x.0).sum::<f64>() / 4.0;
                     let worst_se = vs.iter().map(|x| x.1).fold(0.0, f64::max);
                     let block_se = (vs.iter().map(|x| x.1 * x.1).sum::<f64>()).sqrt() / 4.0;
-                    (mx - mn <= tol * mean.abs() + 3.0 * worst_se + abs_tol)
-                        .then_some((mean, block_se))
+                    (mx - mn <= tol * (mean.abs() + under) + 3.0 * worst_se + abs_tol)
+                        .then_some((mean, block_se, under))
                 } else {
                     None
                 };
                 match merged {
-                    Some((m, e)) => next[by * half + bx] = Some((m, e, true)),
+                    Some((m, e, u)) => next[by * half + bx] = Some((m, e, true, u)),
                     None => {
                         for (q, k) in kids.iter().enumerate() {
                             if k.is_some() {
@@ -1563,7 +1859,7 @@ mod tests {
         let n = 16;
         let v = vec![1.0; n * n];
         let k = vec![true; n * n];
-        let leaves = quadtree_leaves(&v, &vec![0.0; n * n], &k, n, 0.1);
+        let leaves = quadtree_leaves(&v, &vec![0.0; n * n], &k, &vec![0.0; n * n], n, 0.1);
         assert_eq!(leaves.len(), 4);
         let area: usize = leaves.iter().map(|l| l.2 * l.2).sum();
         assert_eq!(area, n * n);

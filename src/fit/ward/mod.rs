@@ -68,6 +68,16 @@ pub struct WardOptions {
     /// Weight of the image-neighbourhood term in the transport costs (REFERENCE §5; RADIANCE
     /// uses 0.1); 0 leaves costs at `angle^2 + (r_i - r_j)^2`.
     pub neighbourhood_cost: f64,
+    /// Leave-one-out interpolation errors for anisotropic data too (every interior vertex
+    /// costs one more mesh and transport); isotropic chains always get them.
+    pub leave_one_out: bool,
+}
+
+/// A stage's error against the measured samples of one incident direction.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct StageError {
+    pub rel_rms: f64,
+    pub log_rms: f64,
 }
 
 /// Fit quality of one incident direction.
@@ -83,6 +93,16 @@ pub struct IncidentReport {
     pub log_rms: f64,
     pub measured_integral: f64,
     pub model_volume: f64,
+    /// The background lobes against the cell means they stand for (relative to the set's
+    /// RMS cell mean): zero when peaks and the constant part explain the data.
+    pub background_rel_rms: f64,
+    /// Constant (Lambertian) BSDF part, 1/sr.
+    pub diffuse: f64,
+    /// This incidence predicted from the others (the vertex left out of the mesh), against
+    /// its own samples: the interpolation error at an unmeasured incidence. `None` at the
+    /// ends of the measured range (that would be extrapolation) and, unless asked for, on
+    /// anisotropic meshes.
+    pub interpolation: Option<StageError>,
 }
 
 /// What the route did and how long each stage took.
@@ -122,7 +142,8 @@ pub fn fit(sets: &[IncidentSet], opts: &WardOptions) -> Result<(WardModel, FitRe
             .collect();
         let fitted = fitted?;
         report.seconds_lobes += t0.elapsed().as_secs_f64();
-        for (ls, s) in fitted.iter().zip(&group) {
+        let loo = leave_one_out(component, &fitted, &group, opts);
+        for ((ls, s), interpolation) in fitted.iter().zip(&group).zip(loo) {
             let a = uncanonical_dir(ls.incident, component.source).angles();
             report.per_incident.push(IncidentReport {
                 component: component.name(),
@@ -135,6 +156,9 @@ pub fn fit(sets: &[IncidentSet], opts: &WardOptions) -> Result<(WardModel, FitRe
                 log_rms: ls.error.log_rms,
                 measured_integral: ls.error.measured_integral,
                 model_volume: ls.error.model_volume,
+                background_rel_rms: ls.error.background_rel_rms,
+                diffuse: ls.diffuse,
+                interpolation,
             });
             report.lobes += ls.lobes.len();
         }
@@ -154,6 +178,72 @@ pub fn fit(sets: &[IncidentSet], opts: &WardOptions) -> Result<(WardModel, FitRe
         models.push(cm);
     }
     Ok((WardModel::new(models), report))
+}
+
+/// Each interior incidence predicted by the mesh of the others and scored against its own
+/// samples. Isotropic chains always (a few small transports each); other meshes only with
+/// [`WardOptions::leave_one_out`].
+fn leave_one_out(
+    component: Component,
+    fitted: &[LobeSet],
+    group: &[IncidentSet],
+    opts: &WardOptions,
+) -> Vec<Option<StageError>> {
+    let n = fitted.len();
+    let dirs: Vec<crate::bsdf::Dir> = fitted.iter().map(|v| v.incident).collect();
+    let isotropic =
+        opts.symmetry.unwrap_or_else(|| Symmetry::detect(&dirs).0) == Symmetry::Isotropic;
+    if n < 3 || !(isotropic || opts.leave_one_out) {
+        return vec![None; n];
+    }
+    let theta: Vec<f64> = dirs.iter().map(|d| d.z().clamp(-1.0, 1.0).acos()).collect();
+    let lo = theta.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = theta.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    (0..n)
+        .into_par_iter()
+        .map(|k| {
+            if theta[k] <= lo + 1e-9 || theta[k] >= hi - 1e-9 {
+                return None;
+            }
+            // On a chain only the edge that spans the gap changes: its two ends are all the
+            // interpolation at theta_k needs, so one transport stands in for a whole mesh.
+            let rest: Vec<LobeSet> = if isotropic {
+                let below = (0..n)
+                    .filter(|&j| theta[j] < theta[k] - 1e-9)
+                    .max_by(|&a, &b| theta[a].total_cmp(&theta[b]))?;
+                let above = (0..n)
+                    .filter(|&j| theta[j] > theta[k] + 1e-9)
+                    .min_by(|&a, &b| theta[a].total_cmp(&theta[b]))?;
+                vec![fitted[below].clone(), fitted[above].clone()]
+            } else {
+                fitted
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| *j != k)
+                    .map(|(_, v)| v.clone())
+                    .collect()
+            };
+            let symmetry = if isotropic {
+                Some(Symmetry::Isotropic)
+            } else {
+                opts.symmetry
+            };
+            let mut scratch = FitReport::default();
+            let cm = interp::ComponentModel::build(
+                component,
+                rest,
+                symmetry,
+                opts.neighbourhood_cost,
+                &mut scratch,
+            )
+            .ok()?;
+            let inc = group[k].incident;
+            let field = interp::LobeField::with_diffuse(cm.lobes_at(inc), cm.diffuse_at(inc));
+            let (rel_rms, log_rms) =
+                lobes::Prepared::new(&group[k], opts.lobes.background_res).error(&field);
+            Some(StageError { rel_rms, log_rms })
+        })
+        .collect()
 }
 
 /// Moves a set whose source is on the back into the front frame (z negated on every vector),
