@@ -8,7 +8,7 @@ use goniod::bsdf::walter::{WalterModel, WalterParams};
 use goniod::bsdf::{Angles, Bsdf, Component, Dir, Hemisphere, Side};
 use goniod::fit::metrics;
 use goniod::fit::ward::synth::{scan, ScanPlan};
-use goniod::fit::ward::{fit, output, WardOptions};
+use goniod::fit::ward::{fit, output, LeaveOneOut, WardOptions};
 use goniod::formats::pabopto::{self, WriteHeader};
 use goniod::formats::xml::Metadata;
 
@@ -90,7 +90,11 @@ fn a_matte_surface_with_a_sheen_comes_back_within_three_percent() {
 #[test]
 fn every_stage_of_a_lambertian_is_exact() {
     let truth = material(0.75, 0.0);
-    let (_, report) = fit(&scans(&truth, 0.0), &WardOptions::default()).unwrap();
+    let opts = WardOptions {
+        leave_one_out: LeaveOneOut::Chains,
+        ..WardOptions::default()
+    };
+    let (_, report) = fit(&scans(&truth, 0.0), &opts).unwrap();
     assert_eq!(report.per_incident.len(), MEASURED.len());
     for r in &report.per_incident {
         assert!(r.rel_rms < 1e-9 && r.log_rms < 1e-9, "lobe fit {r:?}");
@@ -119,7 +123,15 @@ fn stage_errors_point_at_the_stage_that_fails() {
     // background carries something and its error is reported; leaving an incidence out
     // costs more than fitting it.
     let truth = material(0.5, 0.3);
-    let (_, report) = fit(&scans(&truth, 0.0), &WardOptions::default()).unwrap();
+    let opts = WardOptions {
+        leave_one_out: LeaveOneOut::Chains,
+        ..WardOptions::default()
+    };
+    let (_, report) = fit(&scans(&truth, 0.0), &opts).unwrap();
+    assert!(report
+        .per_incident
+        .iter()
+        .any(|r| r.interpolation.is_some()));
     for r in &report.per_incident {
         // The constant part is the BSDF's low end: the body plus the sheen's minimum.
         let body = 0.5 / std::f64::consts::PI;

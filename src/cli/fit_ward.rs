@@ -49,8 +49,8 @@ pub struct Args {
     /// Write a JSON summary (per-stage seconds, lobes, edges, XML bytes, per-incident errors).
     #[arg(long)]
     pub summary: Option<PathBuf>,
-    /// Also report leave-one-out interpolation errors on anisotropic data (one more mesh
-    /// and transport per measured incidence; isotropic data always gets them).
+    /// Report leave-one-out interpolation errors on anisotropic data too (one more mesh and
+    /// its transports per measured incidence; with --summary, isotropic data gets them).
     #[arg(long)]
     pub leave_one_out: bool,
     /// Apply pabopto2bsdf's -t flip to every file.
@@ -197,7 +197,14 @@ pub fn run(args: Args) -> Result<()> {
     let opts = WardOptions {
         symmetry,
         neighbourhood_cost: args.neighbourhood_cost,
-        leave_one_out: args.leave_one_out,
+        // The summary reports interpolation errors: cheap on chains, asked for elsewhere.
+        leave_one_out: if args.leave_one_out {
+            ward::LeaveOneOut::All
+        } else if args.summary.is_some() {
+            ward::LeaveOneOut::Chains
+        } else {
+            ward::LeaveOneOut::Off
+        },
         ..WardOptions::default()
     };
     let (model, report) = ward::fit(&sets, &opts)?;

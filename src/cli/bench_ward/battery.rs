@@ -139,23 +139,28 @@ pub fn run(args: Args) -> Result<()> {
 
         let goniod_xml = d.join("goniod.xml");
         let summary = d.join("goniod_summary.json");
-        let t = Instant::now();
-        let status = Command::new(&exe)
-            .args(["fit", "ward"])
-            .args(&files)
-            .arg("--out")
-            .arg(&goniod_xml)
-            .args(["--rank", &rank.to_string(), "--resolution"])
-            .arg(args.resolution.to_string())
-            .arg("--summary")
-            .arg(&summary)
-            .stdout(Stdio::null())
-            .status()
-            .context("cannot run goniod fit ward")?;
-        let goniod_s = t.elapsed().as_secs_f64();
-        if !status.success() {
-            bail!("{name}: goniod fit ward failed ({status})");
-        }
+        let fit = |extra: &[&std::ffi::OsStr]| -> Result<f64> {
+            let t = Instant::now();
+            let status = Command::new(&exe)
+                .args(["fit", "ward"])
+                .args(&files)
+                .arg("--out")
+                .arg(&goniod_xml)
+                .args(["--rank", &rank.to_string(), "--resolution"])
+                .arg(args.resolution.to_string())
+                .args(extra)
+                .stdout(Stdio::null())
+                .status()
+                .context("cannot run goniod fit ward")?;
+            if !status.success() {
+                bail!("{name}: goniod fit ward failed ({status})");
+            }
+            Ok(t.elapsed().as_secs_f64())
+        };
+        // Timed as a user runs it; then once more with the summary, whose stage errors
+        // (leave-one-out interpolation, the tree against the model) cost extra work.
+        let goniod_s = fit(&[])?;
+        fit(&["--summary".as_ref(), summary.as_os_str()])?;
         let mut goniod = score_file(&c, &goniod_xml)?;
         goniod.seconds = goniod_s;
         let stages = std::fs::read_to_string(&summary)

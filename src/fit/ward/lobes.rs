@@ -1015,32 +1015,40 @@ fn joint_amplitudes(pts: &[DVec3], vals: &[f64], lobes: &mut Vec<Lobe>) {
         .map(|l| (l.dir.vec(), (2.5 * l.r2.sqrt()).min(0.6).cos()))
         .collect();
     let dim = k + 3;
+    // The normal equations of every lobe at once; an inactive lobe's row and column are
+    // blanked in a copy (what leaving it out of each sample's row gives), so the samples are
+    // summed once rather than once per active-set step.
+    let mut full = nalgebra::DMatrix::<f64>::zeros(dim, dim);
+    let mut full_b = nalgebra::DVector::<f64>::zeros(dim);
+    let mut row = nalgebra::DVector::<f64>::zeros(dim);
+    let mut used = 0usize;
+    for (w, &y) in pts.iter().zip(vals) {
+        if !zones.iter().any(|(c, cz)| w.dot(*c) > *cz) {
+            continue;
+        }
+        for (j, l) in lobes.iter().enumerate() {
+            row[j] = l.value(*w) / l.peak;
+        }
+        row[k] = 1.0;
+        row[k + 1] = w.dot(e1);
+        row[k + 2] = w.dot(e2);
+        full.ger(1.0, &row, &row, 1.0);
+        full_b.axpy(y, &row, 1.0);
+        used += 1;
+    }
+    if used < dim * 4 {
+        return;
+    }
     let mut active: Vec<bool> = vec![true; k];
     for _ in 0..k {
-        let mut ata = nalgebra::DMatrix::<f64>::zeros(dim, dim);
-        let mut atb = nalgebra::DVector::<f64>::zeros(dim);
-        let mut row = nalgebra::DVector::<f64>::zeros(dim);
-        let mut used = 0usize;
-        for (w, &y) in pts.iter().zip(vals) {
-            if !zones.iter().any(|(c, cz)| w.dot(*c) > *cz) {
-                continue;
-            }
-            for (j, l) in lobes.iter().enumerate() {
-                row[j] = if active[j] { l.value(*w) / l.peak } else { 0.0 };
-            }
-            row[k] = 1.0;
-            row[k + 1] = w.dot(e1);
-            row[k + 2] = w.dot(e2);
-            ata += &row * row.transpose();
-            atb += &row * y;
-            used += 1;
-        }
-        if used < dim * 4 {
-            return;
-        }
+        let mut ata = full.clone();
+        let mut atb = full_b.clone();
         for j in 0..k {
             if !active[j] {
+                ata.row_mut(j).fill(0.0);
+                ata.column_mut(j).fill(0.0);
                 ata[(j, j)] = 1.0;
+                atb[j] = 0.0;
             }
         }
         let Some(x) = ata.clone().lu().solve(&atb) else {

@@ -68,9 +68,21 @@ pub struct WardOptions {
     /// Weight of the image-neighbourhood term in the transport costs (REFERENCE §5; RADIANCE
     /// uses 0.1); 0 leaves costs at `angle^2 + (r_i - r_j)^2`.
     pub neighbourhood_cost: f64,
-    /// Leave-one-out interpolation errors for anisotropic data too (every interior vertex
-    /// costs one more mesh and transport); isotropic chains always get them.
-    pub leave_one_out: bool,
+    /// Which incidences get a leave-one-out interpolation error.
+    pub leave_one_out: LeaveOneOut,
+}
+
+/// Which measured incidences are predicted from the others to report the interpolation
+/// error (see [`IncidentReport::interpolation`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub enum LeaveOneOut {
+    /// None: the fit alone.
+    #[default]
+    Off,
+    /// Interior incidences of isotropic chains: one transport each.
+    Chains,
+    /// Every interior incidence, anisotropic meshes too: one mesh and its transports each.
+    All,
 }
 
 /// A stage's error against the measured samples of one incident direction.
@@ -100,8 +112,8 @@ pub struct IncidentReport {
     pub diffuse: f64,
     /// This incidence predicted from the others (the vertex left out of the mesh), against
     /// its own samples: the interpolation error at an unmeasured incidence. `None` at the
-    /// ends of the measured range (that would be extrapolation) and, unless asked for, on
-    /// anisotropic meshes.
+    /// ends of the measured range (that would be extrapolation) and where
+    /// [`WardOptions::leave_one_out`] does not ask for it.
     pub interpolation: Option<StageError>,
 }
 
@@ -181,8 +193,7 @@ pub fn fit(sets: &[IncidentSet], opts: &WardOptions) -> Result<(WardModel, FitRe
 }
 
 /// Each interior incidence predicted by the mesh of the others and scored against its own
-/// samples. Isotropic chains always (a few small transports each); other meshes only with
-/// [`WardOptions::leave_one_out`].
+/// samples, as [`WardOptions::leave_one_out`] asks.
 fn leave_one_out(
     component: Component,
     fitted: &[LobeSet],
@@ -193,7 +204,12 @@ fn leave_one_out(
     let dirs: Vec<crate::bsdf::Dir> = fitted.iter().map(|v| v.incident).collect();
     let isotropic =
         opts.symmetry.unwrap_or_else(|| Symmetry::detect(&dirs).0) == Symmetry::Isotropic;
-    if n < 3 || !(isotropic || opts.leave_one_out) {
+    let wanted = match opts.leave_one_out {
+        LeaveOneOut::Off => false,
+        LeaveOneOut::Chains => isotropic,
+        LeaveOneOut::All => true,
+    };
+    if n < 3 || !wanted {
         return vec![None; n];
     }
     let theta: Vec<f64> = dirs.iter().map(|d| d.z().clamp(-1.0, 1.0).acos()).collect();
@@ -214,7 +230,17 @@ fn leave_one_out(
                 let above = (0..n)
                     .filter(|&j| theta[j] > theta[k] + 1e-9)
                     .min_by(|&a, &b| theta[a].total_cmp(&theta[b]))?;
-                vec![fitted[below].clone(), fitted[above].clone()]
+                // The lowest incidence too, where it is not `below`: without it a chain that
+                // does not reach the normal synthesises one (a transport between a set and
+                // its mirror image, the slowest kind).
+                let lowest = (0..n).min_by(|&a, &b| theta[a].total_cmp(&theta[b]))?;
+                let mut v = Vec::with_capacity(3);
+                if lowest != below && lowest != k {
+                    v.push(fitted[lowest].clone());
+                }
+                v.push(fitted[below].clone());
+                v.push(fitted[above].clone());
+                v
             } else {
                 fitted
                     .iter()
