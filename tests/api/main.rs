@@ -1,0 +1,18 @@
+//! The daemon and its HTTP API: a real `goniod serve` on loopback (or the router in process), the
+//! store under concurrent writers, the console in a browser.
+//!
+//! One test binary for the area (linking one executable instead of one per file); each
+//! module below was a test file of its own, and its tests keep their names under the module
+//! (`cargo test --test api MODULE::`).
+
+#[path = "../common/mod.rs"]
+mod common;
+
+mod console_browser;
+mod daemon;
+mod daemon_safety;
+mod duration_model;
+mod guard;
+mod inprocess;
+mod service;
+mod store_concurrency;
