@@ -225,12 +225,7 @@ impl Config {
         c.api.token = String::new();
         let text = serde_json::to_string(&c).unwrap_or_default();
         // FNV-1a 64: small, stable across builds and platforms.
-        let mut h: u64 = 0xcbf29ce484222325;
-        for b in text.bytes() {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x100000001b3);
-        }
-        format!("{h:016x}")
+        format!("{:016x}", crate::rng::fnv1a(text.as_bytes()))
     }
 }
 

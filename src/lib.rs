@@ -5,7 +5,8 @@
 //! * **core** (pure, no I/O, no async): [`bsdf`] holds geometry, conventions and every BSDF
 //!   representation behind one [`bsdf::Bsdf`] interface; [`formats`] reads and writes pab-opto
 //!   and LBNL XML text; [`fit`] turns samples into models; [`text`] says which free text
-//!   (names, notes) may be stored and how stored text is shown on a terminal.
+//!   (names, notes) may be stored and how stored text is shown on a terminal; [`rng`] holds the
+//!   deterministic random numbers and content hashes every layer and the simulator share.
 //! * **shell**: [`device`] (protocol, driver, transports), [`acquisition`] (plans and the run
 //!   engine), [`store`] (SQLite through sqlx), [`jobs`] (workers) and [`api`] (axum). The shell
 //!   wires the core to the world and holds no numerics.
@@ -19,6 +20,7 @@
 pub mod bsdf;
 pub mod fit;
 pub mod formats;
+pub mod rng;
 pub mod text;
 
 pub mod acquisition;

@@ -3,7 +3,7 @@
 //! Rates are per line (bytes) or per sample; counts ("the Nth MOVE") are since start-up. Every
 //! decision is [`crate::rng`] of (seed, what, counter), never of timing.
 
-use crate::rng;
+use goniod::rng;
 use serde::{Deserialize, Serialize};
 
 /// Which faults to inject (`[faults]` in the config file, or `--fault-*` flags).

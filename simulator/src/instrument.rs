@@ -11,12 +11,12 @@
 //! * Blind: within `shadow_deg` of the lamp the head shadows the beam; only dark signal remains.
 
 use crate::material::Material;
-use crate::rng;
 use glam::DVec3;
 use goniod::bsdf::geom::Dir;
 use goniod::bsdf::Bsdf;
 use goniod::device::geometry::{DetectorPos, SamplePose};
 use goniod::device::goniometer::{DetectorInfo, SampleStatus};
+use goniod::rng;
 use serde::{Deserialize, Serialize};
 
 /// Optical and electrical constants of the simulated instrument.

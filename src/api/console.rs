@@ -104,12 +104,7 @@ fn find(name: &str) -> Option<&'static Asset> {
 /// A strong validator from the content (FNV-1a, 64 bit): cheap, stable across builds of the
 /// same files, and different whenever a file changes.
 fn etag(body: &[u8]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in body {
-        h ^= u64::from(*b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    format!("\"{h:016x}\"")
+    format!("\"{:016x}\"", crate::rng::fnv1a(body))
 }
 
 fn serve(asset: &'static Asset, headers: &HeaderMap) -> Response {

@@ -463,15 +463,15 @@ mod tests {
     use super::*;
     use crate::bsdf::geom::Angles;
 
-    /// Small deterministic generator (SplitMix64) so the tests need no extra crate.
-    struct Rng(u64);
-    impl Rng {
+    /// The shared deterministic generator, with a hemisphere draw for these tests.
+    use crate::rng::SplitMix64 as Rng;
+    trait Draw {
+        fn next(&mut self) -> f64;
+        fn hemi(&mut self) -> Dir;
+    }
+    impl Draw for Rng {
         fn next(&mut self) -> f64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+            self.unit()
         }
         /// Uniform on the front hemisphere.
         fn hemi(&mut self) -> Dir {

@@ -10,22 +10,8 @@ use goniod::formats::pabopto::{read, Calibration, RawHandling, ReadOptions, Warn
 use std::f64::consts::PI;
 use std::io::{BufReader, Write};
 
-/// SplitMix64 with a Box-Muller normal.
-struct Rng(u64);
-impl Rng {
-    fn f(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let u = self.f().max(1e-300);
-        let v = self.f();
-        (-2.0 * u.ln()).sqrt() * (2.0 * PI * v).cos()
-    }
-}
+/// SplitMix64 with a Box-Muller normal (`unit`, `normal`).
+use goniod::rng::SplitMix64 as Rng;
 
 const RHO: f64 = 0.61;
 /// Detector current per unit DSF (unknown to the reader).
@@ -39,10 +25,11 @@ fn pgii_angles(rng: &mut Rng) -> Vec<Angles> {
     let mut theta: f64 = 1.5;
     while theta < 89.0 {
         let n = ((360.0 * theta.to_radians().sin()) / 0.2).round().max(8.0) as usize;
-        let phase = 360.0 * rng.f();
+        let phase = 360.0 * rng.unit();
         for k in 0..n {
-            let t = theta + 0.05 * (2.0 * rng.f() - 1.0);
-            let p = (phase + 360.0 * (k as f64 + 0.25 * (2.0 * rng.f() - 1.0)) / n as f64) % 360.0;
+            let t = theta + 0.05 * (2.0 * rng.unit() - 1.0);
+            let p =
+                (phase + 360.0 * (k as f64 + 0.25 * (2.0 * rng.unit() - 1.0)) / n as f64) % 360.0;
             // Sample holder: nothing beyond 50 degrees for phi in [80, 100).
             if t > 50.0 && (80.0..100.0).contains(&p) {
                 continue;
@@ -54,7 +41,7 @@ fn pgii_angles(rng: &mut Rng) -> Vec<Angles> {
     // Specular add-on around (30, 180): a 0.1 degree raster, 6 x 6 degrees.
     for a in 0..60 {
         for b in 0..60 {
-            let t = 27.0 + 0.1 * a as f64 + 0.02 * rng.f();
+            let t = 27.0 + 0.1 * a as f64 + 0.02 * rng.unit();
             let p = 177.0 + 0.1 * b as f64;
             v.push(Angles::new(t, p));
         }

@@ -10,23 +10,8 @@ use goniod::bsdf::ttree::{Prune, TensorTree, TreeOptions};
 use goniod::bsdf::{Angles, Bsdf, Component, Hemisphere, Side};
 use goniod::formats::xml::{self, Metadata, XmlBsdf};
 
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn below(&mut self, n: usize) -> usize {
-        if n == 0 {
-            0
-        } else {
-            (self.next() % n as u64) as usize
-        }
-    }
-}
+/// The shared SplitMix64 stream (`next_u64`, `below`).
+use goniod::rng::SplitMix64 as Rng;
 
 fn small_files() -> Vec<String> {
     let tiny = KlemsBasis::from_rings(
@@ -153,7 +138,7 @@ fn random_bytes_never_panic() {
     let mut rng = Rng(1);
     for k in 0..2000 {
         let len = rng.below(600);
-        let mut v: Vec<u8> = (0..len).map(|_| rng.next() as u8).collect();
+        let mut v: Vec<u8> = (0..len).map(|_| rng.next_u64() as u8).collect();
         if k % 2 == 0 {
             // Give half of them an XML-looking start.
             v.splice(0..0, b"<WindowElement><Optical><Layer>".iter().copied());

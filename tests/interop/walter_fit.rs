@@ -26,7 +26,7 @@ use goniod::formats::material::{preset, Material};
 use goniod::formats::pabopto::{write, WriteFormat, WriteHeader};
 use goniod::formats::xml::{self, BlockData, Metadata, XmlBsdf};
 use interop_xml_support::{
-    check_against_radiance, check_bsdf_accepts, radiance_values, Query, Rng,
+    check_against_radiance, check_bsdf_accepts, radiance_values, Query, Rng, Sphere,
 };
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};

@@ -18,15 +18,16 @@ use goniod::bsdf::walter::{WalterModel, WalterParams};
 use std::io::Write;
 use std::process::Stdio;
 
-/// SplitMix64: deterministic, no extra crate.
-struct Rng(u64);
-impl Rng {
+/// The shared SplitMix64 stream, with the direction draws of this test.
+use goniod::rng::SplitMix64 as Rng;
+trait Draw {
+    fn f(&mut self) -> f64;
+    fn sphere(&mut self) -> DVec3;
+    fn near(&mut self, c: DVec3, spread: f64) -> DVec3;
+}
+impl Draw for Rng {
     fn f(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        self.unit()
     }
     fn sphere(&mut self) -> DVec3 {
         let z = 2.0 * self.f() - 1.0;

@@ -15,22 +15,17 @@ pub const REL: f64 = 1e-3;
 /// Absolute floor for near-zero values.
 pub const ABS: f64 = 1e-6;
 
-/// splitmix64: small, deterministic, good enough for test directions.
-pub struct Rng(pub u64);
+/// The shared SplitMix64 stream (`goniod::rng`), for test directions.
+pub use goniod::rng::SplitMix64 as Rng;
 
-impl Rng {
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    pub fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
+/// Directions drawn from a [`Rng`].
+pub trait Sphere {
     /// Uniform on the whole sphere, as angles in degrees.
-    pub fn sphere(&mut self) -> Angles {
+    fn sphere(&mut self) -> Angles;
+}
+
+impl Sphere for Rng {
+    fn sphere(&mut self) -> Angles {
         let z = 2.0 * self.unit() - 1.0;
         Angles::new(z.acos().to_degrees(), 360.0 * self.unit())
     }

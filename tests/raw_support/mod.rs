@@ -11,22 +11,8 @@ use std::f64::consts::PI;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// SplitMix64 with a Box-Muller normal.
-pub struct Rng(pub u64);
-impl Rng {
-    pub fn f(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    pub fn normal(&mut self) -> f64 {
-        let u = self.f().max(1e-300);
-        let v = self.f();
-        (-2.0 * u.ln()).sqrt() * (2.0 * PI * v).cos()
-    }
-}
+/// SplitMix64 with a Box-Muller normal (`unit`, `normal`).
+pub use goniod::rng::SplitMix64 as Rng;
 
 /// The detector's signal for the whole beam (µA) and its aperture (sr) of every synthetic
 /// export: DSF = raw / (BEAM_UA * APERTURE_SR).
@@ -85,9 +71,9 @@ pub fn pgii_angles(s: &Sampling, incident_theta: f64, rng: &mut Rng) -> Vec<Angl
         let n = ((360.0 * theta.to_radians().sin()) / s.along_deg)
             .round()
             .max(6.0) as usize;
-        let phase = 360.0 * rng.f();
+        let phase = 360.0 * rng.unit();
         for k in 0..n {
-            let t = (theta + 0.02 * (2.0 * rng.f() - 1.0)).min(89.9);
+            let t = (theta + 0.02 * (2.0 * rng.unit() - 1.0)).min(89.9);
             let p = (phase + 360.0 * k as f64 / n as f64) % 360.0;
             // Sample holder: nothing beyond 60 degrees for file phi in [80, 100).
             if t > 60.0 && (80.0..100.0).contains(&p) {

@@ -94,13 +94,10 @@ pub fn without_direction(sets: &[IncidentSet], d: Dir) -> Vec<IncidentSet> {
 /// Counter-based uniform number in [0, 1) (a hash of seed, set and sample index), so the
 /// split does not depend on order of evaluation.
 fn uniform(seed: u64, a: u64, b: u64) -> f64 {
-    let mut z =
-        seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^= z >> 31;
-    (z >> 11) as f64 / (1u64 << 53) as f64
+    use crate::rng::{splitmix64, unit, GOLDEN};
+    unit(splitmix64(
+        seed ^ a.wrapping_mul(GOLDEN) ^ b.wrapping_mul(0xC2B2_AE3D_27D4_EB4F),
+    ))
 }
 
 /// Whether sample `j` of set `k` is held out.

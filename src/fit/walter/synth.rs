@@ -68,18 +68,13 @@ impl SynthScan {
     }
 }
 
-/// SplitMix64: a counter-based generator; `mix(seed ^ f(index))` is a good 64-bit hash.
-pub fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
+/// SplitMix64's step ([`crate::rng::splitmix64`]): `mix(seed ^ f(index))` is a good 64-bit hash.
+pub use crate::rng::splitmix64 as mix;
 
 /// A uniform number in (0, 1) determined by `seed` and the counters `a`, `b`.
 pub fn uniform(seed: u64, a: u64, b: u64) -> f64 {
     let h = mix(seed ^ mix(a.wrapping_mul(0x1000_0000_01B3) ^ mix(b)));
-    ((h >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    crate::rng::unit_open(h)
 }
 
 /// A standard normal number determined by `seed` and the counters (Box–Muller).

@@ -128,12 +128,7 @@ pub fn stereographic(d: Dir) -> [f64; 2] {
     [d.x() * k, d.y() * k]
 }
 
-fn splitmix(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    x ^ (x >> 31)
-}
+use crate::rng::splitmix64 as splitmix;
 
 /// The deterministic tie-breaking offset of a direction (see the module docs).
 fn perturbation(d: Dir) -> [f64; 2] {

@@ -52,12 +52,7 @@ impl Default for ScanPlan {
     }
 }
 
-fn splitmix(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    x ^ (x >> 31)
-}
+use crate::rng::splitmix64 as splitmix;
 
 /// A standard normal deviate from a counter (Box-Muller on two hashed uniforms).
 pub fn gauss(seed: u64, counter: u64) -> f64 {
