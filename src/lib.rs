@@ -8,8 +8,9 @@
 //!   (names, notes) may be stored and how stored text is shown on a terminal; [`rng`] holds the
 //!   deterministic random numbers and content hashes every layer and the simulator share.
 //! * **shell**: [`device`] (protocol, driver, transports), [`acquisition`] (plans and the run
-//!   engine), [`store`] (SQLite through sqlx), [`jobs`] (workers) and [`api`] (axum). The shell
-//!   wires the core to the world and holds no numerics.
+//!   engine), [`store`] (SQLite through sqlx), [`jobs`] (workers), [`events`] (the event hub
+//!   workers and the API publish to) and [`api`] (axum). The shell wires the core to the world
+//!   and holds no numerics.
 //!
 //! The core never imports the shell.
 
@@ -27,6 +28,7 @@ pub mod acquisition;
 pub mod api;
 pub mod config;
 pub mod device;
+pub mod events;
 pub mod jobs;
 pub mod memory;
 pub mod report;

@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 /// Cosines below this are treated as grazing: the BSDF would be dominated by the division.
-const MIN_COS: f64 = 1e-3;
+pub const MIN_COS: f64 = 1e-3;
 
 /// Everything needed to turn one raw sample into BSDF.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -108,6 +108,20 @@ impl Calibration {
             / (self.responsivity * self.lamp_ref_a * self.solid_angle_sr * cos))
     }
 
+    /// Standard deviation of [`Self::bsdf`] for a true value `f`, from the detector's noise
+    /// model (`sd² = (rel_noise · s)² + dark_sd²` in counts, `s` the signal `f` gives).
+    /// `None` for an unknown range.
+    pub fn sigma(&self, det: &DetectorInfo, f: f64, range: u8, outgoing: Dir) -> Option<f64> {
+        let g = *self.gains.get(range as usize)?;
+        let den = self.responsivity
+            * self.lamp_ref_a
+            * self.solid_angle_sr
+            * outgoing.z().abs().max(MIN_COS);
+        let s = f * den / g;
+        let sd = (det.rel_noise * s).hypot(det.dark_sd);
+        Some(sd * g / den)
+    }
+
     /// The inverse: the counts a BSDF value gives on `range` (for tests and simulations).
     pub fn counts(&self, bsdf: f64, range: u8, outgoing: Dir) -> Option<f64> {
         let r = range as usize;
@@ -155,6 +169,27 @@ mod tests {
             c.bsdf(1.0, 7, o),
             Err(CalibrationError::NoRange { .. })
         ));
+    }
+
+    #[test]
+    fn bsdf_inverts_the_signal_chain() {
+        let info = DetectorInfo {
+            gains: vec![1e-15, 1e-14],
+            full_scale: 60000.0,
+            solid_angle_sr: 1e-4,
+            responsivity: 1000.0,
+            rel_noise: 0.02,
+            dark_sd: 2.0,
+            shadow_deg: 3.0,
+        };
+        let c = Calibration::new(&info, vec![40.0, 43.0], 1e-6).unwrap();
+        let o = Angles::new(60.0, 0.0).dir();
+        // f = 5e-4: current = 1000 * 1e-6 * 5e-4 * 0.5 * 1e-4 = 2.5e-11 A = 2500 counts in range 1.
+        let f = c.bsdf(2500.0 + 43.0, 1, o).unwrap();
+        assert!((f - 5e-4).abs() < 1e-15, "{f}");
+        assert!(c.bsdf(1.0, 5, o).is_err());
+        let s = c.sigma(&info, 5e-4, 1, o).unwrap();
+        assert!((s / 5e-4 - (0.02f64 * 2500.0).hypot(2.0) / 2500.0).abs() < 1e-9);
     }
 
     #[test]

@@ -31,16 +31,41 @@ pub enum ConnectError {
     },
 }
 
-/// A `gonio-sim` child process serving a pty. Killed when dropped.
+/// A `gonio-sim` child process serving a pty (or TCP). Killed when dropped.
+///
+/// This is the one way goniod, its benchmarks and its tests start the simulator: the first
+/// stdout line announces the endpoint, and a helper thread keeps draining stdout afterwards so
+/// the simulator never blocks on a full pipe.
 pub struct SimProcess {
     child: Child,
-    /// The pty slave path the simulator printed.
+    /// The pty slave path (or, from [`SimProcess::spawn_tcp`], the TCP address) the simulator
+    /// printed.
     pub pty: String,
 }
 
 impl SimProcess {
     /// Starts `exe` with `args` and waits (bounded) for its `pty <path>` line.
-    pub fn spawn(exe: &Path, args: &[String]) -> Result<SimProcess, ConnectError> {
+    pub fn spawn<S: AsRef<std::ffi::OsStr>>(
+        exe: &Path,
+        args: &[S],
+    ) -> Result<SimProcess, ConnectError> {
+        Self::spawn_announcing(exe, args, "pty ")
+    }
+
+    /// Starts `exe` with `args` (which must include `--tcp ADDR`) and waits (bounded) for its
+    /// `tcp <addr>` line.
+    pub fn spawn_tcp<S: AsRef<std::ffi::OsStr>>(
+        exe: &Path,
+        args: &[S],
+    ) -> Result<SimProcess, ConnectError> {
+        Self::spawn_announcing(exe, args, "tcp ")
+    }
+
+    fn spawn_announcing<S: AsRef<std::ffi::OsStr>>(
+        exe: &Path,
+        args: &[S],
+        prefix: &str,
+    ) -> Result<SimProcess, ConnectError> {
         let mut child = Command::new(exe)
             .args(args)
             .stdin(Stdio::null())
@@ -81,7 +106,7 @@ impl SimProcess {
                 return Err(ConnectError::NoPty(limit, "timed out".into()));
             }
         };
-        match line.trim().strip_prefix("pty ") {
+        match line.trim().strip_prefix(prefix) {
             Some(p) => Ok(SimProcess {
                 child,
                 pty: p.trim().to_string(),
@@ -94,6 +119,11 @@ impl SimProcess {
                 ))
             }
         }
+    }
+
+    /// Whether the child has exited (without waiting).
+    pub fn try_wait(&mut self) -> std::io::Result<Option<std::process::ExitStatus>> {
+        self.child.try_wait()
     }
 
     /// The child's process id.

@@ -153,7 +153,7 @@ pub struct Progress {
 
 /// Operator requests to a running engine.
 #[derive(Clone, Debug, PartialEq)]
-pub enum Command {
+pub enum RunCommand {
     /// Pause at the next segment boundary.
     Pause(i64),
     /// Resume a paused scan.
@@ -278,7 +278,7 @@ pub async fn force_stop(store: &Store, scan: i64, reason: &str) -> Result<RunSta
 
 /// A handle on a spawned engine.
 pub struct EngineHandle {
-    commands: mpsc::Sender<Command>,
+    commands: mpsc::Sender<RunCommand>,
     progress: watch::Receiver<Option<Progress>>,
     degraded: watch::Receiver<Option<String>>,
     stopping: Arc<AtomicBool>,
@@ -287,8 +287,8 @@ pub struct EngineHandle {
 
 impl EngineHandle {
     /// Sends a command (fails only if the engine has ended).
-    pub async fn send(&self, c: Command) -> Result<(), EngineError> {
-        if c == Command::Shutdown {
+    pub async fn send(&self, c: RunCommand) -> Result<(), EngineError> {
+        if c == RunCommand::Shutdown {
             self.stopping.store(true, Ordering::SeqCst);
         }
         self.commands
@@ -307,7 +307,7 @@ impl EngineHandle {
     /// Asks the engine to leave at once (the running scan keeps its committed segments) and
     /// waits for it.
     pub async fn shutdown(self) -> Result<(), EngineError> {
-        let _ = self.send(Command::Shutdown).await;
+        let _ = self.send(RunCommand::Shutdown).await;
         self.join().await
     }
     /// True once the engine's task has ended.
@@ -327,7 +327,7 @@ impl EngineHandle {
 pub enum Mode {
     /// Return when the queue is empty (the CLI).
     UntilIdle,
-    /// Wait for new scans until [`Command::Shutdown`] (the daemon).
+    /// Wait for new scans until [`RunCommand::Shutdown`] (the daemon).
     Forever,
 }
 
@@ -336,11 +336,11 @@ pub struct Engine {
     store: Store,
     dev: Arc<dyn Goniometer>,
     cfg: EngineConfig,
-    commands: mpsc::Receiver<Command>,
-    command_tx: mpsc::Sender<Command>,
+    commands: mpsc::Receiver<RunCommand>,
+    command_tx: mpsc::Sender<RunCommand>,
     progress: watch::Sender<Option<Progress>>,
     degraded: watch::Sender<Option<String>>,
-    /// Set by [`EngineHandle::send`] with [`Command::Shutdown`], so waits that read no
+    /// Set by [`EngineHandle::send`] with [`RunCommand::Shutdown`], so waits that read no
     /// commands (storage retries) still see it.
     stopping: Arc<AtomicBool>,
     shutdown: bool,
@@ -448,14 +448,7 @@ fn log_state(scan: i64, s: RunState, why: Option<&str>) {
 }
 
 /// FNV-1a, for a stable per-plan key the simulator can derive samples from.
-fn fnv(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
-}
+use crate::rng::fnv1a as fnv;
 
 impl Engine {
     pub fn new(store: Store, dev: Arc<dyn Goniometer>, cfg: EngineConfig) -> Engine {
@@ -625,10 +618,10 @@ impl Engine {
     }
 
     /// A command that arrives while no scan is running.
-    async fn idle_command(&mut self, c: Command) -> Result<(), EngineError> {
+    async fn idle_command(&mut self, c: RunCommand) -> Result<(), EngineError> {
         match c {
-            Command::Shutdown => self.shutdown = true,
-            Command::Abort { scan, reason } => {
+            RunCommand::Shutdown => self.shutdown = true,
+            RunCommand::Abort { scan, reason } => {
                 let rec = self.store.scan(scan).await?;
                 if let Some(s) = RunState::parse(&rec.state) {
                     if s.can_go(RunState::Aborted) {
@@ -637,7 +630,7 @@ impl Engine {
                     }
                 }
             }
-            Command::Resume(scan) => {
+            RunCommand::Resume(scan) => {
                 // A scan a previous process (or a shutdown) left paused goes back to the queue.
                 let rec = self.store.scan(scan).await?;
                 if rec.state == RunState::Paused.as_str() {
@@ -645,7 +638,7 @@ impl Engine {
                         .await?;
                 }
             }
-            Command::Pause(_) => {}
+            RunCommand::Pause(_) => {}
         }
         Ok(())
     }
@@ -857,13 +850,13 @@ impl Engine {
                 _ = tokio::time::sleep(delay) => {}
                 c = self.commands.recv() => {
                     match c {
-                        Some(Command::Shutdown) | None => {
+                        Some(RunCommand::Shutdown) | None => {
                             self.shutdown = true;
                             return Err(Stop::Shutdown);
                         }
-                        Some(Command::Abort { scan: s, reason }) if s == scan => abort = Some(reason),
-                        Some(Command::Pause(s)) if s == scan => pause = true,
-                        Some(Command::Resume(s)) if s == scan => pause = false,
+                        Some(RunCommand::Abort { scan: s, reason }) if s == scan => abort = Some(reason),
+                        Some(RunCommand::Pause(s)) if s == scan => pause = true,
+                        Some(RunCommand::Resume(s)) if s == scan => pause = false,
                         Some(_) => {}
                     }
                     continue;
@@ -1119,9 +1112,9 @@ impl Engine {
     }
 
     /// Handles commands that arrive while a segment runs. Returns a stop for an abort.
-    async fn on_command(&mut self, ctx: &mut Ctx, c: Command) -> Result<(), Stop> {
+    async fn on_command(&mut self, ctx: &mut Ctx, c: RunCommand) -> Result<(), Stop> {
         match c {
-            Command::Pause(s) if s == ctx.scan => {
+            RunCommand::Pause(s) if s == ctx.scan => {
                 if !ctx.paused_requested {
                     ctx.paused_requested = true;
                     self.set_state(ctx, RunState::Pausing, Some("pause requested"))
@@ -1129,13 +1122,13 @@ impl Engine {
                 }
                 Ok(())
             }
-            Command::Abort { scan, reason } if scan == ctx.scan => {
+            RunCommand::Abort { scan, reason } if scan == ctx.scan => {
                 self.set_state(ctx, RunState::Stopping, Some(&reason))
                     .await?;
                 let _ = self.bounded("STOP", self.dev.stop()).await;
                 Err(Stop::Aborted(reason))
             }
-            Command::Abort { scan, reason } => {
+            RunCommand::Abort { scan, reason } => {
                 // A queued scan can be taken out of the queue while another one runs.
                 if let Ok(rec) = self.store.scan(scan).await {
                     if RunState::parse(&rec.state).is_some_and(|s| s.can_go(RunState::Aborted)) {
@@ -1146,7 +1139,7 @@ impl Engine {
                 }
                 Ok(())
             }
-            Command::Shutdown => {
+            RunCommand::Shutdown => {
                 // Leave now: the unfinished segment is dropped (measured again on resume),
                 // every committed one is kept.
                 self.shutdown = true;
@@ -1269,12 +1262,12 @@ impl Engine {
             .await?;
         loop {
             match self.commands.recv().await {
-                Some(Command::Resume(s)) if s == ctx.scan => break,
-                Some(Command::Abort { scan, reason }) if scan == ctx.scan => {
+                Some(RunCommand::Resume(s)) if s == ctx.scan => break,
+                Some(RunCommand::Abort { scan, reason }) if scan == ctx.scan => {
                     self.store.end_interruption(int).await?;
                     return Err(Stop::Aborted(reason));
                 }
-                Some(Command::Shutdown) => {
+                Some(RunCommand::Shutdown) => {
                     self.shutdown = true;
                     self.store.end_interruption(int).await?;
                     return Err(Stop::Paused);

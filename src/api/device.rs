@@ -171,3 +171,12 @@ pub async fn stop(State(state): State<AppState>) -> Result<Json<DeviceView>, Api
     state.events.publish(super::events::EventKind::Device, &v);
     Ok(Json(v))
 }
+
+/// The routes of the device.
+pub fn router() -> axum::Router<super::AppState> {
+    use axum::routing;
+    axum::Router::new()
+        .route("/api/device", routing::get(get_device))
+        .route("/api/device/home", routing::post(home))
+        .route("/api/device/stop", routing::post(stop))
+}

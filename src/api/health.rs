@@ -44,3 +44,9 @@ pub async fn health(State(state): State<AppState>) -> Json<Health> {
         uptime_s: state.started.elapsed().as_secs_f64(),
     })
 }
+
+/// The routes of the health check.
+pub fn router() -> axum::Router<super::AppState> {
+    use axum::routing;
+    axum::Router::new().route("/api/health", routing::get(health))
+}

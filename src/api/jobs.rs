@@ -114,3 +114,11 @@ pub async fn get(
         .map(Json)
         .ok_or_else(|| ApiError::NotFound(format!("no job {id}")))
 }
+
+/// The routes of jobs.
+pub fn router() -> axum::Router<super::AppState> {
+    use axum::routing;
+    axum::Router::new()
+        .route("/api/jobs", routing::post(create).get(list))
+        .route("/api/jobs/{id}", routing::get(get))
+}

@@ -31,7 +31,7 @@ use crate::device::Goniometer;
 use crate::jobs::Queue;
 use crate::store::Store;
 use axum::extract::{DefaultBodyLimit, FromRef};
-use axum::routing::{get, post};
+use axum::routing::get;
 use axum::{Json, Router};
 use error::{ApiError, BODY_LIMIT};
 use events::EventHub;
@@ -230,36 +230,24 @@ async fn not_found() -> ApiError {
     ApiError::NotFound("no such endpoint".into())
 }
 
-/// The whole router with its layers, outermost first: every error as JSON, the body limit,
+/// The whole router with its layers, outermost first (each resource module contributes its
+/// routes with its own `router()`): every error as JSON, the body limit,
 /// request-target length, Host and Origin checks, the token check, the content-type rule.
 /// Serve it with `into_make_service_with_connect_info::<guard::ServerAddr>()` so the Host check
 /// knows the port the OS chose.
 pub fn router(state: AppState) -> Router {
     Router::new()
-        .route("/api/health", get(health::health))
         .route("/api/openapi.json", get(openapi))
-        .route("/api/events", get(events::events))
-        .route("/api/device", get(device::get_device))
-        .route("/api/device/home", post(device::home))
-        .route("/api/device/stop", post(device::stop))
-        .route("/api/plans/check", post(plans::check_plan))
-        .route("/api/plans/parse", post(plan_text::parse_plan))
-        .route("/api/scans/{id}/samples", get(samples::samples))
-        .route("/api/scans", post(scans::create).get(scans::list))
-        .route("/api/scans/{id}", get(scans::get))
-        .route("/api/scans/{id}/pause", post(scans::pause))
-        .route("/api/scans/{id}/resume", post(scans::resume))
-        .route("/api/scans/{id}/abort", post(scans::abort))
-        .route("/api/scans/{id}/interruptions", get(scans::interruptions))
-        .route("/api/scans/{id}/files", get(scans::files))
-        .route("/api/scans/{id}/files/{name}", get(scans::file))
-        .route("/api/jobs", post(jobs::create).get(jobs::list))
-        .route("/api/jobs/{id}", get(jobs::get))
-        .route("/api/jobs/{id}/report", get(reports::index))
-        .route("/api/jobs/{id}/report/{file}", get(reports::file))
-        .route("/api/models", get(models::list))
-        .route("/api/models/{id}", get(models::get))
-        .route("/api/models/{id}/xml", get(models::xml))
+        .merge(health::router())
+        .merge(events::router())
+        .merge(device::router())
+        .merge(plans::router())
+        .merge(plan_text::router())
+        .merge(scans::router())
+        .merge(samples::router())
+        .merge(jobs::router())
+        .merge(reports::router())
+        .merge(models::router())
         .merge(console::router())
         .fallback(not_found)
         .layer(axum::middleware::from_fn(guard::require_json))

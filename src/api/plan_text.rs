@@ -58,6 +58,12 @@ pub async fn parse_plan(
     Ok(Json(parse_text(&q, &body)?))
 }
 
+/// The routes of plan text parsing.
+pub fn router() -> axum::Router<super::AppState> {
+    use axum::routing;
+    axum::Router::new().route("/api/plans/parse", routing::post(parse_plan))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

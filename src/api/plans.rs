@@ -46,3 +46,9 @@ pub fn instrument_label(state: &AppState) -> String {
         None => duration::offline_instrument(&state.config.device).1,
     }
 }
+
+/// The routes of plan checks.
+pub fn router() -> axum::Router<super::AppState> {
+    use axum::routing;
+    axum::Router::new().route("/api/plans/check", routing::post(check_plan))
+}

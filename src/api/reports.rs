@@ -18,7 +18,6 @@ use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use serde::Serialize;
-use sqlx::Row;
 use utoipa::ToSchema;
 
 /// One file of a report.
@@ -56,7 +55,7 @@ async fn report_model(state: &AppState, job: i64) -> Result<i64, ApiError> {
             rec.kind
         )));
     }
-    rec.model_id.ok_or_else(|| {
+    rec.model.ok_or_else(|| {
         ApiError::NotFound(format!("job {job} has no report yet (state {})", rec.state))
     })
 }
@@ -70,40 +69,29 @@ pub async fn index(
 ) -> Result<Json<ReportView>, ApiError> {
     let id = parse_id("job", &id)?;
     let model = report_model(&state, id).await?;
-    let rows = sqlx::query(
-        "SELECT name, content_type, length(body) AS bytes FROM report_files
-         WHERE model_id = ? ORDER BY name",
-    )
-    .bind(model)
-    .fetch_all(state.store.pool())
-    .await
-    .map_err(ApiError::from_sql)?;
-    let files = rows
-        .iter()
-        .map(|r| {
-            let name: String = r.try_get("name")?;
-            Ok(ReportFile {
-                url: format!("/api/jobs/{id}/report/{name}"),
-                content_type: r.try_get("content_type")?,
-                bytes: r.try_get("bytes")?,
-                name,
-            })
+    let files = state
+        .store
+        .report_files(model)
+        .await
+        .map_err(ApiError::from_store)?
+        .into_iter()
+        .map(|(name, content_type, bytes)| ReportFile {
+            url: format!("/api/jobs/{id}/report/{name}"),
+            content_type,
+            bytes,
+            name,
         })
-        .collect::<Result<Vec<_>, sqlx::Error>>()
-        .map_err(ApiError::internal)?;
-    let summary: Option<Option<String>> =
-        sqlx::query_scalar("SELECT summary_json FROM models WHERE id = ?")
-            .bind(model)
-            .fetch_optional(state.store.pool())
-            .await
-            .map_err(ApiError::from_sql)?;
+        .collect();
+    let summary = state
+        .store
+        .model_summary(model)
+        .await
+        .map_err(ApiError::from_store)?;
     Ok(Json(ReportView {
         job: id,
         model,
         files,
-        comparison: summary
-            .flatten()
-            .and_then(|s| serde_json::from_str(&s).ok()),
+        comparison: summary.and_then(|s| serde_json::from_str(&s).ok()),
     }))
 }
 
@@ -118,15 +106,19 @@ pub async fn file(
 ) -> Result<Response, ApiError> {
     let id = parse_id("job", &id)?;
     let model = report_model(&state, id).await?;
-    let row =
-        sqlx::query("SELECT content_type, body FROM report_files WHERE model_id = ? AND name = ?")
-            .bind(model)
-            .bind(&name)
-            .fetch_optional(state.store.pool())
-            .await
-            .map_err(ApiError::from_sql)?
-            .ok_or_else(|| ApiError::NotFound(format!("job {id}'s report has no file {name:?}")))?;
-    let ct: String = row.try_get("content_type").map_err(ApiError::internal)?;
-    let body: Vec<u8> = row.try_get("body").map_err(ApiError::internal)?;
+    let (ct, body) = state
+        .store
+        .report_file(model, &name)
+        .await
+        .map_err(ApiError::from_store)?
+        .ok_or_else(|| ApiError::NotFound(format!("job {id}'s report has no file {name:?}")))?;
     Ok(([(header::CONTENT_TYPE, ct)], body).into_response())
+}
+
+/// The routes of compare jobs' reports.
+pub fn router() -> axum::Router<super::AppState> {
+    use axum::routing;
+    axum::Router::new()
+        .route("/api/jobs/{id}/report", routing::get(index))
+        .route("/api/jobs/{id}/report/{file}", routing::get(file))
 }

@@ -13,11 +13,10 @@ use super::error::{ApiError, ApiPath, ApiQuery};
 use super::scans::parse_id;
 use super::AppState;
 use crate::bsdf::Angles;
-use crate::store::codec::{self, FLAG_BLIND};
+use crate::store::codec::FLAG_BLIND;
 use axum::extract::State;
 use axum::Json;
 use serde::{Deserialize, Serialize};
-use sqlx::Row;
 use utoipa::{IntoParams, ToSchema};
 
 /// Samples per answer unless `max` says otherwise.
@@ -102,26 +101,16 @@ pub async fn samples(
     };
     let mut count = 0usize;
     'rounds: loop {
-        let rows = sqlx::query(
-            "SELECT seg_index, block, pass, incident_theta, incident_phi, hemisphere, samples
-             FROM segments WHERE scan_id = ? AND seg_index >= ? ORDER BY seg_index LIMIT ?",
-        )
-        .bind(id)
-        .bind(i64::from(page.next))
-        .bind(ROUND)
-        .fetch_all(state.store.pool())
-        .await
-        .map_err(ApiError::from_sql)?;
-        let n_rows = rows.len();
-        for r in rows {
-            let seg = r
-                .try_get::<i64, _>("seg_index")
-                .map_err(ApiError::internal)?;
-            let seg = u32::try_from(seg).map_err(ApiError::internal)?;
-            let blob: Vec<u8> = r.try_get("samples").map_err(ApiError::internal)?;
-            let decoded = codec::decode(&blob)
-                .map_err(|e| ApiError::internal(format!("scan {id} segment {seg}: {e}")))?;
-            let kept: Vec<_> = decoded
+        let segs = state
+            .store
+            .segments_from(id, page.next, ROUND)
+            .await
+            .map_err(ApiError::from_store)?;
+        let n_rows = segs.len();
+        for r in segs {
+            let seg = r.seg_index;
+            let kept: Vec<_> = r
+                .samples
                 .iter()
                 .filter(|s| s.flags & FLAG_BLIND == 0 && s.bsdf.is_finite())
                 .collect();
@@ -132,16 +121,10 @@ pub async fn samples(
             count += kept.len();
             page.segments.push(SegmentSamples {
                 seg,
-                block: r
-                    .try_get::<i64, _>("block")
-                    .map_err(ApiError::internal)?
-                    .max(0) as u32,
-                pass: r.try_get("pass").map_err(ApiError::internal)?,
-                incident: Angles::new(
-                    r.try_get("incident_theta").map_err(ApiError::internal)?,
-                    r.try_get("incident_phi").map_err(ApiError::internal)?,
-                ),
-                hemisphere: r.try_get("hemisphere").map_err(ApiError::internal)?,
+                block: r.block,
+                pass: r.pass.clone(),
+                incident: r.incident,
+                hemisphere: r.hemisphere.as_str().to_string(),
                 theta: kept
                     .iter()
                     .map(|s| round_to(s.outgoing.theta, 0.01))
@@ -155,15 +138,11 @@ pub async fn samples(
             page.next = seg.saturating_add(1);
             if count >= max {
                 // Is anything left? The next round answers; say so only if it exists.
-                let left: Option<i64> = sqlx::query_scalar(
-                    "SELECT seg_index FROM segments WHERE scan_id = ? AND seg_index >= ? LIMIT 1",
-                )
-                .bind(id)
-                .bind(i64::from(page.next))
-                .fetch_optional(state.store.pool())
-                .await
-                .map_err(ApiError::from_sql)?;
-                page.more = left.is_some();
+                page.more = state
+                    .store
+                    .has_segment_from(id, page.next)
+                    .await
+                    .map_err(ApiError::from_store)?;
                 break 'rounds;
             }
         }
@@ -172,6 +151,12 @@ pub async fn samples(
         }
     }
     Ok(Json(page))
+}
+
+/// The routes of a scan's samples.
+pub fn router() -> axum::Router<super::AppState> {
+    use axum::routing;
+    axum::Router::new().route("/api/scans/{id}/samples", routing::get(samples))
 }
 
 #[cfg(test)]

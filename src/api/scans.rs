@@ -4,7 +4,7 @@ use super::error::{ApiError, ApiJson, ApiPath};
 use super::events::EventKind;
 use super::AppState;
 use crate::acquisition::duration::DurationModel;
-use crate::acquisition::engine::{self, Command, EngineError, Submission};
+use crate::acquisition::engine::{self, EngineError, RunCommand, Submission};
 use crate::acquisition::plan::ScanPlan;
 use crate::acquisition::state::RunState;
 use crate::store::{InterruptionRecord, ScanRecord, StoreError};
@@ -251,7 +251,7 @@ pub async fn get(
     Ok(Json(view(&state, rec).await))
 }
 
-async fn command(state: &AppState, c: Command) -> Result<(), ApiError> {
+async fn command(state: &AppState, c: RunCommand) -> Result<(), ApiError> {
     match &state.engine {
         Some(tx) => tx
             .send(c)
@@ -292,7 +292,7 @@ pub async fn pause(
             "scan {id} is {s}; only a running scan can be paused"
         )));
     }
-    command(&state, Command::Pause(id)).await?;
+    command(&state, RunCommand::Pause(id)).await?;
     after(&state, id).await
 }
 
@@ -308,7 +308,7 @@ pub async fn resume(
     let s = current(&record(&state, id).await?)?;
     match s {
         RunState::Paused | RunState::Pausing | RunState::Suspended => {
-            command(&state, Command::Resume(id)).await?
+            command(&state, RunCommand::Resume(id)).await?
         }
         // An aborted or failed scan continues as a new run of the same scan.
         RunState::Aborted | RunState::Failed => engine::continue_scan(&state.store, id)
@@ -365,7 +365,7 @@ pub async fn abort(
         .reason
         .filter(|r| !r.trim().is_empty())
         .unwrap_or_else(|| "aborted by the operator".into());
-    command(&state, Command::Abort { scan: id, reason }).await?;
+    command(&state, RunCommand::Abort { scan: id, reason }).await?;
     after(&state, id).await
 }
 
@@ -468,6 +468,20 @@ pub async fn file(
         bytes,
     )
         .into_response())
+}
+
+/// The routes of scans.
+pub fn router() -> axum::Router<super::AppState> {
+    use axum::routing;
+    axum::Router::new()
+        .route("/api/scans", routing::post(create).get(list))
+        .route("/api/scans/{id}", routing::get(get))
+        .route("/api/scans/{id}/pause", routing::post(pause))
+        .route("/api/scans/{id}/resume", routing::post(resume))
+        .route("/api/scans/{id}/abort", routing::post(abort))
+        .route("/api/scans/{id}/interruptions", routing::get(interruptions))
+        .route("/api/scans/{id}/files", routing::get(files))
+        .route("/api/scans/{id}/files/{name}", routing::get(file))
 }
 
 #[cfg(test)]

@@ -7,15 +7,14 @@
 //! included), and its CPU time per sample comes from `getrusage(RUSAGE_SELF)`.
 
 use anyhow::{bail, Context, Result};
+use goniod::acquisition::connect::SimProcess;
 use goniod::device::driver::{Driver, DriverConfig};
 use goniod::device::geometry::{DetectorPos, SamplePose};
 use goniod::device::goniometer::{Goniometer, SweepEvent, SweepPath, SweepSegment};
 use goniod::device::protocol::{encode, Frame, SampleFrame};
 use goniod::device::transport::SerialTransport;
 use goniod::device::RawSample;
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// Arguments of `goniod bench device`.
@@ -60,15 +59,6 @@ impl Row {
     }
 }
 
-struct SimChild(Child);
-
-impl Drop for SimChild {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 fn cpu_seconds() -> f64 {
     // SAFETY: getrusage only writes the struct we pass; a zeroed rusage is a valid value.
     let mut u: libc::rusage = unsafe { std::mem::zeroed() };
@@ -95,36 +85,14 @@ fn sim_path(args: &Args) -> Result<PathBuf> {
     Ok(p)
 }
 
-fn spawn_sim(exe: &Path, material: &str, baud: u32) -> Result<(SimChild, String)> {
-    let mut child = Command::new(exe)
-        .args([
-            "--material",
-            material,
-            "--speed",
-            "1000",
-            "--baud",
-            &baud.to_string(),
-        ])
-        .stdout(Stdio::piped())
-        .spawn()
-        .with_context(|| format!("cannot start {}", exe.display()))?;
-    let out = child.stdout.take().context("no stdout from gonio-sim")?;
-    let child = SimChild(child);
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        let mut line = String::new();
-        let _ = BufReader::new(out).read_line(&mut line);
-        let _ = tx.send(line);
-    });
-    let line = rx
-        .recv_timeout(Duration::from_secs(20))
-        .context("gonio-sim did not print its pty path within 20 s")?;
-    let path = line
-        .trim()
-        .strip_prefix("pty ")
-        .with_context(|| format!("unexpected first line from gonio-sim: {line:?}"))?
-        .to_string();
-    Ok((child, path))
+fn spawn_sim(exe: &Path, material: &str, baud: u32) -> Result<(SimProcess, String)> {
+    let baud = baud.to_string();
+    let sim = SimProcess::spawn(
+        exe,
+        &["--material", material, "--speed", "1000", "--baud", &baud],
+    )?;
+    let path = sim.pty.clone();
+    Ok((sim, path))
 }
 
 /// The sample frame the device sent for `s` (all its fields are recoverable exactly except

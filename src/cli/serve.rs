@@ -12,13 +12,13 @@ use anyhow::{Context, Result};
 use goniod::acquisition::connect::{connect_serial, sim_next_to, SimProcess};
 use goniod::acquisition::engine::{Engine, EngineConfig, Mode};
 use goniod::acquisition::kinematics::InstrumentModel;
-use goniod::api::events::{EventHub, EventKind};
 use goniod::api::{self, AppState};
 use goniod::config::{Config, DeviceKind, LogFormat};
 use goniod::device::driver::{Driver, DriverConfig};
 use goniod::device::supervised::{Availability, Backoff, Connector, Supervised};
 use goniod::device::transport::TcpTransport;
 use goniod::device::{DetectorInfo, DeviceIdentity, Goniometer, Kinematics};
+use goniod::events::{EventHub, EventKind};
 use goniod::jobs::fits::FitRunner;
 use goniod::jobs::{self, Loader, Queue, WorkerConfig};
 use goniod::store::owner::{Owner, OwnerLock};
@@ -429,7 +429,7 @@ async fn serve(config: Config) -> Result<()> {
     events.close();
     // The running scan stops at once and keeps its committed segments; jobs go back.
     let _ = engine
-        .send(goniod::acquisition::engine::Command::Shutdown)
+        .send(goniod::acquisition::engine::RunCommand::Shutdown)
         .await;
     let _ = stop_tx.send(true);
     let (server_done, engine_done, workers_done) = tokio::join!(

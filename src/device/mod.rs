@@ -7,9 +7,7 @@
 //! * [`transport`]: serial, TCP and in-memory links.
 //! * [`driver`]: [`Driver`], the async implementation of [`Goniometer`].
 //! * [`supervised`]: a [`Goniometer`] that connects in the background and reconnects.
-//! * [`calibration`]: raw counts → BSDF.
 
-pub mod calibration;
 pub mod driver;
 pub mod geometry;
 pub mod goniometer;

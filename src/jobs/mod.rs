@@ -5,7 +5,7 @@ pub mod data;
 pub mod fits;
 pub mod queue;
 
-pub use queue::{JobView, Outcome, Queue};
+pub use queue::{JobOutcome, JobView, Queue};
 pub mod worker;
 
 pub use worker::{spawn_workers, JobError, JobInput, JobRunner, Loader, WorkerConfig, Workers};

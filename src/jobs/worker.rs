@@ -4,9 +4,9 @@
 //! Fits never run on the async runtime's threads, so the API stays responsive during a fit;
 //! the pool is bounded by the worker count so two cores are not oversubscribed.
 
-use super::queue::{Outcome, Queue};
-use crate::api::events::{EventHub, EventKind};
+use super::queue::{JobOutcome, Queue};
 use crate::bsdf::measured::IncidentSet;
+use crate::events::{EventHub, EventKind};
 use crate::store::{JobRecord, NewModel, Store};
 use futures::future::BoxFuture;
 use std::sync::Arc;
@@ -214,17 +214,7 @@ async fn publish(queue: &Queue, events: &EventHub, id: i64) {
 
 /// Puts a job we hold back in the queue without counting the attempt.
 async fn release(queue: &Queue, id: i64, owner: &str) -> Result<(), crate::store::StoreError> {
-    let mut tx = queue.store().pool().begin_with("BEGIN IMMEDIATE").await?;
-    sqlx::query(
-        "UPDATE jobs SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL,
-             attempts = MAX(attempts - 1, 0) WHERE id = ? AND lease_owner = ?",
-    )
-    .bind(id)
-    .bind(owner)
-    .execute(&mut *tx)
-    .await?;
-    tx.commit().await?;
-    Ok(())
+    queue.release(id, owner).await
 }
 
 async fn run_one(
@@ -235,7 +225,7 @@ async fn run_one(
     cfg: &WorkerConfig,
     owner: &str,
     job: JobRecord,
-) -> Outcome {
+) -> JobOutcome {
     let id = job.id;
     // Heartbeat: renew the lease at a third of its length while the job runs.
     let hb_queue = queue.clone();
@@ -264,12 +254,12 @@ async fn compute(
     events: &EventHub,
     owner: &str,
     job: JobRecord,
-) -> Outcome {
+) -> JobOutcome {
     let id = job.id;
     let options: serde_json::Value = match serde_json::from_str(&job.options_json) {
         Ok(v) => v,
         Err(e) => {
-            return Outcome::Failed {
+            return JobOutcome::Failed {
                 error: format!("options are not valid JSON: {e}"),
                 retry: false,
             }
@@ -278,7 +268,7 @@ async fn compute(
     let sets = match loader(queue.store().clone(), job.scan_ids.clone()).await {
         Ok(s) => s,
         Err(e) => {
-            return Outcome::Failed {
+            return JobOutcome::Failed {
                 error: e.message,
                 retry: e.retry,
             }
@@ -316,7 +306,7 @@ async fn compute(
             let _ = done_tx.send(r);
         });
     if let Err(e) = spawned {
-        return Outcome::Failed {
+        return JobOutcome::Failed {
             error: format!("cannot start a job thread: {e}"),
             retry: true,
         };
@@ -341,17 +331,17 @@ async fn compute(
     let _ = progress.await;
     match result {
         Ok(Ok(model)) => match queue.store().insert_model(&model).await {
-            Ok(model_id) => Outcome::Done { model_id },
-            Err(e) => Outcome::Failed {
+            Ok(model_id) => JobOutcome::Done { model_id },
+            Err(e) => JobOutcome::Failed {
                 error: format!("storing the model failed: {e}"),
                 retry: true,
             },
         },
-        Ok(Err(e)) => Outcome::Failed {
+        Ok(Err(e)) => JobOutcome::Failed {
             error: e.message,
             retry: e.retry,
         },
-        Err(why) => Outcome::Failed {
+        Err(why) => JobOutcome::Failed {
             error: format!("the job's worker thread failed: {why}"),
             retry: false,
         },

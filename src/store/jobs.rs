@@ -1,13 +1,14 @@
-//! Jobs and models: the tables the fit workers and the API (later issues) build on.
+//! Jobs: the `jobs` table behind the job queue (`jobs/queue.rs` says how claims, leases and
+//! retries behave).
 //!
-//! Only the primitives live here: enqueue, lease the oldest queued job (atomically, so two
-//! workers never take the same one), finish, and store a model with its provenance.
+//! Every claim, heartbeat and finish runs inside `BEGIN IMMEDIATE`, so two workers (even in two
+//! processes) never take the same job or overwrite each other's result.
 
 use super::{Store, StoreError, BEGIN_IMMEDIATE};
 use serde::{Deserialize, Serialize};
 use sqlx::Row;
 
-/// A stored job.
+/// A job as a worker holds it (the claim's result).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct JobRecord {
     pub id: i64,
@@ -22,209 +23,327 @@ pub struct JobRecord {
     pub model_id: Option<i64>,
 }
 
-/// A model to store.
-#[derive(Clone, Debug, Default)]
-pub struct NewModel {
-    pub kind: String,
-    pub scan_ids: Vec<i64>,
-    pub params_json: Option<String>,
-    pub summary_json: Option<String>,
-    pub xml: Option<Vec<u8>>,
-    pub metrics_json: Option<String>,
-    pub seconds: Option<f64>,
-    pub config_hash: Option<String>,
-    /// What the model's values are in (`1/sr` when `None`; `relative units` for a model of
-    /// relatively calibrated scans).
-    pub units: Option<String>,
+/// SQLite's "now" as the store writes timestamps; a macro so SQL stays a static string.
+macro_rules! now {
+    () => {
+        "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')"
+    };
 }
 
-/// A stored model (without its XML).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ModelRecord {
+/// Outcome of a job run, as the queue records it.
+#[derive(Clone, Debug, PartialEq)]
+pub enum JobOutcome {
+    Done { model_id: i64 },
+    Failed { error: String, retry: bool },
+}
+
+/// What a job looks like to the API.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, utoipa::ToSchema)]
+pub struct JobView {
     pub id: i64,
     pub kind: String,
-    pub scan_ids: Vec<i64>,
-    pub params_json: Option<String>,
-    pub bytes: Option<i64>,
-    pub seconds: Option<f64>,
-    pub goniod_version: String,
-    pub git_hash: String,
-    /// `1/sr` or `relative units`.
-    pub units: String,
+    pub scans: Vec<i64>,
+    /// `queued`, `running`, `done` or `failed`.
+    pub state: String,
+    /// 0..1.
+    pub progress: f64,
+    pub attempts: i64,
+    pub error: Option<String>,
+    /// The model the job produced, once done.
+    pub model: Option<i64>,
+    #[schema(value_type = Object)]
+    pub options: serde_json::Value,
+    /// When the job was queued (RFC 3339, UTC).
+    pub created_at: String,
+    /// When its latest run began; null while it has never run (or for jobs finished before
+    /// goniod recorded it).
+    pub started_at: Option<String>,
+    /// When it ended `done` or `failed`; null until then.
+    pub finished_at: Option<String>,
 }
 
-fn job_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<JobRecord, sqlx::Error> {
+fn view_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<JobView, sqlx::Error> {
     let ids: String = r.try_get("scan_ids_json")?;
-    Ok(JobRecord {
+    let opts: String = r.try_get("options_json")?;
+    Ok(JobView {
         id: r.try_get("id")?,
         kind: r.try_get("kind")?,
-        scan_ids: serde_json::from_str(&ids).unwrap_or_default(),
-        options_json: r.try_get("options_json")?,
+        scans: serde_json::from_str(&ids).unwrap_or_default(),
         state: r.try_get("state")?,
-        lease_owner: r.try_get("lease_owner")?,
+        progress: r.try_get("progress")?,
         attempts: r.try_get("attempts")?,
-        last_error: r.try_get("last_error")?,
-        progress_json: r.try_get("progress_json")?,
-        model_id: r.try_get("model_id")?,
+        error: r.try_get("last_error")?,
+        model: r.try_get("model_id")?,
+        options: serde_json::from_str(&opts).unwrap_or(serde_json::Value::Null),
+        created_at: r.try_get("created_at")?,
+        started_at: r.try_get("started_at")?,
+        finished_at: r.try_get("finished_at")?,
     })
 }
 
+fn record_from_view(v: &JobView, owner: Option<String>) -> JobRecord {
+    JobRecord {
+        id: v.id,
+        kind: v.kind.clone(),
+        scan_ids: v.scans.clone(),
+        options_json: v.options.to_string(),
+        state: v.state.clone(),
+        lease_owner: owner,
+        attempts: v.attempts,
+        last_error: v.error.clone(),
+        progress_json: None,
+        model_id: v.model,
+    }
+}
+
 impl Store {
-    /// Queues a job.
+    /// Adds a job; returns its id.
     pub async fn enqueue_job(
         &self,
         kind: &str,
-        scan_ids: &[i64],
-        options_json: &str,
+        scans: &[i64],
+        options: &serde_json::Value,
+        max_attempts: i64,
     ) -> Result<i64, StoreError> {
-        let ids = serde_json::to_string(scan_ids).unwrap_or_else(|_| "[]".into());
+        let ids = serde_json::to_string(scans).unwrap_or_else(|_| "[]".into());
         let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
         let id: i64 = sqlx::query_scalar(
-            "INSERT INTO jobs (kind, scan_ids_json, options_json) VALUES (?, ?, ?) RETURNING id",
+            "INSERT INTO jobs (kind, scan_ids_json, options_json, max_attempts) VALUES (?, ?, ?, ?) RETURNING id",
         )
         .bind(kind)
         .bind(ids)
-        .bind(options_json)
+        .bind(options.to_string())
+        .bind(max_attempts.max(1))
         .fetch_one(&mut *tx)
         .await?;
         tx.commit().await?;
         Ok(id)
     }
 
-    /// Leases the oldest job that is queued or whose lease has expired, for `lease_s` seconds.
-    pub async fn lease_job(
+    /// Claims the oldest claimable job for `owner` with a lease of `lease_s` seconds:
+    /// a queued job past its backoff, or a running one whose lease has expired.
+    pub async fn claim_job(
         &self,
         owner: &str,
         lease_s: f64,
     ) -> Result<Option<JobRecord>, StoreError> {
         let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        let row = sqlx::query(
-            "UPDATE jobs SET state = 'running', lease_owner = ?, attempts = attempts + 1,
-                lease_expires_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', printf('+%f seconds', ?)),
-                updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
-             WHERE id = (SELECT id FROM jobs WHERE state = 'queued'
-                 OR (state = 'running' AND lease_expires_at < strftime('%Y-%m-%dT%H:%M:%fZ', 'now'))
+        let sql = concat!("UPDATE jobs SET state = 'running', lease_owner = ?1, attempts = attempts + 1,
+                 lease_expires_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', printf('+%f seconds', ?2)),
+                 updated_at = ", now!(), "
+             WHERE id = (SELECT id FROM jobs
+                 WHERE (state = 'queued' AND (not_before IS NULL OR not_before <= ", now!(), "))
+                    OR (state = 'running' AND lease_expires_at < ", now!(), ")
                  ORDER BY id LIMIT 1)
-             RETURNING *",
-        )
-        .bind(owner)
-        .bind(lease_s)
-        .fetch_optional(&mut *tx)
-        .await?;
+             RETURNING *");
+        let row = sqlx::query(sql)
+            .bind(owner)
+            .bind(lease_s)
+            .fetch_optional(&mut *tx)
+            .await?;
         tx.commit().await?;
-        Ok(row.as_ref().map(job_from_row).transpose()?)
+        Ok(match row {
+            Some(r) => Some(record_from_view(
+                &view_from_row(&r)?,
+                Some(owner.to_string()),
+            )),
+            None => None,
+        })
     }
 
-    /// Ends a job as `done` (with its model) or `failed` (with the error).
+    /// Renews a lease; false if the job is no longer ours (it expired and was taken over).
+    pub async fn heartbeat_job(
+        &self,
+        id: i64,
+        owner: &str,
+        lease_s: f64,
+    ) -> Result<bool, StoreError> {
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        let sql = concat!("UPDATE jobs SET lease_expires_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', printf('+%f seconds', ?1)),
+                 updated_at = ", now!(), "
+             WHERE id = ?2 AND lease_owner = ?3 AND state = 'running'");
+        let n = sqlx::query(sql)
+            .bind(lease_s)
+            .bind(id)
+            .bind(owner)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected();
+        tx.commit().await?;
+        Ok(n == 1)
+    }
+
+    /// Records progress (0..1) of a job we hold.
+    pub async fn set_job_progress(
+        &self,
+        id: i64,
+        owner: &str,
+        progress: f64,
+    ) -> Result<(), StoreError> {
+        let p = if progress.is_finite() {
+            progress.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        sqlx::query("UPDATE jobs SET progress = ? WHERE id = ? AND lease_owner = ?")
+            .bind(p)
+            .bind(id)
+            .bind(owner)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Ends a run of a job we hold. A retryable failure below the attempt limit goes back to
+    /// the queue after `backoff_s * 2^(attempts-1)` seconds; otherwise the job ends `failed`.
+    /// Returns the job's new state.
     pub async fn finish_job(
         &self,
         id: i64,
-        state: &str,
-        model_id: Option<i64>,
-        error: Option<&str>,
-    ) -> Result<(), StoreError> {
+        owner: &str,
+        outcome: &JobOutcome,
+        backoff_s: f64,
+    ) -> Result<String, StoreError> {
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        let row = sqlx::query("SELECT attempts, max_attempts, lease_owner FROM jobs WHERE id = ?")
+            .bind(id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        let Some(row) = row else {
+            tx.rollback().await?;
+            return Ok("missing".into());
+        };
+        let lease_owner: Option<String> = row.try_get("lease_owner")?;
+        if lease_owner.as_deref() != Some(owner) {
+            // The lease expired and another worker owns the job now: its result wins.
+            tx.rollback().await?;
+            return Ok("lost".into());
+        }
+        let attempts: i64 = row.try_get("attempts")?;
+        let max_attempts: i64 = row.try_get("max_attempts")?;
+        let state = match outcome {
+            JobOutcome::Done { model_id } => {
+                sqlx::query(concat!(
+                    "UPDATE jobs SET state = 'done', model_id = ?, progress = 1, last_error = NULL,
+                         lease_owner = NULL, lease_expires_at = NULL, updated_at = ",
+                    now!(),
+                    " WHERE id = ?"
+                ))
+                .bind(model_id)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+                "done"
+            }
+            JobOutcome::Failed { error, retry } if *retry && attempts < max_attempts => {
+                let delay = backoff_s * 2f64.powi((attempts - 1).clamp(0, 20) as i32);
+                sqlx::query(concat!("UPDATE jobs SET state = 'queued', last_error = ?, lease_owner = NULL,
+                         lease_expires_at = NULL,
+                         not_before = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', printf('+%f seconds', ?)),
+                         updated_at = ", now!(), " WHERE id = ?"))
+                .bind(error)
+                .bind(delay)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+                "queued"
+            }
+            JobOutcome::Failed { error, .. } => {
+                sqlx::query(concat!(
+                    "UPDATE jobs SET state = 'failed', last_error = ?, lease_owner = NULL,
+                         lease_expires_at = NULL, updated_at = ",
+                    now!(),
+                    " WHERE id = ?"
+                ))
+                .bind(error)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+                "failed"
+            }
+        };
+        tx.commit().await?;
+        Ok(state.to_string())
+    }
+
+    /// Puts a job `owner` holds back in the queue without counting the attempt.
+    pub async fn release_job(&self, id: i64, owner: &str) -> Result<(), StoreError> {
         let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
         sqlx::query(
-            "UPDATE jobs SET state = ?, model_id = ?, last_error = ?, lease_owner = NULL,
-                lease_expires_at = NULL, updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now') WHERE id = ?",
+            "UPDATE jobs SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL,
+             attempts = MAX(attempts - 1, 0) WHERE id = ? AND lease_owner = ?",
         )
-        .bind(state)
-        .bind(model_id)
-        .bind(error)
         .bind(id)
+        .bind(owner)
         .execute(&mut *tx)
         .await?;
         tx.commit().await?;
         Ok(())
     }
 
-    /// One job.
-    pub async fn job(&self, id: i64) -> Result<Option<JobRecord>, StoreError> {
+    /// At start-up: jobs whose lease expired while no daemon was running go back to the queue
+    /// (their attempt still counts). Returns how many.
+    pub async fn requeue_expired_jobs(&self) -> Result<u64, StoreError> {
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        let n = sqlx::query(concat!(
+            "UPDATE jobs SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL,
+                 last_error = COALESCE(last_error, 'lease expired: the worker stopped mid-job'),
+                 updated_at = ",
+            now!(),
+            "
+             WHERE state = 'running' AND lease_expires_at < ",
+            now!(),
+            ""
+        ))
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        tx.commit().await?;
+        Ok(n)
+    }
+
+    /// One job as the API shows it.
+    pub async fn job(&self, id: i64) -> Result<Option<JobView>, StoreError> {
         let row = sqlx::query("SELECT * FROM jobs WHERE id = ?")
             .bind(id)
             .fetch_optional(&self.pool)
             .await?;
-        Ok(row.as_ref().map(job_from_row).transpose()?)
+        Ok(row.as_ref().map(view_from_row).transpose()?)
     }
 
-    /// Stores a model, stamping goniod's version and git hash.
-    pub async fn insert_model(&self, m: &NewModel) -> Result<i64, StoreError> {
-        let ids = serde_json::to_string(&m.scan_ids).unwrap_or_else(|_| "[]".into());
-        let bytes = m.xml.as_ref().map(|x| x.len() as i64);
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        let id: i64 = sqlx::query_scalar(
-            "INSERT INTO models (kind, scan_ids_json, params_json, summary_json, xml, metrics_json,
-                bytes, seconds, goniod_version, git_hash, config_hash, units)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, COALESCE(?, '1/sr')) RETURNING id",
-        )
-        .bind(&m.kind)
-        .bind(ids)
-        .bind(&m.params_json)
-        .bind(&m.summary_json)
-        .bind(&m.xml)
-        .bind(&m.metrics_json)
-        .bind(bytes)
-        .bind(m.seconds)
-        .bind(crate::VERSION)
-        .bind(crate::GIT_HASH)
-        .bind(&m.config_hash)
-        .bind(&m.units)
-        .fetch_one(&mut *tx)
-        .await?;
-        tx.commit().await?;
-        Ok(id)
-    }
-
-    /// One model's record.
-    pub async fn model(&self, id: i64) -> Result<Option<ModelRecord>, StoreError> {
-        let row = sqlx::query(
-            "SELECT id, kind, scan_ids_json, params_json, bytes, seconds, goniod_version, git_hash,
-                units
-             FROM models WHERE id = ?",
-        )
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await?;
-        let Some(r) = row else { return Ok(None) };
-        let ids: String = r.try_get("scan_ids_json")?;
-        Ok(Some(ModelRecord {
-            id: r.try_get("id")?,
-            kind: r.try_get("kind")?,
-            scan_ids: serde_json::from_str(&ids).unwrap_or_default(),
-            params_json: r.try_get("params_json")?,
-            bytes: r.try_get("bytes")?,
-            seconds: r.try_get("seconds")?,
-            goniod_version: r.try_get("goniod_version")?,
-            git_hash: r.try_get("git_hash")?,
-            units: r.try_get("units")?,
-        }))
-    }
-
-    /// A model's XML, if it has one.
-    pub async fn model_xml(&self, id: i64) -> Result<Option<Vec<u8>>, StoreError> {
-        let x: Option<Option<Vec<u8>>> = sqlx::query_scalar("SELECT xml FROM models WHERE id = ?")
-            .bind(id)
-            .fetch_optional(&self.pool)
+    /// Every job, oldest first.
+    pub async fn jobs(&self) -> Result<Vec<JobView>, StoreError> {
+        let rows = sqlx::query("SELECT * FROM jobs ORDER BY id")
+            .fetch_all(&self.pool)
             .await?;
-        Ok(x.flatten())
+        Ok(rows.iter().map(view_from_row).collect::<Result<_, _>>()?)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::store::NewModel;
 
     #[tokio::test]
     async fn jobs_lease_once_and_models_keep_provenance() {
         let dir = tempfile::tempdir().unwrap();
         let s = Store::open(dir.path().join("g.db")).await.unwrap();
-        let j1 = s.enqueue_job("fit-walter", &[1, 2], "{}").await.unwrap();
-        let j2 = s.enqueue_job("fit-ward", &[3], "{}").await.unwrap();
-        let a = s.lease_job("w1", 60.0).await.unwrap().unwrap();
-        let b = s.lease_job("w2", 60.0).await.unwrap().unwrap();
+        let j1 = s
+            .enqueue_job("fit-walter", &[1, 2], &serde_json::json!({}), 3)
+            .await
+            .unwrap();
+        let j2 = s
+            .enqueue_job("fit-ward", &[3], &serde_json::json!({}), 3)
+            .await
+            .unwrap();
+        let a = s.claim_job("w1", 60.0).await.unwrap().unwrap();
+        let b = s.claim_job("w2", 60.0).await.unwrap().unwrap();
         assert_eq!((a.id, b.id), (j1, j2));
         assert_eq!(a.scan_ids, vec![1, 2]);
-        assert!(s.lease_job("w3", 60.0).await.unwrap().is_none());
+        assert!(s.claim_job("w3", 60.0).await.unwrap().is_none());
         let m = s
             .insert_model(&NewModel {
                 kind: "walter".into(),
@@ -234,9 +353,11 @@ mod tests {
             })
             .await
             .unwrap();
-        s.finish_job(j1, "done", Some(m), None).await.unwrap();
+        s.finish_job(j1, "w1", &JobOutcome::Done { model_id: m }, 0.0)
+            .await
+            .unwrap();
         let j = s.job(j1).await.unwrap().unwrap();
-        assert_eq!((j.state.as_str(), j.model_id), ("done", Some(m)));
+        assert_eq!((j.state.as_str(), j.model), ("done", Some(m)));
         let rec = s.model(m).await.unwrap().unwrap();
         assert_eq!(rec.bytes, Some(4));
         assert_eq!(rec.git_hash, crate::GIT_HASH);

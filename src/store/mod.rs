@@ -9,13 +9,15 @@
 
 pub mod codec;
 mod jobs;
+mod models;
 pub mod owner;
 pub mod pabopto_io;
 mod scans;
 mod segments;
 
 pub use codec::StoredSample;
-pub use jobs::{JobRecord, ModelRecord, NewModel};
+pub use jobs::{JobOutcome, JobRecord, JobView};
+pub use models::{ModelRecord, ModelView, NewModel};
 pub use scans::{InterruptionRecord, NewScan, ScanRecord, ScanSource};
 pub use segments::{SegmentRecord, SegmentRow};
 
@@ -201,7 +203,8 @@ impl Store {
         Ok(Store { pool, path })
     }
 
-    /// The underlying pool, for callers that issue SQL of their own (the job queue, benchmarks).
+    /// The underlying pool, for the store's own modules and the benchmarks that measure SQLite
+    /// itself.
     pub fn pool(&self) -> &SqlitePool {
         &self.pool
     }

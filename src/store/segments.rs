@@ -48,6 +48,37 @@ fn hemisphere_from(s: &str) -> Hemisphere {
     }
 }
 
+/// The columns of a [`SegmentRecord`]; a macro so SQL stays a static string.
+macro_rules! select_segments {
+    () => {
+        "SELECT seg_index, block, pass, incident_theta, incident_phi, hemisphere, points,
+                lamp_monitor, run_id, samples
+             FROM segments"
+    };
+}
+
+fn segment_from_row(scan: i64, r: &sqlx::sqlite::SqliteRow) -> Result<SegmentRecord, StoreError> {
+    let seg_index = r.try_get::<i64, _>("seg_index")?.max(0) as u32;
+    let blob: Vec<u8> = r.try_get("samples")?;
+    let samples = codec::decode(&blob).map_err(|source| StoreError::Codec {
+        scan,
+        segment: seg_index,
+        source,
+    })?;
+    let hemi: String = r.try_get("hemisphere")?;
+    Ok(SegmentRecord {
+        seg_index,
+        block: r.try_get::<i64, _>("block")?.max(0) as u32,
+        pass: r.try_get("pass")?,
+        incident: Angles::new(r.try_get("incident_theta")?, r.try_get("incident_phi")?),
+        hemisphere: hemisphere_from(&hemi),
+        points: r.try_get::<i64, _>("points")?.max(0) as u32,
+        lamp_monitor: r.try_get("lamp_monitor")?,
+        run_id: r.try_get("run_id")?,
+        samples,
+    })
+}
+
 impl Store {
     /// Commits one segment with its samples and advances the scan's progress, atomically.
     /// A segment that is already stored is refused (a resumed run must never duplicate one).
@@ -126,39 +157,48 @@ impl Store {
         scan: i64,
         block: Option<u32>,
     ) -> Result<Vec<SegmentRecord>, StoreError> {
-        let rows = sqlx::query(
-            "SELECT seg_index, block, pass, incident_theta, incident_phi, hemisphere, points,
-                lamp_monitor, run_id, samples
-             FROM segments WHERE scan_id = ? AND (? IS NULL OR block = ?) ORDER BY seg_index",
-        )
+        let rows = sqlx::query(concat!(
+            select_segments!(),
+            " WHERE scan_id = ? AND (? IS NULL OR block = ?) ORDER BY seg_index"
+        ))
         .bind(scan)
         .bind(block.map(i64::from))
         .bind(block.map(i64::from))
         .fetch_all(&self.pool)
         .await?;
-        let mut out = Vec::with_capacity(rows.len());
-        for r in rows {
-            let seg_index = r.try_get::<i64, _>("seg_index")?.max(0) as u32;
-            let blob: Vec<u8> = r.try_get("samples")?;
-            let samples = codec::decode(&blob).map_err(|source| StoreError::Codec {
-                scan,
-                segment: seg_index,
-                source,
-            })?;
-            let hemi: String = r.try_get("hemisphere")?;
-            out.push(SegmentRecord {
-                seg_index,
-                block: r.try_get::<i64, _>("block")?.max(0) as u32,
-                pass: r.try_get("pass")?,
-                incident: Angles::new(r.try_get("incident_theta")?, r.try_get("incident_phi")?),
-                hemisphere: hemisphere_from(&hemi),
-                points: r.try_get::<i64, _>("points")?.max(0) as u32,
-                lamp_monitor: r.try_get("lamp_monitor")?,
-                run_id: r.try_get("run_id")?,
-                samples,
-            });
-        }
-        Ok(out)
+        rows.iter().map(|r| segment_from_row(scan, r)).collect()
+    }
+
+    /// At most `limit` segments of a scan from segment index `from` on, with their samples, in
+    /// segment order (a page of a live view).
+    pub async fn segments_from(
+        &self,
+        scan: i64,
+        from: u32,
+        limit: i64,
+    ) -> Result<Vec<SegmentRecord>, StoreError> {
+        let rows = sqlx::query(concat!(
+            select_segments!(),
+            " WHERE scan_id = ? AND seg_index >= ? ORDER BY seg_index LIMIT ?"
+        ))
+        .bind(scan)
+        .bind(i64::from(from))
+        .bind(limit)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter().map(|r| segment_from_row(scan, r)).collect()
+    }
+
+    /// Whether a scan has a stored segment with index `from` or later.
+    pub async fn has_segment_from(&self, scan: i64, from: u32) -> Result<bool, StoreError> {
+        let left: Option<i64> = sqlx::query_scalar(
+            "SELECT seg_index FROM segments WHERE scan_id = ? AND seg_index >= ? LIMIT 1",
+        )
+        .bind(scan)
+        .bind(i64::from(from))
+        .fetch_optional(&self.pool)
+        .await?;
+        Ok(left.is_some())
     }
 
     /// (block, incident, hemisphere) of every stored segment of a scan, in segment order,

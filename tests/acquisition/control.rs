@@ -4,7 +4,7 @@
 
 use goniod::acquisition::connect::{connect_serial, sim_next_to, SimProcess};
 use goniod::acquisition::engine::{
-    continue_scan, submit, Command, Engine, EngineConfig, EngineHandle, Mode, Submission,
+    continue_scan, submit, Engine, EngineConfig, EngineHandle, Mode, RunCommand, Submission,
 };
 use goniod::acquisition::kinematics::InstrumentModel;
 use goniod::acquisition::plan::{PlanFormat, ScanPlan};
@@ -120,7 +120,7 @@ async fn pause_resume_abort_continue_and_fifo_queue() {
     let p = h.progress().borrow().clone().expect("progress published");
     assert_eq!((p.scan, p.total), (a, total));
     assert!(p.done > 0 && p.done <= p.total && p.eta_s.is_finite() && p.eta_s >= 0.0);
-    h.send(Command::Pause(a)).await.unwrap();
+    h.send(RunCommand::Pause(a)).await.unwrap();
     let paused = b.wait(a, "paused", |r| r.state == "paused").await;
     // Paused at a segment boundary: the counter equals the committed samples and stays put.
     assert_eq!(paused.done_samples, b.store.sample_count(a).await.unwrap());
@@ -132,12 +132,12 @@ async fn pause_resume_abort_continue_and_fifo_queue() {
     // One device, one running scan: the second one waits in the queue.
     assert_eq!(b.store.scan(second).await.unwrap().state, "queued");
 
-    h.send(Command::Resume(a)).await.unwrap();
+    h.send(RunCommand::Resume(a)).await.unwrap();
     b.wait(a, "progress after resume", |r| {
         r.state == "running" && r.done_samples > paused.done_samples
     })
     .await;
-    h.send(Command::Abort {
+    h.send(RunCommand::Abort {
         scan: a,
         reason: "operator: lamp change".into(),
     })
@@ -340,7 +340,7 @@ async fn lamp_drift_suspends_the_scan() {
         .iter()
         .any(|i| i.kind == "lamp_drift" && i.ended_at.is_none()));
     // This drift never reverses (see the excursion test for recovery): the way out is an abort.
-    h.send(Command::Abort {
+    h.send(RunCommand::Abort {
         scan: a,
         reason: "lamp replaced".into(),
     })

@@ -292,7 +292,7 @@ async fn hil_peak_patch_finds_the_redirected_beam() {
 /// exactly what a default gonio-sim reports, or the offline figure is not the daemon's.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_offline_model_is_what_a_default_simulator_reports() {
-    let sim = SimProcess::spawn(&sim_exe(), &[]).unwrap();
+    let sim = SimProcess::spawn::<&str>(&sim_exe(), &[]).unwrap();
     let dev = connect_serial(&sim.pty, 115200).await.unwrap();
     assert_eq!(
         InstrumentModel::of_device(&dev),

@@ -5,8 +5,8 @@ use crate::hil_support;
 
 use gonio_sim::instrument::{Instrument, InstrumentConfig};
 use gonio_sim::material::preset;
+use goniod::acquisition::calibration::{Calibration, MIN_COS};
 use goniod::bsdf::geom::Dir;
-use goniod::device::calibration::{measure_dark, Calibration};
 use goniod::device::driver::DriverConfig;
 use goniod::device::geometry::{AxisPositions, DetectorPos, SamplePose};
 use goniod::device::goniometer::{
@@ -104,11 +104,7 @@ async fn calibrated_sweep(material: &str, seed: &str, phis: &[f64]) {
     let info = d.detector_info();
     let dark = measure_dark(&d, 1000.0).await.unwrap();
     let lamp = d.lamp().await.unwrap().current_a;
-    let cal = Calibration {
-        info,
-        dark,
-        lamp_a: lamp,
-    };
+    let cal = Calibration::new(&info, dark, lamp).unwrap();
 
     let sample = SamplePose {
         theta: 30.0,
@@ -147,9 +143,15 @@ async fn calibrated_sweep(material: &str, seed: &str, phis: &[f64]) {
             continue;
         }
         let o = s.outgoing_dir();
+        // Grazing directions are clamped to MIN_COS by the calibration: not a test of it.
+        if o.z().abs() <= MIN_COS {
+            continue;
+        }
         let truth = inst.blurred(&m, incident, o);
-        let (Some(f), Some(sd)) = (cal.bsdf(s.signal, s.range, o), cal.sigma(truth, s.range, o))
-        else {
+        let (Ok(f), Some(sd)) = (
+            cal.bsdf(s.signal, s.range, o),
+            cal.sigma(&info, truth, s.range, o),
+        ) else {
             continue;
         };
         ranges.insert(s.range);
@@ -181,11 +183,7 @@ async fn hil_mirror_peak_is_at_the_mirror_direction() {
     let info = d.detector_info();
     let dark = measure_dark(&d, 200.0).await.unwrap();
     let lamp = d.lamp().await.unwrap().current_a;
-    let cal = Calibration {
-        info,
-        dark,
-        lamp_a: lamp,
-    };
+    let cal = Calibration::new(&info, dark, lamp).unwrap();
     for (st, sp) in [(25.0, 0.0), (40.0, 70.0)] {
         let sample = SamplePose { theta: st, phi: sp };
         let incident = sample.incident();
@@ -203,6 +201,7 @@ async fn hil_mirror_peak_is_at_the_mirror_direction() {
             .iter()
             .filter_map(|s| {
                 cal.bsdf(s.signal, s.range, s.outgoing_dir())
+                    .ok()
                     .map(|f| (f, s.outgoing_dir()))
             })
             .max_by(|a, b| a.0.total_cmp(&b.0))
@@ -269,11 +268,12 @@ async fn hil_xml_material_reads_back_calibrated() {
     let sim = spawn(&["--material", &xml_s, "--speed", "1000", "--seed", "9"]);
     let d = connect(&sim, DriverConfig::default()).await;
     d.home().await.unwrap();
-    let cal = Calibration {
-        info: d.detector_info(),
-        dark: measure_dark(&d, 1000.0).await.unwrap(),
-        lamp_a: d.lamp().await.unwrap().current_a,
-    };
+    let cal = Calibration::new(
+        &d.detector_info(),
+        measure_dark(&d, 1000.0).await.unwrap(),
+        d.lamp().await.unwrap().current_a,
+    )
+    .unwrap();
     let m = gonio_sim::material::load(&xml).unwrap();
     let inst = Instrument::new(InstrumentConfig::default());
     d.set_integration(1000.0).await.unwrap();

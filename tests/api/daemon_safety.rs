@@ -7,7 +7,7 @@ use crate::common;
 
 use common::Daemon;
 use futures::StreamExt;
-use goniod::acquisition::connect::sim_next_to;
+use goniod::acquisition::connect::{sim_next_to, SimProcess};
 use goniod::store::Store;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
@@ -317,45 +317,30 @@ fn a_second_process_never_measures_into_the_daemons_database() {
     });
 }
 
-/// A `gonio-sim` serving TCP on `addr`, logging the verbs it receives to `log`.
-struct TcpSim(std::process::Child);
+/// A `gonio-sim` serving TCP on `addr`, logging the verbs it receives to `log`; killed when
+/// dropped.
+struct TcpSim {
+    _sim: SimProcess,
+}
 
 impl TcpSim {
     fn start(addr: &str, log: &Path) -> TcpSim {
-        use std::io::BufRead;
-        let mut child = Command::new(sim_next_to(&goniod()))
-            .args([
-                "--material",
-                "frosted-glass",
-                "--seed",
-                "11",
-                "--speed",
-                "1000",
-            ])
-            .args(["--tcp", addr, "--log-commands"])
-            .arg(log)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
-        out.read_line(&mut line).unwrap();
-        assert!(line.starts_with("tcp "), "{line}");
-        std::thread::spawn(move || {
-            let mut sink = String::new();
-            while matches!(out.read_line(&mut sink), Ok(n) if n > 0) {
-                sink.clear();
-            }
-        });
-        TcpSim(child)
-    }
-}
-
-impl Drop for TcpSim {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
+        let log = log.to_string_lossy();
+        let args = [
+            "--material",
+            "frosted-glass",
+            "--seed",
+            "11",
+            "--speed",
+            "1000",
+            "--tcp",
+            addr,
+            "--log-commands",
+            log.as_ref(),
+        ];
+        TcpSim {
+            _sim: SimProcess::spawn_tcp(&sim_next_to(&goniod()), &args).unwrap(),
+        }
     }
 }
 

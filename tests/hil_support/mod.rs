@@ -2,13 +2,12 @@
 //! driver to it over the serial transport, exactly as goniod talks to an instrument.
 #![allow(dead_code)]
 
+use goniod::acquisition::connect::SimProcess;
 use goniod::device::driver::{Driver, DriverConfig};
-use goniod::device::goniometer::{DeviceEvent, SweepEvent, SweepStream};
+use goniod::device::goniometer::{DeviceEvent, Goniometer, RangeMode, SweepEvent, SweepStream};
 use goniod::device::transport::SerialTransport;
 use goniod::device::RawSample;
-use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 use tokio::sync::broadcast;
 
@@ -17,16 +16,9 @@ pub const BOUND: Duration = Duration::from_secs(60);
 
 /// A running simulator; killed when dropped (also when a test fails).
 pub struct Sim {
-    child: Child,
+    _process: SimProcess,
     /// The pty slave path it printed.
     pub path: String,
-}
-
-impl Drop for Sim {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
 }
 
 /// `gonio-sim` next to the `goniod` binary cargo built for this test run.
@@ -42,30 +34,34 @@ pub fn sim_binary() -> PathBuf {
     bin
 }
 
-/// Starts `gonio-sim ARGS` on a pty and waits (bounded) for its `pty PATH` line.
+/// Starts `gonio-sim ARGS` on a pty and waits (bounded) for its `pty PATH` line; the
+/// simulator's later output keeps being drained.
 pub fn spawn(args: &[&str]) -> Sim {
-    let mut child = Command::new(sim_binary())
-        .args(args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("cannot start gonio-sim");
-    let stdout = child.stdout.take().expect("piped stdout");
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        let mut line = String::new();
-        let _ = BufReader::new(stdout).read_line(&mut line);
-        let _ = tx.send(line);
-    });
-    let line = rx
-        .recv_timeout(Duration::from_secs(20))
-        .expect("gonio-sim did not print its pty path within 20 s");
-    let path = line
-        .trim()
-        .strip_prefix("pty ")
-        .unwrap_or_else(|| panic!("unexpected first line from gonio-sim: {line:?}"))
-        .to_string();
-    Sim { child, path }
+    let process = SimProcess::spawn(&sim_binary(), args).expect("cannot start gonio-sim");
+    let path = process.pty.clone();
+    Sim {
+        _process: process,
+        path,
+    }
+}
+
+/// Dark counts per range: shutter closed, each range fixed in turn, one long read each.
+/// Leaves the shutter open and the range on auto.
+pub async fn measure_dark(
+    g: &dyn Goniometer,
+    integration_ms: f64,
+) -> Result<Vec<f64>, goniod::device::DeviceError> {
+    let ranges = g.detector_info().gains.len();
+    g.set_shutter(false).await?;
+    g.set_integration(integration_ms).await?;
+    let mut dark = Vec::with_capacity(ranges);
+    for r in 0..ranges {
+        g.set_range(RangeMode::Fixed(r as u8)).await?;
+        dark.push(g.read().await?.counts);
+    }
+    g.set_range(RangeMode::Auto).await?;
+    g.set_shutter(true).await?;
+    Ok(dark)
 }
 
 /// The driver over the real pty, with test-friendly (short but bounded) timeouts.

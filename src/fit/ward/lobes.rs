@@ -273,7 +273,7 @@ impl Default for LobeOptions {
 
 /// How well the lobes reproduce one incident direction's samples.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
-pub struct FitError {
+pub struct FitQuality {
     /// Solid-angle weighted relative RMS of the DSF: sqrt(sum w (m - d)^2 / sum w d^2).
     pub rel_rms: f64,
     /// Solid-angle weighted RMS of ln((m + f) / (d + f)) over samples with d > 0, f the floor.
@@ -292,7 +292,7 @@ pub struct LobeSet {
     pub lobes: Vec<Lobe>,
     /// Number of those lobes that came from peak fits (they come first in `lobes`).
     pub peaks: usize,
-    pub error: FitError,
+    pub error: FitQuality,
     /// BSDF floor: a quarter of RADIANCE's (the 1st percentile of values between 1e-8 and
     /// 1/pi). The lobes are smooth and need the floor only where nothing was measured; the
     /// full percentile sits at the diffuse level of a matte sample, where `max(model, floor)`
@@ -561,7 +561,7 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
             lw += w;
         }
     }
-    let error = FitError {
+    let error = FitQuality {
         rel_rms: if den > 0.0 { (num / den).sqrt() } else { 0.0 },
         log_rms: if lw > 0.0 { (lsum / lw).sqrt() } else { 0.0 },
         measured_integral,

@@ -25,7 +25,7 @@ pub mod synth;
 pub mod transport;
 
 pub use interp::{ComponentModel, WardModel};
-pub use lobes::{FitError, Lobe, LobeOptions, LobeSet};
+pub use lobes::{FitQuality, Lobe, LobeOptions, LobeSet};
 pub use mesh::{Mesh, Symmetry};
 
 use crate::bsdf::geom::{Angles, Component, Side};
