@@ -1,6 +1,6 @@
-//! `goniod stability (--material NAME | FILES...) --out DIR`: the stability study (issue 8,
-//! item 4). The numerics are in `goniod::fit::stability`; this file reads inputs, generates
-//! the `--material` scan, and writes DIR/stability.{csv,md,json} and one SVG per method and
+//! `goniod stability (--material NAME | FILES...) --out DIR`: the stability study. The
+//! numerics are in `goniod::fit::stability`; this file reads inputs, generates the
+//! `--material` scan, and writes DIR/stability.{csv,md,json} and one SVG per method and
 //! perturbation kind.
 
 use anyhow::{bail, Context, Result};

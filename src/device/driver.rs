@@ -69,7 +69,7 @@ struct Inner {
     next_tag: AtomicU32,
     /// Next unused sample sequence number. Every sweep takes a fresh range, so a sequence
     /// number names one sample of this session: a `RESEND` can never bring back a line of an
-    /// earlier sweep under the same number (each sweep used to start at 0).
+    /// earlier sweep under the same number (as it could if every sweep started at 0).
     next_seq: AtomicU64,
     events: broadcast::Sender<DeviceEvent>,
     sweep_feed: Mutex<Option<mpsc::Sender<Feed>>>,

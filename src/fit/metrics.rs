@@ -1,4 +1,4 @@
-//! Truth metrics shared by the fitting routes (issue 6): how far a model is from a reference
+//! Truth metrics shared by the fitting routes: how far a model is from a reference
 //! BSDF, measured the same way for the Walter fit and the Ward route so their numbers compare.
 //!
 //! For each incident direction the outgoing directions are the centres of an `n × n`
@@ -31,7 +31,7 @@ pub const LOG_EPS: f64 = 0.01 / PI;
 /// The default Shirley-Chiu grid size per hemisphere.
 pub const DEFAULT_GRID: usize = 32;
 
-/// The four truth metrics, with exactly the JSON keys the issue fixes.
+/// The four truth metrics, with the JSON keys `goniod score` prints and reports read.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Scores {
     pub rel_rms: f64,

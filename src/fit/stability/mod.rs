@@ -1,5 +1,5 @@
-//! The stability study (issue 8, item 4): where does a fitting method's output stop being
-//! trustworthy? (core layer, pure: no I/O.)
+//! The stability study: where does a fitting method's output stop being trustworthy? (core
+//! layer, pure: no I/O.)
 //!
 //! A study repeats each method's fit on one base scan under controlled perturbations
 //! ([`perturb`]: noise, fewer incident directions, fewer samples per path, outliers, a blind
@@ -121,7 +121,7 @@ pub struct StudyOptions {
     pub methods: Vec<Method>,
     /// The levels of each perturbation kind (each kind is varied alone, the others neutral).
     pub levels: Vec<(Kind, Vec<f64>)>,
-    /// Seeds per level (at least 5 for the study the issue asks for).
+    /// Seeds per level (at least 5, so the quartiles of each level mean something).
     pub seeds: usize,
     /// Relative noise added in every trial of the non-noise kinds, so their seeds differ the
     /// way repeated measurements would (0 for measured data, which is noisy already).

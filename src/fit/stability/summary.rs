@@ -60,7 +60,7 @@ pub const ABS_FLOOR: f64 = 1e-3;
 /// a sixth of the pgII's ~3% accuracy in value, below anything a measurement can show.
 pub const ERROR_FLOOR: f64 = 5e-3;
 
-/// The rule: unstable where the IQR exceeds half the median (and `floor`).
+/// The study's rule: unstable where the IQR exceeds half the median (and `floor`).
 pub fn unstable(s: &Stat, floor: f64) -> bool {
     s.iqr > 0.5 * s.median.abs() && s.iqr > floor
 }

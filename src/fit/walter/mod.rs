@@ -1,4 +1,4 @@
-//! The Walter et al. 2007 fit (issue 6): measured samples to [`WalterParams`] per source side,
+//! The Walter et al. 2007 fit: measured samples to [`WalterParams`] per source side,
 //! in seconds, reliably at the global minimum, and saying clearly when the model cannot
 //! represent the material.
 //!
