@@ -5,10 +5,12 @@
 //! * **core** (pure, no I/O, no async): [`bsdf`] holds geometry, conventions and every BSDF
 //!   representation behind one [`bsdf::Bsdf`] interface; [`formats`] reads and writes pab-opto
 //!   and LBNL XML text; [`fit`] turns samples into models; [`text`] says which free text
-//!   (names, notes) may be stored and how stored text is shown on a terminal.
+//!   (names, notes) may be stored and how stored text is shown on a terminal; [`rng`] holds the
+//!   deterministic random numbers and content hashes every layer and the simulator share.
 //! * **shell**: [`device`] (protocol, driver, transports), [`acquisition`] (plans and the run
-//!   engine), [`store`] (SQLite through sqlx), [`jobs`] (workers) and [`api`] (axum). The shell
-//!   wires the core to the world and holds no numerics.
+//!   engine), [`store`] (SQLite through sqlx), [`jobs`] (workers), [`events`] (the event hub
+//!   workers and the API publish to) and [`api`] (axum). The shell wires the core to the world
+//!   and holds no numerics.
 //!
 //! The core never imports the shell.
 
@@ -19,12 +21,14 @@
 pub mod bsdf;
 pub mod fit;
 pub mod formats;
+pub mod rng;
 pub mod text;
 
 pub mod acquisition;
 pub mod api;
 pub mod config;
 pub mod device;
+pub mod events;
 pub mod jobs;
 pub mod memory;
 pub mod report;

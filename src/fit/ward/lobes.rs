@@ -284,7 +284,7 @@ impl Default for LobeOptions {
 
 /// How well the lobes reproduce one incident direction's samples.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
-pub struct FitError {
+pub struct FitQuality {
     /// Solid-angle weighted relative RMS of the DSF: sqrt(sum w (m - d)^2 / sum w d^2).
     pub rel_rms: f64,
     /// Solid-angle weighted RMS of ln((m + f) / (d + f)) over samples with d > 0, f the floor.
@@ -307,7 +307,7 @@ pub struct LobeSet {
     pub lobes: Vec<Lobe>,
     /// Number of those lobes that came from peak fits (they come first in `lobes`).
     pub peaks: usize,
-    pub error: FitError,
+    pub error: FitQuality,
     /// BSDF floor: a quarter of RADIANCE's (the 1st percentile of values between 1e-8 and
     /// 1/pi). The lobes are smooth and need the floor only where nothing was measured; the
     /// full percentile sits at the diffuse level of a matte sample, where `max(model, floor)`
@@ -593,7 +593,7 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
     let field = LobeField::with_diffuse(lobes, diffuse);
     let (rel_rms, log_rms) = weighted_error(&pts, &vals, &cells, &count, floor, |w| field.dsf(w));
     let lobes = field.lobes;
-    let error = FitError {
+    let error = FitQuality {
         rel_rms,
         log_rms,
         background_rel_rms,
@@ -684,7 +684,7 @@ impl Prepared {
         }
     }
 
-    /// Relative and log RMS of `field` against these samples (as [`FitError`]'s).
+    /// Relative and log RMS of `field` against these samples (as [`FitQuality`]'s).
     pub(crate) fn error(&self, field: &LobeField) -> (f64, f64) {
         weighted_error(
             &self.pts,
@@ -698,7 +698,7 @@ impl Prepared {
 }
 
 /// RMS misfit of the background lobes at their targets, relative to the RMS of the set's
-/// cell means (see [`FitError::background_rel_rms`]).
+/// cell means (see [`FitQuality::background_rel_rms`]).
 fn background_error(
     background: &[Lobe],
     targets: &[(DVec3, f64, f64)],
