@@ -182,10 +182,9 @@ fn mutate(base: &[u8], rng: &mut Rng) -> Vec<u8> {
 fn options(rng: &mut Rng) -> ReadOptions {
     ReadOptions {
         flip: rng.below(2) == 1,
-        raw: match rng.below(3) {
+        raw: match rng.below(2) {
             0 => RawHandling::Reject,
-            1 => RawHandling::Scale(0.5),
-            _ => RawHandling::NormaliseToFrontIntegral,
+            _ => RawHandling::Uncalibrated,
         },
     }
 }
@@ -235,7 +234,7 @@ fn base_files_read() {
     for (k, f) in base_files().iter().enumerate() {
         let opts = ReadOptions {
             flip: false,
-            raw: RawHandling::NormaliseToFrontIntegral,
+            raw: RawHandling::Uncalibrated,
         };
         assert!(check(f, &opts), "base file {k} did not read");
         let _ = rng.u();

@@ -1,12 +1,13 @@
 //! Raw Mountain exports (`#format: theta phi [uA]`): a synthetic Lambertian sample measured on
 //! pgII-like irregular paths, with a known `#front_integral`, a sample-holder gap, a dense
 //! add-on patch around the specular direction, negative detector noise and a wrong
-//! `#datapoints_in_file`. Normalising with the solid-angle weights must recover the known
-//! integral (the calibration scale) within 1%.
+//! `#datapoints_in_file`. Used as a reference standard of known reflectance, its integral with
+//! the solid-angle weights must recover the calibration scale within 1%.
 
 use goniod::bsdf::geom::{Angles, Component, Hemisphere, Side};
 use goniod::bsdf::solid_angle::solid_angle_weights;
-use goniod::formats::pabopto::{read, Calibration, RawHandling, ReadOptions, Warning};
+use goniod::formats::pabopto::calibration::{calibrate, Calibration, InputPolicy};
+use goniod::formats::pabopto::{read, RawHandling, ReadOptions, Warning};
 use std::f64::consts::PI;
 use std::io::{BufReader, Write};
 
@@ -87,7 +88,7 @@ fn write_export(path: &std::path::Path, angles: &[Angles], rng: &mut Rng) -> usi
 }
 
 #[test]
-fn lambertian_raw_export_normalises_to_its_front_integral() {
+fn lambertian_raw_export_as_a_reference_standard_recovers_the_scale() {
     let mut rng = Rng(2024);
     let angles = pgii_angles(&mut rng);
     let dir = tempfile::tempdir().unwrap();
@@ -100,10 +101,10 @@ fn lambertian_raw_export_normalises_to_its_front_integral() {
 
     let opts = ReadOptions {
         flip: false,
-        raw: RawHandling::NormaliseToFrontIntegral,
+        raw: RawHandling::Uncalibrated,
     };
     let file = BufReader::new(std::fs::File::open(&path).unwrap());
-    let p = read(file, &path.display().to_string(), &opts).unwrap();
+    let mut p = read(file, &path.display().to_string(), &opts).unwrap();
     assert_eq!(p.set.len(), angles.len());
     assert_eq!(
         p.set.component,
@@ -118,21 +119,22 @@ fn lambertian_raw_export_normalises_to_its_front_integral() {
     let inc = p.set.incident.angles();
     assert!((inc.theta - 30.0).abs() < 1e-9 && (inc.phi - 90.0).abs() < 1e-9);
 
-    let Calibration::Normalised {
-        front_integral,
-        scale,
-        solid_angle,
-        ..
-    } = p.calibration
-    else {
-        panic!("{:?}", p.calibration)
+    let c = Calibration::reference(&p, "white_30.txt", RHO).unwrap();
+    let Calibration::Reference { solid_angle, .. } = c else {
+        panic!("{c:?}")
     };
-    println!(
-        "{} samples, {negative} negative; {}",
-        p.set.len(),
-        p.calibration.note()
-    );
-    assert_eq!(front_integral, RHO);
+    let scale = c.scale();
+    println!("{} samples, {negative} negative; {}", p.set.len(), c.note());
+    // The calibration applied to the standard itself: its values become DSF.
+    calibrate(
+        &mut p,
+        "white_30.txt",
+        Some(&c),
+        &InputPolicy {
+            allow_truncated: true,
+        },
+    )
+    .unwrap();
     // The weights cover the hemisphere, the holder gap included.
     assert!(
         (solid_angle / (2.0 * PI) - 1.0).abs() < 0.01,
@@ -184,24 +186,29 @@ fn lambertian_raw_export_with_explicit_scale() {
     let path = dir.path().join("white_30.txt");
     write_export(&path, &angles, &mut rng);
     let text = std::fs::read(&path).unwrap();
-    // Without a choice: an error that says what to pass.
+    // Without a choice: an error that lists the choices.
     let e = read(&text[..], "white_30.txt", &ReadOptions::default()).unwrap_err();
-    assert!(e.to_string().contains("pass a scale"), "{e}");
-    let p = read(
+    assert!(e.to_string().contains("--scale S"), "{e}");
+    let mut p = read(
         &text[..],
         "white_30.txt",
         &ReadOptions {
             flip: false,
-            raw: RawHandling::Scale(1.0 / UA_PER_DSF),
+            raw: RawHandling::Uncalibrated,
         },
     )
     .unwrap();
-    assert_eq!(
-        p.calibration,
-        Calibration::Scaled {
-            scale: 1.0 / UA_PER_DSF
-        }
-    );
+    let c = Calibration::scale_by(1.0 / UA_PER_DSF).unwrap();
+    let r = calibrate(
+        &mut p,
+        "white_30.txt",
+        Some(&c),
+        &InputPolicy {
+            allow_truncated: true,
+        },
+    )
+    .unwrap();
+    assert_eq!(r.applied, c);
     // Well inside the hemisphere the noise is small (1% at the normal, 2% at z = 0.5):
     // every value is RHO/pi within 4 sigma, and their mean within 0.2%.
     let inner: Vec<f64> = p

@@ -314,9 +314,6 @@ pub fn calibrate(
                      read ({missing_percent:.1}% missing); used because of --allow-truncated"
                 ));
             }
-            // The reader's own note for a calibration option on a calibrated file is replaced
-            // by the one below.
-            Warning::CalibrationIgnored => {}
             other => keep.push(other),
         }
     }

@@ -73,8 +73,4 @@ pub enum ErrorKind {
          the integral of the raw values (uA sr), not a reflectance, so it calibrates nothing"
     )]
     RawNeedsCalibration { unit: String, hint: &'static str },
-    #[error("cannot normalise: {0}")]
-    Normalise(String),
-    #[error("scale {0} is not a finite positive number")]
-    BadScale(f64),
 }

@@ -5,8 +5,7 @@
 //!
 //! [`read`] streams a file line by line from any [`BufRead`](std::io::BufRead) (the file is never
 //! held as a whole) and returns a [`PabOpto`]: an [`IncidentSet`](crate::bsdf::measured::IncidentSet)
-//! with values in BSDF (1/sr), the parsed [`Header`], how raw values were calibrated
-//! ([`Calibration`]) and any [`Warning`]s.
+//! with values in BSDF (1/sr), the parsed [`Header`] and any [`Warning`]s.
 //!
 //! ```
 //! use goniod::formats::pabopto::{read_str, ReadOptions};
@@ -47,9 +46,8 @@
 //!   [`ReadOptions::raw`] says what to do with them. The commands read them
 //!   [`RawHandling::Uncalibrated`] and calibrate the parsed file in a second step
 //!   ([`calibration`]: beam signal and aperture, a reference standard, a scale, or relative
-//!   units on purpose). `#front_integral` is the integral of the raw column itself (µA·sr),
-//!   not a reflectance: [`RawHandling::NormaliseToFrontIntegral`] reproduces it and calibrates
-//!   nothing.
+//!   units on purpose, [`calibration::Calibration`]). `#front_integral` is the integral of
+//!   the raw column itself (µA·sr), not a reflectance: scaling to it calibrates nothing.
 //! * A `#datapoints_in_file N` that disagrees with the real count is a [`Warning`].
 //!
 //! # Writing
@@ -66,5 +64,5 @@ mod write;
 
 pub use error::{ErrorKind, PabOptoError};
 pub use header::{Colorimetry, Header, HeaderKey, ValueFormat};
-pub use read::{read, read_str, Calibration, PabOpto, RawHandling, ReadOptions, Warning};
+pub use read::{read, read_str, PabOpto, RawHandling, ReadOptions, Warning};
 pub use write::{write, WriteFormat, WriteHeader, WriteReport, HORIZON_NUDGE};

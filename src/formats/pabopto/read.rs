@@ -4,22 +4,15 @@ use super::error::{ErrorKind, PabOptoError};
 use super::header::{Header, Soft, ValueFormat};
 use crate::bsdf::geom::{Angles, Component, Dir, Hemisphere, Side};
 use crate::bsdf::measured::{IncidentSet, Sample};
-use crate::bsdf::solid_angle::{solid_angle_weights_with, SolidAngleOptions};
 use serde::{Deserialize, Serialize};
 use std::io::BufRead;
 
 /// How to treat a raw detector-signal file (`#format: theta phi [uA]`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub enum RawHandling {
-    /// Refuse raw files (what `pabopto2bsdf` does), with an error saying what to pass.
+    /// Refuse raw files (what `pabopto2bsdf` does), with an error listing the calibrations.
     #[default]
     Reject,
-    /// value × scale = DSF.
-    Scale(f64),
-    /// Scale so that ∫ DSF dω equals `#front_integral`. The integral is Σ DSF_k w_k with
-    /// uncapped solid-angle weights: each sample stands for its Voronoi cell, so gaps in the
-    /// sampling take their nearest samples' values and the weights cover the hemisphere.
-    NormaliseToFrontIntegral,
     /// Keep raw values in the detector's unit (BSDF = raw / |cos θout|) for the caller to
     /// calibrate on the parsed file ([`super::calibration::calibrate`]).
     Uncalibrated,
@@ -30,47 +23,8 @@ pub enum RawHandling {
 pub struct ReadOptions {
     /// RADIANCE's `pabopto2bsdf -t`: (θ, φ) → (180 − θ, 360 − φ) before the upphi rotation.
     pub flip: bool,
-    /// Raw detector files: reject, scale or normalise.
+    /// Raw detector files: reject, or keep raw for [`super::calibration`].
     pub raw: RawHandling,
-}
-
-/// How the values in the result were calibrated.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub enum Calibration {
-    /// The file already held DSF or BSDF values.
-    AsMeasured,
-    /// Raw values multiplied by the caller's scale to give DSF.
-    Scaled { scale: f64 },
-    /// Raw values scaled so that Σ DSF_k w_k = `front_integral`, where w_k are the samples'
-    /// solid-angle weights (summing to `solid_angle` sr).
-    Normalised {
-        front_integral: f64,
-        /// Σ raw_k w_k before scaling.
-        raw_integral: f64,
-        scale: f64,
-        solid_angle: f64,
-    },
-}
-
-impl Calibration {
-    /// One line for a CLI to print.
-    pub fn note(&self) -> String {
-        match self {
-            Calibration::AsMeasured => "values used as measured (DSF/BSDF file)".to_string(),
-            Calibration::Scaled { scale } => {
-                format!("raw values scaled by {scale} (given) to DSF")
-            }
-            Calibration::Normalised {
-                front_integral,
-                raw_integral,
-                scale,
-                solid_angle,
-            } => format!(
-                "raw values normalised to #front_integral {front_integral}: raw integral \
-                 {raw_integral} over {solid_angle:.4} sr, scale {scale}"
-            ),
-        }
-    }
 }
 
 /// Something the reader accepted but the user should hear about.
@@ -80,8 +34,6 @@ pub enum Warning {
     DatapointsMismatch { declared: u64, actual: u64 },
     /// Points at an outgoing theta of exactly 90 (the horizon) were dropped.
     DroppedHorizon { count: usize, first_line: u64 },
-    /// A raw-calibration option was given for a file that is already DSF/BSDF; it was not used.
-    CalibrationIgnored,
     /// A Mountain key whose value is not a number was ignored.
     UnparsableKey {
         line: u64,
@@ -101,11 +53,6 @@ impl std::fmt::Display for Warning {
                 f,
                 "dropped {count} data point(s) at outgoing theta 90 (first on line {first_line})"
             ),
-            Warning::CalibrationIgnored => write!(
-                f,
-                "the file holds calibrated DSF/BSDF values; the raw scale/normalise option was \
-                 not used"
-            ),
             Warning::UnparsableKey { line, key, text } => {
                 write!(f, "line {line}: #{key} `{text}` is not a number; ignored")
             }
@@ -116,10 +63,10 @@ impl std::fmt::Display for Warning {
 /// The result of reading one pab-opto file.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PabOpto {
-    /// The samples, in RADIANCE coordinates, values in BSDF (1/sr).
+    /// The samples, in RADIANCE coordinates, values in BSDF (1/sr); a raw export read
+    /// [`RawHandling::Uncalibrated`] holds raw / |cos θout| until it is calibrated.
     pub set: IncidentSet,
     pub header: Header,
-    pub calibration: Calibration,
     pub warnings: Vec<Warning>,
 }
 
@@ -139,11 +86,6 @@ pub fn read<R: BufRead>(
         line,
         kind,
     };
-    if let RawHandling::Scale(s) = opts.raw {
-        if !(s.is_finite() && s > 0.0) {
-            return Err(err(0, ErrorKind::BadScale(s)));
-        }
-    }
     let mut header = Header::default();
     let mut warnings = Vec::new();
     let mut buf: Vec<u8> = Vec::with_capacity(256);
@@ -202,7 +144,7 @@ pub fn read<R: BufRead>(
         DataState::new(&header, line, opts).map_err(|k| err(line, k))?;
         return Err(err(line, ErrorKind::NoData));
     };
-    st.finish(header, warnings, opts).map_err(|k| err(line, k))
+    st.finish(header, warnings).map_err(|k| err(line, k))
 }
 
 /// Applies the optional flip and RADIANCE's upphi rotation to angles as written.
@@ -215,16 +157,13 @@ fn transform(a: Angles, flip: bool, upphi: f64) -> Angles {
     Angles::new(theta, phi + 90.0 - upphi)
 }
 
-/// What the value column becomes while reading; raw values under normalisation stay raw until
-/// the integral is known.
+/// What the value column becomes while reading.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Conversion {
     /// BSDF = value.
     Bsdf,
-    /// BSDF = value × scale / |cos θout| (scale 1 for DSF files).
-    Dsf { scale: f64 },
-    /// Keep the raw value; scaled and divided by |cos θout| in `finish`.
-    Deferred,
+    /// BSDF = value / |cos θout| (DSF files, and raw files kept raw).
+    Dsf,
 }
 
 struct DataState {
@@ -250,18 +189,8 @@ impl DataState {
             .ok_or(ErrorKind::MissingIncidentAngle)?;
         let conversion = match (format, opts.raw) {
             (ValueFormat::Bsdf, _) => Conversion::Bsdf,
-            (ValueFormat::Dsf, _) => Conversion::Dsf { scale: 1.0 },
-            (ValueFormat::Raw { .. }, RawHandling::Scale(s)) => Conversion::Dsf { scale: s },
-            (ValueFormat::Raw { .. }, RawHandling::Uncalibrated) => Conversion::Dsf { scale: 1.0 },
-            (ValueFormat::Raw { .. }, RawHandling::NormaliseToFrontIntegral) => {
-                if h.front_integral.is_none() {
-                    return Err(ErrorKind::Normalise(
-                        "the file has no usable #front_integral; pass an explicit scale"
-                            .to_string(),
-                    ));
-                }
-                Conversion::Deferred
-            }
+            (ValueFormat::Dsf, _) => Conversion::Dsf,
+            (ValueFormat::Raw { .. }, RawHandling::Uncalibrated) => Conversion::Dsf,
             (ValueFormat::Raw { unit }, RawHandling::Reject) => {
                 return Err(ErrorKind::RawNeedsCalibration {
                     unit: unit.clone(),
@@ -371,8 +300,8 @@ impl DataState {
             self.negative += 1;
         }
         let bsdf = match self.conversion {
-            Conversion::Bsdf | Conversion::Deferred => value,
-            Conversion::Dsf { scale } => value * scale / outgoing.z().abs(),
+            Conversion::Bsdf => value,
+            Conversion::Dsf => value / outgoing.z().abs(),
         };
         if !bsdf.is_finite() {
             return Err(ErrorKind::NotFinite {
@@ -387,29 +316,10 @@ impl DataState {
         Ok(())
     }
 
-    fn finish(
-        mut self,
-        mut header: Header,
-        mut warnings: Vec<Warning>,
-        opts: &ReadOptions,
-    ) -> Result<PabOpto, ErrorKind> {
+    fn finish(self, mut header: Header, mut warnings: Vec<Warning>) -> Result<PabOpto, ErrorKind> {
         let Some((detector, _)) = self.detector else {
             return Err(ErrorKind::NoData);
         };
-        let calibration = match (self.conversion, opts.raw) {
-            (Conversion::Bsdf, _) => Calibration::AsMeasured,
-            (Conversion::Dsf { .. }, RawHandling::Scale(scale))
-                if matches!(header.format, Some(ValueFormat::Raw { .. })) =>
-            {
-                Calibration::Scaled { scale }
-            }
-            (Conversion::Dsf { .. }, _) => Calibration::AsMeasured,
-            (Conversion::Deferred, _) => self.normalise(&header)?,
-        };
-        let raw_file = matches!(header.format, Some(ValueFormat::Raw { .. }));
-        if !raw_file && !matches!(opts.raw, RawHandling::Reject | RawHandling::Uncalibrated) {
-            warnings.push(Warning::CalibrationIgnored);
-        }
         header.data_points = self.samples.len();
         header.negative_values = self.negative;
         if let Some(declared) = header.datapoints_in_file {
@@ -437,44 +347,7 @@ impl DataState {
                 label: header.sample_name.clone(),
             },
             header,
-            calibration,
             warnings,
-        })
-    }
-
-    /// Raw values → BSDF with Σ DSF_k w_k = `#front_integral`.
-    fn normalise(&mut self, header: &Header) -> Result<Calibration, ErrorKind> {
-        let front_integral = header.front_integral.ok_or_else(|| {
-            ErrorKind::Normalise("the file has no usable #front_integral".to_string())
-        })?;
-        let dirs: Vec<Dir> = self.samples.iter().map(|s| s.outgoing).collect();
-        // Uncapped weights: `#front_integral` is the instrument's hemispherical value, so gaps
-        // in the sampling (holder, head shadow) count with their nearest samples' values
-        // rather than as zero, and the weights cover the whole hemisphere (2π).
-        let w = solid_angle_weights_with(&dirs, &SolidAngleOptions { cap_factor: None })
-            .map_err(|e| ErrorKind::Normalise(e.to_string()))?;
-        let raw_integral: f64 = self.samples.iter().zip(&w).map(|(s, w)| s.value * w).sum();
-        let solid_angle: f64 = w.iter().sum();
-        if !(raw_integral.is_finite() && raw_integral > 0.0) {
-            return Err(ErrorKind::Normalise(format!(
-                "the integral of the raw values is {raw_integral}, not positive; pass an \
-                 explicit scale"
-            )));
-        }
-        let scale = front_integral / raw_integral;
-        for s in &mut self.samples {
-            s.value = s.value * scale / s.outgoing.z().abs();
-            if !s.value.is_finite() {
-                return Err(ErrorKind::Normalise(format!(
-                    "scale {scale} makes a value non-finite"
-                )));
-            }
-        }
-        Ok(Calibration::Normalised {
-            front_integral,
-            raw_integral,
-            scale,
-            solid_angle,
         })
     }
 }
@@ -482,7 +355,6 @@ impl DataState {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::f64::consts::PI;
     use std::io::Read;
 
     const OPTS: ReadOptions = ReadOptions {
@@ -522,7 +394,6 @@ mod tests {
         assert!(close(o.theta, 70.0) && close(o.phi, 300.0));
         assert_eq!(p.set.samples[1].value, 0.25);
         assert_eq!(p.header.data_points, 2);
-        assert_eq!(p.calibration, Calibration::AsMeasured);
         assert!(p.warnings.is_empty());
     }
 
@@ -594,15 +465,14 @@ mod tests {
         let t = "#format: theta phi DSF\n#intheta 0\n#inphi 0\n60 0 0.5\n";
         let p = read_str(t, "x", &OPTS).unwrap();
         assert!((p.set.samples[0].value - 1.0).abs() < 1e-12);
-        // A scale given for a calibrated file is not applied, and the result says so.
-        let scaled = ReadOptions {
+        // Keeping raw files raw changes nothing for a calibrated file.
+        let keep = ReadOptions {
             flip: false,
-            raw: RawHandling::Scale(3.0),
+            raw: RawHandling::Uncalibrated,
         };
-        let p = read_str(t, "x", &scaled).unwrap();
+        let p = read_str(t, "x", &keep).unwrap();
         assert!((p.set.samples[0].value - 1.0).abs() < 1e-12);
-        assert_eq!(p.calibration, Calibration::AsMeasured);
-        assert_eq!(p.warnings, vec![Warning::CalibrationIgnored]);
+        assert!(p.warnings.is_empty());
         let t = "#format: theta phi BSDF\n#colorimetry: CIE-XYZ\n#intheta 0\n#inphi 0\n60 0 0.1 0.2 0.3\n";
         let p = read_str(t, "x", &OPTS).unwrap();
         assert_eq!(p.set.samples[0].value, 0.2);
@@ -699,73 +569,32 @@ mod tests {
     #[test]
     fn raw_exports_need_an_explicit_choice() {
         let e = err_of(&raw_text(Some(0.8)), &OPTS);
-        assert!(e.to_string().contains("pass a scale"), "{e}");
+        for choice in ["--beam-signal", "--reference", "--scale", "--relative"] {
+            assert!(e.to_string().contains(choice), "{e}");
+        }
         assert!(e.to_string().contains("this file has one"), "{e}");
-        let e = err_of(
-            &raw_text(None),
-            &ReadOptions {
-                flip: false,
-                raw: RawHandling::NormaliseToFrontIntegral,
-            },
-        );
-        assert!(e.to_string().contains("no usable #front_integral"), "{e}");
-        let e = err_of(
-            &raw_text(None),
-            &ReadOptions {
-                flip: false,
-                raw: RawHandling::Scale(-1.0),
-            },
-        );
-        assert!(matches!(e.kind, ErrorKind::BadScale(_)));
     }
 
+    /// Kept raw: value / |cos θout| in the detector's unit, everything else read as usual.
     #[test]
-    fn raw_export_scaled() {
+    fn raw_export_kept_raw() {
         let p = read_str(
             &raw_text(None),
             "m.txt",
             &ReadOptions {
                 flip: false,
-                raw: RawHandling::Scale(0.1),
+                raw: RawHandling::Uncalibrated,
             },
         )
         .unwrap();
-        assert_eq!(p.calibration, Calibration::Scaled { scale: 0.1 });
-        // DSF = 0.2 cos -> BSDF 0.2.
-        assert!(p.set.samples.iter().all(|s| (s.value - 0.2).abs() < 1e-12));
-        assert!(p.calibration.note().contains("scaled by 0.1"));
+        // raw = 2 cos -> 2.
+        assert!(p.set.samples.iter().all(|s| (s.value - 2.0).abs() < 1e-12));
         assert!(p.warnings.contains(&Warning::DatapointsMismatch {
             declared: 99,
             actual: 3240
         }));
         assert_eq!(p.header.sample_name.as_deref(), Some("Mountain export"));
         assert!(p.header.keys.iter().any(|k| k.key == "measured_at"));
-    }
-
-    #[test]
-    fn raw_export_normalised_on_a_grid() {
-        let p = read_str(
-            &raw_text(Some(0.8)),
-            "m.txt",
-            &ReadOptions {
-                flip: false,
-                raw: RawHandling::NormaliseToFrontIntegral,
-            },
-        )
-        .unwrap();
-        let Calibration::Normalised {
-            scale, solid_angle, ..
-        } = p.calibration
-        else {
-            panic!("{:?}", p.calibration);
-        };
-        assert!((solid_angle - 2.0 * PI).abs() < 1e-9);
-        // Lambertian with reflectance 0.8: BSDF 0.8/pi everywhere (midpoint-rule accuracy).
-        for s in &p.set.samples {
-            assert!((s.value * PI / 0.8 - 1.0).abs() < 2e-3, "{}", s.value);
-        }
-        assert!(scale > 0.0);
-        assert!(p.calibration.note().contains("normalised"));
     }
 
     /// A reader over generated text: the file never exists as a whole, in memory or on disk.
