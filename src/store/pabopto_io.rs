@@ -243,6 +243,16 @@ pub fn read_files(files: &[PathBuf], opts: &ReadOptions) -> Result<Vec<ReadFile>
     each.into_iter().collect()
 }
 
+/// One file of an import, read, hashed and calibrated.
+struct Prepared {
+    name: String,
+    data: PabOpto,
+    angles: Option<Vec<Angles>>,
+    digest: [u8; 32],
+    applied: Calibration,
+    warnings: Vec<String>,
+}
+
 /// Imports pab-opto files as one new scan of `material`.
 pub async fn import(
     store: &Store,
@@ -257,23 +267,42 @@ pub async fn import(
         flip: iopts.flip,
         raw: RawHandling::Uncalibrated,
     };
+    // Streamed, never read whole (real exports run to 100,000+ lines per file), several files
+    // at once; then each file's digest (of the samples as read), calibration and written
+    // angles (a second streamed pass), in parallel as well. Errors are the first failing
+    // file's, in the order given.
+    let each: Vec<Result<Prepared, ExchangeError>> = read_files(files, opts)?
+        .into_par_iter()
+        .zip(files.par_iter())
+        .map(|(ReadFile { name, data: mut p }, f)| {
+            let digest = file_digest(&p);
+            let c =
+                calibration::calibrate(&mut p, &name, iopts.calibration.as_ref(), &iopts.policy)?;
+            let angles =
+                written_angles(open(f)?, &p, opts).map_err(|source| ExchangeError::Io {
+                    path: f.clone(),
+                    source,
+                })?;
+            Ok(Prepared {
+                name,
+                data: p,
+                angles,
+                digest,
+                applied: c.applied,
+                warnings: c.warnings,
+            })
+        })
+        .collect();
     let mut read = Vec::with_capacity(files.len());
     let mut digests = Vec::with_capacity(files.len());
     let mut applied = Vec::with_capacity(files.len());
     let mut warnings = Vec::new();
-    for f in files {
-        // Streamed, never read whole: real exports run to 100,000+ lines per file.
-        let name = f.display().to_string();
-        let mut p = pabopto::read(open(f)?, &name, opts)?;
-        digests.push(file_digest(&p));
-        let c = calibration::calibrate(&mut p, &name, iopts.calibration.as_ref(), &iopts.policy)?;
-        warnings.extend(c.warnings.iter().map(|w| format!("{name}: {w}")));
-        applied.push(c.applied);
-        let angles = written_angles(open(f)?, &p, opts).map_err(|source| ExchangeError::Io {
-            path: f.clone(),
-            source,
-        })?;
-        read.push((name, p, angles));
+    for r in each {
+        let r = r?;
+        digests.push(r.digest);
+        warnings.extend(r.warnings.iter().map(|w| format!("{}: {w}", r.name)));
+        applied.push(r.applied);
+        read.push((r.name, r.data, r.angles));
     }
     let hash = content_hash(digests);
     if !iopts.again {
