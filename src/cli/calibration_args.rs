@@ -5,6 +5,7 @@
 
 use anyhow::{bail, Context, Result};
 use goniod::bsdf::measured::IncidentSet;
+use goniod::fit::walter::NoiseWeighting;
 use goniod::formats::pabopto::calibration::{
     self, Calibration, InputPolicy, ABSOLUTE_UNITS, RELATIVE_UNITS,
 };
@@ -48,6 +49,18 @@ pub struct CalibrationArgs {
     /// copy), with a warning naming the counts.
     #[arg(long)]
     pub allow_truncated: bool,
+    /// Whether Walter fits weigh samples by the measurement's noise (a detector floor plus a
+    /// relative term): `auto` (on for raw exports), `on` or `off`.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "on", "off"])]
+    pub noise_weights: String,
+    /// Raw exports: the detector's noise floor (standard deviation at zero signal) in the
+    /// file's unit; estimated from the data when not given.
+    #[arg(long, value_name = "UA")]
+    pub noise_floor: Option<f64>,
+    /// Raw exports: the relative noise of the signal (e.g. 0.01); estimated from the data when
+    /// not given.
+    #[arg(long, value_name = "FRACTION")]
+    pub noise_relative: Option<f64>,
 }
 
 /// The options resolved: the reference standard read, the scale known.
@@ -58,6 +71,18 @@ pub struct Calibrator {
     /// The reference standard's raw unit, which every raw file must share.
     reference_unit: Option<String>,
     flip: bool,
+    noise_weights: String,
+    noise_floor: Option<f64>,
+    noise_relative: Option<f64>,
+}
+
+/// Files read and calibrated.
+pub struct ReadSets {
+    pub sets: Vec<IncidentSet>,
+    /// `1/sr` or `relative units`.
+    pub units: &'static str,
+    /// The Walter fit's noise weighting for these files (see `--noise-weights`).
+    pub noise: NoiseWeighting,
 }
 
 impl CalibrationArgs {
@@ -71,6 +96,16 @@ impl CalibrationArgs {
                  nothing; the data stay in relative units. For an absolute DSF give \
                  --beam-signal UA --aperture-sr SR or --reference FILE --reference-reflectance R"
             );
+        }
+        for (name, v) in [
+            ("--noise-floor", self.noise_floor),
+            ("--noise-relative", self.noise_relative),
+        ] {
+            if let Some(v) = v {
+                if !(v.is_finite() && v >= 0.0) {
+                    bail!("{name} must be a finite number >= 0, got {v}");
+                }
+            }
         }
         let mut reference_unit = None;
         let calibration = match (
@@ -104,6 +139,9 @@ impl CalibrationArgs {
             },
             reference_unit,
             flip,
+            noise_weights: self.noise_weights.clone(),
+            noise_floor: self.noise_floor,
+            noise_relative: self.noise_relative,
         })
     }
 }
@@ -142,6 +180,12 @@ impl Calibrator {
     /// Reads and calibrates every file (in parallel; each is streamed); returns the sets and
     /// what their values are in.
     pub fn read_sets(&self, files: &[PathBuf]) -> Result<(Vec<IncidentSet>, &'static str)> {
+        let r = self.read(files)?;
+        Ok((r.sets, r.units))
+    }
+
+    /// As [`Calibrator::read_sets`], with the noise weighting the files call for.
+    pub fn read(&self, files: &[PathBuf]) -> Result<ReadSets> {
         // The one reading path for files (parallel, streamed): raw values kept raw, then
         // calibrated here file by file.
         let opts = ReadOptions {
@@ -159,7 +203,26 @@ impl Calibrator {
                 "note: values are in {RELATIVE_UNITS} (raw detector signal, no flux reference)"
             );
         }
-        Ok((read.into_iter().map(|r| r.data.set).collect(), units))
+        let any_raw = applied.iter().any(|c| *c != Calibration::AsMeasured);
+        let noise = match (self.noise_weights.as_str(), any_raw) {
+            ("on", _) | ("auto", true) => {
+                // Given terms are in the file's unit; the fit works in calibrated DSF.
+                let scale = applied
+                    .iter()
+                    .find(|c| **c != Calibration::AsMeasured)
+                    .map_or(1.0, Calibration::scale);
+                NoiseWeighting::Model {
+                    floor: self.noise_floor.map(|f| f * scale),
+                    relative: self.noise_relative,
+                }
+            }
+            _ => NoiseWeighting::Off,
+        };
+        Ok(ReadSets {
+            sets: read.into_iter().map(|r| r.data.set).collect(),
+            units,
+            noise,
+        })
     }
 }
 

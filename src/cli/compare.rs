@@ -12,6 +12,7 @@ use goniod::bsdf::measured::IncidentSet;
 use goniod::bsdf::Angles;
 use goniod::fit::compare::candidates::CandidateSpec;
 use goniod::fit::compare::{self, map, CompareOptions, Comparison, Input};
+use goniod::fit::walter::NoiseWeighting;
 use goniod::store::{Store, DEFAULT_DB};
 use std::path::{Path, PathBuf};
 
@@ -74,6 +75,8 @@ pub struct Loaded {
     pub stored_blob_bytes: Option<u64>,
     /// `1/sr` or `relative units`.
     pub units: String,
+    /// The Walter fits' noise weighting (on for raw exports unless `--noise-weights off`).
+    pub noise: NoiseWeighting,
 }
 
 /// Reads the files or the scan.
@@ -103,20 +106,19 @@ pub fn load(input: &InputArgs) -> Result<Loaded> {
                     material: Some(rec.material),
                     stored_blob_bytes: Some(blob as u64),
                     units,
+                    noise: NoiseWeighting::Off,
                 })
             })
         }
         (None, false) => {
-            let (sets, units) = input
-                .calibration
-                .resolve(input.flip)?
-                .read_sets(&input.files)?;
-            let material = sets.iter().find_map(|s| s.label.clone());
+            let read = input.calibration.resolve(input.flip)?.read(&input.files)?;
+            let material = read.sets.iter().find_map(|s| s.label.clone());
             Ok(Loaded {
-                sets,
+                sets: read.sets,
                 material,
                 stored_blob_bytes: None,
-                units: units.to_string(),
+                units: read.units.to_string(),
+                noise: read.noise,
             })
         }
         (None, true) => bail!("give pab-opto FILES or --scan ID"),
@@ -169,10 +171,11 @@ pub fn run_into(input: &InputArgs, out: &Path, map_incident: Option<&str>) -> Re
         .map(|s| parse_angles(s, "--map-incident"))
         .transpose()?;
     let loaded = load(input)?;
-    let opts = CompareOptions {
+    let mut opts = CompareOptions {
         units: loaded.units.clone(),
         ..opts
     };
+    opts.walter.noise = loaded.noise;
     let truth = match &input.truth {
         Some(p) => Some((super::load_material(p)?, p.display().to_string())),
         None => None,

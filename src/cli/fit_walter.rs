@@ -61,10 +61,8 @@ fn parse_objective(s: &str) -> Result<Objective, String> {
 
 pub fn run(args: Args) -> Result<()> {
     let t_read = Instant::now();
-    let (sets, units) = args
-        .calibration
-        .resolve(args.flip)?
-        .read_sets(&args.files)?;
+    let read = args.calibration.resolve(args.flip)?.read(&args.files)?;
+    let (sets, units) = (read.sets, read.units);
     let read_s = t_read.elapsed().as_secs_f64();
     let opts = FitOptions {
         exclude_above: args.exclude_above,
@@ -73,6 +71,7 @@ pub fn run(args: Args) -> Result<()> {
         objective: args.objective,
         eta_i: args.eta_i,
         reject_outliers: !args.keep_outliers,
+        noise: read.noise,
         ..FitOptions::default()
     };
     if opts.restarts == 0 {

@@ -11,7 +11,11 @@
 //! ([`Objective::Log`], [`Objective::Cbrt`]) keep the linear weights a least-squares problem by
 //! linearising the compression about the data: residuals are scaled by `g'(y)` with
 //! `g = log10(y + ε)` or `(y + ε)^(1/3)`, `ε = 0.01/π`, which equals the compressed residual to
-//! first order and stops the peak dominating.
+//! first order and stops the peak dominating. For raw detector exports
+//! ([`FitOptions::noise`], [`weighting`]) each weight is also multiplied by 1/σ² of the
+//! sample's noise (a detector floor plus a relative term, estimated from the data where no
+//! figure is given), so near-horizon samples, whose floor noise is divided by |cos θout|, no
+//! longer pull the fit.
 //!
 //! # Parameters and redundancies (REFERENCE §4)
 //! Only the ratio `eta = eta_o / eta_i` matters, so the fit works with `eta_i = 1` and reports
@@ -35,6 +39,7 @@ pub mod nnls;
 pub mod problem;
 pub mod search;
 pub mod synth;
+pub mod weighting;
 
 use crate::bsdf::measured::IncidentSet;
 use crate::bsdf::solid_angle::solid_angle_weights;
@@ -48,6 +53,7 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
 use thiserror::Error;
+pub use weighting::NoiseWeighting;
 
 /// A per-incident relative RMS error above this is a model mismatch (3% noise gives ~0.03).
 pub const MISMATCH_RMS: f64 = 0.2;
@@ -128,6 +134,8 @@ pub struct FitOptions {
     pub refine_samples: usize,
     /// Detect outliers, exclude them and refit.
     pub reject_outliers: bool,
+    /// Also weigh samples by 1/σ² of the measurement's noise (raw exports; [`weighting`]).
+    pub noise: NoiseWeighting,
 }
 
 impl Default for FitOptions {
@@ -141,6 +149,7 @@ impl Default for FitOptions {
             grid_samples: 10_000,
             refine_samples: 25_000,
             reject_outliers: true,
+            noise: NoiseWeighting::Off,
         }
     }
 }
@@ -423,7 +432,8 @@ impl Prepared {
             let sd = &mut sides[side_index(set.incident.side())];
             let cos2 = i.z * i.z;
             let (r0, t0) = (sd.refl.len(), sd.trans.len());
-            for (s, &wsa) in set.samples.iter().zip(w) {
+            let noise = opts.noise.factors(set, w, min_cos);
+            for (j, (s, &wsa)) in set.samples.iter().zip(w).enumerate() {
                 let o = s.outgoing.vec();
                 if !(s.value.is_finite() && wsa.is_finite() && wsa >= 0.0 && o.is_finite()) {
                     nonfinite += 1;
@@ -432,7 +442,8 @@ impl Prepared {
                 if fold_cos(o.z) < min_cos {
                     continue;
                 }
-                let wt = wsa * cos2 * opts.objective.compression_weight(s.value);
+                let q = noise.as_ref().map_or(1.0, |q| q[j]);
+                let wt = wsa * cos2 * opts.objective.compression_weight(s.value) * q;
                 sd.wsum += wsa;
                 if i.z * o.z > 0.0 {
                     sd.refl.push(ReflPoint::new(i, o, s.value, wt, wsa));

@@ -38,7 +38,8 @@ pub struct ReflPoint {
     pub s5: f64,
     /// Measured BSDF.
     pub y: f64,
-    /// Objective weight: solid angle × cos² theta_i × compression weight.
+    /// Objective weight: solid angle × cos² theta_i × compression weight (× the noise factor
+    /// when the fit is noise-weighted).
     pub w: f64,
     /// Solid angle alone (for data-space diagnostics).
     pub wsa: f64,
