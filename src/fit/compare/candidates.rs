@@ -193,11 +193,14 @@ pub struct Built {
 }
 
 /// Builds a candidate from the fits. `walter` / `ward` are `None` when that route failed.
+/// `units` (`1/sr` or `relative units`) is what the fitted values are in: relative units are
+/// recorded in the Walter parameter file (the XML files say so through `meta`).
 pub fn build(
     spec: CandidateSpec,
     walter: Option<&WalterFit>,
     ward: Option<&WardModel>,
     meta: &Metadata,
+    units: &str,
     klems_strata: usize,
 ) -> Result<Built, String> {
     let need_walter = || walter.ok_or_else(|| "the Walter fit failed".to_string());
@@ -213,8 +216,11 @@ pub fn build(
     match spec {
         CandidateSpec::WalterParams => {
             let fit = need_walter()?;
-            let text =
-                serde_json::to_string_pretty(&fit.params_file()).map_err(|e| e.to_string())? + "\n";
+            let mut params = fit.params_file();
+            if units == crate::formats::pabopto::calibration::RELATIVE_UNITS {
+                params.units = Some(units.to_string());
+            }
+            let text = serde_json::to_string_pretty(&params).map_err(|e| e.to_string())? + "\n";
             Ok(Built {
                 text,
                 bsdf: Box::new(fit.model()),

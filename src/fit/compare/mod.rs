@@ -258,7 +258,7 @@ fn fit_routes(
         None
     };
     let ward = if need.1 {
-        ward::fit(sets, &opts.ward)
+        ward::fit(&within_limit(sets, opts.max_theta_out), &opts.ward)
             .map(|(m, _)| m)
             .map_err(|e| notes.push(format!("Ward route: {e}")))
             .ok()
@@ -270,6 +270,25 @@ fn fit_routes(
         ward,
         notes,
     }
+}
+
+/// The sets without their samples beyond `max_theta_out` (what the Ward route is fitted to).
+/// The route is data-driven: it reproduces what it is given, and beyond the limit raw detector
+/// noise divided by |cos θout| exceeds the real signal many times over. The held-out figures
+/// leave those samples out as well, and the Walter fit has its own limit (`exclude_above`).
+fn within_limit(sets: &[IncidentSet], max_theta_out: f64) -> Vec<IncidentSet> {
+    let c = heldout::min_cos(max_theta_out);
+    sets.iter()
+        .map(|s| IncidentSet {
+            samples: s
+                .samples
+                .iter()
+                .filter(|x| x.outgoing.z().abs() >= c)
+                .copied()
+                .collect(),
+            ..s.clone()
+        })
+        .collect()
 }
 
 /// Bytes written, nothing kept.
@@ -344,6 +363,12 @@ pub fn compare(
             message: format!("must be in (0, 0.5), got {}", opts.sample_fraction),
         });
     }
+    if !(opts.max_theta_out > 0.0 && opts.max_theta_out <= 90.0) {
+        return Err(CompareError::BadOption {
+            name: "max-theta-out",
+            message: format!("must be in (0, 90] degrees, got {}", opts.max_theta_out),
+        });
+    }
     let need = (
         opts.candidates.iter().any(|c| c.method() == Method::Walter),
         opts.candidates.iter().any(|c| c.method() == Method::Ward),
@@ -374,7 +399,8 @@ pub fn compare(
     let mut ward_fit = None;
     let t = Instant::now();
     let ward_peak = if need.1 {
-        meter.measure(&mut || ward_fit = Some(ward::fit(sets, &opts.ward)))
+        let within = within_limit(sets, opts.max_theta_out);
+        meter.measure(&mut || ward_fit = Some(ward::fit(&within, &opts.ward)))
     } else {
         None
     };
@@ -415,6 +441,7 @@ pub fn compare(
                 walter_fit.as_ref(),
                 ward_model.as_ref(),
                 &meta,
+                &opts.units,
                 opts.klems_strata,
             ))
         });
@@ -489,12 +516,6 @@ pub fn compare(
 
     // Held-out errors: the routes refitted without a random share of samples, and without
     // each left-out direction; every candidate's cells applied to those fits.
-    if !(opts.max_theta_out > 0.0 && opts.max_theta_out <= 90.0) {
-        return Err(CompareError::BadOption {
-            name: "max-theta-out",
-            message: format!("must be in (0, 90] degrees, got {}", opts.max_theta_out),
-        });
-    }
     let min_cos = heldout::min_cos(opts.max_theta_out);
     let noise_models: Vec<Option<noise::NoiseModel>> =
         sets.iter().map(noise::NoiseModel::estimate).collect();
@@ -521,7 +542,7 @@ pub fn compare(
     let mut noise_entries: Vec<IncidentError> = Vec::new();
     for (j, s) in sets.iter().enumerate() {
         if let Some(m) = &noise_models[j] {
-            let sums = m.sums(s, &weights[j], Some(&idx[j]), min_cos);
+            let sums = noise::sums(m, s, &weights[j], Some(&idx[j]), min_cos);
             if sums.weight > 0.0 {
                 noise_entries.push(IncidentError::from_sums(
                     s.incident,
@@ -551,7 +572,7 @@ pub fn compare(
                 continue;
             }
             if let Some(m) = &noise_models[j] {
-                let sums = m.sums(s, &weights[j], None, min_cos);
+                let sums = noise::sums(m, s, &weights[j], None, min_cos);
                 if sums.weight > 0.0 {
                     noise_entries.push(IncidentError::from_sums(
                         s.incident,
