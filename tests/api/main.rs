@@ -7,6 +7,8 @@
 
 #[path = "../common/mod.rs"]
 mod common;
+#[path = "../raw_support/mod.rs"]
+mod raw_support;
 
 mod console_browser;
 mod daemon;
@@ -14,5 +16,6 @@ mod daemon_safety;
 mod duration_model;
 mod guard;
 mod inprocess;
+mod raw_api;
 mod service;
 mod store_concurrency;

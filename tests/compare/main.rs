@@ -15,5 +15,6 @@ mod raw_support;
 mod cli;
 mod daemon;
 mod library;
+mod raw_commands;
 mod raw_compare;
 mod score_cli;
