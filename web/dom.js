@@ -48,12 +48,13 @@ export function fmtDuration(s) {
   return `${ss} s`;
 }
 
+// Sizes in SI units (1 kB = 1000 bytes), as the command line and the reports print them.
 export function fmtBytes(b) {
   if (!Number.isFinite(b)) return "\u2013";
-  if (b < 1024) return `${b} B`;
-  if (b < 1024 * 1024) return `${(b / 1024).toFixed(1)} kB`;
-  if (b < 1024 ** 3) return `${(b / 1024 / 1024).toFixed(2)} MB`;
-  return `${(b / 1024 ** 3).toFixed(2)} GB`;
+  if (b < 1000) return `${b} B`;
+  if (b < 1e6) return `${(b / 1e3).toFixed(1)} kB`;
+  if (b < 1e9) return `${(b / 1e6).toFixed(2)} MB`;
+  return `${(b / 1e9).toFixed(2)} GB`;
 }
 
 export function fmtNumber(x) {

@@ -141,7 +141,8 @@ async function start() {
   const kind = $("#job-kind").value;
   try {
     const created = await api.post("/api/jobs", { scan, kind, options });
-    say(msg, "ok", `Job ${created.id} (${kind} on scan ${scan}) queued.`);
+    const notes = (created.warnings || []).join(" ");
+    say(msg, "ok", `Job ${created.id} (${kind} on scan ${scan}) queued.${notes ? " " + notes : ""}`);
     const j = await api.get(`/api/jobs/${created.id}`);
     onJob(j);
   } catch (e) {

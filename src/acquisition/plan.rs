@@ -10,31 +10,42 @@
 use crate::bsdf::{Angles, Hemisphere};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
+use utoipa::ToSchema;
 
 /// A scan plan. The minimal JSON form is
 /// `{"incident": [{"theta": 0, "phi": 0}], "hemispheres": ["reflection"], "path_spacing_deg": 3,
 /// "step_deg": 0.2, "peak": null}`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+///
+/// The OpenAPI document's `ScanPlan` schema is derived from these types (`ToSchema`), so it
+/// lists exactly the keys the parser accepts; the ranges in it are the ones
+/// [`super::validate`] enforces.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ScanPlan {
-    /// Incident directions (toward the lamp, in the sample frame): a list or a theta x phi grid.
+    /// Incident directions (toward the lamp, in the sample frame), degrees: a list of
+    /// `{theta, phi}` or a `{theta: [...], phi: [...]}` grid. theta in [0, 90) for the front,
+    /// (90, 180] for the back; phi in [0, 360).
     pub incident: IncidentSpec,
-    /// Which hemispheres the detector sweeps for every incident direction.
+    /// Which hemispheres the detector sweeps for every incident direction (each at most once).
+    #[schema(min_items = 1)]
     pub hemispheres: Vec<Hemisphere>,
-    /// Polar spacing between neighbouring detector paths, degrees (pgII: ~3).
+    /// Polar spacing between neighbouring detector paths, degrees, in (0, 45] (pgII: ~3).
+    #[schema(exclusive_minimum = 0.0, maximum = 45.0)]
     pub path_spacing_deg: f64,
-    /// Arc length between samples along a path, degrees (pgII: ~0.2).
+    /// Arc length between samples along a path, degrees, in (0, 10] (pgII: ~0.2).
+    #[schema(exclusive_minimum = 0.0, maximum = 10.0)]
     pub step_deg: f64,
     /// Dense rescan around the peaks found in the coarse pass; `null`/absent for none.
     #[serde(default)]
     pub peak: Option<PeakRefinement>,
-    /// Detector settings.
+    /// Detector settings (default: autorange, 1 ms).
     #[serde(default)]
     pub detector: DetectorSettings,
     /// Largest outgoing polar angle (from the detector side's normal) the coarse paths reach,
-    /// degrees. Samples beyond ~85 degrees are unreliable (REFERENCE §4), and exactly 90 is
-    /// rejected by `pabopto2bsdf`, so the default stays below.
+    /// degrees, in (0, 90). Samples beyond ~85 degrees are unreliable (REFERENCE §4), and
+    /// exactly 90 is rejected by `pabopto2bsdf`, so the default stays below.
     #[serde(default = "default_theta_max")]
+    #[schema(default = 85.0, exclusive_minimum = 0.0, exclusive_maximum = 90.0)]
     pub theta_out_max_deg: f64,
 }
 
@@ -43,7 +54,7 @@ fn default_theta_max() -> f64 {
 }
 
 /// Incident directions, either listed or as the product of theta and phi lists.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(untagged)]
 pub enum IncidentSpec {
     /// Explicit directions, measured in this order.
@@ -53,10 +64,14 @@ pub enum IncidentSpec {
 }
 
 /// A theta x phi grid of incident directions.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct IncidentGrid {
+    /// Incident polar angles, degrees: [0, 90) front, (90, 180] back.
+    #[schema(min_items = 1)]
     pub theta: Vec<f64>,
+    /// Incident azimuths, degrees, in [0, 360).
+    #[schema(min_items = 1)]
     pub phi: Vec<f64>,
 }
 
@@ -92,24 +107,29 @@ impl IncidentSpec {
 
 /// The dense patch around each peak: as the pgII does, after the coarse pass the detector
 /// rescans a few degrees around the maximum at a finer step.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PeakRefinement {
-    /// Half width of the patch, degrees.
+    /// Half width of the patch, degrees, in (0, 30].
+    #[schema(exclusive_minimum = 0.0, maximum = 30.0)]
     pub radius_deg: f64,
-    /// Row spacing and along-row spacing inside the patch, degrees.
+    /// Row spacing and along-row spacing inside the patch, degrees, in (0, 10] and finer than
+    /// `radius_deg`.
+    #[schema(exclusive_minimum = 0.0, maximum = 10.0)]
     pub step_deg: f64,
 }
 
 /// How the detector is read.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct DetectorSettings {
-    /// `"auto"` (autorange over ~7 decades) or a fixed range index.
+    /// `"auto"` (autorange over ~7 decades) or a fixed range index below the detector's range
+    /// count (`GET /api/device`).
     #[serde(default)]
     pub range: RangeSetting,
-    /// Integration time per sample, milliseconds.
+    /// Integration time per sample, milliseconds, in (0, 10000].
     #[serde(default = "default_integration_ms")]
+    #[schema(default = 1.0, exclusive_minimum = 0.0, maximum = 10000.0)]
     pub integration_ms: f64,
 }
 
@@ -160,6 +180,61 @@ impl<'de> Deserialize<'de> for RangeSetting {
         }
     }
 }
+
+// Hand-written schemas for the types whose serde form is custom or lives in the core.
+
+impl utoipa::PartialSchema for RangeSetting {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::{ObjectBuilder, OneOfBuilder, Type};
+        OneOfBuilder::new()
+            .item(
+                ObjectBuilder::new()
+                    .schema_type(Type::String)
+                    .enum_values(Some(["auto"])),
+            )
+            .item(
+                ObjectBuilder::new()
+                    .schema_type(Type::Integer)
+                    .minimum(Some(0))
+                    .maximum(Some(255)),
+            )
+            .description(Some("`\"auto\"` or a fixed detector range index"))
+            .default(Some(serde_json::json!("auto")))
+            .into()
+    }
+}
+
+impl ToSchema for RangeSetting {}
+
+impl utoipa::PartialSchema for Angles {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::{ObjectBuilder, Type};
+        ObjectBuilder::new()
+            .description(Some(
+                "A direction in degrees: theta from the sample normal (+Z; above 90 is the \
+                 back side), phi counter-clockwise from +X",
+            ))
+            .property("theta", ObjectBuilder::new().schema_type(Type::Number))
+            .property("phi", ObjectBuilder::new().schema_type(Type::Number))
+            .required("theta")
+            .required("phi")
+            .into()
+    }
+}
+
+impl ToSchema for Angles {}
+
+impl utoipa::PartialSchema for Hemisphere {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::{ObjectBuilder, Type};
+        ObjectBuilder::new()
+            .schema_type(Type::String)
+            .enum_values(Some(["reflection", "transmission"]))
+            .into()
+    }
+}
+
+impl ToSchema for Hemisphere {}
 
 /// A plan could not be read at all (syntax or shape); field-level problems are
 /// [`super::validate::Violation`]s instead.

@@ -2,14 +2,14 @@
 
 use super::error::{ApiError, ApiJson, ApiPath};
 use super::events::EventKind;
-use super::scans::{parse_id, Created};
+use super::scans::parse_id;
 use super::AppState;
-use crate::jobs::fits::validate_options;
+use crate::jobs::fits::check_options;
 use crate::jobs::JobView;
 use axum::extract::State;
 use axum::http::StatusCode;
 use axum::Json;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 /// `POST /api/jobs` body: `scan` or `scans` (several scans make one data set).
@@ -22,10 +22,22 @@ pub struct NewJobBody {
     pub scans: Option<Vec<i64>>,
     /// `walter`, `ward` or `compare`.
     pub kind: String,
-    /// Options named as the matching CLI flags; `{}` takes every default.
+    /// The matching CLI flags in snake_case (`exclude_above` for `--exclude-above`); `{}`
+    /// takes every default. The keys of each kind: `WalterJobOptions`, `WardJobOptions`,
+    /// `CompareJobOptions`. The kebab-case spelling is deprecated but still accepted (with a
+    /// warning in the answer).
     #[serde(default = "empty_object")]
     #[schema(value_type = Object)]
     pub options: serde_json::Value,
+}
+
+/// `201` body of `POST /api/jobs`.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct JobCreated {
+    pub id: i64,
+    /// Deprecation notes about the options (absent when there are none).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<String>,
 }
 
 fn empty_object() -> serde_json::Value {
@@ -33,12 +45,12 @@ fn empty_object() -> serde_json::Value {
 }
 
 #[utoipa::path(post, path = "/api/jobs", tag = "jobs", request_body = NewJobBody,
-    responses((status = 201, body = Created), (status = 404, body = super::error::ErrorBody),
+    responses((status = 201, body = JobCreated), (status = 404, body = super::error::ErrorBody),
         (status = 422, body = super::error::ErrorBody)))]
 pub async fn create(
     State(state): State<AppState>,
     ApiJson(body): ApiJson<NewJobBody>,
-) -> Result<(StatusCode, Json<Created>), ApiError> {
+) -> Result<(StatusCode, Json<JobCreated>), ApiError> {
     let scans: Vec<i64> = match (body.scan, body.scans) {
         (Some(s), None) => vec![s],
         (None, Some(v)) if !v.is_empty() => v,
@@ -54,8 +66,11 @@ pub async fn create(
     if scans.len() > 100 {
         return Err(ApiError::validation("scans", "at most 100 scans per job"));
     }
-    validate_options(&body.kind, &body.options)
+    let checked = check_options(&body.kind, &body.options)
         .map_err(|(field, message)| ApiError::validation(field, message))?;
+    for note in &checked.deprecated {
+        tracing::warn!(kind = %body.kind, "job options: {note}");
+    }
     for (k, id) in scans.iter().enumerate() {
         let found = match state.store.scan(*id).await {
             Ok(_) => true,
@@ -79,7 +94,7 @@ pub async fn create(
         .enqueue(
             &body.kind,
             &scans,
-            &body.options,
+            &checked.options,
             state.config.jobs.max_attempts,
         )
         .await
@@ -88,7 +103,13 @@ pub async fn create(
     if let Ok(Some(v)) = state.queue.get(id).await {
         state.events.publish(EventKind::Job, &v);
     }
-    Ok((StatusCode::CREATED, Json(Created { id })))
+    Ok((
+        StatusCode::CREATED,
+        Json(JobCreated {
+            id,
+            warnings: checked.deprecated,
+        }),
+    ))
 }
 
 #[utoipa::path(get, path = "/api/jobs", tag = "jobs", responses((status = 200, body = [JobView])))]

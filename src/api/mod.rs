@@ -15,8 +15,10 @@ pub mod error;
 pub mod events;
 pub mod guard;
 pub mod health;
+pub mod index;
 pub mod jobs;
 pub mod models;
+pub mod openapi;
 pub mod plan_text;
 pub mod plans;
 pub mod reports;
@@ -35,6 +37,7 @@ use axum::routing::{get, post};
 use axum::{Json, Router};
 use error::{ApiError, BODY_LIMIT};
 use events::EventHub;
+use openapi::DocsAddon;
 use std::sync::Arc;
 use std::time::Instant;
 use tokio::sync::{watch, Notify};
@@ -91,12 +94,13 @@ impl FromRef<AppState> for EventHub {
 /// The OpenAPI description of everything the router serves.
 #[derive(OpenApi)]
 #[openapi(
-    modifiers(&SecurityAddon),
+    modifiers(&SecurityAddon, &DocsAddon),
     info(
         title = "goniod",
         description = "REST API of goniod, the pgII gonio-photometer daemon"
     ),
     paths(
+        index::index,
         health::health,
         events::events,
         device::get_device,
@@ -134,6 +138,7 @@ impl FromRef<AppState> for EventHub {
         scans::AbortBody,
         scans::FileEntry,
         jobs::NewJobBody,
+        jobs::JobCreated,
         crate::jobs::JobView,
         reports::ReportView,
         reports::ReportFile,
@@ -260,6 +265,7 @@ pub fn router(state: AppState) -> Router {
         .route("/api/models", get(models::list))
         .route("/api/models/{id}", get(models::get))
         .route("/api/models/{id}/xml", get(models::xml))
+        .merge(index::router())
         .merge(console::router())
         .fallback(not_found)
         .layer(axum::middleware::from_fn(guard::require_json))

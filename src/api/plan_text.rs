@@ -49,7 +49,7 @@ pub fn parse_text(q: &ParseQuery, body: &[u8]) -> Result<ScanPlan, ApiError> {
 
 #[utoipa::path(post, path = "/api/plans/parse", tag = "plans", params(ParseQuery),
     request_body(content = String, description = "Plan text, TOML or JSON", content_type = "text/plain"),
-    responses((status = 200, description = "The plan as JSON (the body `POST /api/plans/check` takes)", body = Object),
+    responses((status = 200, description = "The plan as JSON (the body `POST /api/plans/check` takes)", body = ScanPlan),
         (status = 400, body = super::error::ErrorBody), (status = 422, body = super::error::ErrorBody)))]
 pub async fn parse_plan(
     ApiQuery(q): ApiQuery<ParseQuery>,

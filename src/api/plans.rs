@@ -9,7 +9,7 @@ use axum::extract::State;
 use axum::Json;
 
 #[utoipa::path(post, path = "/api/plans/check", tag = "plans",
-    request_body(content = Object, description = "A scan plan (the JSON form of `goniod plan check`)"),
+    request_body(content = ScanPlan, description = "A scan plan (the JSON form of `goniod plan check`)"),
     responses((status = 200, description = "`{points, duration_s, device_s, clock_factor, instrument, bytes, violations: [{field, message}], warnings: [{field, message}]}`", body = Object),
         (status = 400, body = super::error::ErrorBody), (status = 422, body = super::error::ErrorBody)))]
 pub async fn check_plan(

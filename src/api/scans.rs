@@ -22,7 +22,6 @@ pub struct NewScanBody {
     /// Free-text sample label. The simulated device's BSDF comes from `[device] material`.
     pub material: String,
     /// The scan plan, as `POST /api/plans/check` takes it.
-    #[schema(value_type = Object)]
     pub plan: ScanPlan,
     /// Who runs the scan (provenance).
     #[serde(default)]

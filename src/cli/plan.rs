@@ -45,6 +45,16 @@ pub struct CheckArgs {
     pub instrument: Option<PathBuf>,
 }
 
+/// `125.4` -> `"2 min 5 s"`, `3725` -> `"1 h 2 min"`.
+fn minutes_text(s: f64) -> String {
+    let s = s.max(0.0).round() as u64;
+    match (s / 3600, (s % 3600) / 60, s % 60) {
+        (0, 0, sec) => format!("{sec} s"),
+        (0, m, sec) => format!("{m} min {sec} s"),
+        (h, m, _) => format!("{h} h {m} min"),
+    }
+}
+
 pub fn run(args: Args) -> Result<()> {
     match args.command {
         PlanCommand::Check(a) => run_check(a),
@@ -73,9 +83,17 @@ fn run_check(a: CheckArgs) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         println!("points      {}", report.points);
-        println!("duration_s  {:.1}", report.duration_s);
+        println!(
+            "duration_s  {:.1} ({})",
+            report.duration_s,
+            minutes_text(report.duration_s)
+        );
         println!("device_s    {:.1}", report.device_s);
-        println!("bytes       {}", report.bytes);
+        println!(
+            "bytes       {} ({})",
+            report.bytes,
+            goniod::report::numbers::si_bytes(report.bytes)
+        );
         println!("instrument  {}", report.instrument);
         println!(
             "clock       {} device s per wall s{}",
@@ -101,4 +119,14 @@ fn run_check(a: CheckArgs) -> Result<()> {
         std::process::exit(1);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn durations_read_in_minutes() {
+        assert_eq!(super::minutes_text(42.4), "42 s");
+        assert_eq!(super::minutes_text(125.4), "2 min 5 s");
+        assert_eq!(super::minutes_text(3725.0), "1 h 2 min");
+    }
 }

@@ -110,10 +110,12 @@ pub struct DeviceArgs {
     /// Serial device of the instrument (or of a running `gonio-sim`'s pty).
     #[arg(long, conflicts_with = "sim")]
     pub device: Option<String>,
-    /// Baud rate of the serial line.
-    #[arg(long, default_value_t = 115200)]
-    pub baud: u32,
-    /// Start a `gonio-sim` (next to this binary) on a pty and use it as the device.
+    /// Baud rate of the serial line [default: `[device] baud` of the configuration, 921600].
+    #[arg(long)]
+    pub baud: Option<u32>,
+    /// Start a `gonio-sim` (next to this binary) on a pty and use it as the device; it simulates
+    /// the configuration's `[device]` material, seed and speed (as `goniod serve` does) unless
+    /// `--sim-arg` says otherwise.
     #[arg(long)]
     pub sim: bool,
     /// Extra arguments for the simulator, e.g. `--sim-arg=--speed=100 --sim-arg=--seed=7`.
@@ -134,9 +136,11 @@ pub struct DeviceArgs {
 pub struct RunArgs {
     /// The plan (TOML or JSON).
     pub plan: PathBuf,
-    /// Material name the scan belongs to.
+    /// Material name the scan belongs to [default with `--sim`: the material simulated,
+    /// `[device] material` of the configuration (frosted-glass) unless
+    /// `--sim-arg=--material=NAME` says otherwise; required otherwise].
     #[arg(long)]
-    pub material: String,
+    pub material: Option<String>,
     /// A seed recorded with the scan (e.g. the simulator's).
     #[arg(long)]
     pub seed: Option<i64>,
@@ -205,17 +209,70 @@ async fn open_device(a: &DeviceArgs) -> Result<(Arc<dyn Goniometer>, Option<SimP
         (Some(p), _) => (p.clone(), None),
         (None, true) => {
             let exe = std::env::current_exe().context("cannot locate the goniod binary")?;
-            let sim = SimProcess::spawn(&sim_next_to(&exe), &a.sim_args)?;
+            let config = goniod::config::Config::load(None)?;
+            let args = sim_args(&a.sim_args, &config.device);
+            let sim = SimProcess::spawn(&sim_next_to(&exe), &args)?;
             (sim.pty.clone(), Some(sim))
         }
         (None, false) => bail!("give --device PATH or --sim"),
     };
-    let driver = connect_serial(&path, a.baud).await?;
+    let baud = match a.baud {
+        Some(b) => b,
+        None => goniod::config::Config::load(None)?.device.baud,
+    };
+    let driver = connect_serial(&path, baud).await?;
     Ok((Arc::new(driver), sim))
 }
 
-async fn run_plan(a: RunArgs) -> Result<()> {
-    check_name("--material", &a.material)?;
+/// The material a run is recorded under: `--material`, or with `--sim` the simulator's own.
+fn material_of(a: &RunArgs) -> Result<String> {
+    if let Some(m) = &a.material {
+        return Ok(m.clone());
+    }
+    if !a.device.sim {
+        bail!("give --material NAME: the sample this scan measures (only --sim has a default)");
+    }
+    let config = goniod::config::Config::load(None)?;
+    let args = sim_args(&a.device.sim_args, &config.device);
+    Ok(sim_arg(&args, "--material").unwrap_or(config.device.material))
+}
+
+/// The value of `--NAME VALUE` or `--NAME=VALUE` in a simulator command line.
+fn sim_arg(args: &[String], name: &str) -> Option<String> {
+    let mut found = None;
+    let mut it = args.iter();
+    while let Some(x) = it.next() {
+        if let Some(v) = x.strip_prefix(name).and_then(|r| r.strip_prefix('=')) {
+            found = Some(v.to_string());
+        } else if x == name {
+            found = it.next().cloned();
+        }
+    }
+    found
+}
+
+/// The simulator's command line for `--sim`: the `[device]` material, seed and clock speed of
+/// the configuration (as `goniod serve` starts it; `GONIOD_DEVICE__SPEED=20` applies), each
+/// unless a `--sim-arg` sets it, then the `--sim-arg`s.
+fn sim_args(extra: &[String], d: &goniod::config::DeviceConfig) -> Vec<String> {
+    let mut args = Vec::new();
+    for (name, value) in [
+        ("--material", d.material.clone()),
+        ("--seed", d.seed.to_string()),
+        ("--speed", d.speed.to_string()),
+    ] {
+        if sim_arg(extra, name).is_none() {
+            args.push(format!("{name}={value}"));
+        }
+    }
+    args.extend(extra.iter().cloned());
+    args
+}
+
+async fn run_plan(mut a: RunArgs) -> Result<()> {
+    let material = material_of(&a)?;
+    check_name("--material", &material)?;
+    a.material = Some(material.clone());
     if let Some(o) = &a.device.operator {
         check_name("--operator", o)?;
     }
@@ -254,7 +311,7 @@ async fn run_plan(a: RunArgs) -> Result<()> {
         &plan,
         &model,
         &Submission {
-            material: a.material.clone(),
+            material,
             operator: a.device.operator.clone(),
             config_hash: None,
             seed: a.seed,
@@ -399,5 +456,38 @@ async fn via_daemon(url: &str, token: Option<&str>, plan: &ScanPlan, a: &RunArgs
             }
             _ => tokio::time::sleep(Duration::from_millis(500)).await,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{sim_arg, sim_args};
+
+    #[test]
+    fn the_simulator_gets_the_configured_device_unless_told_otherwise() {
+        let d = goniod::config::Config::load_with_env(None, figment_free_env())
+            .unwrap()
+            .device;
+        let args = sim_args(&[], &d);
+        assert_eq!(
+            sim_arg(&args, "--material").as_deref(),
+            Some("frosted-glass")
+        );
+        assert_eq!(sim_arg(&args, "--speed").as_deref(), Some("1"));
+        let given = [
+            "--speed=100".to_string(),
+            "--material".into(),
+            "mirror".into(),
+        ];
+        let args = sim_args(&given, &d);
+        assert_eq!(sim_arg(&args, "--material").as_deref(), Some("mirror"));
+        assert_eq!(sim_arg(&args, "--speed").as_deref(), Some("100"));
+        assert_eq!(args.iter().filter(|a| a.starts_with("--speed")).count(), 1);
+        assert_eq!(sim_arg(&args, "--seed").as_deref(), Some("1"));
+    }
+
+    /// An environment provider that reads nothing, so the test sees the compiled-in defaults.
+    fn figment_free_env() -> figment::providers::Env {
+        figment::providers::Env::prefixed("GONIOD_TEST_NOTHING_")
     }
 }

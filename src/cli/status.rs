@@ -18,9 +18,10 @@ use std::time::Duration;
 /// Arguments of `goniod status`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// The daemon's address (default: `listen` from the configuration).
+    /// The daemon's address, `HOST:PORT` or as `status` prints it, `http://HOST:PORT[/api]`
+    /// (default: `listen` from the configuration).
     #[arg(long)]
-    pub address: Option<SocketAddr>,
+    pub address: Option<String>,
     /// Configuration file the daemon runs with.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -74,9 +75,37 @@ fn dechunk(mut s: &str) -> String {
     out
 }
 
+/// Reads a daemon address: `HOST:PORT`, or a URL `http://HOST:PORT` with an optional `/`,
+/// `/api` or `/api/` after it. `https` is refused (the daemon speaks plain HTTP; put a proxy's
+/// own client in front of it instead).
+fn parse_address(text: &str) -> Result<SocketAddr> {
+    use std::net::ToSocketAddrs;
+    let t = text.trim();
+    if t.to_ascii_lowercase().starts_with("https://") {
+        bail!("--address {t}: goniod speaks plain HTTP; give http://HOST:PORT or HOST:PORT");
+    }
+    let rest = match t.get(..7) {
+        Some(scheme) if scheme.eq_ignore_ascii_case("http://") => &t[7..],
+        _ => t,
+    };
+    let hostport = rest
+        .trim_end_matches('/')
+        .trim_end_matches("/api")
+        .trim_end_matches('/');
+    if hostport.contains('/') {
+        bail!("--address {t}: give http://HOST:PORT or HOST:PORT (no path beyond /api)");
+    }
+    let mut addrs = hostport
+        .to_socket_addrs()
+        .with_context(|| format!("--address {t}: not HOST:PORT or http://HOST:PORT"))?;
+    addrs
+        .next()
+        .with_context(|| format!("--address {t}: the name resolves to no address"))
+}
+
 pub fn run(a: Args) -> Result<()> {
-    let addr = match a.address {
-        Some(x) => x,
+    let addr = match &a.address {
+        Some(x) => parse_address(x)?,
         None => Config::load(a.config.as_deref())?.listen,
     };
     let health = get(addr, "/api/health")?;
@@ -195,6 +224,30 @@ mod tests {
             out.contains("\\x1b[2J") && out.contains("\\u{202e}"),
             "{out}"
         );
+    }
+
+    #[test]
+    fn addresses_as_status_prints_them_are_accepted() {
+        let want: std::net::SocketAddr = "127.0.0.1:8080".parse().unwrap();
+        for form in [
+            "127.0.0.1:8080",
+            "http://127.0.0.1:8080",
+            "http://127.0.0.1:8080/",
+            "HTTP://127.0.0.1:8080/api/",
+            " http://127.0.0.1:8080/api ",
+        ] {
+            assert_eq!(super::parse_address(form).unwrap(), want, "{form}");
+        }
+        assert_eq!(super::parse_address("localhost:8080").unwrap().port(), 8080);
+        for bad in [
+            "https://127.0.0.1:8080",
+            "http://127.0.0.1:8080/api/scans",
+            "nowhere",
+            "",
+        ] {
+            let e = super::parse_address(bad).unwrap_err().to_string();
+            assert!(e.contains("--address"), "{bad}: {e}");
+        }
     }
 
     #[test]

@@ -1,8 +1,12 @@
 //! What each job kind computes: the daemon's bridge from a queued job to the fitting core.
 //!
-//! Options use the CLI flag names of the matching `goniod fit` command (`{"restarts": 8,
-//! "exclude-above": 80}`), so a job and a command line mean the same thing. They are checked
-//! when the job is submitted ([`validate_options`]), so a typo is a 422, not a failed job.
+//! Options are the flags of the matching `goniod fit` command in snake_case, the spelling of
+//! every JSON key goniod reads or writes (`{"restarts": 8, "exclude_above": 80}` for
+//! `--restarts 8 --exclude-above 80`). The flags' kebab-case spelling (`exclude-above`) is still
+//! accepted, with a deprecation note ([`check_options`]). Options are checked when the job is
+//! submitted, so a typo is a 422 naming the field (`options.restarts`), not a failed job. The
+//! option structs derive `ToSchema`, so the OpenAPI document describes the keys the parser
+//! accepts.
 
 use super::worker::{JobError, JobInput, JobRunner};
 use crate::bsdf::Bsdf;
@@ -10,23 +14,37 @@ use crate::fit::export::tensor_tree_xml_text;
 use crate::fit::walter::{self, FitOptions, Objective};
 use crate::formats::xml::Metadata;
 use crate::store::NewModel;
+use serde::de::DeserializeOwned;
 use serde::Deserialize;
 use std::time::Instant;
+use utoipa::ToSchema;
 
 /// The job kinds the API accepts.
 pub const KINDS: [&str; 3] = ["walter", "ward", "compare"];
 
 /// Options of a `walter` job: the flags of `goniod fit walter`.
-#[derive(Clone, Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+#[derive(Clone, Debug, Default, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct WalterJobOptions {
+    /// Leave out samples with outgoing theta above this, degrees, in (0, 90] (default 85).
+    #[schema(exclusive_minimum = 0.0, maximum = 90.0)]
     pub exclude_above: Option<f64>,
+    /// Multistart restarts, 1..=64 (default 4).
+    #[schema(minimum = 1, maximum = 64)]
     pub restarts: Option<usize>,
+    /// Seed of the multistart (default 1).
     pub seed: Option<u64>,
+    /// Fit objective: `l2` (default), `log`, `cbrt` (as `goniod fit walter --objective`).
+    #[schema(value_type = Option<String>)]
     pub objective: Option<Objective>,
+    /// Refractive index of the incident medium (default 1.0), > 0.
+    #[schema(exclusive_minimum = 0.0)]
     pub eta_i: Option<f64>,
+    /// Keep samples the fit would reject as outliers (default false).
     pub keep_outliers: Option<bool>,
-    /// Resolution (log2 cells per dimension) of the TensorTree3 the model carries.
+    /// Resolution (log2 cells per dimension) of the TensorTree3 the model carries, 3..=7
+    /// (default 6).
+    #[schema(minimum = 3, maximum = 7)]
     pub ttree_res: Option<u32>,
 }
 
@@ -48,7 +66,7 @@ impl WalterJobOptions {
         if let Some(x) = self.exclude_above {
             if !(x.is_finite() && x > 0.0 && x <= 90.0) {
                 return Err((
-                    "options.exclude-above".into(),
+                    "options.exclude_above".into(),
                     "must be in (0, 90] degrees".into(),
                 ));
             }
@@ -60,12 +78,12 @@ impl WalterJobOptions {
         }
         if let Some(e) = self.eta_i {
             if !(e.is_finite() && e > 0.0) {
-                return Err(("options.eta-i".into(), "must be > 0".into()));
+                return Err(("options.eta_i".into(), "must be > 0".into()));
             }
         }
         if let Some(g) = self.ttree_res {
             if !(3..=7).contains(&g) {
-                return Err(("options.ttree-res".into(), "must be 3..=7".into()));
+                return Err(("options.ttree_res".into(), "must be 3..=7".into()));
             }
         }
         Ok(())
@@ -74,13 +92,53 @@ impl WalterJobOptions {
 
 /// Options of a `ward` job: the flags of `goniod fit ward` (`rank`: "3" | "4" | "auto",
 /// `resolution`: N | "auto", `symmetry`: I|Q|B|U|A, `prune`: radiance | none | error:REL).
-#[derive(Clone, Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+#[derive(Clone, Debug, Default, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct WardJobOptions {
+    /// Tensor-tree rank: 3 (isotropic), 4 (anisotropic) or `"auto"` (default: 3 when every
+    /// component is isotropic).
+    #[schema(schema_with = rank_schema)]
     pub rank: Option<serde_json::Value>,
+    /// log2 cells per dimension, 1..=8, or `"auto"` (default 6).
+    #[schema(schema_with = resolution_schema)]
     pub resolution: Option<serde_json::Value>,
+    /// Symmetry as `pabopto2bsdf -s`: `I`, `Q`, `B`, `A`, or `U` (default: detected from the
+    /// phi coverage).
     pub symmetry: Option<String>,
+    /// Tree pruning: `radiance` (default), `none` or `error:REL`.
     pub prune: Option<String>,
+}
+
+/// An integer in `lo..=hi`, the same as text, `"auto"`, or null: what [`WardJobOptions::plan`]
+/// reads for `rank` and `resolution`.
+fn int_or_auto_schema(lo: i64, hi: i64, only: Option<&[i64]>) -> utoipa::openapi::schema::Schema {
+    use utoipa::openapi::schema::{ObjectBuilder, OneOfBuilder, Type};
+    let int = ObjectBuilder::new().schema_type(Type::Integer);
+    let int = match only {
+        Some(v) => int.enum_values(Some(v.to_vec())),
+        None => int.minimum(Some(lo)).maximum(Some(hi)),
+    };
+    let digits: Vec<String> = match only {
+        Some(v) => v.iter().map(|x| x.to_string()).collect(),
+        None => (lo..=hi).map(|x| x.to_string()).collect(),
+    };
+    let text = ObjectBuilder::new()
+        .schema_type(Type::String)
+        .pattern(Some(format!("^\\s*(auto|{})\\s*$", digits.join("|"))));
+    OneOfBuilder::new()
+        .item(int)
+        .item(text)
+        .item(ObjectBuilder::new().schema_type(Type::Null))
+        .build()
+        .into()
+}
+
+fn rank_schema() -> utoipa::openapi::schema::Schema {
+    int_or_auto_schema(3, 4, Some(&[3, 4]))
+}
+
+fn resolution_schema() -> utoipa::openapi::schema::Schema {
+    int_or_auto_schema(1, 8, None)
 }
 
 /// What a checked `ward` job will do.
@@ -158,14 +216,21 @@ impl WardJobOptions {
 /// Options of a `compare` job: the flags of `goniod compare` (`candidates`: `all`, `quick` or
 /// labels such as `"walter-params,ward-tt3-g5"`; `truth`: a simulator preset name, since the
 /// daemon reads no client-named files; `map-incident`: `"THETA,PHI"`).
-#[derive(Clone, Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+#[derive(Clone, Debug, Default, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct CompareJobOptions {
+    /// `all` (default), `quick`, or comma-separated labels (`"walter-params,ward-tt3-g5"`).
     pub candidates: Option<String>,
+    /// Fewer restarts and candidates, for a first look (default false).
     pub quick: Option<bool>,
+    /// Seed of the held-out split and the fits (default 1).
     pub seed: Option<u64>,
+    /// Evaluation grid per dimension, 1..=128 (default 16).
+    #[schema(minimum = 1, maximum = 128)]
     pub grid: Option<usize>,
+    /// A simulator preset to score against (`frosted-glass`, ...).
     pub truth: Option<String>,
+    /// The incident direction of `hemisphere_map.svg`, `"THETA,PHI"` in degrees.
     pub map_incident: Option<String>,
 }
 
@@ -234,37 +299,94 @@ impl CompareJobOptions {
 
 fn bad_map(s: &str) -> (String, String) {
     (
-        "options.map-incident".into(),
+        "options.map_incident".into(),
         format!("must be \"THETA,PHI\" in degrees, got {s:?}"),
     )
 }
 
+/// Checked job options: in canonical spelling, with a note for every deprecated key.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CheckedOptions {
+    /// The options with every key in snake_case (what is stored with the job).
+    pub options: serde_json::Value,
+    /// One note per key given in the deprecated kebab-case spelling.
+    pub deprecated: Vec<String>,
+}
+
+/// Rewrites the deprecated kebab-case keys of an options object (`exclude-above`) in snake_case
+/// (`exclude_above`), noting each; a key given in both spellings is refused.
+fn canonical(options: &serde_json::Value) -> Result<CheckedOptions, (String, String)> {
+    let Some(map) = options.as_object() else {
+        return Err(("options".into(), "must be a JSON object".into()));
+    };
+    let mut out = serde_json::Map::new();
+    let mut deprecated = Vec::new();
+    for (key, value) in map {
+        let snake = key.replace('-', "_");
+        if snake != *key {
+            if map.contains_key(&snake) {
+                return Err((
+                    format!("options.{snake}"),
+                    format!("given twice, as `{snake}` and as `{key}`"),
+                ));
+            }
+            deprecated.push(format!(
+                "option `{key}` is deprecated: write `{snake}` (JSON keys are snake_case)"
+            ));
+        }
+        out.insert(snake, value.clone());
+    }
+    Ok(CheckedOptions {
+        options: serde_json::Value::Object(out),
+        deprecated,
+    })
+}
+
+/// Deserialises canonical options, the error naming the leaf field (`options.restarts`).
+fn parse<T: DeserializeOwned>(options: &serde_json::Value) -> Result<T, (String, String)> {
+    serde_path_to_error::deserialize(options).map_err(|e| {
+        let path = e.path().to_string();
+        let field = if path.is_empty() || path == "." || path == "?" {
+            "options".to_string()
+        } else {
+            format!("options.{path}")
+        };
+        (field, e.into_inner().to_string())
+    })
+}
+
 /// Checks a job's kind and options before it is queued; `Err((field, message))`.
 pub fn validate_options(kind: &str, options: &serde_json::Value) -> Result<(), (String, String)> {
-    if !options.is_object() {
-        return Err(("options".into(), "must be a JSON object".into()));
-    }
+    check_options(kind, options).map(|_| ())
+}
+
+/// As [`validate_options`], returning the options to store (snake_case) and the deprecation
+/// notes for the caller to log and pass on.
+pub fn check_options(
+    kind: &str,
+    options: &serde_json::Value,
+) -> Result<CheckedOptions, (String, String)> {
+    let checked = canonical(options)?;
+    let o = &checked.options;
     match kind {
-        "walter" => {
-            let o: WalterJobOptions = serde_json::from_value(options.clone())
-                .map_err(|e| ("options".to_string(), e.to_string()))?;
-            o.check()
+        "walter" => parse::<WalterJobOptions>(o)?.check()?,
+        "ward" => parse::<WardJobOptions>(o)?.plan().map(|_| ())?,
+        "compare" => parse::<CompareJobOptions>(o)?.plan().map(|_| ())?,
+        other => {
+            return Err((
+                "kind".into(),
+                format!("unknown job kind {other:?}; expected one of {KINDS:?}"),
+            ))
         }
-        "ward" => {
-            let o: WardJobOptions = serde_json::from_value(options.clone())
-                .map_err(|e| ("options".to_string(), e.to_string()))?;
-            o.plan().map(|_| ())
-        }
-        "compare" => {
-            let o: CompareJobOptions = serde_json::from_value(options.clone())
-                .map_err(|e| ("options".to_string(), e.to_string()))?;
-            o.plan().map(|_| ())
-        }
-        other => Err((
-            "kind".into(),
-            format!("unknown job kind {other:?}; expected one of {KINDS:?}"),
-        )),
     }
+    Ok(checked)
+}
+
+/// Options of a queued job as the worker reads them (stored rows may predate snake_case).
+fn job_options<T: DeserializeOwned>(input: &JobInput) -> Result<T, JobError> {
+    canonical(&input.options)
+        .and_then(|c| parse(&c.options))
+        .map_err(|(f, m)| JobError::permanent(format!("{f}: {m}")))
 }
 
 /// Runs jobs with goniod's own fitting routes.
@@ -279,8 +401,7 @@ impl FitRunner {
         input: &JobInput,
         progress: &(dyn Fn(f64) + Send + Sync),
     ) -> Result<NewModel, JobError> {
-        let opts: WalterJobOptions = serde_json::from_value(input.options.clone())
-            .map_err(|e| JobError::permanent(format!("options: {e}")))?;
+        let opts: WalterJobOptions = job_options(input)?;
         let started = Instant::now();
         progress(0.05);
         let fit = walter::fit(&input.sets, &opts.fit_options())
@@ -336,8 +457,7 @@ impl FitRunner {
         progress: &(dyn Fn(f64) + Send + Sync),
     ) -> Result<NewModel, JobError> {
         use crate::fit::ward::{self, output, WardOptions};
-        let opts: WardJobOptions = serde_json::from_value(input.options.clone())
-            .map_err(|e| JobError::permanent(format!("options: {e}")))?;
+        let opts: WardJobOptions = job_options(input)?;
         let plan = opts
             .plan()
             .map_err(|(f, m)| JobError::permanent(format!("{f}: {m}")))?;
@@ -416,8 +536,7 @@ impl FitRunner {
         progress: &(dyn Fn(f64) + Send + Sync),
     ) -> Result<NewModel, JobError> {
         use crate::fit::compare::{self, map, Input};
-        let opts: CompareJobOptions = serde_json::from_value(input.options.clone())
-            .map_err(|e| JobError::permanent(format!("options: {e}")))?;
+        let opts: CompareJobOptions = job_options(input)?;
         let plan = opts
             .plan()
             .map_err(|(f, m)| JobError::permanent(format!("{f}: {m}")))?;
@@ -497,7 +616,7 @@ mod tests {
         assert!(validate_options("walter", &serde_json::json!({})).is_ok());
         assert!(validate_options(
             "walter",
-            &serde_json::json!({"restarts": 8, "exclude-above": 80})
+            &serde_json::json!({"restarts": 8, "exclude_above": 80})
         )
         .is_ok());
         let e = validate_options("walter", &serde_json::json!({"restart": 8})).unwrap_err();
@@ -524,9 +643,44 @@ mod tests {
         assert_eq!(e.0, "options.truth");
         let e =
             validate_options("compare", &serde_json::json!({"map-incident": "30"})).unwrap_err();
-        assert_eq!(e.0, "options.map-incident");
+        assert_eq!(e.0, "options.map_incident");
         let e = validate_options("fancy", &serde_json::json!({})).unwrap_err();
         assert_eq!(e.0, "kind");
         assert!(validate_options("walter", &serde_json::json!([1])).is_err());
+    }
+
+    #[test]
+    fn kebab_case_keys_are_accepted_with_a_deprecation_note() {
+        let c = check_options(
+            "walter",
+            &serde_json::json!({"ttree-res": 4, "restarts": 2}),
+        )
+        .unwrap();
+        assert_eq!(
+            c.options,
+            serde_json::json!({"ttree_res": 4, "restarts": 2})
+        );
+        assert_eq!(c.deprecated.len(), 1);
+        assert!(
+            c.deprecated[0].contains("`ttree_res`"),
+            "{:?}",
+            c.deprecated
+        );
+        let c = check_options("compare", &serde_json::json!({"quick": true})).unwrap();
+        assert!(c.deprecated.is_empty());
+        let e =
+            check_options("walter", &serde_json::json!({"eta-i": 1.5, "eta_i": 1.5})).unwrap_err();
+        assert_eq!(e.0, "options.eta_i");
+        let e = check_options("walter", &serde_json::json!({"exclude-above": 95})).unwrap_err();
+        assert_eq!(e.0, "options.exclude_above");
+    }
+
+    #[test]
+    fn type_errors_name_the_leaf_field() {
+        let e = validate_options("walter", &serde_json::json!({"restarts": "many"})).unwrap_err();
+        assert_eq!(e.0, "options.restarts", "{e:?}");
+        assert!(e.1.contains("invalid type"), "{e:?}");
+        let e = validate_options("compare", &serde_json::json!({"quick": 1})).unwrap_err();
+        assert_eq!(e.0, "options.quick", "{e:?}");
     }
 }

@@ -70,12 +70,49 @@ fn floor_err(x: f64) -> f64 {
     }
 }
 
+/// Share of the plot's height (log scale) kept free of points above the highest one, where the
+/// legend sits.
+const LEGEND_BAND: f64 = 0.32;
+/// Share of the plot's width (log scale) kept free right of the rightmost point, for its label.
+const LABEL_BAND: f64 = 0.12;
+
+/// The scatter's axis ranges: [`log_bounds`], then widened so that every point lies inside the
+/// plot, its label fits right of it, and the top [`LEGEND_BAND`] of the plot (the legend's
+/// place) holds no point.
+fn scatter_bounds(xs: &[f64], ys: &[f64]) -> ((f64, f64), (f64, f64)) {
+    let (x0, x1) = log_bounds(xs);
+    let (y0, y1) = log_bounds(ys);
+    let widen = |lo: f64, hi: f64, share: f64| {
+        // In log space: hi' such that (hi' - hi) / (hi' - lo) = share.
+        let (l, h) = (lo.ln(), hi.ln());
+        ((h - share * l) / (1.0 - share)).exp()
+    };
+    (
+        (x0, widen(x0, x1, LABEL_BAND)),
+        (y0, widen(y0, y1, LEGEND_BAND)),
+    )
+}
+
+/// An axis value for people: `0.001`, `0.25`, `12`, `3000`; powers of ten beyond that range.
+pub fn tick_text(x: f64) -> String {
+    let a = x.abs();
+    if x == 0.0 {
+        "0".into()
+    } else if !(1e-4..1e5).contains(&a) {
+        format!("{x:.0e}")
+    } else {
+        let s = format!("{x:.4}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    }
+}
+
 /// rel_rms against one cost per candidate, both on log axes.
 fn scatter(
     c: &Comparison,
     chart_name: &'static str,
     title: &str,
     x_desc: &str,
+    x_text: &dyn Fn(f64) -> String,
     cost: &dyn Fn(&crate::fit::compare::Candidate) -> f64,
     front: &[String],
 ) -> Result<String, ChartError> {
@@ -97,8 +134,7 @@ fn scatter(
         .collect();
     let xs: Vec<f64> = pts.iter().map(|p| p.0).collect();
     let ys: Vec<f64> = pts.iter().map(|p| p.1).collect();
-    let (x0, x1) = log_bounds(&xs);
-    let (y0, y1) = log_bounds(&ys);
+    let ((x0, x1), (y0, y1)) = scatter_bounds(&xs, &ys);
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
@@ -112,6 +148,8 @@ fn scatter(
             .map_err(&e)?;
         chart
             .configure_mesh()
+            .x_label_formatter(&|x| x_text(*x))
+            .y_label_formatter(&|y| tick_text(*y))
             .x_desc(x_desc)
             .y_desc(format!(
                 "relative RMS error, {} (log scale)",
@@ -181,6 +219,7 @@ pub fn error_vs_time(c: &Comparison) -> Result<String, ChartError> {
         "error_vs_time",
         "Error against compute time, one point per candidate",
         "compute time: fit + file build [s] (log scale)",
+        &tick_text,
         &|r| r.seconds,
         &c.pareto_time,
     )
@@ -192,7 +231,8 @@ pub fn error_vs_storage(c: &Comparison) -> Result<String, ChartError> {
         c,
         "error_vs_storage",
         "Error against storage, one point per candidate",
-        "model file size [bytes] (log scale)",
+        "model file size [bytes] (log scale; 1 kB = 1000 bytes)",
+        &|b| super::numbers::si_bytes(b.round().max(0.0) as u64),
         &|r| r.bytes as f64,
         &c.pareto_storage,
     )
@@ -460,4 +500,35 @@ pub fn hemisphere_map(m: &HemiMap) -> Result<String, ChartError> {
         root.present().map_err(&e)?;
     }
     Ok(svg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_point_is_inside_and_below_the_legend_band() {
+        for (xs, ys) in [
+            (vec![0.5, 3.0, 40.0, 900.0], vec![0.0064, 0.386, 0.05, 0.2]),
+            (vec![1e4, 1e4, 2e4], vec![0.3, 0.3, 0.31]),
+            (vec![2.0e3, 7.2e5, 5.1e6], vec![1e-3, 1.0, 1e-2]),
+        ] {
+            let ((x0, x1), (y0, y1)) = scatter_bounds(&xs, &ys);
+            let frac = |v: f64, lo: f64, hi: f64| (v.ln() - lo.ln()) / (hi.ln() - lo.ln());
+            for (&x, &y) in xs.iter().zip(&ys) {
+                let (fx, fy) = (frac(x, x0, x1), frac(y, y0, y1));
+                assert!(fx > 0.0 && fx <= 1.0 - LABEL_BAND + 1e-9, "x {x}: {fx}");
+                assert!(fy > 0.0 && fy <= 1.0 - LEGEND_BAND + 1e-9, "y {y}: {fy}");
+            }
+        }
+    }
+
+    #[test]
+    fn axis_values_read_like_numbers() {
+        assert_eq!(tick_text(100000.0), "1e5");
+        assert_eq!(tick_text(0.25), "0.25");
+        assert_eq!(tick_text(30.0), "30");
+        assert_eq!(tick_text(0.001), "0.001");
+        assert_eq!(super::super::numbers::si_bytes(100_000), "100.0 kB");
+    }
 }

@@ -7,6 +7,7 @@
 //!   per-incident errors, and the hemisphere map of one incident direction.
 
 pub mod charts;
+pub mod numbers;
 pub mod stability_charts;
 pub mod tables;
 
@@ -39,8 +40,11 @@ pub fn report_files(
     c: &Comparison,
     map: Option<&crate::fit::compare::map::HemiMap>,
 ) -> Result<Vec<(String, String)>, ReportError> {
+    // For people: angles at 0.001 degree, other figures at nine significant digits.
+    let mut value = serde_json::to_value(c).map_err(|e| ReportError::Json(e.to_string()))?;
+    numbers::tidy_json(&mut value);
     let json =
-        serde_json::to_string_pretty(c).map_err(|e| ReportError::Json(e.to_string()))? + "\n";
+        serde_json::to_string_pretty(&value).map_err(|e| ReportError::Json(e.to_string()))? + "\n";
     let mut v = vec![
         ("candidates.json".to_string(), json),
         ("candidates.csv".to_string(), tables::csv(c)),
