@@ -106,9 +106,14 @@ function showViolations(list, heading) {
   for (const v of list) if (v.field) markField(v.field);
 }
 
+/** Start is offered only for a checked plan and a material name. */
+function syncStart() {
+  $("#scan-start").disabled = !(checked && $("#material").value.trim());
+}
+
 function invalidate() {
   checked = null;
-  $("#scan-start").disabled = true;
+  syncStart();
 }
 
 async function check() {
@@ -155,8 +160,8 @@ async function check() {
   );
   figs.hidden = false;
   checked = plan;
-  $("#scan-start").disabled = false;
-  say(msg, "ok", "The plan is valid. Enter a material name and press Start scan.");
+  syncStart();
+  say(msg, "ok", $("#material").value.trim() ? "The plan is valid. Press Start scan." : "The plan is valid. Enter a material name and press Start scan.");
 }
 
 async function start() {
@@ -182,7 +187,7 @@ async function start() {
   } catch (e) {
     say(msg, "error", `The scan was not started: ${e.describe ? e.describe() : String(e)}`);
     if (e.field) markField(e.field);
-    $("#scan-start").disabled = false;
+    syncStart();
   }
 }
 
@@ -210,6 +215,7 @@ export function init(c) {
   form.addEventListener("input", (e) => {
     // Editing the sample fields does not change the plan.
     if (e.target.id !== "material" && e.target.id !== "operator") invalidate();
+    else syncStart();
     if (e.target.getAttribute?.("aria-invalid")) e.target.removeAttribute("aria-invalid");
   });
   for (const r of document.querySelectorAll('input[name="plan-mode"]')) r.addEventListener("change", syncMode);

@@ -68,8 +68,15 @@ function flat(obj, prefix = "", out = {}, lists = null) {
 }
 
 /** A record list as a table: one row per record, one column per key (scrolls if wide). */
+/** Columns a reader looks for first (the JSON's own key order is alphabetical). */
+const FIRST_COLUMNS = ["label", "code", "component", "kind", "theta", "phi", "rel_rms", "log_rms", "hemi_err", "samples"];
+
 function recordTable(name, rows) {
-  const keys = [...new Set(rows.flatMap((r) => Object.keys(r)))];
+  const keys = [...new Set(rows.flatMap((r) => Object.keys(r)))].sort((a, b) => {
+    const ia = FIRST_COLUMNS.indexOf(a);
+    const ib = FIRST_COLUMNS.indexOf(b);
+    return (ia < 0 ? 99 : ia) - (ib < 0 ? 99 : ib);
+  });
   const table = h(
     "table",
     { class: "list records" },
@@ -89,6 +96,49 @@ function objectView(obj, caption) {
   return [plain, lists.map(([k, rows]) => recordTable(`${caption}: ${k}`, rows))];
 }
 
+const RELATIVE = "relative units";
+
+const KIND_NAMES = { walter: "Walter et al. 2007 fit", ward: "Ward et al. data-driven route", compare: "comparison of candidate models" };
+
+/** The model's metadata as labelled fields, in the order a report gives them. */
+function modelFacts(m) {
+  const p = m.provenance ?? {};
+  const facts = {
+    Model: m.id,
+    Kind: KIND_NAMES[m.kind] ?? m.kind,
+    "Scans": scansOf(m).join(", ") || "\u2013",
+    "Values in": m.units === RELATIVE ? `${RELATIVE} (raw detector signal, not calibrated to 1/sr)` : m.units,
+    "Model file": m.storage_bytes === null ? "\u2013" : `${fmtBytes(m.storage_bytes)} (${m.storage_bytes.toLocaleString("en")} bytes)`,
+    "Compute time": m.seconds === null ? "\u2013" : fmtDuration(m.seconds),
+    Created: m.created_at,
+  };
+  if (p.job !== null && p.job !== undefined) facts.Job = p.job;
+  if (p.seed !== null && p.seed !== undefined) facts.Seed = p.seed;
+  if (p.options && Object.keys(p.options).length) facts.Options = JSON.stringify(p.options);
+  facts["goniod"] = `${p.goniod_version ?? "?"} (${p.git_hash ?? "?"})`;
+  return facts;
+}
+
+/** How much worse the kept XML may be than the best candidate before the reader is told. */
+const FAR_LESS_ACCURATE = 2;
+
+/**
+ * The chooser's verdicts on a comparison: the most accurate candidate, the smallest on the
+ * storage front, and the XML candidate the job kept as its model.
+ */
+function verdicts(c, kept) {
+  const out = new Map();
+  const add = (label, v) => out.set(label, [...(out.get(label) ?? []), v]);
+  const ok = (c.candidates ?? []).filter((r) => Number.isFinite(r.error?.rel_rms));
+  const best = ok.reduce((a, r) => (!a || r.error.rel_rms < a.error.rel_rms ? r : a), null);
+  if (best) add(best.label, "most accurate");
+  const front = (c.candidates ?? []).filter((r) => (c.pareto_storage ?? []).includes(r.label));
+  const smallest = front.reduce((a, r) => (!a || r.bytes < a.bytes ? r : a), null);
+  if (smallest && smallest !== best) add(smallest.label, "smallest on the accuracy/storage front");
+  if (kept) add(kept, "kept as this model's XML");
+  return { out, best };
+}
+
 /** What a comparison says besides its candidates: the data, the fronts, the truth used. */
 function comparisonFacts(c) {
   const out = {};
@@ -102,7 +152,8 @@ function cell(v, fmt = fmtValue) {
 }
 
 /** The comparison's candidates (a compare job's summary) as one table, most accurate first. */
-function candidatesTable(c) {
+function candidatesTable(c, kept) {
+  const { out: verdict, best } = verdicts(c, kept);
   const list = [...(c.candidates ?? [])].sort(
     (a, b) => (a.error?.rel_rms ?? Infinity) - (b.error?.rel_rms ?? Infinity),
   );
@@ -116,8 +167,19 @@ function candidatesTable(c) {
     ["Error vs truth", (r) => cell(typeof r.truth_error === "object" && r.truth_error ? r.truth_error.rel_rms : r.truth_error)],
     ["Storage", (r) => cell(r.bytes, fmtBytes)],
     ["Time", (r) => cell(r.seconds, fmtDuration)],
+    ["Verdict", (r) => (verdict.get(r.label) ?? []).join("; ")],
   ];
-  return h(
+  const keptRow = (c.candidates ?? []).find((r) => r.label === kept);
+  const far = best && keptRow && best !== keptRow && keptRow.error?.rel_rms > FAR_LESS_ACCURATE * best.error.rel_rms;
+  const notice = far
+    ? h(
+        "p",
+        { class: "msg", "data-kind": "error", id: "kept-notice", role: "note" },
+        `This model keeps ${kept} (relative RMS error ${fmtValue(keptRow.error.rel_rms)}), the most accurate XML candidate, ` +
+          `but ${best.label} is far more accurate (${fmtValue(best.error.rel_rms)}): use it where a renderer accepts it.`,
+      )
+    : null;
+  const table = h(
     "table",
     { class: "list", id: "candidates" },
     h("caption", {}, "Candidates of the comparison, most accurate first"),
@@ -128,6 +190,7 @@ function candidatesTable(c) {
       list.map((r) => h("tr", {}, cols.map(([, f], i) => (i === 0 ? h("th", { scope: "row" }, f(r)) : h("td", {}, f(r)))))),
     ),
   );
+  return [notice, table];
 }
 
 /**
@@ -182,24 +245,21 @@ async function open(id) {
   const isCompare = m.kind === "compare" && Array.isArray(m.summary?.candidates);
   fill(
     $("#model-params"),
+    kvTable(modelFacts(m), "Model"),
+    m.units === RELATIVE
+      ? h("p", { class: "msg", "data-kind": "info", id: "relative-notice" }, "Values are in relative units: errors are relative numbers, hemispherical figures are not reflectances.")
+      : null,
     m.parameters ? objectView(m.parameters, "Parameters") : null,
     m.summary && !isCompare ? objectView(m.summary, "Summary") : null,
     isCompare ? objectView(comparisonFacts(m.summary), "Comparison") : null,
     !m.parameters && !m.summary ? h("p", {}, "No parameters or summary stored.") : null,
   );
-  fill(
-    $("#model-metrics"),
-    objectView(m.metrics, "Error metrics"),
-    kvTable(
-      {
-        Storage: m.storage_bytes === null ? "\u2013" : `${fmtBytes(m.storage_bytes)} (${m.storage_bytes.toLocaleString("en")} bytes)`,
-        "Compute time": m.seconds === null ? "\u2013" : `${fmtValue(m.seconds)} s`,
-        Created: m.created_at,
-      },
-      "Cost",
-    ),
-  );
-  fill($("#model-wide"), isCompare ? candidatesTable(m.summary) : null);
+  // A compare model's metrics carry its report files' text (served under the report); the
+  // rest are its figures.
+  const metrics = { ...(m.metrics ?? {}) };
+  delete metrics.report_files;
+  fill($("#model-metrics"), objectView(metrics, "Error metrics"));
+  fill($("#model-wide"), isCompare ? candidatesTable(m.summary, m.metrics?.xml_candidate) : null);
   fill($("#model-charts"));
   $("#model-provenance").textContent = JSON.stringify(m.provenance, null, 2);
   const dl = $("#model-downloads");

@@ -332,7 +332,9 @@ impl From<JsonRejection> for ApiError {
                     field,
                 }
             }
-            JsonRejection::JsonSyntaxError(e) => ApiError::Malformed(e.body_text()),
+            JsonRejection::JsonSyntaxError(e) => {
+                ApiError::Malformed(syntax_message(&e.body_text()))
+            }
             JsonRejection::MissingJsonContentType(e) => ApiError::UnsupportedMedia(e.body_text()),
             JsonRejection::BytesRejection(e) => {
                 if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
@@ -343,6 +345,31 @@ impl From<JsonRejection> for ApiError {
             }
             other => ApiError::Malformed(other.body_text()),
         }
+    }
+}
+
+/// A JSON syntax error for people: serde_path_to_error's `plan.?: EOF while parsing ...` becomes
+/// `request body is not valid JSON: EOF while parsing ... (inside plan)`; the `?` stands for a
+/// key the parser never got to read, so it is not a field path.
+fn syntax_message(text: &str) -> String {
+    let detail = text
+        .strip_prefix("Failed to parse the request body as JSON: ")
+        .unwrap_or(text);
+    let (path, message) = match detail.split_once(": ") {
+        Some((p, m)) if !p.contains(' ') => (p, m),
+        _ => ("", detail),
+    };
+    let known: Vec<&str> = path
+        .split('.')
+        .take_while(|seg| !seg.is_empty() && !seg.starts_with('?'))
+        .collect();
+    if known.is_empty() {
+        format!("request body is not valid JSON: {message}")
+    } else {
+        format!(
+            "request body is not valid JSON: {message} (inside {})",
+            known.join(".")
+        )
     }
 }
 
@@ -464,6 +491,28 @@ mod tests {
         assert_eq!(
             ApiError::from_store(StoreError::Sql(sqlx::Error::RowNotFound)).status_code(),
             StatusCode::INTERNAL_SERVER_ERROR
+        );
+    }
+
+    #[test]
+    fn json_syntax_errors_read_without_placeholder_paths() {
+        assert_eq!(
+            super::syntax_message(
+                "Failed to parse the request body as JSON: plan.?: EOF while parsing a value at line 1 column 30"
+            ),
+            "request body is not valid JSON: EOF while parsing a value at line 1 column 30 (inside plan)"
+        );
+        assert_eq!(
+            super::syntax_message(
+                "Failed to parse the request body as JSON: ?: expected value at line 1 column 1"
+            ),
+            "request body is not valid JSON: expected value at line 1 column 1"
+        );
+        assert_eq!(
+            super::syntax_message(
+                "Failed to parse the request body as JSON: expected value at line 1 column 1"
+            ),
+            "request body is not valid JSON: expected value at line 1 column 1"
         );
     }
 }

@@ -185,8 +185,10 @@ pub fn run_into(input: &InputArgs, out: &Path, map_incident: Option<&str>) -> Re
         material: loaded.material.clone(),
         stored_blob_bytes: loaded.stored_blob_bytes,
     };
-    let progress = |f: f64, stage: &str| eprintln!("[{:3.0}%] {stage}", 100.0 * f);
+    let mut bar = super::progress::Progress::fraction("compare");
+    let progress = |f: f64, stage: &str| bar.set_fraction(f, stage);
     let outcome = compare::compare(&inp, &opts, &goniod::memory::AllocMeter, &progress)?;
+    bar.finish();
     std::fs::create_dir_all(out.join("models"))
         .with_context(|| format!("cannot create {}", out.join("models").display()))?;
     for (name, text) in &outcome.files {

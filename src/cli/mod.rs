@@ -18,6 +18,7 @@ mod fit_ward;
 mod import;
 mod info;
 mod plan;
+mod progress;
 mod query;
 mod results;
 mod scan;
@@ -29,47 +30,77 @@ mod suggest;
 
 /// goniod: acquisition, storage and BSDF models for the pgII gonio-photometer.
 #[derive(Parser, Debug)]
-#[command(name = "goniod", version, about)]
+#[command(
+    name = "goniod",
+    version,
+    about,
+    after_help = "Example, a two-minute scan on the simulated pgII, then a fit:\n  \
+                  goniod plan check config/plans/check.toml\n  \
+                  goniod scan run config/plans/check.toml --sim --database quick/goniod.db\n  \
+                  goniod export 1 --database quick/goniod.db --dir quick/scan-1\n  \
+                  goniod fit walter quick/scan-1/*.txt --out quick/params.json"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
+    /// No progress bars or progress lines on stderr (results and errors still print).
+    #[arg(long, global = true)]
+    pub quiet: bool,
 }
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Evaluate a model (XML or Walter JSON) at `theta_in phi_in theta_out phi_out` lines from stdin.
+    #[command(after_help = "Example: goniod query quick/model.xml <<< '0 0 30 180'")]
     Query(query::Args),
     /// Components, basis, rank, hemispherical values and health report of a model.
+    #[command(after_help = "Example: goniod info quick/model.xml")]
     Info(info::Args),
     /// Fit measurements to a model.
     #[command(subcommand)]
     Fit(FitCommand),
     /// Truth metrics of a model against a reference material or model.
+    #[command(
+        after_help = "Example: goniod score frosted-glass quick/params.json --incident \"0,0;30,0\""
+    )]
     Score(score::Args),
     /// Scan plans.
+    #[command(after_help = "Example: goniod plan check config/plans/check.toml")]
     Plan(plan::Args),
     /// Make a scan in the database from pab-opto files.
+    #[command(after_help = "Example: goniod import scan/*.txt --material frosted-glass")]
     Import(import::Args),
     /// Write a stored scan as pab-opto files.
+    #[command(after_help = "Example: goniod export 1 --dir scan-1")]
     Export(export::Args),
     /// Run scans from the command line.
+    #[command(after_help = "Example: goniod scan run config/plans/check.toml --sim")]
     Scan(scan::Args),
     /// Benchmarks (figures go to docs/benchmarks.md).
     #[command(subcommand)]
     Bench(BenchCommand),
     /// Run the daemon: device, run engine, job workers and REST API.
+    #[command(after_help = "Example: goniod serve --config lab.toml")]
     Serve(serve::Args),
     /// Ask a running daemon for its health, device, scans and jobs.
+    #[command(after_help = "Example: goniod status --address http://127.0.0.1:8080")]
     Status(status::Args),
     /// Regenerate docs/results.md: compare and stability study for every simulator preset.
+    #[command(after_help = "Example: goniod results --docs docs --quick")]
     Results(results::Args),
     /// Stability study: repeated fits under noise, fewer directions and samples, outliers, blind zone.
+    #[command(
+        after_help = "Example: goniod stability --material frosted-glass --out stab --quick"
+    )]
     Stability(stability::Args),
     /// Every candidate model of one data set: time, memory, storage, error, charts.
+    #[command(after_help = "Example: goniod compare scan-1/*.txt --truth frosted-glass --out cmp")]
     Compare(compare::Args),
     /// The smallest candidate model that meets a scene's requirements.
+    #[command(after_help = "Example: goniod choose --from cmp --scene scene.toml --out model.xml")]
     Choose(choose::Args),
     /// The next incident directions worth measuring for a scene.
+    #[command(after_help = "Example: goniod suggest --from cmp --scene scene.toml --count 3")]
     Suggest(suggest::Args),
     /// Print version and build provenance.
     Version,
@@ -78,8 +109,14 @@ pub enum Command {
 #[derive(Subcommand, Debug)]
 pub enum FitCommand {
     /// Fit the Walter et al. 2007 microfacet model.
+    #[command(
+        after_help = "Example: goniod fit walter scan-1/*.txt --out params.json --ttree model.xml"
+    )]
     Walter(fit_walter::Args),
     /// The data-driven route of Ward et al. (lobes, mesh, transport, tensor tree / Klems).
+    #[command(
+        after_help = "Example: goniod fit ward scan-1/*.txt --out model.xml --klems klems.xml"
+    )]
     Ward(fit_ward::Args),
 }
 
@@ -101,6 +138,7 @@ pub enum BenchCommand {
 }
 
 pub fn run(cli: Cli) -> Result<()> {
+    progress::set_quiet(cli.quiet);
     match cli.command {
         Command::Query(a) => query::run(a),
         Command::Info(a) => info::run(a),

@@ -84,10 +84,17 @@ pub fn run(args: Args) -> Result<()> {
         .unwrap_or_else(|| std::env::temp_dir().join("goniod-results"));
     let exe = std::env::current_exe().context("cannot find the goniod binary itself")?;
     let mut results = Vec::new();
-    for name in &names {
-        eprintln!("== {name}");
+    let mut bar = super::progress::Progress::count("results", names.len() as u64, "presets");
+    for (k, name) in names.iter().enumerate() {
+        bar.set_count(
+            k as u64,
+            names.len() as u64,
+            &format!("{name}: compare and stability"),
+        );
         results.push(one_preset(&args, name, &work, &exe)?);
     }
+    bar.set_count(names.len() as u64, names.len() as u64, "done");
+    bar.finish();
     let md = page(&args, &results, t0.elapsed().as_secs_f64());
     let p = args.docs.join("results.md");
     std::fs::write(&p, md).with_context(|| format!("cannot write {}", p.display()))?;

@@ -347,13 +347,11 @@ async fn run_engine(store: &Store, dev: Arc<dyn Goniometer>, a: &DeviceArgs) -> 
     let handle = engine.spawn(Mode::UntilIdle);
     let mut progress = handle.progress();
     let printer = tokio::spawn(async move {
+        let bar = super::progress::Progress::count("scan", 0, "samples");
         while progress.changed().await.is_ok() {
             let p = progress.borrow().clone();
             if let Some(p) = p {
-                eprintln!(
-                    "scan {} {} {}/{} samples, eta {:.0} s",
-                    p.scan, p.state, p.done, p.total, p.eta_s
-                );
+                bar.set_count(p.done, p.total, &format!("scan {} {}", p.scan, p.state));
             }
         }
     });
@@ -422,7 +420,7 @@ async fn via_daemon(url: &str, token: Option<&str>, plan: &ScanPlan, a: &RunArgs
         bail!("{base}: the daemon's answer has no scan id: {v}");
     };
     println!("scan {id} queued at {base}");
-    let mut last = String::new();
+    let bar = super::progress::Progress::count("scan", 0, "samples");
     loop {
         let s: serde_json::Value = client
             .get(format!("{base}/api/scans/{id}"))
@@ -437,14 +435,7 @@ async fn via_daemon(url: &str, token: Option<&str>, plan: &ScanPlan, a: &RunArgs
             s["progress"]["done"].as_u64().unwrap_or(0),
             s["progress"]["total"].as_u64().unwrap_or(0),
         );
-        let line = format!(
-            "scan {id} {state} {done}/{total} samples, eta {:.0} s",
-            s["progress"]["eta_s"].as_f64().unwrap_or(0.0)
-        );
-        if line != last {
-            eprintln!("{line}");
-            last = line;
-        }
+        bar.set_count(done, total, &format!("scan {id} {state}"));
         let reason = s["state_reason"].as_str();
         match state.as_str() {
             "done" | "aborted" | "failed" => return finish(id, &state, done, total, reason),

@@ -57,6 +57,7 @@ pub fn run(args: Args) -> Result<()> {
         opts.seeds = n;
     }
     opts.methods = args.methods.clone();
+    let mut ticker = super::progress::Progress::spinner("stability", "fitting under perturbations");
     let (study, title) = match (&args.material, args.files.is_empty()) {
         (Some(m), true) => {
             let name = m.display().to_string();
@@ -80,6 +81,7 @@ pub fn run(args: Args) -> Result<()> {
         (Some(_), false) => bail!("give either --material or FILES, not both"),
         (None, true) => bail!("give --material NAME or measured FILES"),
     };
+    ticker.finish();
     let written = write_report(&study, &args.out, &title)?;
     println!(
         "stability study of {title}: {} trials in {:.1} s; {} of {} levels unstable",

@@ -125,12 +125,13 @@ fn int_or_auto_schema(lo: i64, hi: i64, only: Option<&[i64]>) -> utoipa::openapi
     let text = ObjectBuilder::new()
         .schema_type(Type::String)
         .pattern(Some(format!("^\\s*(auto|{})\\s*$", digits.join("|"))));
-    OneOfBuilder::new()
-        .item(int)
-        .item(text)
-        .item(ObjectBuilder::new().schema_type(Type::Null))
-        .build()
-        .into()
+    utoipa::openapi::schema::Schema::OneOf(
+        OneOfBuilder::new()
+            .item(int)
+            .item(text)
+            .item(ObjectBuilder::new().schema_type(Type::Null))
+            .build(),
+    )
 }
 
 fn rank_schema() -> utoipa::openapi::schema::Schema {

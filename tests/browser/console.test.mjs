@@ -264,6 +264,13 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
       assert.equal(await page.locator(".violations").count(), 0);
       const start = page.getByRole("button", { name: "Start scan" });
       assert.equal(await start.isEnabled(), true);
+      // Without a material name the form is not complete: Start waits for it.
+      const material = page.getByLabel("Material name");
+      const name = await material.inputValue();
+      await material.fill("  ");
+      assert.equal(await start.isDisabled(), true, "Start with an empty material name");
+      await material.fill(name);
+      assert.equal(await start.isEnabled(), true);
       await screenshot("plan-valid");
       await axe("new scan panel, valid plan");
       // Editing the plan disables Start until the next check.
@@ -355,9 +362,13 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
       assert.match(params, /alpha_r/);
       assert.doesNotMatch(await page.locator("#model-detail").innerText(), /\[object |undefined|NaN/);
       assert.match(await page.locator("#model-metrics").innerText(), /per_incident/);
-      const metrics = await page.locator("#model-metrics").innerText();
-      assert.match(metrics, /Storage/);
-      assert.match(metrics, /Compute time/);
+      // The metadata as labelled fields, like the report.
+      const facts = page.locator("#model-params table.kv").first();
+      for (const label of ["Kind", "Scans", "Values in", "Model file", "Compute time", "Created"]) {
+        assert.equal(await facts.locator("th", { hasText: label }).count(), 1, `field ${label}`);
+      }
+      assert.match(await facts.innerText(), /Walter et al\. 2007 fit/);
+      assert.match(await facts.innerText(), /\d (B|kB|MB) \(/);
       await page.locator("a.pabopto").first().waitFor();
       assert.ok((await page.locator("a.pabopto").count()) >= 2, "pab-opto files of both incidences");
       await screenshot("results");
@@ -412,6 +423,11 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
       const rows = page.locator("#candidates tbody tr");
       await rows.first().waitFor();
       assert.ok((await rows.count()) >= 2, "at least two candidates");
+      // The chooser's verdicts: the most accurate candidate and the one kept as the XML.
+      const table = await page.locator("#candidates").innerText();
+      assert.match(table, /Verdict/);
+      assert.match(table, /most accurate/);
+      assert.match(table, /kept as this model's XML/);
       const imgs = page.locator("#model-charts img");
       await imgs.first().waitFor();
       // Every chart decodes (an SVG that fails to load has naturalWidth 0).
