@@ -343,16 +343,24 @@ fn canonical(options: &serde_json::Value) -> Result<CheckedOptions, (String, Str
     })
 }
 
-/// Deserialises canonical options, the error naming the leaf field (`options.restarts`).
+/// Deserialises canonical options, the error naming the leaf field (`options.restarts`). An
+/// unknown key is the containing object's problem (`options`, as JSON Schema's
+/// `additionalProperties` puts it); the message names the key.
 fn parse<T: DeserializeOwned>(options: &serde_json::Value) -> Result<T, (String, String)> {
     serde_path_to_error::deserialize(options).map_err(|e| {
-        let path = e.path().to_string();
-        let field = if path.is_empty() || path == "." || path == "?" {
-            "options".to_string()
-        } else {
-            format!("options.{path}")
-        };
-        (field, e.into_inner().to_string())
+        let mut segments: Vec<String> = e.path().iter().map(|s| s.to_string()).collect();
+        let message = e.into_inner().to_string();
+        if message.starts_with("unknown field") {
+            segments.pop();
+        }
+        let mut field = "options".to_string();
+        for seg in segments.iter().filter(|s| !s.is_empty() && *s != "?") {
+            if !seg.starts_with('[') {
+                field.push('.');
+            }
+            field.push_str(seg);
+        }
+        (field, message)
     })
 }
 
@@ -683,5 +691,8 @@ mod tests {
         assert!(e.1.contains("invalid type"), "{e:?}");
         let e = validate_options("compare", &serde_json::json!({"quick": 1})).unwrap_err();
         assert_eq!(e.0, "options.quick", "{e:?}");
+        let e = validate_options("walter", &serde_json::json!({"restart": 3})).unwrap_err();
+        assert_eq!(e.0, "options", "{e:?}");
+        assert!(e.1.contains("`restart`"), "{e:?}");
     }
 }
