@@ -4,6 +4,8 @@
 //! temporary folder. The one thing added is `GONIOD_DEVICE__SPEED` in the environment (the
 //! README names it), so the two-minute check scan runs on the simulated pgII in seconds.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -125,4 +127,60 @@ fn status_takes_the_address_as_it_prints_it() {
         err.contains("no goniod daemon answers at 127.0.0.1:9"),
         "{err}"
     );
+}
+
+#[test]
+fn the_api_index_and_status_with_a_url_on_a_running_daemon() {
+    let d = common::Daemon::start(&[]);
+    // `goniod status --address` takes the URL the daemon announced (and `status` prints).
+    let out = Command::new(env!("CARGO_BIN_EXE_goniod"))
+        .args(["status", "--address"])
+        .arg(format!("{}/api/", d.base))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(text.contains(&format!("at {}", d.base)), "{text}");
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    rt.block_on(async {
+        let c = reqwest::Client::new();
+        for path in ["/api/", "/api"] {
+            let r = c.get(d.url(path)).send().await.unwrap();
+            assert_eq!(r.status(), reqwest::StatusCode::OK, "{path}");
+            let v: serde_json::Value = r.json().await.unwrap();
+            assert_eq!(v["openapi"], "/api/openapi.json", "{v}");
+            assert_eq!(v["console"], "/", "{v}");
+            let ops = v["operations"].as_array().unwrap();
+            assert!(ops.iter().any(|o| o["path"] == "/api/plans/check"), "{v}");
+        }
+        // A browser gets a page with the same links.
+        let r = c
+            .get(d.url("/api/"))
+            .header("Accept", "text/html,application/xhtml+xml")
+            .send()
+            .await
+            .unwrap();
+        assert!(r.headers()["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("text/html"));
+        let html = r.text().await.unwrap();
+        assert!(html.contains("href=\"/api/openapi.json\""), "{html}");
+        // The links lead somewhere.
+        let doc: serde_json::Value = c
+            .get(d.url("/api/openapi.json"))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        assert!(doc["components"]["schemas"]["ScanPlan"].is_object());
+        let console = c.get(d.url("/")).send().await.unwrap();
+        assert_eq!(console.status(), reqwest::StatusCode::OK);
+    });
 }
