@@ -141,9 +141,12 @@ pub fn write_report(study: &Study, out: &Path, title: &str) -> Result<Vec<PathBu
         Ok(())
     };
     put("stability.csv", &csv(study))?;
+    // For people: angles at 0.001 degree, other figures at nine significant digits.
+    let mut json = serde_json::to_value(study).context("serialising the study")?;
+    goniod::report::numbers::tidy_json(&mut json);
     put(
         "stability.json",
-        &(serde_json::to_string_pretty(study).context("serialising the study")? + "\n"),
+        &(serde_json::to_string_pretty(&json).context("serialising the study")? + "\n"),
     )?;
     for &m in &study.options.methods {
         for (kind, _) in &study.options.levels {
