@@ -57,6 +57,7 @@ pub fn run(args: Args) -> Result<()> {
         opts.seeds = n;
     }
     opts.methods = args.methods.clone();
+    let mut ticker = super::progress::Progress::spinner("stability", "fitting under perturbations");
     let (study, title) = match (&args.material, args.files.is_empty()) {
         (Some(m), true) => {
             let name = m.display().to_string();
@@ -80,6 +81,7 @@ pub fn run(args: Args) -> Result<()> {
         (Some(_), false) => bail!("give either --material or FILES, not both"),
         (None, true) => bail!("give --material NAME or measured FILES"),
     };
+    ticker.finish();
     let written = write_report(&study, &args.out, &title)?;
     println!(
         "stability study of {title}: {} trials in {:.1} s; {} of {} levels unstable",
@@ -139,9 +141,12 @@ pub fn write_report(study: &Study, out: &Path, title: &str) -> Result<Vec<PathBu
         Ok(())
     };
     put("stability.csv", &csv(study))?;
+    // For people: angles at 0.001 degree, other figures at nine significant digits.
+    let mut json = serde_json::to_value(study).context("serialising the study")?;
+    goniod::report::numbers::tidy_json(&mut json);
     put(
         "stability.json",
-        &(serde_json::to_string_pretty(study).context("serialising the study")? + "\n"),
+        &(serde_json::to_string_pretty(&json).context("serialising the study")? + "\n"),
     )?;
     for &m in &study.options.methods {
         for (kind, _) in &study.options.levels {

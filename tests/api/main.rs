@@ -17,5 +17,6 @@ mod duration_model;
 mod guard;
 mod inprocess;
 mod raw_api;
+mod readme_commands;
 mod service;
 mod store_concurrency;
