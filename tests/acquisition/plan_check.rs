@@ -255,18 +255,20 @@ v = jsonschema.Draft202012Validator(d["schema"])
 jsonschema.Draft202012Validator.check_schema(d["schema"])
 print(json.dumps([v.is_valid(i) for i in d["instances"]]))
 "#;
-    let probe = Command::new("python3")
+    // `.ci/run` installs jsonschema into the RADIANCE venv and names that interpreter.
+    let python = std::env::var("GONIO_PYTHON").unwrap_or_else(|_| "python3".into());
+    let probe = Command::new(&python)
         .args(["-c", "import jsonschema"])
         .output();
     if !probe.is_ok_and(|o| o.status.success()) {
         if std::env::var("REQUIRE_JSONSCHEMA").is_ok_and(|v| v == "1") {
             panic!("REQUIRE_JSONSCHEMA=1 but python3 with the jsonschema module is missing");
         }
-        println!("SKIPPED plan schema validation: python3 -c 'import jsonschema' fails");
-        eprintln!("SKIPPED plan schema validation: python3 -c 'import jsonschema' fails");
+        println!("SKIPPED plan schema validation: {python} -c 'import jsonschema' fails");
+        eprintln!("SKIPPED plan schema validation: {python} -c 'import jsonschema' fails");
         return None;
     }
-    let mut child = Command::new("python3")
+    let mut child = Command::new(&python)
         .args(["-c", SCRIPT])
         .stdin(std::process::Stdio::piped())
         .stdout(std::process::Stdio::piped())

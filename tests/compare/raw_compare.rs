@@ -127,16 +127,12 @@ fn walter_material_ranks_the_walter_fit_first() {
     assert!(md.contains("| `walter-params` |"), "{md}");
 }
 
-/// Fails today because of the Ward route itself, not the metric: on this material and
-/// sampling its lobes stage (`fit ward --summary`, per incidence 15/35/55 degrees) leaves a
-/// relative RMS of 0.13/0.13/0.11 on noise-free data and 0.19/0.20/0.17 with the detector
-/// floor (which leaves 1 peak lobe where noise-free data give 19-27), so its held-out error
-/// (0.23 with the noise below, 0.16 noise-free) stays above the Walter fit's (0.16, 0.12
-/// noise-free), while the noise level is 0.085. With relative noise only, the ranking holds
-/// (Ward 0.16-0.17, Walter 0.37).
+/// A two-lobe paper (no Walter parameter set represents it) on noisy, ring-sampled raw
+/// exports: the best Ward candidate's held-out error is below the Walter fit's. Measured:
+/// Walter 0.159, ward-tt3-g6 0.170, ward-tt3-g8 0.150, noise level 0.085 (the Ward route's
+/// constant part and refitted background heights brought its lobe fit below Walter's
+/// mismatch; before them the best Ward candidate scored 0.23).
 #[test]
-#[ignore = "the Ward route's lobes stage leaves 0.11-0.20 relative RMS on this two-lobe \
-            material, above the Walter fit's mismatch; see the doc comment for the figures"]
 fn a_material_walter_cannot_represent_ranks_a_ward_candidate_first() {
     let dir = tempfile::tempdir().unwrap();
     let (files, grazing) = exports(dir.path(), &two_lobe_paper(), 200);
