@@ -155,23 +155,7 @@ fn stages(
 }
 
 fn parse_prune(s: &str) -> Result<Prune> {
-    let s = s.trim();
-    if s.eq_ignore_ascii_case("radiance") {
-        return Ok(Prune::Percentile(90.0));
-    }
-    if s.eq_ignore_ascii_case("none") {
-        return Ok(Prune::None);
-    }
-    if let Some(r) = s.strip_prefix("error:") {
-        let rel: f64 = r
-            .parse()
-            .with_context(|| format!("--prune error:REL: `{r}` is not a number"))?;
-        if !(rel.is_finite() && rel >= 0.0) {
-            bail!("--prune error:REL must be >= 0, got {rel}");
-        }
-        return Ok(Prune::MaxError { rel, abs: 1e-4 });
-    }
-    bail!("--prune must be `radiance`, `none` or `error:REL`, got `{s}`")
+    output::parse_prune(s).map_err(|e| anyhow::anyhow!("--prune {e}"))
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -208,24 +192,15 @@ pub fn run(args: Args) -> Result<()> {
         ..WardOptions::default()
     };
     let (model, report) = ward::fit(&sets, &opts)?;
-    let rank = match args.rank.trim() {
-        "auto" => output::auto_rank(&model),
-        "3" => 3,
-        "4" => 4,
-        other => bail!("--rank must be 3, 4 or auto, got `{other}`"),
+    let rank = match output::parse_rank(&args.rank).map_err(|e| anyhow::anyhow!("--rank {e}"))? {
+        None => output::auto_rank(&model),
+        Some(r) => r,
     };
-    let (resolution, note) = match args.resolution.trim() {
-        "auto" => output::auto_resolution(&model, rank),
-        s => {
-            let n: u32 = s
-                .parse()
-                .with_context(|| format!("--resolution must be a number or auto, got `{s}`"))?;
-            let max = if rank == 4 { 8 } else { 10 };
-            if !(1..=max).contains(&n) {
-                bail!("--resolution {n} is outside 1..={max} for rank {rank}");
-            }
-            (n, format!("resolution {n} (given)"))
-        }
+    let (resolution, note) = match output::parse_resolution(&args.resolution, Some(rank))
+        .map_err(|e| anyhow::anyhow!("--resolution {e} for rank {rank}"))?
+    {
+        None => output::auto_resolution(&model, rank),
+        Some(n) => (n, format!("resolution {n} (given)")),
     };
     println!("{note}");
     let meta = Metadata {

@@ -64,10 +64,11 @@ pub fn run(args: Args) -> Result<()> {
             (study_material(&name, &opts, args.quick)?, name)
         }
         (None, false) => {
-            let (sets, units) = args
-                .calibration
-                .resolve(args.flip)?
-                .read_sets(&args.files)?;
+            let read = args.calibration.resolve(args.flip)?.read(&args.files)?;
+            let (sets, units) = (read.sets, read.units);
+            // Raw exports: the Walter fits weigh samples by the noise model, as `fit walter`
+            // and `compare` do (`--noise-weights`).
+            opts.walter.noise = read.noise;
             let unit_note = if units == goniod::formats::pabopto::calibration::RELATIVE_UNITS {
                 format!(", {units}")
             } else {

@@ -99,7 +99,8 @@ pub struct WardJobOptions {
     /// component is isotropic).
     #[schema(schema_with = rank_schema)]
     pub rank: Option<serde_json::Value>,
-    /// log2 cells per dimension, 1..=8, or `"auto"` (default 6).
+    /// log2 cells per dimension, 1..=10 for rank 3 and 1..=8 otherwise (a rank-4 or `auto`
+    /// tree), or `"auto"` (default 6).
     #[schema(schema_with = resolution_schema)]
     pub resolution: Option<serde_json::Value>,
     /// Symmetry as `pabopto2bsdf -s`: `I`, `Q`, `B`, `A`, or `U` (default: detected from the
@@ -139,7 +140,11 @@ fn rank_schema() -> utoipa::openapi::schema::Schema {
 }
 
 fn resolution_schema() -> utoipa::openapi::schema::Schema {
-    int_or_auto_schema(1, 8, None)
+    int_or_auto_schema(
+        1,
+        crate::fit::ward::output::max_resolution(Some(3)) as i64,
+        None,
+    )
 }
 
 /// What a checked `ward` job will do.
@@ -159,30 +164,16 @@ fn text_of(v: &serde_json::Value) -> String {
 
 impl WardJobOptions {
     fn plan(&self) -> Result<WardPlan, (String, String)> {
-        use crate::bsdf::ttree::Prune;
-        let rank = match self.rank.as_ref().map(text_of).as_deref() {
-            None | Some("auto") => None,
-            Some("3") => Some(3),
-            Some("4") => Some(4),
-            Some(o) => {
-                return Err((
-                    "options.rank".into(),
-                    format!("must be 3, 4 or \"auto\", got {o}"),
-                ))
-            }
+        use crate::fit::ward::output;
+        // The same parsers as `goniod fit ward`, so the two accept the same options.
+        let rank = match self.rank.as_ref().map(text_of) {
+            None => None,
+            Some(t) => output::parse_rank(&t).map_err(|e| ("options.rank".to_string(), e))?,
         };
-        let resolution = match self.resolution.as_ref().map(text_of).as_deref() {
+        let resolution = match self.resolution.as_ref().map(text_of) {
             None => Some(6),
-            Some("auto") => None,
-            Some(s) => match s.parse::<u32>() {
-                Ok(n) if (1..=8).contains(&n) => Some(n),
-                _ => {
-                    return Err((
-                        "options.resolution".into(),
-                        format!("must be 1..=8 or \"auto\", got {s}"),
-                    ))
-                }
-            },
+            Some(t) => output::parse_resolution(&t, rank)
+                .map_err(|e| ("options.resolution".to_string(), e))?,
         };
         let symmetry = match &self.symmetry {
             None => None,
@@ -192,18 +183,9 @@ impl WardJobOptions {
             )
             .flatten(),
         };
-        let prune = match self.prune.as_deref().map(str::trim) {
-            None | Some("radiance") => Prune::Percentile(90.0),
-            Some("none") => Prune::None,
-            Some(p) => match p.strip_prefix("error:").and_then(|r| r.parse::<f64>().ok()) {
-                Some(rel) if rel.is_finite() && rel >= 0.0 => Prune::MaxError { rel, abs: 1e-4 },
-                _ => {
-                    return Err((
-                        "options.prune".into(),
-                        format!("must be radiance, none or error:REL, got {p}"),
-                    ))
-                }
-            },
+        let prune = match self.prune.as_deref() {
+            None => crate::bsdf::ttree::Prune::Percentile(90.0),
+            Some(p) => output::parse_prune(p).map_err(|e| ("options.prune".to_string(), e))?,
         };
         Ok(WardPlan {
             rank,

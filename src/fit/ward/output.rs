@@ -174,6 +174,60 @@ impl<'m> CellFields<'m> {
     }
 }
 
+/// The tree pruning an option names, for the CLI and the daemon's jobs alike:
+/// `radiance` (rttree_reduce's 90th-percentile rule), `none`, or `error:REL` (no value moves
+/// by more than REL relative); case-insensitive.
+pub fn parse_prune(s: &str) -> Result<Prune, String> {
+    let s = s.trim();
+    if s.eq_ignore_ascii_case("radiance") {
+        return Ok(Prune::Percentile(90.0));
+    }
+    if s.eq_ignore_ascii_case("none") {
+        return Ok(Prune::None);
+    }
+    let prefix = s.get(..6).filter(|p| p.eq_ignore_ascii_case("error:"));
+    if let (Some(_), Some(r)) = (prefix, s.get(6..)) {
+        return match r.trim().parse::<f64>() {
+            Ok(rel) if rel.is_finite() && rel >= 0.0 => Ok(Prune::MaxError { rel, abs: 1e-4 }),
+            _ => Err(format!("error:REL needs a number >= 0, got `{r}`")),
+        };
+    }
+    Err(format!("must be radiance, none or error:REL, got `{s}`"))
+}
+
+/// The tree rank an option names: `auto` (`None`: chosen from the model), 3 or 4.
+pub fn parse_rank(s: &str) -> Result<Option<u32>, String> {
+    match s.trim() {
+        a if a.eq_ignore_ascii_case("auto") => Ok(None),
+        "3" => Ok(Some(3)),
+        "4" => Ok(Some(4)),
+        o => Err(format!("must be 3, 4 or auto, got `{o}`")),
+    }
+}
+
+/// Largest `-g` for a rank: a rank-4 tree at 2^9 cells per dimension would hold 2^36 values.
+/// Where the rank is not known yet (`auto`), the smaller bound.
+pub fn max_resolution(rank: Option<u32>) -> u32 {
+    match rank {
+        Some(3) => 10,
+        _ => 8,
+    }
+}
+
+/// The resolution an option names: `auto` (`None`: chosen from the model) or
+/// `1..=max_resolution(rank)`.
+pub fn parse_resolution(s: &str, rank: Option<u32>) -> Result<Option<u32>, String> {
+    let s = s.trim();
+    if s.eq_ignore_ascii_case("auto") {
+        return Ok(None);
+    }
+    let max = max_resolution(rank);
+    match s.parse::<u32>() {
+        Ok(n) if (1..=max).contains(&n) => Ok(Some(n)),
+        _ => Err(format!("must be 1..={max} or auto, got `{s}`")),
+    }
+}
+
 /// One tree per measured component, each incident cell interpolated once ([`CellFields`]).
 pub fn tensor_trees(
     model: &WardModel,
@@ -235,3 +289,32 @@ pub fn tensor_tree_xml(
 
 // The Klems writer lives in its own module; re-exported so `output::klems_*` keeps working.
 pub use super::klems_out::{klems_matrix, klems_xml, klems_xml_on};
+
+#[cfg(test)]
+mod option_tests {
+    use super::*;
+
+    #[test]
+    fn prune_rank_and_resolution_parse_the_same_for_every_caller() {
+        assert_eq!(parse_prune("Radiance"), Ok(Prune::Percentile(90.0)));
+        assert_eq!(parse_prune(" NONE "), Ok(Prune::None));
+        assert_eq!(
+            parse_prune("Error:0.05"),
+            Ok(Prune::MaxError {
+                rel: 0.05,
+                abs: 1e-4
+            })
+        );
+        assert!(parse_prune("error:-1").is_err());
+        assert!(parse_prune("error:x").is_err());
+        assert!(parse_prune("median").is_err());
+        assert_eq!(parse_rank("AUTO"), Ok(None));
+        assert_eq!(parse_rank("4"), Ok(Some(4)));
+        assert!(parse_rank("5").is_err());
+        assert_eq!(parse_resolution("10", Some(3)), Ok(Some(10)));
+        assert!(parse_resolution("9", Some(4)).is_err());
+        assert!(parse_resolution("9", None).is_err());
+        assert_eq!(parse_resolution("auto", Some(4)), Ok(None));
+        assert!(parse_resolution("0", Some(3)).is_err());
+    }
+}
