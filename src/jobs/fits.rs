@@ -139,10 +139,12 @@ fn rank_schema() -> utoipa::openapi::schema::Schema {
     int_or_auto_schema(3, 4, Some(&[3, 4]))
 }
 
+/// 1..=8: the bound for every rank but an explicit rank 3 (which goes to 10); a schema of
+/// one field cannot see the other, so it states the bound that holds whatever the rank.
 fn resolution_schema() -> utoipa::openapi::schema::Schema {
     int_or_auto_schema(
         1,
-        crate::fit::ward::output::max_resolution(Some(3)) as i64,
+        crate::fit::ward::output::max_resolution(None) as i64,
         None,
     )
 }
