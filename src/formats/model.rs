@@ -73,6 +73,9 @@ struct ParamsFile {
     #[serde(default)]
     #[allow(dead_code)]
     units: Option<String>,
+    #[serde(default)]
+    #[allow(dead_code)]
+    noise_weighted: Option<bool>,
 }
 
 /// What a model file's values are in: [`RELATIVE_UNITS`](crate::formats::pabopto::calibration::RELATIVE_UNITS)

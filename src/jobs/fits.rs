@@ -46,9 +46,32 @@ pub struct WalterJobOptions {
     /// (default 6).
     #[schema(minimum = 3, maximum = 7)]
     pub ttree_res: Option<u32>,
+    /// Weigh samples by the detector's noise model too: `auto` (default: when a scan was
+    /// imported from raw detector values), `on` or `off`, as `goniod fit walter
+    /// --noise-weights`.
+    pub noise_weights: Option<NoiseWeights>,
+}
+
+/// `noise_weights` of a Walter job.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum NoiseWeights {
+    #[default]
+    Auto,
+    On,
+    Off,
 }
 
 impl WalterJobOptions {
+    /// Whether the fit of `input` weighs samples by the noise model.
+    fn noise_weighted(&self, raw: bool) -> bool {
+        match self.noise_weights.unwrap_or_default() {
+            NoiseWeights::On => true,
+            NoiseWeights::Off => false,
+            NoiseWeights::Auto => raw,
+        }
+    }
+
     fn fit_options(&self) -> FitOptions {
         let d = FitOptions::default();
         FitOptions {
@@ -397,7 +420,19 @@ impl FitRunner {
         let opts: WalterJobOptions = job_options(input)?;
         let started = Instant::now();
         progress(0.05);
-        let fit = walter::fit(&input.sets, &opts.fit_options())
+        let weighted = opts.noise_weighted(input.raw);
+        let fit_opts = FitOptions {
+            noise: if weighted {
+                walter::NoiseWeighting::Model {
+                    floor: None,
+                    relative: None,
+                }
+            } else {
+                walter::NoiseWeighting::Off
+            },
+            ..opts.fit_options()
+        };
+        let fit = walter::fit(&input.sets, &fit_opts)
             .map_err(|e| JobError::permanent(format!("Walter fit: {e}")))?;
         progress(0.7);
         let model = fit.model();

@@ -46,6 +46,9 @@ pub struct JobInput {
     pub sets: Vec<IncidentSet>,
     /// What the sets' values are in: `1/sr` or `relative units` (from the scans' records).
     pub units: String,
+    /// Whether a scan was imported from raw detector values (Mountain exports): the fits
+    /// weigh samples by the noise model then, as `fit walter` does.
+    pub raw: bool,
 }
 
 /// Loads the measured sets of the given scans.
@@ -281,11 +284,17 @@ async fn compute(
         .units_of(&job.scan_ids)
         .await
         .unwrap_or_else(|_| crate::formats::pabopto::calibration::ABSOLUTE_UNITS.to_string());
+    let raw = queue
+        .store()
+        .any_raw_import(&job.scan_ids)
+        .await
+        .unwrap_or(false);
     let input = JobInput {
         job,
         options,
         sets,
         units,
+        raw,
     };
     let runner = runner.clone();
     // Progress goes from the blocking thread to the database through a channel.

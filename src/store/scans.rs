@@ -205,6 +205,31 @@ impl Store {
         Ok(units)
     }
 
+    /// Whether any of `scans` was imported from raw detector values (its import calibration
+    /// is other than as-measured): the fits then weigh samples by the noise model.
+    pub async fn any_raw_import(&self, scans: &[i64]) -> Result<bool, StoreError> {
+        use crate::formats::pabopto::calibration::Calibration;
+        for &id in scans {
+            let c: Option<Option<String>> =
+                sqlx::query_scalar("SELECT import_calibration_json FROM scans WHERE id = ?")
+                    .bind(id)
+                    .fetch_optional(&self.pool)
+                    .await?;
+            match c {
+                None => return Err(StoreError::NoScan(id)),
+                Some(Some(json)) => {
+                    if serde_json::from_str::<Calibration>(&json)
+                        .is_ok_and(|c| c != Calibration::AsMeasured)
+                    {
+                        return Ok(true);
+                    }
+                }
+                Some(None) => {}
+            }
+        }
+        Ok(false)
+    }
+
     /// One scan.
     pub async fn scan(&self, id: i64) -> Result<ScanRecord, StoreError> {
         let sql = format!(

@@ -117,6 +117,9 @@ fn relative_scans_and_their_models_say_relative_units_over_http() {
                 .text()
                 .await
                 .unwrap();
+            // Both scans were imported from raw detector values: the job's Walter fit
+            // weighs samples by the noise model (`noise_weights` auto), as `fit walter` does.
+            assert_eq!(m["parameters"]["noise_weighted"], true, "{m}");
             if relative {
                 assert_eq!(m["units"], RELATIVE_UNITS, "{m}");
                 assert_eq!(m["parameters"]["units"], RELATIVE_UNITS, "{m}");

@@ -187,6 +187,9 @@ pub struct WalterFit {
     pub back: Option<WalterParams>,
     pub fit: FitReport,
     pub details: Vec<SideDetail>,
+    /// Whether the fit weighed samples by the noise model too ([`FitOptions::noise`]; a set
+    /// whose noise cannot be estimated keeps its solid-angle weights).
+    pub noise_weighted: bool,
 }
 
 impl WalterFit {
@@ -203,6 +206,7 @@ impl WalterFit {
             back: self.back,
             fit: self.fit.clone(),
             units: None,
+            noise_weighted: self.noise_weighted.then_some(true),
         }
     }
     pub fn has_warning(&self, code: WarningCode) -> bool {
@@ -554,6 +558,7 @@ impl Prepared {
             .all(|d| d.reflection.converged() && d.transmission.converged());
         let warnings = self.warnings(&details, &params, &per_incident);
         WalterFit {
+            noise_weighted: !matches!(self.opts.noise, NoiseWeighting::Off),
             front: params[0],
             back: params[1],
             fit: FitReport {

@@ -52,6 +52,10 @@ pub struct ParamsFile {
     /// purpose; absent for BSDF in 1/sr.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub units: Option<String>,
+    /// `true` when the fit weighed samples by the detector's noise model too (raw exports;
+    /// see `FitOptions::noise`); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_weighted: Option<bool>,
 }
 
 impl Prepared {
