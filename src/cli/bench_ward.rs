@@ -255,7 +255,7 @@ fn case(name: &str, step: Option<f64>) -> Result<Case> {
                 patch: (6.0, 0.25),
             }
         }
-        other => match battery_case(other, step) {
+        other => match battery_case(other, step)? {
             Some(c) => c,
             None => bail!(
                 "unknown case `{other}`: use frosted-glass, redirecting-film, iso, aniso or one of {}",
@@ -286,7 +286,7 @@ fn chain(thetas: &[f64]) -> (Vec<Angles>, Vec<Angles>) {
 /// The materials of the battery that the presets above do not cover, each one component of
 /// a Walter material (the simulator's model) or a Lambertian, scanned along pgII-like
 /// paths 3 degrees apart.
-fn battery_case(name: &str, step: Option<f64>) -> Option<Case> {
+fn battery_case(name: &str, step: Option<f64>) -> Result<Option<Case>> {
     let refl = Component::new(Side::Front, Hemisphere::Reflection);
     let trans = Component::new(Side::Front, Hemisphere::Transmission);
     let six = [0.0, 15.0, 30.0, 45.0, 60.0, 75.0];
@@ -324,7 +324,10 @@ fn battery_case(name: &str, step: Option<f64>) -> Option<Case> {
         ),
         // Matte paper: a Lambertian body with a weak broad sheen (the preset).
         "matte" => (
-            walter_truth(walter(0.75, 0.03, 0.04, 0.35, 0.0, 0.3), refl),
+            Arc::new(OneComponent {
+                inner: Arc::new(material::preset("diffuse-paper")?),
+                component: refl,
+            }) as Arc<dyn Bsdf>,
             refl,
             chain(&six),
             noisy(0.15),
@@ -373,16 +376,16 @@ fn battery_case(name: &str, step: Option<f64>) -> Option<Case> {
             noisy(0.15),
             (8.0, 0.2),
         ),
-        _ => return None,
+        _ => return Ok(None),
     };
-    Some(Case {
+    Ok(Some(Case {
         truth,
         component,
         measured,
         unmeasured,
         plan,
         patch,
-    })
+    }))
 }
 
 /// Writes the case's pab-opto files into `dir`; returns their paths and the sample count.

@@ -140,8 +140,13 @@ fn stages(
             interpolation: r.interpolation,
         })
         .collect();
-    let mut incident: Vec<goniod::bsdf::Dir> = sets.iter().map(|s| s.incident).collect();
-    incident.dedup_by(|a, b| a.angle_to(*b) < 1e-9);
+    // Each measured incidence once (a reflection and a transmission file share theirs).
+    let mut incident: Vec<goniod::bsdf::Dir> = Vec::new();
+    for s in sets {
+        if !incident.iter().any(|d| d.angle_to(s.incident) < 1e-9) {
+            incident.push(s.incident);
+        }
+    }
     let (tree_vs_model, tree_vs_model_note) =
         match goniod::fit::metrics::score(model, tree, &incident, 32) {
             Ok(s) => (Some(s), None),

@@ -385,54 +385,53 @@ impl ComponentModel {
         }
     }
 
-    /// Interpolated lobes (canonical frame, data-frame transform undone) for a canonical-frame
-    /// incident direction.
-    pub fn lobes_at(&self, incident: Dir) -> Vec<Lobe> {
+    /// Interpolated lobes (canonical frame, data-frame transform undone) and the constant
+    /// BSDF part for a canonical-frame incident direction.
+    pub fn lobes_at(&self, incident: Dir) -> (Vec<Lobe>, f64) {
         let (loc, frame) = self.locate(incident);
-        let mut lobes = self.lobes_at_location(&loc);
+        let (mut lobes, diffuse) = self.lobes_at_location(&loc);
         let inv = frame.inverse();
         for l in lobes.iter_mut() {
             l.dir = inv.apply(l.dir);
         }
-        lobes
+        (lobes, diffuse)
     }
 
-    /// The constant BSDF part at a canonical-frame incident direction: the vertices' own
-    /// blended with the location's weights (the weights the lobes' totals blend with).
-    pub fn diffuse_at(&self, incident: Dir) -> f64 {
-        let (loc, _) = self.locate(incident);
+    /// The vertices a location blends, with their weights, once an edge or triangle without
+    /// planned transports has fallen back to one vertex (the nearest, or the first).
+    fn blended(&self, loc: &Location) -> Vec<(usize, f64)> {
         let w = &loc.weights;
         match w.len() {
-            0 => 0.0,
             2 if !self.plans.contains_key(&(w[0].0, w[1].0)) => {
-                self.vertices[if w[0].1 >= w[1].1 { w[0].0 } else { w[1].0 }].diffuse
+                vec![(if w[0].1 >= w[1].1 { w[0].0 } else { w[1].0 }, 1.0)]
             }
             3 if !(self.plans.contains_key(&(w[0].0, w[1].0))
                 && self.plans.contains_key(&(w[0].0, w[2].0))) =>
             {
-                self.vertices[w[0].0].diffuse
+                vec![(w[0].0, 1.0)]
             }
-            _ => w.iter().map(|&(k, x)| x * self.vertices[k].diffuse).sum(),
+            _ => w.clone(),
         }
     }
 
-    /// Interpolated lobes at mesh location `loc` (data frame).
-    pub fn lobes_at_location(&self, loc: &Location) -> Vec<Lobe> {
-        let w = &loc.weights;
-        match w.len() {
+    /// Interpolated lobes at mesh location `loc` (data frame), and the constant part: the
+    /// vertices' own, blended with the weights the lobes' totals blend with.
+    pub fn lobes_at_location(&self, loc: &Location) -> (Vec<Lobe>, f64) {
+        let w = self.blended(loc);
+        let diffuse = w.iter().map(|&(k, x)| x * self.vertices[k].diffuse).sum();
+        let lobes = match w.len() {
             0 => Vec::new(),
             1 => self.vertices[w[0].0].lobes.clone(),
             2 => {
                 let (a, b) = (w[0].0, w[1].0);
                 match self.plans.get(&(a, b)) {
                     Some(p) => along_edge(&self.vertices[a], &self.vertices[b], p, w[1].1),
-                    None => self.vertices[if w[0].1 >= w[1].1 { a } else { b }]
-                        .lobes
-                        .clone(),
+                    None => self.vertices[a].lobes.clone(),
                 }
             }
             _ => self.in_triangle(w[0], w[1], w[2]),
-        }
+        };
+        (lobes, diffuse)
     }
 
     fn in_triangle(&self, a: (usize, f64), b: (usize, f64), c: (usize, f64)) -> Vec<Lobe> {
@@ -823,13 +822,13 @@ impl WardModel {
             None => (Vec::new(), 0.0),
             Some(m) => {
                 let canon = super::uncanonical_dir(incident, c.source);
-                let mut l = m.lobes_at(canon);
+                let (mut l, diffuse) = m.lobes_at(canon);
                 if c.source == Side::Back {
                     for x in l.iter_mut() {
                         x.dir = x.dir.flipped_z();
                     }
                 }
-                (l, m.diffuse_at(canon))
+                (l, diffuse)
             }
         };
         let lobes = Arc::new(LobeField::with_diffuse(lobes, diffuse));
@@ -846,16 +845,6 @@ impl WardModel {
     /// Floor of component `c` (0 if not measured).
     pub fn floor(&self, c: Component) -> f64 {
         self.component(c).map(|m| m.floor).unwrap_or(0.0)
-    }
-
-    /// Sum of interpolated lobe volumes at `incident` (the model's DSF integral over the sphere,
-    /// before clipping to the hemisphere).
-    pub fn volume_at(&self, c: Component, incident: Dir) -> f64 {
-        self.lobes_at(c, incident)
-            .lobes
-            .iter()
-            .map(|l| l.volume())
-            .sum()
     }
 
     /// The narrowest lobe of any vertex (FWHM, radians), for choosing an output resolution.

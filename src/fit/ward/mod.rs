@@ -264,7 +264,8 @@ fn leave_one_out(
             )
             .ok()?;
             let inc = group[k].incident;
-            let field = interp::LobeField::with_diffuse(cm.lobes_at(inc), cm.diffuse_at(inc));
+            let (lobes, diffuse) = cm.lobes_at(inc);
+            let field = interp::LobeField::with_diffuse(lobes, diffuse);
             let (rel_rms, log_rms) =
                 lobes::Prepared::new(&group[k], opts.lobes.background_res).error(&field);
             Some(StageError { rel_rms, log_rms })

@@ -182,8 +182,6 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
         });
     }
     let detector_sign = set.component.detector().sign();
-    let mut pts: Vec<DVec3> = Vec::with_capacity(set.samples.len());
-    let mut vals: Vec<f64> = Vec::with_capacity(set.samples.len());
     for (index, s) in set.samples.iter().enumerate() {
         if !s.value.is_finite() {
             return Err(WardError::BadSample {
@@ -192,8 +190,7 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
                 why: format!("value {} is not finite", s.value),
             });
         }
-        let w = s.outgoing.vec();
-        if w.z * detector_sign < 0.0 {
+        if s.outgoing.z() * detector_sign < 0.0 {
             return Err(WardError::BadSample {
                 incident: set.incident.angles(),
                 index,
@@ -204,24 +201,17 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
                 ),
             });
         }
-        pts.push(w);
-        vals.push(s.value * dsf_weight(w.z));
     }
-    let floor = floor_of(set);
-
-    // Background grid bookkeeping is needed for the solid-angle weights too.
+    // Every sample passed, so the prepared set holds them all, in order. The background
+    // grid's cells give the solid-angle weights too.
     let n = opts.background_res.max(4);
-    let cell_of = |w: DVec3| -> usize {
-        let (sx, sy) = to_square(w);
-        let ix = ((sx * n as f64) as usize).min(n - 1);
-        let iy = ((sy * n as f64) as usize).min(n - 1);
-        iy * n + ix
-    };
-    let cells: Vec<usize> = pts.par_iter().map(|&w| cell_of(w)).collect();
-    let mut count = vec![0usize; n * n];
-    for &c in &cells {
-        count[c] += 1;
-    }
+    let Prepared {
+        pts,
+        vals,
+        cells,
+        count,
+        floor,
+    } = Prepared::new(set, n);
 
     // 1. Peaks.
     let mut resid = vals.clone();
@@ -473,8 +463,8 @@ pub(crate) struct Prepared {
 }
 
 impl Prepared {
-    /// `set` on a `background_res` grid; samples on the wrong side or not finite are left
-    /// out (the fit refuses them; this only scores).
+    /// `set` on a `background_res` grid. Samples on the wrong side or not finite are left
+    /// out: [`fit_lobes`] refuses such a set before it prepares it, and scoring skips them.
     pub(crate) fn new(set: &IncidentSet, background_res: usize) -> Prepared {
         let detector_sign = set.component.detector().sign();
         let n = background_res.max(4);
