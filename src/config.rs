@@ -48,6 +48,15 @@ pub struct DeviceConfig {
     pub baud: u32,
     /// TCP address of a device server.
     pub address: String,
+    /// This instrument's name in the database. Every scan records it, and a daemon resumes and
+    /// measures only its own instrument's scans, so several daemons (one per instrument) can
+    /// share one PostgreSQL database.
+    #[serde(default = "default_instrument")]
+    pub instrument: String,
+}
+
+fn default_instrument() -> String {
+    "pgII".to_string()
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -159,10 +168,20 @@ impl Config {
                 format!("must be > 0, got {}", self.device.speed),
             );
         }
-        if self.jobs.workers == 0 || self.jobs.workers > 64 {
+        if self.jobs.workers > 64 {
             return bad(
                 "jobs.workers",
-                format!("must be 1..=64, got {}", self.jobs.workers),
+                format!(
+                    "must be 0..=64 (0: this daemon fits nothing, `goniod worker` processes do), got {}",
+                    self.jobs.workers
+                ),
+            );
+        }
+        let name = &self.device.instrument;
+        if name.trim().is_empty() || name.len() > 64 || name.chars().any(|c| c.is_control()) {
+            return bad(
+                "device.instrument",
+                format!("must be 1 to 64 printable characters, got {name:?}"),
             );
         }
         if !(self.jobs.lease_s.is_finite() && self.jobs.lease_s >= 1.0) {
@@ -267,7 +286,7 @@ mod tests {
         let e = env("GONIODT2_", &[("DEVICE__SEED", "abc")]);
         let msg = Config::load_with_env(None, e).unwrap_err().to_string();
         assert!(msg.to_lowercase().contains("device.seed"), "{msg}");
-        let e = env("GONIODT3_", &[("JOBS__WORKERS", "0")]);
+        let e = env("GONIODT3_", &[("JOBS__WORKERS", "65")]);
         let msg = Config::load_with_env(None, e).unwrap_err().to_string();
         assert!(msg.contains("jobs.workers"), "{msg}");
     }

@@ -99,6 +99,9 @@ pub struct EngineConfig {
     pub storage_retry_max: Duration,
     /// Device seconds per wall second, for the live ETA (see [`super::duration`]).
     pub clock_factor: f64,
+    /// This engine's instrument: it resumes and measures only that instrument's scans (on
+    /// SQLite also those that name none, from before scans recorded it). `None`: every scan.
+    pub instrument: Option<String>,
 }
 
 /// What the engine does at start-up with a scan the previous process left unfinished.
@@ -131,6 +134,7 @@ impl Default for EngineConfig {
             resume: ResumePolicy::Auto,
             storage_retry_max: Duration::from_secs(30),
             clock_factor: 1.0,
+            instrument: None,
         }
     }
 }
@@ -173,6 +177,8 @@ pub struct Submission {
     pub config_hash: Option<String>,
     /// Simulator seed or similar key, recorded with the scan.
     pub seed: Option<i64>,
+    /// The instrument that will measure it (`[device] instrument`).
+    pub instrument: Option<String>,
 }
 
 /// The instrument model and plan a scan was submitted with (kept in the scan's plan JSON so
@@ -220,6 +226,7 @@ pub async fn submit(
             config_hash: sub.config_hash.clone(),
             operator: sub.operator.clone(),
             seed: sub.seed,
+            instrument: sub.instrument.clone(),
         })
         .await?;
     Ok(id)
@@ -499,9 +506,14 @@ impl Engine {
             if self.shutdown {
                 return Ok(());
             }
+            let mine = self.cfg.instrument.clone();
             let next = self
-                .durable("reading the queue", |st| async move {
-                    st.scans_in_states(&[RunState::Queued.as_str()]).await
+                .durable("reading the queue", |st| {
+                    let mine = mine.clone();
+                    async move {
+                        st.scans_in_states_of(&[RunState::Queued.as_str()], mine.as_deref())
+                            .await
+                    }
                 })
                 .await?
                 .into_iter()
@@ -548,10 +560,11 @@ impl Engine {
             .filter(|s| s.resumable_after_crash())
             .map(|s| s.as_str())
             .collect();
+        let mine = self.cfg.instrument.clone();
         let scans = self
             .durable("reading unfinished scans", |st| {
-                let left = left.clone();
-                async move { st.scans_in_states(&left).await }
+                let (left, mine) = (left.clone(), mine.clone());
+                async move { st.scans_in_states_of(&left, mine.as_deref()).await }
             })
             .await?;
         for rec in scans {

@@ -205,6 +205,7 @@ pub async fn create(
         operator: operator.map(str::to_string),
         config_hash: Some(state.config.provenance_hash()),
         seed: Some(state.config.device.seed as i64),
+        instrument: Some(state.config.device.instrument.clone()),
     };
     let id = engine::submit(&state.store, &body.plan, &state.instrument, &sub)
         .await

@@ -452,13 +452,7 @@ fn measure(
     let (t0, t1, cpu0, cpu1, jobs0, jobs1) = result?;
     let rows: Vec<(i64, i64, f64)> = rt.block_on(async {
         let store = Store::open(&db).await?;
-        let rows: Vec<(i64, i64, f64)> = sqlx::query_as(
-            "SELECT seg_index, n_samples, (julianday(committed_at) - 2440587.5) * 86400.0 \
-             FROM segments WHERE scan_id = ? ORDER BY seg_index",
-        )
-        .bind(scan)
-        .fetch_all(store.pool())
-        .await?;
+        let rows = store.segment_commit_times(scan).await?;
         store.close().await;
         anyhow::Ok(rows)
     })?;

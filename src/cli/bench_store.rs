@@ -91,6 +91,7 @@ async fn new_scan(store: &Store, total: u64) -> Result<i64> {
             config_hash: None,
             operator: None,
             seed: None,
+            instrument: None,
         })
         .await?)
 }
@@ -120,9 +121,7 @@ async fn bench_blob(path: &Path, segs: &[Vec<StoredSample>], total: u64) -> Resu
         store.commit_segment(scan, None, &row, s).await?;
     }
     let secs = t.elapsed().as_secs_f64();
-    sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)")
-        .execute(store.pool())
-        .await?;
+    store.checkpoint().await?;
     store.close().await;
     Ok(Figures {
         rate: total as f64 / secs,
@@ -138,41 +137,13 @@ async fn bench_rows(
 ) -> Result<Figures> {
     let store = Store::open(path).await?;
     let scan = new_scan(&store, total).await?;
-    sqlx::query(
-        "CREATE TABLE bench_samples (scan_id INTEGER NOT NULL, seg_index INTEGER NOT NULL,
-            seq INTEGER NOT NULL, time_s REAL, theta REAL NOT NULL, phi REAL NOT NULL, raw REAL,
-            range INTEGER, bsdf REAL NOT NULL, flags INTEGER NOT NULL,
-            PRIMARY KEY (scan_id, seg_index, seq)) WITHOUT ROWID",
-    )
-    .execute(store.pool())
-    .await?;
+    store.create_row_layout().await?;
     let t = Instant::now();
     for (i, s) in segs.iter().enumerate() {
-        let mut tx = store.pool().begin_with("BEGIN IMMEDIATE").await?;
-        for chunk in s.chunks(batch.max(1)) {
-            let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
-                "INSERT INTO bench_samples (scan_id, seg_index, seq, time_s, theta, phi, raw, range, bsdf, flags) ",
-            );
-            qb.push_values(chunk, |mut b, x| {
-                b.push_bind(scan)
-                    .push_bind(i as i64)
-                    .push_bind(x.seq as i64)
-                    .push_bind(x.time_s)
-                    .push_bind(x.outgoing.theta)
-                    .push_bind(x.outgoing.phi)
-                    .push_bind(x.raw)
-                    .push_bind(x.range as i64)
-                    .push_bind(x.bsdf)
-                    .push_bind(x.flags as i64);
-            });
-            qb.build().execute(&mut *tx).await?;
-        }
-        tx.commit().await?;
+        store.insert_row_layout(scan, i as i64, s, batch).await?;
     }
     let secs = t.elapsed().as_secs_f64();
-    sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)")
-        .execute(store.pool())
-        .await?;
+    store.checkpoint().await?;
     store.close().await;
     Ok(Figures {
         rate: total as f64 / secs,

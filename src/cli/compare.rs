@@ -93,18 +93,15 @@ pub fn load(input: &InputArgs) -> Result<Loaded> {
                 let sets = goniod::jobs::data::load_sets(&store, &[id])
                     .await
                     .map_err(|e| anyhow::anyhow!("scan {id}: {e}"))?;
-                let blob: i64 = sqlx::query_scalar(
-                    "SELECT COALESCE(SUM(length(samples)), 0) FROM segments WHERE scan_id = ?",
-                )
-                .bind(id)
-                .fetch_one(store.pool())
-                .await
-                .context("measuring the scan's stored size")?;
+                let blob = store
+                    .stored_blob_bytes(id)
+                    .await
+                    .context("measuring the scan's stored size")?;
                 store.close().await;
                 Ok(Loaded {
                     sets,
                     material: Some(rec.material),
-                    stored_blob_bytes: Some(blob as u64),
+                    stored_blob_bytes: Some(blob),
                     units,
                     noise: NoiseWeighting::Off,
                 })

@@ -315,6 +315,7 @@ async fn run_plan(mut a: RunArgs) -> Result<()> {
             operator: a.device.operator.clone(),
             config_hash: None,
             seed: a.seed,
+            instrument: None,
         },
     )
     .await?;

@@ -21,8 +21,9 @@ use goniod::device::{DetectorInfo, DeviceIdentity, Goniometer, Kinematics};
 use goniod::events::{EventHub, EventKind};
 use goniod::jobs::fits::FitRunner;
 use goniod::jobs::{self, Loader, Queue, WorkerConfig};
+use goniod::store::notify::{Listener, Topic};
 use goniod::store::owner::{Owner, OwnerLock};
-use goniod::store::Store;
+use goniod::store::{Backend, Locator, Store};
 use std::future::IntoFuture;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -195,6 +196,46 @@ fn bridge_progress(
     });
 }
 
+/// Republishes the changes other processes make to the shared database (workers on other
+/// hosts, other instruments' daemons) on this daemon's event hub, from PostgreSQL's notices.
+/// Nothing to do on SQLite, whose one owner publishes its own changes.
+async fn bridge_remote(state: AppState) {
+    let listener = match Listener::start(&state.store).await {
+        Ok(Some(l)) => l,
+        Ok(None) => return,
+        Err(e) => {
+            tracing::warn!(error = %e, "cannot listen for other processes' changes; /api/events shows this daemon's own");
+            return;
+        }
+    };
+    tokio::spawn(async move {
+        let mut listener = listener;
+        loop {
+            let notice = match listener.next().await {
+                Ok(n) => n,
+                Err(e) => {
+                    tracing::warn!(error = %e, "listening for other processes' changes failed; retrying");
+                    tokio::time::sleep(Duration::from_secs(1)).await;
+                    continue;
+                }
+            };
+            match notice.topic {
+                Topic::Job => {
+                    if let Ok(Some(v)) = state.queue.get(notice.id).await {
+                        state.events.publish(EventKind::Job, &v);
+                    }
+                }
+                Topic::Scan => {
+                    if let Ok(rec) = state.store.scan(notice.id).await {
+                        let v = api::scans::view(&state, rec).await;
+                        state.events.publish(EventKind::Scan, &v);
+                    }
+                }
+            }
+        }
+    });
+}
+
 /// Publishes a `device` event whenever the device reports one, its availability changes, or
 /// a scan starts or stops measuring (the view's state follows the engine), so the stream says
 /// what `GET /api/device` says.
@@ -262,20 +303,33 @@ impl Drop for AcquisitionRuntime {
 }
 
 async fn serve(config: Config) -> Result<()> {
-    // Only one process measures into a database: refuse to start beside another owner.
-    let mut owner = OwnerLock::acquire(
-        &config.database,
-        &Owner {
-            pid: std::process::id(),
-            role: "daemon".into(),
-            address: None,
-        },
-    )
-    .inspect_err(|e| tracing::error!(error = %e, "refused: the database has another owner"))
-    .with_context(|| format!("database = {}", config.database.display()))?;
-    let store = Store::open(&config.database)
+    let locator = Locator::from_path(&config.database);
+    let shown = locator.display();
+    // Only one process measures into an SQLite file: refuse to start beside another owner.
+    // On PostgreSQL the database is shared, one daemon per instrument (the instrument lock).
+    let mut owner = match locator.backend() {
+        Backend::Sqlite => Some(
+            OwnerLock::acquire(
+                &config.database,
+                &Owner {
+                    pid: std::process::id(),
+                    role: "daemon".into(),
+                    address: None,
+                },
+            )
+            .inspect_err(|e| tracing::error!(error = %e, "refused: the database has another owner"))
+            .with_context(|| format!("database = {shown}"))?,
+        ),
+        Backend::Postgres => None,
+    };
+    let store = Store::connect(&locator, 4)
         .await
-        .with_context(|| format!("database = {}", config.database.display()))?;
+        .with_context(|| format!("database = {shown}"))?;
+    let _instrument_lock = store
+        .lock_instrument(&config.device.instrument)
+        .await
+        .inspect_err(|e| tracing::error!(error = %e, "refused"))
+        .with_context(|| format!("device.instrument = {:?}", config.device.instrument))?;
     let queue = Queue::new(store.clone());
     let requeued = queue.requeue_expired().await?;
     if requeued > 0 {
@@ -324,17 +378,18 @@ async fn serve(config: Config) -> Result<()> {
     };
     // The engine writes through connections of its own: on the shared pool its checkpoint
     // commits queued behind every API reader waiting for one of the pool's connections.
-    let path = config.database.clone();
+    let engine_locator = locator.clone();
     let engine_store = acq_rt
-        .spawn(async move { Store::open_with_connections(&path, 2).await })
+        .spawn(async move { Store::connect(&engine_locator, 2).await })
         .await
         .context("the acquisition store task failed")?
-        .with_context(|| format!("database = {}", config.database.display()))?;
+        .with_context(|| format!("database = {shown}"))?;
     let engine = {
         let cfg = EngineConfig {
             operator: std::env::var("USER").ok(),
             resume: config.acquisition.resume,
             clock_factor: goniod::acquisition::duration::clock_factor(&config.device),
+            instrument: Some(config.device.instrument.clone()),
             ..EngineConfig::default()
         };
         let _in_acquisition = acq_rt.enter();
@@ -365,8 +420,10 @@ async fn serve(config: Config) -> Result<()> {
         .await
         .with_context(|| format!("cannot listen on {} (key `listen`)", config.listen))?;
     let addr = listener.local_addr()?;
-    if let Err(e) = owner.set_address(&format!("http://{addr}")) {
-        tracing::warn!(error = %e, "cannot record the daemon's address in the owner file");
+    if let Some(owner) = owner.as_mut() {
+        if let Err(e) = owner.set_address(&format!("http://{addr}")) {
+            tracing::warn!(error = %e, "cannot record the daemon's address in the owner file");
+        }
     }
     let shutdown_bound = Duration::from_secs_f64(config.api.shutdown_s);
     let state = AppState {
@@ -388,6 +445,7 @@ async fn serve(config: Config) -> Result<()> {
         bridge_progress(state.clone(), rx);
     }
     bridge_device(state.clone(), device.clone(), supervised.availability());
+    bridge_remote(state.clone()).await;
     let app = api::router(state);
     // Tests and scripts read this exact line to find a port chosen by the OS.
     println!("listening on http://{addr}");

@@ -74,8 +74,11 @@ pub struct WorkerConfig {
     pub backoff_s: f64,
     /// Idle poll interval when no job is claimable (enqueues also wake the workers).
     pub poll: Duration,
-    /// Prefix of lease owner names; the process id makes them unique per daemon.
+    /// Prefix of lease owner names; host name and process id make them unique across the
+    /// hosts that share a database.
     pub owner_prefix: String,
+    /// The job kinds these workers take (empty: every kind).
+    pub kinds: Vec<String>,
 }
 
 impl Default for WorkerConfig {
@@ -85,7 +88,12 @@ impl Default for WorkerConfig {
             lease_s: 30.0,
             backoff_s: 2.0,
             poll: Duration::from_millis(500),
-            owner_prefix: format!("goniod-{}", std::process::id()),
+            owner_prefix: format!(
+                "goniod-{}-{}",
+                crate::store::notify::hostname(),
+                std::process::id()
+            ),
+            kinds: Vec::new(),
         }
     }
 }
@@ -106,7 +114,7 @@ pub fn spawn_workers(
     shutdown: watch::Receiver<bool>,
 ) -> Workers {
     let wake = Arc::new(Notify::new());
-    let handles = (0..cfg.workers.max(1))
+    let handles = (0..cfg.workers)
         .map(|n| {
             let owner = format!("{}-w{n}", cfg.owner_prefix);
             tokio::spawn(worker_loop(
@@ -139,7 +147,7 @@ async fn worker_loop(
         if *shutdown.borrow() {
             return;
         }
-        let job = match queue.claim(&owner, cfg.lease_s).await {
+        let job = match queue.claim_of(&owner, cfg.lease_s, &cfg.kinds).await {
             Ok(j) => j,
             Err(e) => {
                 tracing::warn!(%owner, error = %e, "claiming a job failed; retrying");
@@ -155,20 +163,25 @@ async fn worker_loop(
             continue;
         };
         let id = job.id;
+        let token = job.lease_token;
         tracing::info!(job = id, kind = %job.kind, %owner, attempt = job.attempts, "job started");
         publish(&queue, &events, id).await;
         let outcome = tokio::select! {
             o = run_one(&queue, &runner, &loader, &events, &cfg, &owner, job) => o,
             _ = wait_true(&mut shutdown) => {
                 // Shutting down mid-job: give the job back so the next start runs it.
-                if let Err(e) = release(&queue, id, &owner).await {
+                if let Err(e) = queue.release(id, &owner, token).await {
                     tracing::warn!(job = id, error = %e, "releasing the job failed; its lease will expire");
                 }
                 tracing::info!(job = id, "job released at shutdown");
                 return;
             }
         };
-        match queue.finish(id, &owner, &outcome, cfg.backoff_s).await {
+        match queue.finish(id, &owner, token, &outcome, cfg.backoff_s).await {
+            Ok(state) if state == "lost" => tracing::warn!(
+                job = id,
+                "the job's lease was lost before it finished (another worker holds it): result dropped"
+            ),
             Ok(state) => tracing::info!(job = id, %state, "job finished"),
             Err(e) => tracing::error!(job = id, error = %e, "recording the job outcome failed"),
         }
@@ -215,11 +228,6 @@ async fn publish(queue: &Queue, events: &EventHub, id: i64) {
     }
 }
 
-/// Puts a job we hold back in the queue without counting the attempt.
-async fn release(queue: &Queue, id: i64, owner: &str) -> Result<(), crate::store::StoreError> {
-    queue.release(id, owner).await
-}
-
 async fn run_one(
     queue: &Queue,
     runner: &Arc<dyn JobRunner>,
@@ -230,6 +238,7 @@ async fn run_one(
     job: JobRecord,
 ) -> JobOutcome {
     let id = job.id;
+    let token = job.lease_token;
     // Heartbeat: renew the lease at a third of its length while the job runs.
     let hb_queue = queue.clone();
     let hb_owner = owner.to_string();
@@ -238,7 +247,7 @@ async fn run_one(
         let period = Duration::from_secs_f64((lease_s / 3.0).max(0.05));
         loop {
             tokio::time::sleep(period).await;
-            match hb_queue.heartbeat(id, &hb_owner, lease_s).await {
+            match hb_queue.heartbeat(id, &hb_owner, token, lease_s).await {
                 Ok(true) => {}
                 Ok(false) => return,
                 Err(e) => tracing::warn!(job = id, error = %e, "heartbeat failed"),
@@ -339,13 +348,8 @@ async fn compute(
     let result = task.await;
     let _ = progress.await;
     match result {
-        Ok(Ok(model)) => match queue.store().insert_model(&model).await {
-            Ok(model_id) => JobOutcome::Done { model_id },
-            Err(e) => JobOutcome::Failed {
-                error: format!("storing the model failed: {e}"),
-                retry: true,
-            },
-        },
+        // Stored with the job's end, in one transaction, only while the lease holds.
+        Ok(Ok(model)) => JobOutcome::Produced(Box::new(model)),
         Ok(Err(e)) => JobOutcome::Failed {
             error: e.message,
             retry: e.retry,
@@ -392,63 +396,64 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn many_jobs_many_workers_each_runs_once() {
-        let dir = tempfile::tempdir().unwrap();
-        let store = Store::open(dir.path().join("w.db")).await.unwrap();
-        let q = Queue::new(store);
-        let mut ids = Vec::new();
-        for k in 0..40 {
-            let kind = if k % 10 == 3 { "bad" } else { "walter" };
-            ids.push(
-                q.enqueue(kind, &[], &serde_json::json!({}), 1)
-                    .await
-                    .unwrap(),
-            );
-        }
-        let rec = Arc::new(Recorder {
-            seen: Mutex::new(Vec::new()),
-        });
-        let (tx, rx) = watch::channel(false);
-        let cfg = WorkerConfig {
-            workers: 4,
-            poll: Duration::from_millis(10),
-            ..Default::default()
-        };
-        let w = spawn_workers(
-            q.clone(),
-            rec.clone(),
-            empty_loader(),
-            EventHub::default(),
-            cfg,
-            rx,
-        );
-        let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
-        loop {
-            let all = q.list().await.unwrap();
-            if all.iter().all(|j| j.state == "done" || j.state == "failed") {
-                break;
+        for t in crate::store::testing::test_stores("many_jobs_many_workers_each_runs_once").await {
+            let store = t.store.clone();
+            let q = Queue::new(store);
+            let mut ids = Vec::new();
+            for k in 0..40 {
+                let kind = if k % 10 == 3 { "bad" } else { "walter" };
+                ids.push(
+                    q.enqueue(kind, &[], &serde_json::json!({}), 1)
+                        .await
+                        .unwrap(),
+                );
             }
-            assert!(
-                tokio::time::Instant::now() < deadline,
-                "jobs did not finish"
+            let rec = Arc::new(Recorder {
+                seen: Mutex::new(Vec::new()),
+            });
+            let (tx, rx) = watch::channel(false);
+            let cfg = WorkerConfig {
+                workers: 4,
+                poll: Duration::from_millis(10),
+                ..Default::default()
+            };
+            let w = spawn_workers(
+                q.clone(),
+                rec.clone(),
+                empty_loader(),
+                EventHub::default(),
+                cfg,
+                rx,
             );
-            tokio::time::sleep(Duration::from_millis(20)).await;
+            let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
+            loop {
+                let all = q.list().await.unwrap();
+                if all.iter().all(|j| j.state == "done" || j.state == "failed") {
+                    break;
+                }
+                assert!(
+                    tokio::time::Instant::now() < deadline,
+                    "jobs did not finish"
+                );
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+            tx.send(true).unwrap();
+            for h in w.handles {
+                h.await.unwrap();
+            }
+            let mut seen = rec.seen.lock().unwrap().clone();
+            seen.sort();
+            assert_eq!(seen, ids, "every job ran exactly once");
+            let all = q.list().await.unwrap();
+            assert_eq!(all.iter().filter(|j| j.state == "failed").count(), 4);
+            assert!(all
+                .iter()
+                .filter(|j| j.state == "done")
+                .all(|j| j.model.is_some() && j.progress == 1.0));
+            assert!(all
+                .iter()
+                .filter(|j| j.state == "failed")
+                .all(|j| j.error.as_deref() == Some("bad kind")));
         }
-        tx.send(true).unwrap();
-        for h in w.handles {
-            h.await.unwrap();
-        }
-        let mut seen = rec.seen.lock().unwrap().clone();
-        seen.sort();
-        assert_eq!(seen, ids, "every job ran exactly once");
-        let all = q.list().await.unwrap();
-        assert_eq!(all.iter().filter(|j| j.state == "failed").count(), 4);
-        assert!(all
-            .iter()
-            .filter(|j| j.state == "done")
-            .all(|j| j.model.is_some() && j.progress == 1.0));
-        assert!(all
-            .iter()
-            .filter(|j| j.state == "failed")
-            .all(|j| j.error.as_deref() == Some("bad kind")));
     }
 }

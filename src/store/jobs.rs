@@ -1,10 +1,14 @@
 //! Jobs: the `jobs` table behind the job queue (`jobs/queue.rs` says how claims, leases and
 //! retries behave).
 //!
-//! Every claim, heartbeat and finish runs inside `BEGIN IMMEDIATE`, so two workers (even in two
-//! processes) never take the same job or overwrite each other's result.
+//! Every claim, heartbeat and finish runs in a write transaction (`BEGIN IMMEDIATE` on SQLite;
+//! on PostgreSQL the claim skips rows other workers have locked and the finish locks its row),
+//! so two workers, in two processes or on two hosts, never take the same job. Each claim
+//! raises the job's fencing token, and a result is recorded only under the token that claimed
+//! it: a worker that lost its lease and comes back late cannot overwrite the new holder's
+//! result or leave a second model.
 
-use super::{Store, StoreError, BEGIN_IMMEDIATE};
+use super::{notify, Store, StoreError};
 use serde::{Deserialize, Serialize};
 use sqlx::Row;
 
@@ -17,24 +21,29 @@ pub struct JobRecord {
     pub options_json: String,
     pub state: String,
     pub lease_owner: Option<String>,
+    /// The claim's fencing token: the job's `lease_token` when this claim took it. Heartbeats
+    /// and the result count only while it is still the job's (a later claim raises it).
+    pub lease_token: i64,
     pub attempts: i64,
     pub last_error: Option<String>,
     pub progress_json: Option<String>,
     pub model_id: Option<i64>,
 }
 
-/// SQLite's "now" as the store writes timestamps; a macro so SQL stays a static string.
-macro_rules! now {
-    () => {
-        "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')"
-    };
-}
-
 /// Outcome of a job run, as the queue records it.
 #[derive(Clone, Debug, PartialEq)]
 pub enum JobOutcome {
-    Done { model_id: i64 },
-    Failed { error: String, retry: bool },
+    /// Done; its model is already stored.
+    Done {
+        model_id: i64,
+    },
+    /// Done; the model is stored in the same transaction that ends the job, and only if the
+    /// lease still holds, so a worker that lost its lease leaves no model behind.
+    Produced(Box<super::NewModel>),
+    Failed {
+        error: String,
+        retry: bool,
+    },
 }
 
 /// What a job looks like to the API.
@@ -62,7 +71,7 @@ pub struct JobView {
     pub finished_at: Option<String>,
 }
 
-fn view_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<JobView, sqlx::Error> {
+fn view_from_row(r: &sqlx::any::AnyRow) -> Result<JobView, sqlx::Error> {
     let ids: String = r.try_get("scan_ids_json")?;
     let opts: String = r.try_get("options_json")?;
     Ok(JobView {
@@ -81,20 +90,27 @@ fn view_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<JobView, sqlx::Error> {
     })
 }
 
-fn record_from_view(v: &JobView, owner: Option<String>) -> JobRecord {
-    JobRecord {
+fn record_from_row(r: &sqlx::any::AnyRow) -> Result<JobRecord, sqlx::Error> {
+    let v = view_from_row(r)?;
+    Ok(JobRecord {
         id: v.id,
-        kind: v.kind.clone(),
-        scan_ids: v.scans.clone(),
+        kind: v.kind,
+        scan_ids: v.scans,
         options_json: v.options.to_string(),
-        state: v.state.clone(),
-        lease_owner: owner,
+        state: v.state,
+        lease_owner: r.try_get("lease_owner")?,
+        lease_token: r.try_get("lease_token")?,
         attempts: v.attempts,
-        last_error: v.error.clone(),
-        progress_json: None,
+        last_error: v.error,
+        progress_json: r.try_get("progress_json")?,
         model_id: v.model,
-    }
+    })
 }
+
+/// The columns of `jobs` the views read (PostgreSQL's `RETURNING *` would do, but naming them
+/// keeps both databases' rows alike).
+const JOB_COLUMNS: &str = "id, kind, scan_ids_json, options_json, state, lease_owner, lease_token,
+    attempts, last_error, progress_json, progress, model_id, created_at, started_at, finished_at";
 
 impl Store {
     /// Adds a job; returns its id.
@@ -106,9 +122,9 @@ impl Store {
         max_attempts: i64,
     ) -> Result<i64, StoreError> {
         let ids = serde_json::to_string(scans).unwrap_or_else(|_| "[]".into());
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        let mut tx = self.begin_write().await?;
         let id: i64 = sqlx::query_scalar(
-            "INSERT INTO jobs (kind, scan_ids_json, options_json, max_attempts) VALUES (?, ?, ?, ?) RETURNING id",
+            "INSERT INTO jobs (kind, scan_ids_json, options_json, max_attempts) VALUES ($1, $2, $3, $4) RETURNING id",
         )
         .bind(kind)
         .bind(ids)
@@ -116,39 +132,54 @@ impl Store {
         .bind(max_attempts.max(1))
         .fetch_one(&mut *tx)
         .await?;
+        self.announce(&mut tx, notify::Topic::Job, id).await?;
         tx.commit().await?;
         Ok(id)
     }
 
-    /// Claims the oldest claimable job for `owner` with a lease of `lease_s` seconds:
-    /// a queued job past its backoff, or a running one whose lease has expired.
+    /// Claims the oldest claimable job for `owner` with a lease of `lease_s` seconds: a queued
+    /// job past its backoff, or a running one whose lease has expired. `kinds` limits the claim
+    /// to those job kinds (empty: any). On PostgreSQL a row another worker is claiming is
+    /// skipped, not waited for; on SQLite the write transaction serialises claims.
     pub async fn claim_job(
         &self,
         owner: &str,
         lease_s: f64,
+        kinds: &[String],
     ) -> Result<Option<JobRecord>, StoreError> {
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        let sql = concat!("UPDATE jobs SET state = 'running', lease_owner = ?1, attempts = attempts + 1,
-                 lease_expires_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', printf('+%f seconds', ?2)),
-                 updated_at = ", now!(), "
+        let kind_filter = if kinds.is_empty() {
+            String::new()
+        } else {
+            let marks: Vec<String> = (0..kinds.len()).map(|i| format!("${}", i + 3)).collect();
+            format!(" AND kind IN ({})", marks.join(", "))
+        };
+        let sql = format!(
+            "UPDATE jobs SET state = 'running', lease_owner = $1, attempts = attempts + 1,
+                 lease_token = lease_token + 1, lease_expires_at = {after}, updated_at = {now}
              WHERE id = (SELECT id FROM jobs
-                 WHERE (state = 'queued' AND (not_before IS NULL OR not_before <= ", now!(), "))
-                    OR (state = 'running' AND lease_expires_at < ", now!(), ")
-                 ORDER BY id LIMIT 1)
-             RETURNING *");
-        let row = sqlx::query(sql)
+                 WHERE ((state = 'queued' AND (not_before IS NULL OR not_before <= {now}))
+                    OR (state = 'running' AND lease_expires_at < {now})){kind_filter}
+                 ORDER BY id LIMIT 1 {skip})
+             RETURNING {JOB_COLUMNS}",
+            after = "{after:$2}",
+            now = "{now}",
+            skip = "{skip_locked}",
+        );
+        let sql = self.backend.sql_owned(sql);
+        let mut tx = self.begin_write().await?;
+        let mut q = sqlx::query(sqlx::AssertSqlSafe(sql))
             .bind(owner)
-            .bind(lease_s)
-            .fetch_optional(&mut *tx)
-            .await?;
+            .bind(lease_s);
+        for k in kinds {
+            q = q.bind(k.as_str());
+        }
+        let row = q.fetch_optional(&mut *tx).await?;
+        let rec = row.as_ref().map(record_from_row).transpose()?;
+        if let Some(r) = &rec {
+            self.announce(&mut tx, notify::Topic::Job, r.id).await?;
+        }
         tx.commit().await?;
-        Ok(match row {
-            Some(r) => Some(record_from_view(
-                &view_from_row(&r)?,
-                Some(owner.to_string()),
-            )),
-            None => None,
-        })
+        Ok(rec)
     }
 
     /// Renews a lease; false if the job is no longer ours (it expired and was taken over).
@@ -156,19 +187,21 @@ impl Store {
         &self,
         id: i64,
         owner: &str,
+        token: i64,
         lease_s: f64,
     ) -> Result<bool, StoreError> {
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        let sql = concat!("UPDATE jobs SET lease_expires_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', printf('+%f seconds', ?1)),
-                 updated_at = ", now!(), "
-             WHERE id = ?2 AND lease_owner = ?3 AND state = 'running'");
-        let n = sqlx::query(sql)
-            .bind(lease_s)
-            .bind(id)
-            .bind(owner)
-            .execute(&mut *tx)
-            .await?
-            .rows_affected();
+        let mut tx = self.begin_write().await?;
+        let n = sqlx::query(self.sql(
+            "UPDATE jobs SET lease_expires_at = {after:$1}, updated_at = {now}
+             WHERE id = $2 AND lease_owner = $3 AND lease_token = $4 AND state = 'running'",
+        ))
+        .bind(lease_s)
+        .bind(id)
+        .bind(owner)
+        .bind(token)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
         tx.commit().await?;
         Ok(n == 1)
     }
@@ -185,29 +218,44 @@ impl Store {
         } else {
             0.0
         };
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        sqlx::query("UPDATE jobs SET progress = ? WHERE id = ? AND lease_owner = ?")
+        let mut tx = self.begin_write().await?;
+        let n = sqlx::query("UPDATE jobs SET progress = $1 WHERE id = $2 AND lease_owner = $3")
             .bind(p)
             .bind(id)
             .bind(owner)
             .execute(&mut *tx)
-            .await?;
+            .await?
+            .rows_affected();
+        if n > 0 {
+            self.announce(&mut tx, notify::Topic::Job, id).await?;
+        }
         tx.commit().await?;
         Ok(())
     }
 
-    /// Ends a run of a job we hold. A retryable failure below the attempt limit goes back to
-    /// the queue after `backoff_s * 2^(attempts-1)` seconds; otherwise the job ends `failed`.
+    /// Ends a run of a job held by `owner` under fencing token `token`. A retryable failure
+    /// below the attempt limit goes back to the queue after `backoff_s * 2^(attempts-1)`
+    /// seconds; otherwise the job ends `failed`. A result from a lease that no longer holds
+    /// (expired and taken over, or already finished) changes nothing: returns `lost`.
     /// Returns the job's new state.
     pub async fn finish_job(
         &self,
         id: i64,
         owner: &str,
+        token: i64,
         outcome: &JobOutcome,
         backoff_s: f64,
     ) -> Result<String, StoreError> {
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        let row = sqlx::query("SELECT attempts, max_attempts, lease_owner FROM jobs WHERE id = ?")
+        let mut tx = self.begin_write().await?;
+        // The row lock (PostgreSQL) holds off a concurrent claim until this transaction ends.
+        let lock = match self.backend {
+            super::Backend::Sqlite => "",
+            super::Backend::Postgres => " FOR UPDATE",
+        };
+        let sql = format!(
+            "SELECT attempts, max_attempts, lease_owner, lease_token, state FROM jobs WHERE id = $1{lock}"
+        );
+        let row = sqlx::query(sqlx::AssertSqlSafe(sql))
             .bind(id)
             .fetch_optional(&mut *tx)
             .await?;
@@ -216,33 +264,41 @@ impl Store {
             return Ok("missing".into());
         };
         let lease_owner: Option<String> = row.try_get("lease_owner")?;
-        if lease_owner.as_deref() != Some(owner) {
-            // The lease expired and another worker owns the job now: its result wins.
+        let held: i64 = row.try_get("lease_token")?;
+        let state: String = row.try_get("state")?;
+        if lease_owner.as_deref() != Some(owner) || held != token || state != "running" {
+            // The lease expired and another worker holds (or finished) the job: its result wins.
             tx.rollback().await?;
             return Ok("lost".into());
         }
         let attempts: i64 = row.try_get("attempts")?;
         let max_attempts: i64 = row.try_get("max_attempts")?;
+        let done = |model_id: i64| {
+            sqlx::query(self.sql(
+                "UPDATE jobs SET state = 'done', model_id = $1, progress = 1, last_error = NULL,
+                     lease_owner = NULL, lease_expires_at = NULL, updated_at = {now}
+                 WHERE id = $2",
+            ))
+            .bind(model_id)
+            .bind(id)
+        };
         let state = match outcome {
             JobOutcome::Done { model_id } => {
-                sqlx::query(concat!(
-                    "UPDATE jobs SET state = 'done', model_id = ?, progress = 1, last_error = NULL,
-                         lease_owner = NULL, lease_expires_at = NULL, updated_at = ",
-                    now!(),
-                    " WHERE id = ?"
-                ))
-                .bind(model_id)
-                .bind(id)
-                .execute(&mut *tx)
-                .await?;
+                done(*model_id).execute(&mut *tx).await?;
+                "done"
+            }
+            JobOutcome::Produced(model) => {
+                let model_id = super::models::insert_model_in(&mut tx, model).await?;
+                done(model_id).execute(&mut *tx).await?;
                 "done"
             }
             JobOutcome::Failed { error, retry } if *retry && attempts < max_attempts => {
                 let delay = backoff_s * 2f64.powi((attempts - 1).clamp(0, 20) as i32);
-                sqlx::query(concat!("UPDATE jobs SET state = 'queued', last_error = ?, lease_owner = NULL,
-                         lease_expires_at = NULL,
-                         not_before = strftime('%Y-%m-%dT%H:%M:%fZ', 'now', printf('+%f seconds', ?)),
-                         updated_at = ", now!(), " WHERE id = ?"))
+                sqlx::query(self.sql(
+                    "UPDATE jobs SET state = 'queued', last_error = $1, lease_owner = NULL,
+                         lease_expires_at = NULL, not_before = {after:$2}, updated_at = {now}
+                     WHERE id = $3",
+                ))
                 .bind(error)
                 .bind(delay)
                 .bind(id)
@@ -251,11 +307,10 @@ impl Store {
                 "queued"
             }
             JobOutcome::Failed { error, .. } => {
-                sqlx::query(concat!(
-                    "UPDATE jobs SET state = 'failed', last_error = ?, lease_owner = NULL,
-                         lease_expires_at = NULL, updated_at = ",
-                    now!(),
-                    " WHERE id = ?"
+                sqlx::query(self.sql(
+                    "UPDATE jobs SET state = 'failed', last_error = $1, lease_owner = NULL,
+                         lease_expires_at = NULL, updated_at = {now}
+                     WHERE id = $2",
                 ))
                 .bind(error)
                 .bind(id)
@@ -264,38 +319,41 @@ impl Store {
                 "failed"
             }
         };
+        self.announce(&mut tx, notify::Topic::Job, id).await?;
         tx.commit().await?;
         Ok(state.to_string())
     }
 
     /// Puts a job `owner` holds back in the queue without counting the attempt.
-    pub async fn release_job(&self, id: i64, owner: &str) -> Result<(), StoreError> {
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        sqlx::query(
+    pub async fn release_job(&self, id: i64, owner: &str, token: i64) -> Result<(), StoreError> {
+        let mut tx = self.begin_write().await?;
+        let n = sqlx::query(
             "UPDATE jobs SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL,
-             attempts = MAX(attempts - 1, 0) WHERE id = ? AND lease_owner = ?",
+             attempts = CASE WHEN attempts > 0 THEN attempts - 1 ELSE 0 END
+             WHERE id = $1 AND lease_owner = $2 AND lease_token = $3 AND state = 'running'",
         )
         .bind(id)
         .bind(owner)
+        .bind(token)
         .execute(&mut *tx)
-        .await?;
+        .await?
+        .rows_affected();
+        if n > 0 {
+            self.announce(&mut tx, notify::Topic::Job, id).await?;
+        }
         tx.commit().await?;
         Ok(())
     }
 
-    /// At start-up: jobs whose lease expired while no daemon was running go back to the queue
+    /// At start-up: jobs whose lease expired while no worker was running go back to the queue
     /// (their attempt still counts). Returns how many.
     pub async fn requeue_expired_jobs(&self) -> Result<u64, StoreError> {
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        let n = sqlx::query(concat!(
+        let mut tx = self.begin_write().await?;
+        let n = sqlx::query(self.sql(
             "UPDATE jobs SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL,
                  last_error = COALESCE(last_error, 'lease expired: the worker stopped mid-job'),
-                 updated_at = ",
-            now!(),
-            "
-             WHERE state = 'running' AND lease_expires_at < ",
-            now!(),
-            ""
+                 updated_at = {now}
+             WHERE state = 'running' AND lease_expires_at < {now}",
         ))
         .execute(&mut *tx)
         .await?
@@ -306,7 +364,7 @@ impl Store {
 
     /// One job as the API shows it.
     pub async fn job(&self, id: i64) -> Result<Option<JobView>, StoreError> {
-        let row = sqlx::query("SELECT * FROM jobs WHERE id = ?")
+        let row = sqlx::query("SELECT * FROM jobs WHERE id = $1")
             .bind(id)
             .fetch_optional(&self.pool)
             .await?;
@@ -329,38 +387,47 @@ mod tests {
 
     #[tokio::test]
     async fn jobs_lease_once_and_models_keep_provenance() {
-        let dir = tempfile::tempdir().unwrap();
-        let s = Store::open(dir.path().join("g.db")).await.unwrap();
-        let j1 = s
-            .enqueue_job("fit-walter", &[1, 2], &serde_json::json!({}), 3)
+        for t in
+            crate::store::testing::test_stores("jobs_lease_once_and_models_keep_provenan").await
+        {
+            let s = t.store.clone();
+            let j1 = s
+                .enqueue_job("fit-walter", &[1, 2], &serde_json::json!({}), 3)
+                .await
+                .unwrap();
+            let j2 = s
+                .enqueue_job("fit-ward", &[3], &serde_json::json!({}), 3)
+                .await
+                .unwrap();
+            let a = s.claim_job("w1", 60.0, &[]).await.unwrap().unwrap();
+            let b = s.claim_job("w2", 60.0, &[]).await.unwrap().unwrap();
+            assert_eq!((a.id, b.id), (j1, j2));
+            assert_eq!(a.scan_ids, vec![1, 2]);
+            assert!(s.claim_job("w3", 60.0, &[]).await.unwrap().is_none());
+            let m = s
+                .insert_model(&NewModel {
+                    kind: "walter".into(),
+                    scan_ids: vec![1, 2],
+                    xml: Some(b"<x/>".to_vec()),
+                    ..Default::default()
+                })
+                .await
+                .unwrap();
+            s.finish_job(
+                j1,
+                "w1",
+                a.lease_token,
+                &JobOutcome::Done { model_id: m },
+                0.0,
+            )
             .await
             .unwrap();
-        let j2 = s
-            .enqueue_job("fit-ward", &[3], &serde_json::json!({}), 3)
-            .await
-            .unwrap();
-        let a = s.claim_job("w1", 60.0).await.unwrap().unwrap();
-        let b = s.claim_job("w2", 60.0).await.unwrap().unwrap();
-        assert_eq!((a.id, b.id), (j1, j2));
-        assert_eq!(a.scan_ids, vec![1, 2]);
-        assert!(s.claim_job("w3", 60.0).await.unwrap().is_none());
-        let m = s
-            .insert_model(&NewModel {
-                kind: "walter".into(),
-                scan_ids: vec![1, 2],
-                xml: Some(b"<x/>".to_vec()),
-                ..Default::default()
-            })
-            .await
-            .unwrap();
-        s.finish_job(j1, "w1", &JobOutcome::Done { model_id: m }, 0.0)
-            .await
-            .unwrap();
-        let j = s.job(j1).await.unwrap().unwrap();
-        assert_eq!((j.state.as_str(), j.model), ("done", Some(m)));
-        let rec = s.model(m).await.unwrap().unwrap();
-        assert_eq!(rec.bytes, Some(4));
-        assert_eq!(rec.git_hash, crate::GIT_HASH);
-        assert_eq!(s.model_xml(m).await.unwrap().unwrap(), b"<x/>");
+            let j = s.job(j1).await.unwrap().unwrap();
+            assert_eq!((j.state.as_str(), j.model), ("done", Some(m)));
+            let rec = s.model(m).await.unwrap().unwrap();
+            assert_eq!(rec.bytes, Some(4));
+            assert_eq!(rec.git_hash, crate::GIT_HASH);
+            assert_eq!(s.model_xml(m).await.unwrap().unwrap(), b"<x/>");
+        }
     }
 }

@@ -1,13 +1,14 @@
 //! Models: the `models` table the fit workers write (parameters, summary, metrics, XML and
 //! provenance) and the report files of compare jobs (`report_files`).
 
-use super::{Store, StoreError, BEGIN_IMMEDIATE};
+use super::{Store, StoreError};
 use serde::{Deserialize, Serialize};
+use sqlx::AnyConnection;
 use sqlx::Row;
 use utoipa::ToSchema;
 
 /// A model to store.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct NewModel {
     pub kind: String,
     pub scan_ids: Vec<i64>,
@@ -63,14 +64,14 @@ pub struct ModelView {
     pub created_at: String,
 }
 
-fn json_col(r: &sqlx::sqlite::SqliteRow, col: &str) -> Option<serde_json::Value> {
+fn json_col(r: &sqlx::any::AnyRow, col: &str) -> Option<serde_json::Value> {
     r.try_get::<Option<String>, _>(col)
         .ok()
         .flatten()
         .and_then(|s| serde_json::from_str(&s).ok())
 }
 
-fn view_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<ModelView, sqlx::Error> {
+fn view_from_row(r: &sqlx::any::AnyRow) -> Result<ModelView, sqlx::Error> {
     let scans = json_col(r, "scan_ids_json").unwrap_or(serde_json::Value::Null);
     let options = json_col(r, "options_json").unwrap_or(serde_json::Value::Null);
     Ok(ModelView {
@@ -106,31 +107,96 @@ macro_rules! select_models {
     };
 }
 
+/// A report file to store: name, content type, body.
+type ReportFile = (String, &'static str, Vec<u8>);
+
+/// The report files a compare model carries in its metrics (`"report_files": {name: text}`)
+/// go to their own table, so the model row (and every listing of models) stays small. Returns
+/// the metrics without them, and the files with their content types.
+fn split_report_files(
+    metrics: Option<&str>,
+) -> (Option<String>, Vec<ReportFile>) {
+    let Some(text) = metrics else {
+        return (None, Vec::new());
+    };
+    let Ok(serde_json::Value::Object(mut map)) = serde_json::from_str::<serde_json::Value>(text)
+    else {
+        return (Some(text.to_string()), Vec::new());
+    };
+    let Some(serde_json::Value::Object(files)) = map.remove("report_files") else {
+        return (Some(text.to_string()), Vec::new());
+    };
+    let files = files
+        .into_iter()
+        .map(|(name, body)| {
+            let ty = content_type(&name);
+            let bytes = match body {
+                serde_json::Value::String(s) => s.into_bytes(),
+                other => other.to_string().into_bytes(),
+            };
+            (name, ty, bytes)
+        })
+        .collect();
+    (Some(serde_json::Value::Object(map).to_string()), files)
+}
+
+/// The content type a report file is served with, by its name's extension.
+fn content_type(name: &str) -> &'static str {
+    match name.rsplit_once('.').map(|(_, e)| e) {
+        Some("svg") => "image/svg+xml",
+        Some("json") => "application/json",
+        Some("csv") => "text/csv; charset=utf-8",
+        Some("md") => "text/markdown; charset=utf-8",
+        _ => "text/plain; charset=utf-8",
+    }
+}
+
+/// Inserts a model inside the caller's write transaction (with its report files); returns its id.
+pub(crate) async fn insert_model_in(
+    conn: &mut AnyConnection,
+    m: &NewModel,
+) -> Result<i64, StoreError> {
+    let ids = serde_json::to_string(&m.scan_ids).unwrap_or_else(|_| "[]".into());
+    let bytes = m.xml.as_ref().map(|x| x.len() as i64);
+    let (metrics, files) = split_report_files(m.metrics_json.as_deref());
+    let id: i64 = sqlx::query_scalar(
+        "INSERT INTO models (kind, scan_ids_json, params_json, summary_json, xml, metrics_json,
+            bytes, seconds, goniod_version, git_hash, config_hash, units)
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, COALESCE($12, '1/sr')) RETURNING id",
+    )
+    .bind(&m.kind)
+    .bind(ids)
+    .bind(&m.params_json)
+    .bind(&m.summary_json)
+    .bind(&m.xml)
+    .bind(metrics)
+    .bind(bytes)
+    .bind(m.seconds)
+    .bind(crate::VERSION)
+    .bind(crate::GIT_HASH)
+    .bind(&m.config_hash)
+    .bind(&m.units)
+    .fetch_one(&mut *conn)
+    .await?;
+    for (name, ty, body) in files {
+        sqlx::query(
+            "INSERT INTO report_files (model_id, name, content_type, body) VALUES ($1, $2, $3, $4)",
+        )
+        .bind(id)
+        .bind(name)
+        .bind(ty)
+        .bind(body)
+        .execute(&mut *conn)
+        .await?;
+    }
+    Ok(id)
+}
+
 impl Store {
     /// Stores a model, stamping goniod's version and git hash.
     pub async fn insert_model(&self, m: &NewModel) -> Result<i64, StoreError> {
-        let ids = serde_json::to_string(&m.scan_ids).unwrap_or_else(|_| "[]".into());
-        let bytes = m.xml.as_ref().map(|x| x.len() as i64);
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        let id: i64 = sqlx::query_scalar(
-            "INSERT INTO models (kind, scan_ids_json, params_json, summary_json, xml, metrics_json,
-                bytes, seconds, goniod_version, git_hash, config_hash, units)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, COALESCE(?, '1/sr')) RETURNING id",
-        )
-        .bind(&m.kind)
-        .bind(ids)
-        .bind(&m.params_json)
-        .bind(&m.summary_json)
-        .bind(&m.xml)
-        .bind(&m.metrics_json)
-        .bind(bytes)
-        .bind(m.seconds)
-        .bind(crate::VERSION)
-        .bind(crate::GIT_HASH)
-        .bind(&m.config_hash)
-        .bind(&m.units)
-        .fetch_one(&mut *tx)
-        .await?;
+        let mut tx = self.begin_write().await?;
+        let id = insert_model_in(&mut tx, m).await?;
         tx.commit().await?;
         Ok(id)
     }
@@ -140,7 +206,7 @@ impl Store {
         let row = sqlx::query(
             "SELECT id, kind, scan_ids_json, params_json, bytes, seconds, goniod_version, git_hash,
                 units
-             FROM models WHERE id = ?",
+             FROM models WHERE id = $1",
         )
         .bind(id)
         .fetch_optional(&self.pool)
@@ -162,7 +228,7 @@ impl Store {
 
     /// A model's XML, if it has one.
     pub async fn model_xml(&self, id: i64) -> Result<Option<Vec<u8>>, StoreError> {
-        let x: Option<Option<Vec<u8>>> = sqlx::query_scalar("SELECT xml FROM models WHERE id = ?")
+        let x: Option<Option<Vec<u8>>> = sqlx::query_scalar("SELECT xml FROM models WHERE id = $1")
             .bind(id)
             .fetch_optional(&self.pool)
             .await?;
@@ -182,7 +248,7 @@ impl Store {
 
     /// One model as the API shows it.
     pub async fn model_view(&self, id: i64) -> Result<Option<ModelView>, StoreError> {
-        let row = sqlx::query(concat!(select_models!(), " WHERE m.id = ?"))
+        let row = sqlx::query(concat!(select_models!(), " WHERE m.id = $1"))
             .bind(id)
             .fetch_optional(&self.pool)
             .await?;
@@ -192,7 +258,7 @@ impl Store {
     /// A model's summary JSON (`None` when the model does not exist or has none).
     pub async fn model_summary(&self, id: i64) -> Result<Option<String>, StoreError> {
         let summary: Option<Option<String>> =
-            sqlx::query_scalar("SELECT summary_json FROM models WHERE id = ?")
+            sqlx::query_scalar("SELECT summary_json FROM models WHERE id = $1")
                 .bind(id)
                 .fetch_optional(&self.pool)
                 .await?;
@@ -202,8 +268,8 @@ impl Store {
     /// The report files stored with a model: (name, content type, bytes), by name.
     pub async fn report_files(&self, model: i64) -> Result<Vec<(String, String, i64)>, StoreError> {
         let rows = sqlx::query(
-            "SELECT name, content_type, length(body) AS bytes FROM report_files
-         WHERE model_id = ? ORDER BY name",
+            "SELECT name, content_type, CAST(length(body) AS BIGINT) AS bytes FROM report_files
+         WHERE model_id = $1 ORDER BY name",
         )
         .bind(model)
         .fetch_all(&self.pool)
@@ -228,7 +294,7 @@ impl Store {
         name: &str,
     ) -> Result<Option<(String, Vec<u8>)>, StoreError> {
         let row = sqlx::query(
-            "SELECT content_type, body FROM report_files WHERE model_id = ? AND name = ?",
+            "SELECT content_type, body FROM report_files WHERE model_id = $1 AND name = $2",
         )
         .bind(model)
         .bind(name)

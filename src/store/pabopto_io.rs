@@ -361,6 +361,7 @@ pub async fn import(
             config_hash: None,
             operator: None,
             seed: None,
+            instrument: None,
         })
         .await?;
     for (i, (_, p, angles)) in read.iter().enumerate() {
@@ -587,55 +588,59 @@ mod tests {
     /// plan has none falls back to its committed segments.
     #[tokio::test]
     async fn blocks_from_the_plan_list_or_the_segments() {
-        let dir = tempfile::tempdir().unwrap();
-        let store = Store::open(dir.path().join("b.db")).await.unwrap();
-        let blocks = vec![
-            Block {
-                incident: Angles::new(30.0, 0.0),
-                hemisphere: Hemisphere::Reflection,
-            },
-            Block {
-                incident: Angles::new(30.0, 0.0),
-                hemisphere: Hemisphere::Transmission,
-            },
-        ];
-        let new = |plan_json: String| NewScan {
-            material: "m".into(),
-            source: ScanSource::Device,
-            plan_json,
-            state: "done".into(),
-            total_samples: 0,
-            config_hash: None,
-            operator: None,
-            seed: None,
-        };
-        let listed = serde_json::json!({"plan": {"anything": 1}, "blocks": blocks});
-        let a = store.create_scan(&new(listed.to_string())).await.unwrap();
-        assert_eq!(
-            blocks_of(&store, a, &listed.to_string()).await.unwrap(),
-            blocks
-        );
-        // An older device scan: no list, so the segments tell.
-        let old = r#"{"plan": {"incident": []}, "instrument": {}}"#.to_string();
-        let b = store.create_scan(&new(old.clone())).await.unwrap();
-        assert!(blocks_of(&store, b, &old).await.is_err());
-        for (k, blk) in blocks.iter().enumerate() {
-            let row = SegmentRow {
-                seg_index: k as u32,
-                block: k as u32,
-                pass: "coarse",
-                incident: blk.incident,
-                hemisphere: blk.hemisphere,
-                det_theta: None,
-                det_phi_from: None,
-                det_phi_to: None,
-                points: 0,
-                lamp_monitor: None,
+        for t in
+            crate::store::testing::test_stores("blocks_from_the_plan_list_or_the_segment").await
+        {
+            let store = t.store.clone();
+            let blocks = vec![
+                Block {
+                    incident: Angles::new(30.0, 0.0),
+                    hemisphere: Hemisphere::Reflection,
+                },
+                Block {
+                    incident: Angles::new(30.0, 0.0),
+                    hemisphere: Hemisphere::Transmission,
+                },
+            ];
+            let new = |plan_json: String| NewScan {
+                material: "m".into(),
+                source: ScanSource::Device,
+                plan_json,
+                state: "done".into(),
+                total_samples: 0,
+                config_hash: None,
+                operator: None,
+                seed: None,
+                instrument: None,
             };
-            store.commit_segment(b, None, &row, &[]).await.unwrap();
+            let listed = serde_json::json!({"plan": {"anything": 1}, "blocks": blocks});
+            let a = store.create_scan(&new(listed.to_string())).await.unwrap();
+            assert_eq!(
+                blocks_of(&store, a, &listed.to_string()).await.unwrap(),
+                blocks
+            );
+            // An older device scan: no list, so the segments tell.
+            let old = r#"{"plan": {"incident": []}, "instrument": {}}"#.to_string();
+            let b = store.create_scan(&new(old.clone())).await.unwrap();
+            assert!(blocks_of(&store, b, &old).await.is_err());
+            for (k, blk) in blocks.iter().enumerate() {
+                let row = SegmentRow {
+                    seg_index: k as u32,
+                    block: k as u32,
+                    pass: "coarse",
+                    incident: blk.incident,
+                    hemisphere: blk.hemisphere,
+                    det_theta: None,
+                    det_phi_from: None,
+                    det_phi_to: None,
+                    points: 0,
+                    lamp_monitor: None,
+                };
+                store.commit_segment(b, None, &row, &[]).await.unwrap();
+            }
+            assert_eq!(blocks_of(&store, b, &old).await.unwrap(), blocks);
+            assert!(blocks_of(&store, b, "not json").await.is_err());
         }
-        assert_eq!(blocks_of(&store, b, &old).await.unwrap(), blocks);
-        assert!(blocks_of(&store, b, "not json").await.is_err());
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! The store keeps the run engine's state as text (the engine owns the meaning of each name);
 //! the FIFO queue is simply the `queued` scans in id order.
 
-use super::{Store, StoreError, BEGIN_IMMEDIATE};
+use super::{notify::Topic, Store, StoreError};
 use serde::{Deserialize, Serialize};
 use sqlx::Row;
 
@@ -37,6 +37,8 @@ pub struct NewScan {
     pub operator: Option<String>,
     /// Simulator seed or other reproducibility key, if any.
     pub seed: Option<i64>,
+    /// The instrument that measures the scan (`[device] instrument`); `None` for imports.
+    pub instrument: Option<String>,
 }
 
 /// A stored scan.
@@ -65,6 +67,8 @@ pub struct ScanRecord {
     pub import_calibration_json: Option<String>,
     /// An import's content hash (its samples as read).
     pub content_hash: Option<String>,
+    /// The instrument that measured it (`None` for imports and older scans).
+    pub instrument: Option<String>,
     pub created_at: String,
     pub started_at: Option<String>,
     pub finished_at: Option<String>,
@@ -86,9 +90,10 @@ const SCAN_COLUMNS: &str =
     "s.id, m.name AS material, s.source, s.plan_json, s.state, s.state_reason,
     s.total_samples, s.done_samples, s.goniod_version, s.git_hash, s.config_hash, s.device_json,
     s.device_firmware, s.operator, s.calibration_json, s.seed, s.units,
-    s.import_calibration_json, s.content_hash, s.created_at, s.started_at, s.finished_at";
+    s.import_calibration_json, s.content_hash, s.instrument, s.created_at, s.started_at,
+    s.finished_at";
 
-fn scan_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<ScanRecord, sqlx::Error> {
+fn scan_from_row(r: &sqlx::any::AnyRow) -> Result<ScanRecord, sqlx::Error> {
     Ok(ScanRecord {
         id: r.try_get("id")?,
         material: r.try_get("material")?,
@@ -109,6 +114,7 @@ fn scan_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<ScanRecord, sqlx::Error>
         units: r.try_get("units")?,
         import_calibration_json: r.try_get("import_calibration_json")?,
         content_hash: r.try_get("content_hash")?,
+        instrument: r.try_get("instrument")?,
         created_at: r.try_get("created_at")?,
         started_at: r.try_get("started_at")?,
         finished_at: r.try_get("finished_at")?,
@@ -122,11 +128,11 @@ impl Store {
     /// Creates a scan (and its material if new), recording goniod's version and git hash.
     pub async fn create_scan(&self, new: &NewScan) -> Result<i64, StoreError> {
         let material = self.material_id(&new.material).await?;
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        let mut tx = self.begin_write().await?;
         let id: i64 = sqlx::query_scalar(
             "INSERT INTO scans (material_id, source, plan_json, state, total_samples, goniod_version,
-                git_hash, config_hash, operator, seed)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+                git_hash, config_hash, operator, seed, instrument)
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11) RETURNING id",
         )
         .bind(material)
         .bind(new.source.as_str())
@@ -138,8 +144,10 @@ impl Store {
         .bind(&new.config_hash)
         .bind(&new.operator)
         .bind(new.seed)
+        .bind(&new.instrument)
         .fetch_one(&mut *tx)
         .await?;
+        self.announce(&mut tx, Topic::Scan, id).await?;
         tx.commit().await?;
         Ok(id)
     }
@@ -152,12 +160,12 @@ impl Store {
         calibration_json: &str,
         content_hash: &str,
     ) -> Result<(), StoreError> {
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        let n = sqlx::query(
-            "UPDATE scans SET units = ?, import_calibration_json = ?, content_hash = ?,
-                updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
-             WHERE id = ?",
-        )
+        let mut tx = self.begin_write().await?;
+        let n = sqlx::query(self.sql(
+            "UPDATE scans SET units = $1, import_calibration_json = $2, content_hash = $3,
+                updated_at = {now}
+             WHERE id = $4",
+        ))
         .bind(units)
         .bind(calibration_json)
         .bind(content_hash)
@@ -176,7 +184,7 @@ impl Store {
     pub async fn scans_with_content(&self, hash: &str) -> Result<Vec<ScanRecord>, StoreError> {
         let sql = format!(
             "SELECT {SCAN_COLUMNS} FROM scans s JOIN materials m ON m.id = s.material_id
-             WHERE s.content_hash = ? ORDER BY s.id"
+             WHERE s.content_hash = $1 ORDER BY s.id"
         );
         let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
             .bind(hash)
@@ -192,7 +200,7 @@ impl Store {
     pub async fn units_of(&self, scans: &[i64]) -> Result<String, StoreError> {
         let mut units = crate::formats::pabopto::calibration::ABSOLUTE_UNITS.to_string();
         for &id in scans {
-            let u: Option<String> = sqlx::query_scalar("SELECT units FROM scans WHERE id = ?")
+            let u: Option<String> = sqlx::query_scalar("SELECT units FROM scans WHERE id = $1")
                 .bind(id)
                 .fetch_optional(&self.pool)
                 .await?;
@@ -211,7 +219,7 @@ impl Store {
         use crate::formats::pabopto::calibration::Calibration;
         for &id in scans {
             let c: Option<Option<String>> =
-                sqlx::query_scalar("SELECT import_calibration_json FROM scans WHERE id = ?")
+                sqlx::query_scalar("SELECT import_calibration_json FROM scans WHERE id = $1")
                     .bind(id)
                     .fetch_optional(&self.pool)
                     .await?;
@@ -233,7 +241,7 @@ impl Store {
     /// One scan.
     pub async fn scan(&self, id: i64) -> Result<ScanRecord, StoreError> {
         let sql = format!(
-            "SELECT {SCAN_COLUMNS} FROM scans s JOIN materials m ON m.id = s.material_id WHERE s.id = ?"
+            "SELECT {SCAN_COLUMNS} FROM scans s JOIN materials m ON m.id = s.material_id WHERE s.id = $1"
         );
         let row = sqlx::query(sqlx::AssertSqlSafe(sql))
             .bind(id)
@@ -245,15 +253,43 @@ impl Store {
 
     /// Scans whose state is one of `states`, oldest first (the FIFO order of the queue).
     pub async fn scans_in_states(&self, states: &[&str]) -> Result<Vec<ScanRecord>, StoreError> {
+        self.scans_in_states_of(states, None).await
+    }
+
+    /// As [`Store::scans_in_states`], of one instrument's scans when `instrument` names one: on
+    /// PostgreSQL exactly its own, on SQLite (one owner per file) also those that name none.
+    pub async fn scans_in_states_of(
+        &self,
+        states: &[&str],
+        instrument: Option<&str>,
+    ) -> Result<Vec<ScanRecord>, StoreError> {
+        if states.is_empty() {
+            return Ok(Vec::new());
+        }
+        let marks: Vec<String> = (1..=states.len()).map(|i| format!("${i}")).collect();
+        let mine = match (instrument, self.backend) {
+            (None, _) => String::new(),
+            (Some(_), super::Backend::Sqlite) => format!(
+                " AND (s.instrument = ${} OR s.instrument IS NULL)",
+                states.len() + 1
+            ),
+            (Some(_), super::Backend::Postgres) => {
+                format!(" AND s.instrument = ${}", states.len() + 1)
+            }
+        };
         let sql = format!(
             "SELECT {SCAN_COLUMNS} FROM scans s JOIN materials m ON m.id = s.material_id
-             WHERE s.state IN (SELECT value FROM json_each(?)) ORDER BY s.id"
+             WHERE s.state IN ({}){mine} ORDER BY s.id",
+            marks.join(", ")
         );
-        let list = serde_json::to_string(states).unwrap_or_else(|_| "[]".into());
-        let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
-            .bind(list)
-            .fetch_all(&self.pool)
-            .await?;
+        let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
+        for st in states {
+            q = q.bind(*st);
+        }
+        if let Some(name) = instrument {
+            q = q.bind(name);
+        }
+        let rows = q.fetch_all(&self.pool).await?;
         Ok(rows
             .iter()
             .map(scan_from_row)
@@ -283,14 +319,12 @@ impl Store {
         reason: Option<&str>,
     ) -> Result<(), StoreError> {
         let finished = FINAL_STATES.contains(&state);
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        let n = sqlx::query(
-            "UPDATE scans SET state = ?, state_reason = ?,
-                started_at = CASE WHEN ? = 'running' THEN COALESCE(started_at, strftime('%Y-%m-%dT%H:%M:%fZ', 'now')) ELSE started_at END,
-                finished_at = CASE WHEN ? THEN strftime('%Y-%m-%dT%H:%M:%fZ', 'now') ELSE NULL END,
-                updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
-             WHERE id = ?",
-        )
+        let mut tx = self.begin_write().await?;
+        let n = sqlx::query(self.sql("UPDATE scans SET state = $1, state_reason = $2,
+                started_at = CASE WHEN $3 = 'running' THEN COALESCE(started_at, {now}) ELSE started_at END,
+                finished_at = CASE WHEN $4 THEN {now} ELSE NULL END,
+                updated_at = {now}
+             WHERE id = $5"))
         .bind(state)
         .bind(reason)
         .bind(state)
@@ -299,6 +333,9 @@ impl Store {
         .execute(&mut *tx)
         .await?
         .rows_affected();
+        if n > 0 {
+            self.announce(&mut tx, Topic::Scan, id).await?;
+        }
         tx.commit().await?;
         if n == 0 {
             return Err(StoreError::NoScan(id));
@@ -314,11 +351,11 @@ impl Store {
         firmware: &str,
         calibration_json: &str,
     ) -> Result<(), StoreError> {
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        sqlx::query(
-            "UPDATE scans SET device_json = ?, device_firmware = ?, calibration_json = ?,
-                updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now') WHERE id = ?",
-        )
+        let mut tx = self.begin_write().await?;
+        sqlx::query(self.sql(
+            "UPDATE scans SET device_json = $1, device_firmware = $2, calibration_json = $3,
+                updated_at = {now} WHERE id = $4",
+        ))
         .bind(device_json)
         .bind(firmware)
         .bind(calibration_json)
@@ -337,12 +374,12 @@ impl Store {
         plan_json: &str,
         total_samples: u64,
     ) -> Result<(), StoreError> {
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        sqlx::query(
-            "UPDATE scans SET plan_json = ?, total_samples = ?,
-                updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
-             WHERE id = ? AND done_samples = 0",
-        )
+        let mut tx = self.begin_write().await?;
+        sqlx::query(self.sql(
+            "UPDATE scans SET plan_json = $1, total_samples = $2,
+                updated_at = {now}
+             WHERE id = $3 AND done_samples = 0",
+        ))
         .bind(plan_json)
         .bind(total_samples as i64)
         .bind(id)
@@ -370,9 +407,9 @@ impl Store {
         device_json: Option<&str>,
         operator: Option<&str>,
     ) -> Result<i64, StoreError> {
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        let mut tx = self.begin_write().await?;
         let id: i64 = sqlx::query_scalar(
-            "INSERT INTO runs (scan_id, reason, device_json, operator) VALUES (?, ?, ?, ?) RETURNING id",
+            "INSERT INTO runs (scan_id, reason, device_json, operator) VALUES ($1, $2, $3, $4) RETURNING id",
         )
         .bind(scan)
         .bind(reason)
@@ -391,11 +428,11 @@ impl Store {
         end_state: &str,
         reason: Option<&str>,
     ) -> Result<(), StoreError> {
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        sqlx::query(
-            "UPDATE runs SET ended_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now'), end_state = ?, end_reason = ?
-             WHERE id = ?",
-        )
+        let mut tx = self.begin_write().await?;
+        sqlx::query(self.sql(
+            "UPDATE runs SET ended_at = {now}, end_state = $1, end_reason = $2
+             WHERE id = $3",
+        ))
         .bind(end_state)
         .bind(reason)
         .bind(run)
@@ -408,7 +445,7 @@ impl Store {
     /// Runs of a scan as (id, reason, end_state), oldest first.
     pub async fn runs(&self, scan: i64) -> Result<Vec<(i64, String, Option<String>)>, StoreError> {
         let rows =
-            sqlx::query("SELECT id, reason, end_state FROM runs WHERE scan_id = ? ORDER BY id")
+            sqlx::query("SELECT id, reason, end_state FROM runs WHERE scan_id = $1 ORDER BY id")
                 .bind(scan)
                 .fetch_all(&self.pool)
                 .await?;
@@ -433,10 +470,10 @@ impl Store {
         seg_index: Option<u32>,
         message: &str,
     ) -> Result<i64, StoreError> {
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        let mut tx = self.begin_write().await?;
         let id: i64 = sqlx::query_scalar(
             "INSERT INTO interruptions (scan_id, run_id, kind, seg_index, message)
-             VALUES (?, ?, ?, ?, ?) RETURNING id",
+             VALUES ($1, $2, $3, $4, $5) RETURNING id",
         )
         .bind(scan)
         .bind(run)
@@ -451,13 +488,11 @@ impl Store {
 
     /// Marks an interruption as over.
     pub async fn end_interruption(&self, id: i64) -> Result<(), StoreError> {
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        sqlx::query(
-            "UPDATE interruptions SET ended_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now') WHERE id = ?",
-        )
-        .bind(id)
-        .execute(&mut *tx)
-        .await?;
+        let mut tx = self.begin_write().await?;
+        sqlx::query(self.sql("UPDATE interruptions SET ended_at = {now} WHERE id = $1"))
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
         tx.commit().await?;
         Ok(())
     }
@@ -465,11 +500,11 @@ impl Store {
     /// Ends every interruption of `scan` still open: the scan is running again, so whatever
     /// held it (a pause, a restart, a shutdown) is over.
     pub async fn end_open_interruptions(&self, scan: i64) -> Result<u64, StoreError> {
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        let n = sqlx::query(
-            "UPDATE interruptions SET ended_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now')
-             WHERE scan_id = ? AND ended_at IS NULL",
-        )
+        let mut tx = self.begin_write().await?;
+        let n = sqlx::query(self.sql(
+            "UPDATE interruptions SET ended_at = {now}
+             WHERE scan_id = $1 AND ended_at IS NULL",
+        ))
         .bind(scan)
         .execute(&mut *tx)
         .await?
@@ -489,13 +524,11 @@ impl Store {
         message: &str,
         lasted_s: f64,
     ) -> Result<i64, StoreError> {
-        let ago = format!("-{:.3} seconds", lasted_s.max(0.0));
-        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
-        let id: i64 = sqlx::query_scalar(
-            "INSERT INTO interruptions (scan_id, run_id, kind, seg_index, message, started_at, ended_at)
-             VALUES (?, ?, ?, ?, ?, strftime('%Y-%m-%dT%H:%M:%fZ', 'now', ?),
-                     strftime('%Y-%m-%dT%H:%M:%fZ', 'now')) RETURNING id",
-        )
+        let ago = -lasted_s.max(0.0);
+        let mut tx = self.begin_write().await?;
+        let id: i64 = sqlx::query_scalar(self.sql("INSERT INTO interruptions (scan_id, run_id, kind, seg_index, message, started_at, ended_at)
+             VALUES ($1, $2, $3, $4, $5, {after:$6},
+                     {now}) RETURNING id"))
         .bind(scan)
         .bind(run)
         .bind(kind)
@@ -512,7 +545,7 @@ impl Store {
     pub async fn interruptions(&self, scan: i64) -> Result<Vec<InterruptionRecord>, StoreError> {
         let rows = sqlx::query(
             "SELECT id, run_id, kind, seg_index, message, started_at, ended_at
-             FROM interruptions WHERE scan_id = ? ORDER BY id",
+             FROM interruptions WHERE scan_id = $1 ORDER BY id",
         )
         .bind(scan)
         .fetch_all(&self.pool)
@@ -550,41 +583,43 @@ mod tests {
             config_hash: Some("abc".into()),
             operator: Some("op".into()),
             seed: Some(7),
+            instrument: None,
         }
     }
 
     #[tokio::test]
     async fn scan_lifecycle_and_queue_order() {
-        let dir = tempfile::tempdir().unwrap();
-        let s = Store::open(dir.path().join("g.db")).await.unwrap();
-        let a = s.create_scan(&new_scan("queued")).await.unwrap();
-        let b = s.create_scan(&new_scan("queued")).await.unwrap();
-        let c = s.create_scan(&new_scan("done")).await.unwrap();
-        let q = s.scans_in_states(&["queued"]).await.unwrap();
-        assert_eq!(q.iter().map(|r| r.id).collect::<Vec<_>>(), vec![a, b]);
-        s.set_scan_state(a, "running", None).await.unwrap();
-        let r = s.scan(a).await.unwrap();
-        assert!(r.started_at.is_some() && r.finished_at.is_none());
-        assert_eq!(r.goniod_version, crate::VERSION);
-        assert_eq!(r.git_hash, crate::GIT_HASH);
-        s.set_scan_state(a, "aborted", Some("operator"))
-            .await
-            .unwrap();
-        let r = s.scan(a).await.unwrap();
-        assert_eq!(r.state_reason.as_deref(), Some("operator"));
-        assert!(r.finished_at.is_some());
-        assert!(matches!(s.scan(c + 100).await, Err(StoreError::NoScan(_))));
-        let run = s.start_run(a, "start", None).await.unwrap();
-        let i = s
-            .begin_interruption(a, Some(run), "lamp_drift", Some(3), "lamp 5% low")
-            .await
-            .unwrap();
-        s.end_interruption(i).await.unwrap();
-        s.end_run(run, "aborted", Some("operator")).await.unwrap();
-        let is = s.interruptions(a).await.unwrap();
-        assert_eq!(is.len(), 1);
-        assert_eq!(is[0].seg_index, Some(3));
-        assert!(is[0].ended_at.is_some());
-        assert_eq!(s.runs(a).await.unwrap()[0].2.as_deref(), Some("aborted"));
+        for t in crate::store::testing::test_stores("scan_lifecycle_and_queue_order").await {
+            let s = t.store.clone();
+            let a = s.create_scan(&new_scan("queued")).await.unwrap();
+            let b = s.create_scan(&new_scan("queued")).await.unwrap();
+            let c = s.create_scan(&new_scan("done")).await.unwrap();
+            let q = s.scans_in_states(&["queued"]).await.unwrap();
+            assert_eq!(q.iter().map(|r| r.id).collect::<Vec<_>>(), vec![a, b]);
+            s.set_scan_state(a, "running", None).await.unwrap();
+            let r = s.scan(a).await.unwrap();
+            assert!(r.started_at.is_some() && r.finished_at.is_none());
+            assert_eq!(r.goniod_version, crate::VERSION);
+            assert_eq!(r.git_hash, crate::GIT_HASH);
+            s.set_scan_state(a, "aborted", Some("operator"))
+                .await
+                .unwrap();
+            let r = s.scan(a).await.unwrap();
+            assert_eq!(r.state_reason.as_deref(), Some("operator"));
+            assert!(r.finished_at.is_some());
+            assert!(matches!(s.scan(c + 100).await, Err(StoreError::NoScan(_))));
+            let run = s.start_run(a, "start", None).await.unwrap();
+            let i = s
+                .begin_interruption(a, Some(run), "lamp_drift", Some(3), "lamp 5% low")
+                .await
+                .unwrap();
+            s.end_interruption(i).await.unwrap();
+            s.end_run(run, "aborted", Some("operator")).await.unwrap();
+            let is = s.interruptions(a).await.unwrap();
+            assert_eq!(is.len(), 1);
+            assert_eq!(is[0].seg_index, Some(3));
+            assert!(is[0].ended_at.is_some());
+            assert_eq!(s.runs(a).await.unwrap()[0].2.as_deref(), Some("aborted"));
+        }
     }
 }

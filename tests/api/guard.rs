@@ -446,6 +446,7 @@ fn status_escapes_control_characters_an_old_database_holds() {
                 config_hash: None,
                 operator: Some(nasty.into()),
                 seed: None,
+                instrument: None,
             })
             .await
             .unwrap();

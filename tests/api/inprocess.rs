@@ -145,6 +145,7 @@ async fn a_full_database_answers_507_naming_the_cause() {
             config_hash: None,
             operator: None,
             seed: None,
+            instrument: None,
         })
         .await
         .unwrap();

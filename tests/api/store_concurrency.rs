@@ -38,6 +38,7 @@ async fn two_handles_write_at_once_without_busy_errors() {
                 config_hash: None,
                 operator: None,
                 seed: None,
+                instrument: None,
             })
             .await
             .unwrap(),
