@@ -162,9 +162,20 @@ impl ApiError {
         if let StoreError::NoScan(id) = e {
             return ApiError::NotFound(format!("no scan {id}"));
         }
-        let cause = sqlx_source(&e)
+        let mut cause = sqlx_source(&e)
             .map(storage_cause)
             .unwrap_or(StorageCause::Other);
+        if cause == StorageCause::Other && e.is_disk_full() {
+            cause = StorageCause::Full;
+        }
+        if cause == StorageCause::Other && e.is_transient() {
+            // PostgreSQL restarting, unreachable or out of connections.
+            tracing::warn!(error = %e, "database unavailable");
+            return ApiError::Unavailable(
+                "the database server is unreachable or restarting; nothing was stored. Retry shortly."
+                    .into(),
+            );
+        }
         match cause {
             StorageCause::Full => {
                 tracing::error!(error = %e, "database write refused: disk full");

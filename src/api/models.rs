@@ -1,22 +1,51 @@
 //! Models: what the fits produced, with their errors, size, time and provenance.
 
-use super::error::{ApiError, ApiPath};
+use super::error::{ApiError, ApiPath, ApiQuery};
 use super::scans::parse_id;
 use super::AppState;
+use crate::store::catalogue::ModelFilter;
 pub use crate::store::ModelView;
 use axum::extract::State;
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 
-#[utoipa::path(get, path = "/api/models", tag = "models", responses((status = 200, body = [ModelView])))]
-pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<ModelView>>, ApiError> {
-    let v = state
+/// Models of the whole database, whichever daemon or worker fitted them, filtered and a page
+/// at a time (oldest first). `X-Total-Count` says how many match; `Link: rel="next"` names
+/// the next page while there is one.
+#[utoipa::path(get, path = "/api/models", tag = "models", params(ModelFilter),
+    responses((status = 200, body = [ModelView],
+        headers(("X-Total-Count" = u64, description = "Models the filter matches"),
+                ("Link" = String, description = "The next page, rel=\"next\""))),
+        (status = 422, body = super::error::ErrorBody)))]
+pub async fn list(
+    State(state): State<AppState>,
+    ApiQuery(f): ApiQuery<ModelFilter>,
+) -> Result<Response, ApiError> {
+    let page = state
         .store
-        .model_views()
+        .model_page(&f)
         .await
-        .map_err(ApiError::from_store)?;
-    Ok(Json(v))
+        .map_err(super::scans::filter_error)?;
+    let headers = super::scans::page_headers("/api/models", &page, &f_query(&f));
+    Ok((headers, Json(page.items)).into_response())
+}
+
+/// The filter's own parameters, for the next page's link.
+fn f_query(f: &ModelFilter) -> Vec<(&'static str, String)> {
+    let mut q = Vec::new();
+    for (k, v) in [
+        ("instrument", &f.instrument),
+        ("material", &f.material),
+        ("kind", &f.kind),
+        ("created_after", &f.created_after),
+        ("created_before", &f.created_before),
+    ] {
+        if let Some(v) = v {
+            q.push((k, v.clone()));
+        }
+    }
+    q
 }
 
 #[utoipa::path(get, path = "/api/models/{id}", tag = "models",

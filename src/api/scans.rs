@@ -1,12 +1,13 @@
 //! Scans: create, list, follow, pause/resume/abort, interruptions and pab-opto files.
 
-use super::error::{ApiError, ApiJson, ApiPath};
+use super::error::{ApiError, ApiJson, ApiPath, ApiQuery};
 use super::events::EventKind;
 use super::AppState;
 use crate::acquisition::duration::DurationModel;
 use crate::acquisition::engine::{self, EngineError, RunCommand, Submission};
 use crate::acquisition::plan::ScanPlan;
 use crate::acquisition::state::RunState;
+use crate::store::catalogue::{Page, ScanFilter, StoreFilterError};
 use crate::store::{InterruptionRecord, ScanRecord, StoreError};
 use axum::extract::State;
 use axum::http::{header, StatusCode};
@@ -57,6 +58,9 @@ pub struct ScanView {
     /// What the stored values are in: `1/sr`, or `relative units` for raw detector values
     /// imported without a flux reference (`goniod import --relative`).
     pub units: String,
+    /// The instrument that measured it (`[device] instrument` of its daemon); null for
+    /// imports and scans from before instruments were recorded.
+    pub instrument: Option<String>,
     pub created_at: String,
     pub started_at: Option<String>,
     pub finished_at: Option<String>,
@@ -153,6 +157,7 @@ pub async fn view(state: &AppState, rec: ScanRecord) -> ScanView {
         progress,
         source: rec.source,
         units: rec.units,
+        instrument: rec.instrument,
         created_at: rec.created_at,
         started_at: rec.started_at,
         finished_at: rec.finished_at,
@@ -229,14 +234,87 @@ pub async fn create(
     Ok((StatusCode::CREATED, Json(Created { id })))
 }
 
-#[utoipa::path(get, path = "/api/scans", tag = "scans", responses((status = 200, body = [ScanView])))]
-pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<ScanView>>, ApiError> {
-    let recs = state.store.scans().await.map_err(store_error)?;
-    let mut out = Vec::with_capacity(recs.len());
-    for r in recs {
+/// Scans of the whole database, every instrument's, filtered and a page at a time (oldest
+/// first). `X-Total-Count` says how many match; `Link: rel="next"` names the next page while
+/// there is one.
+#[utoipa::path(get, path = "/api/scans", tag = "scans", params(ScanFilter),
+    responses((status = 200, body = [ScanView],
+        headers(("X-Total-Count" = u64, description = "Scans the filter matches"),
+                ("Link" = String, description = "The next page, rel=\"next\""))),
+        (status = 422, body = super::error::ErrorBody)))]
+pub async fn list(
+    State(state): State<AppState>,
+    ApiQuery(f): ApiQuery<ScanFilter>,
+) -> Result<Response, ApiError> {
+    let page = state.store.scan_page(&f).await.map_err(filter_error)?;
+    let mut out = Vec::with_capacity(page.items.len());
+    for r in page.items.iter().cloned() {
         out.push(view(&state, r).await);
     }
-    Ok(Json(out))
+    let mut q = Vec::new();
+    for (k, v) in [
+        ("instrument", &f.instrument),
+        ("material", &f.material),
+        ("state", &f.state),
+        ("created_after", &f.created_after),
+        ("created_before", &f.created_before),
+    ] {
+        if let Some(v) = v {
+            q.push((k, v.clone()));
+        }
+    }
+    let headers = page_headers("/api/scans", &page, &q);
+    Ok((headers, Json(out)).into_response())
+}
+
+/// A listing's failure: a bad filter names its parameter (422).
+pub fn filter_error(e: StoreFilterError) -> ApiError {
+    match e {
+        StoreFilterError::Filter(f) => {
+            ApiError::validation(format!("query.{}", f.field), f.message)
+        }
+        StoreFilterError::Store(e) => ApiError::from_store(e),
+    }
+}
+
+/// `X-Total-Count`, and `Link` to the next page when the listing goes on.
+pub fn page_headers<T>(
+    path: &str,
+    page: &Page<T>,
+    query: &[(&'static str, String)],
+) -> axum::http::HeaderMap {
+    use axum::http::HeaderValue;
+    let mut h = axum::http::HeaderMap::new();
+    if let Ok(v) = HeaderValue::from_str(&page.total.to_string()) {
+        h.insert("x-total-count", v);
+    }
+    let next = page.offset + page.items.len() as u64;
+    if !page.items.is_empty() && next < page.total {
+        let mut pairs: Vec<String> = query
+            .iter()
+            .map(|(k, v)| format!("{k}={}", percent(v)))
+            .collect();
+        pairs.push(format!("limit={}", page.limit));
+        pairs.push(format!("offset={next}"));
+        let link = format!("<{path}?{}>; rel=\"next\"", pairs.join("&"));
+        if let Ok(v) = HeaderValue::from_str(&link) {
+            h.insert(header::LINK, v);
+        }
+    }
+    h
+}
+
+/// Percent-encodes a query value (everything but unreserved characters).
+fn percent(v: &str) -> String {
+    let mut out = String::with_capacity(v.len());
+    for b in v.bytes() {
+        if b.is_ascii_alphanumeric() || matches!(b, b'-' | b'_' | b'.' | b'~') {
+            out.push(b as char);
+        } else {
+            out.push_str(&format!("%{b:02X}"));
+        }
+    }
+    out
 }
 
 #[utoipa::path(get, path = "/api/scans/{id}", tag = "scans",

@@ -12,6 +12,7 @@ mod bench_ward;
 mod calibration_args;
 mod choose;
 mod compare;
+mod db;
 mod export;
 mod fit_walter;
 mod fit_ward;
@@ -27,6 +28,7 @@ mod serve;
 mod stability;
 mod status;
 mod suggest;
+mod worker;
 
 /// goniod: acquisition, storage and BSDF models for the pgII gonio-photometer.
 #[derive(Parser, Debug)]
@@ -82,6 +84,14 @@ pub enum Command {
     /// Run the daemon: device, run engine, job workers and REST API.
     #[command(after_help = "Example: goniod serve --config lab.toml")]
     Serve(serve::Args),
+    /// Fit workers only (no device, no API), for hosts that share a PostgreSQL database.
+    #[command(
+        after_help = "Example: goniod worker --database postgres://goniod@db.lab/goniod --workers 2 --kinds ward,compare"
+    )]
+    Worker(worker::Args),
+    /// Copy a lab's data between databases; content checksums.
+    #[command(subcommand)]
+    Db(db::Command),
     /// Ask a running daemon for its health, device, scans and jobs.
     #[command(after_help = "Example: goniod status --address http://127.0.0.1:8080")]
     Status(status::Args),
@@ -156,6 +166,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bench(BenchCommand::Ward(a)) => bench_ward::run(a),
         Command::Bench(BenchCommand::Soak(a)) => bench_soak::run(a),
         Command::Serve(a) => serve::run(a),
+        Command::Worker(a) => worker::run(a),
+        Command::Db(c) => db::run(c),
         Command::Status(a) => status::run(a),
         Command::Results(a) => results::run(a),
         Command::Stability(a) => stability::run(a),

@@ -12,6 +12,7 @@
 //! The schemas live in `migrations/sqlite/` and `migrations/postgres/` and are applied on open.
 
 mod bench;
+pub mod catalogue;
 pub mod codec;
 pub mod copy;
 pub mod dialect;
@@ -352,6 +353,15 @@ async fn open_postgres(url: &str, max_connections: u32) -> Result<AnyPool, Store
     let pool = AnyPoolOptions::new()
         .max_connections(max_connections.max(1))
         .acquire_timeout(Duration::from_secs(10))
+        .after_connect(|conn, _meta| {
+            Box::pin(async move {
+                // A process stopped inside a transaction (SIGSTOP, a hung host) would hold its
+                // row locks, and so its job, forever: the server ends such a session.
+                conn.execute("SET idle_in_transaction_session_timeout = '30s'")
+                    .await?;
+                Ok(())
+            })
+        })
         .connect(url)
         .await
         .map_err(|source| StoreError::Open {

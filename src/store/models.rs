@@ -71,7 +71,7 @@ fn json_col(r: &sqlx::any::AnyRow, col: &str) -> Option<serde_json::Value> {
         .and_then(|s| serde_json::from_str(&s).ok())
 }
 
-fn view_from_row(r: &sqlx::any::AnyRow) -> Result<ModelView, sqlx::Error> {
+pub(crate) fn view_from_row(r: &sqlx::any::AnyRow) -> Result<ModelView, sqlx::Error> {
     let scans = json_col(r, "scan_ids_json").unwrap_or(serde_json::Value::Null);
     let options = json_col(r, "options_json").unwrap_or(serde_json::Value::Null);
     Ok(ModelView {
@@ -113,9 +113,7 @@ type ReportFile = (String, &'static str, Vec<u8>);
 /// The report files a compare model carries in its metrics (`"report_files": {name: text}`)
 /// go to their own table, so the model row (and every listing of models) stays small. Returns
 /// the metrics without them, and the files with their content types.
-fn split_report_files(
-    metrics: Option<&str>,
-) -> (Option<String>, Vec<ReportFile>) {
+fn split_report_files(metrics: Option<&str>) -> (Option<String>, Vec<ReportFile>) {
     let Some(text) = metrics else {
         return (None, Vec::new());
     };
@@ -178,6 +176,16 @@ pub(crate) async fn insert_model_in(
     .bind(&m.units)
     .fetch_one(&mut *conn)
     .await?;
+    let mut scans = m.scan_ids.clone();
+    scans.sort_unstable();
+    scans.dedup();
+    for scan in scans {
+        sqlx::query("INSERT INTO model_scans (model_id, scan_id) VALUES ($1, $2)")
+            .bind(id)
+            .bind(scan)
+            .execute(&mut *conn)
+            .await?;
+    }
     for (name, ty, body) in files {
         sqlx::query(
             "INSERT INTO report_files (model_id, name, content_type, body) VALUES ($1, $2, $3, $4)",
@@ -191,6 +199,9 @@ pub(crate) async fn insert_model_in(
     }
     Ok(id)
 }
+
+/// The model listing's SELECT (see `select_models!`), for queries built at run time.
+pub(crate) const SELECT_MODELS: &str = select_models!();
 
 impl Store {
     /// Stores a model, stamping goniod's version and git hash.
@@ -240,10 +251,12 @@ impl Store {
         let rows = sqlx::query(concat!(select_models!(), " ORDER BY m.id"))
             .fetch_all(&self.pool)
             .await?;
-        Ok(rows
+        let mut v = rows
             .iter()
             .map(view_from_row)
-            .collect::<Result<Vec<_>, _>>()?)
+            .collect::<Result<Vec<_>, _>>()?;
+        self.add_scan_provenance(&mut v).await?;
+        Ok(v)
     }
 
     /// One model as the API shows it.
@@ -252,7 +265,14 @@ impl Store {
             .bind(id)
             .fetch_optional(&self.pool)
             .await?;
-        Ok(row.as_ref().map(view_from_row).transpose()?)
+        let mut v: Vec<ModelView> = row
+            .as_ref()
+            .map(view_from_row)
+            .transpose()?
+            .into_iter()
+            .collect();
+        self.add_scan_provenance(&mut v).await?;
+        Ok(v.pop())
     }
 
     /// A model's summary JSON (`None` when the model does not exist or has none).

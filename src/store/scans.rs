@@ -86,14 +86,14 @@ pub struct InterruptionRecord {
     pub ended_at: Option<String>,
 }
 
-const SCAN_COLUMNS: &str =
+pub(crate) const SCAN_COLUMNS: &str =
     "s.id, m.name AS material, s.source, s.plan_json, s.state, s.state_reason,
     s.total_samples, s.done_samples, s.goniod_version, s.git_hash, s.config_hash, s.device_json,
     s.device_firmware, s.operator, s.calibration_json, s.seed, s.units,
     s.import_calibration_json, s.content_hash, s.instrument, s.created_at, s.started_at,
     s.finished_at";
 
-fn scan_from_row(r: &sqlx::any::AnyRow) -> Result<ScanRecord, sqlx::Error> {
+pub(crate) fn scan_from_row(r: &sqlx::any::AnyRow) -> Result<ScanRecord, sqlx::Error> {
     Ok(ScanRecord {
         id: r.try_get("id")?,
         material: r.try_get("material")?,

@@ -166,6 +166,12 @@ pub const TABLES: &[Table] = &[
         ],
     },
     Table {
+        name: "model_scans",
+        key: &["model_id", "scan_id"],
+        identity: false,
+        columns: &[c("model_id", Int, false), c("scan_id", Int, false)],
+    },
+    Table {
         name: "report_files",
         key: &["model_id", "name"],
         identity: false,
@@ -388,4 +394,112 @@ fn key_type(t: &Table, key: &str) -> ColType {
 
 fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::store::testing::test_stores;
+    use crate::store::Backend;
+
+    /// A database's own description of a table: (column, type family, nullable), by name.
+    async fn described(store: &Store, table: &str) -> Vec<(String, ColType, bool)> {
+        let mut out: Vec<(String, ColType, bool)> = match store.backend() {
+            Backend::Sqlite => {
+                let sql =
+                    format!("SELECT name, type, \"notnull\", pk FROM pragma_table_info('{table}')");
+                let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
+                    .fetch_all(store.pool())
+                    .await
+                    .unwrap();
+                rows.iter()
+                    .map(|r| {
+                        let ty: String = r.try_get(1).unwrap();
+                        let notnull: i64 = r.try_get(2).unwrap();
+                        let pk: i64 = r.try_get(3).unwrap();
+                        let family = match ty.to_ascii_uppercase().as_str() {
+                            "INTEGER" => ColType::Int,
+                            "REAL" => ColType::Real,
+                            "TEXT" => ColType::Text,
+                            "BLOB" => ColType::Blob,
+                            other => panic!("{table}: SQLite type {other}"),
+                        };
+                        // SQLite's INTEGER PRIMARY KEY is never NULL, whatever it declares.
+                        (r.try_get(0).unwrap(), family, notnull == 0 && pk == 0)
+                    })
+                    .collect()
+            }
+            Backend::Postgres => {
+                let rows = sqlx::query(
+                    "SELECT column_name::text, data_type::text, is_nullable::text
+                     FROM information_schema.columns
+                     WHERE table_schema = current_schema() AND table_name = $1",
+                )
+                .bind(table)
+                .fetch_all(store.pool())
+                .await
+                .unwrap();
+                rows.iter()
+                    .map(|r| {
+                        let ty: String = r.try_get(1).unwrap();
+                        let family = match ty.as_str() {
+                            "bigint" => ColType::Int,
+                            "double precision" => ColType::Real,
+                            "text" => ColType::Text,
+                            "bytea" => ColType::Blob,
+                            other => panic!("{table}: PostgreSQL type {other}"),
+                        };
+                        let nullable: String = r.try_get(2).unwrap();
+                        (r.try_get(0).unwrap(), family, nullable == "YES")
+                    })
+                    .collect()
+            }
+        };
+        out.sort_by(|a, b| a.0.cmp(&b.0));
+        out
+    }
+
+    async fn tables(store: &Store) -> Vec<String> {
+        let sql = match store.backend() {
+            Backend::Sqlite => {
+                "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%' AND name NOT LIKE '_sqlx%'"
+            }
+            Backend::Postgres => {
+                "SELECT table_name::text FROM information_schema.tables
+                 WHERE table_schema = current_schema() AND table_name NOT LIKE '_sqlx%'"
+            }
+        };
+        let mut v: Vec<String> = sqlx::query_scalar(sql)
+            .fetch_all(store.pool())
+            .await
+            .unwrap();
+        v.sort();
+        v
+    }
+
+    #[tokio::test]
+    async fn both_migrations_make_the_schema_the_store_describes() {
+        let stores = test_stores("schema_parity").await;
+        let mut expected_tables: Vec<String> = TABLES.iter().map(|t| t.name.to_string()).collect();
+        expected_tables.sort();
+        for t in &stores {
+            let s = &t.store;
+            assert_eq!(tables(s).await, expected_tables, "{:?}", s.backend());
+            for table in TABLES {
+                let mut want: Vec<(String, ColType, bool)> = table
+                    .columns
+                    .iter()
+                    .map(|c| (c.name.to_string(), c.ty, c.nullable))
+                    .collect();
+                want.sort_by(|a, b| a.0.cmp(&b.0));
+                assert_eq!(
+                    described(s, table.name).await,
+                    want,
+                    "{:?}: table {}",
+                    s.backend(),
+                    table.name
+                );
+            }
+        }
+    }
 }

@@ -1,6 +1,6 @@
 //! Throw-away PostgreSQL databases for tests and benchmarks.
 //!
-//! `GONIOD_TEST_POSTGRES` names a server (`postgres://user@127.0.0.1:54329/postgres`, what
+//! `GONIO_TEST_POSTGRES` names a server (`postgres://user@127.0.0.1:54329/postgres`, what
 //! `.ci/postgres` prints); each caller gets a fresh database of its own on it, so tests that
 //! run in parallel never see each other's rows. Without the variable, PostgreSQL tests print
 //! `SKIPPED` and pass, unless `REQUIRE_POSTGRES=1` says the server must be there (CI sets it),
@@ -10,7 +10,7 @@ use sqlx::Connection;
 use std::sync::atomic::{AtomicU32, Ordering};
 
 /// The environment variable that names the test server.
-pub const SERVER_ENV: &str = "GONIOD_TEST_POSTGRES";
+pub const SERVER_ENV: &str = "GONIO_TEST_POSTGRES";
 
 /// The test server's URL, if one is configured.
 pub fn server() -> Option<String> {

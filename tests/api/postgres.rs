@@ -1,0 +1,530 @@
+//! goniod on a real PostgreSQL server (`GONIO_TEST_POSTGRES`, started by `.ci/postgres`):
+//! daemons with their own workers off and `goniod worker` processes doing the fitting, two
+//! instruments measuring into one database, leases that survive `kill -9` and `SIGSTOP`, and
+//! `db copy` both ways. Without a server these tests print `SKIPPED`; with
+//! `REQUIRE_POSTGRES=1` they fail instead.
+
+use crate::common::{self, Daemon};
+use reqwest::StatusCode;
+use serde_json::{json, Value};
+use std::io::BufRead;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+/// A fresh database on the test server, or `None` (SKIPPED) without one.
+fn fresh_db(test: &str) -> Option<String> {
+    let server = goniod::store::scratch::server_for_test(test)?;
+    Some(
+        rt().block_on(goniod::store::scratch::create_database(&server, test))
+            .expect("create a test database"),
+    )
+}
+
+/// A `goniod worker` process, killed when dropped. Its stderr lines are collected.
+struct Worker {
+    child: Child,
+    log: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+}
+
+impl Worker {
+    fn start(db: &str, lease_s: f64) -> Worker {
+        let mut child = Command::new(common::goniod_bin())
+            .args(["worker", "--database", db, "--workers", "1"])
+            .args(["--lease-s", &lease_s.to_string()])
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn goniod worker");
+        let stdout = child.stdout.take().unwrap();
+        let stderr = child.stderr.take().unwrap();
+        let log = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let sink = log.clone();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(stderr)
+                .lines()
+                .map_while(Result::ok)
+            {
+                sink.lock().unwrap().push(line);
+            }
+        });
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(stdout)
+                .lines()
+                .map_while(Result::ok)
+            {
+                if line.starts_with("worker ready") {
+                    let _ = tx.send(());
+                }
+            }
+        });
+        rx.recv_timeout(Duration::from_secs(60))
+            .expect("goniod worker did not get ready within 60 s");
+        Worker { child, log }
+    }
+
+    fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    fn signal(&self, sig: i32) {
+        // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
+        unsafe {
+            libc::kill(self.child.id() as i32, sig);
+        }
+    }
+
+    fn logged(&self, needle: &str) -> bool {
+        self.log.lock().unwrap().iter().any(|l| l.contains(needle))
+    }
+}
+
+impl Drop for Worker {
+    fn drop(&mut self) {
+        self.signal(libc::SIGCONT);
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn daemon(db: &str, instrument: &str, workers: &str) -> Daemon {
+    Daemon::start(&[
+        ("GONIOD_DATABASE", db),
+        ("GONIOD_DEVICE__INSTRUMENT", instrument),
+        ("GONIOD_JOBS__WORKERS", workers),
+        ("GONIOD_JOBS__LEASE_S", "2"),
+    ])
+}
+
+/// A small plan: two incidences, reflection, coarse paths.
+fn small_plan() -> Value {
+    json!({
+        "incident": [{"theta": 0, "phi": 0}, {"theta": 30, "phi": 0}],
+        "hemispheres": ["reflection"],
+        "path_spacing_deg": 8.0,
+        "step_deg": 1.0,
+    })
+}
+
+async fn get(c: &reqwest::Client, url: String) -> Value {
+    c.get(url).send().await.unwrap().json().await.unwrap()
+}
+
+/// Submits a scan and waits (bounded) until it is `done`.
+async fn measure(c: &reqwest::Client, base: &str, material: &str) -> Value {
+    let r = c
+        .post(format!("{base}/api/scans"))
+        .json(&json!({"material": material, "plan": small_plan(), "operator": "ci"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::CREATED);
+    let id = r.json::<Value>().await.unwrap()["id"].as_i64().unwrap();
+    let start = Instant::now();
+    loop {
+        let s = get(c, format!("{base}/api/scans/{id}")).await;
+        if s["state"] == "done" {
+            return s;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(240),
+            "scan did not finish: {s}"
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+async fn enqueue(c: &reqwest::Client, base: &str, scan: i64, kind: &str, options: Value) -> i64 {
+    let r = c
+        .post(format!("{base}/api/jobs"))
+        .json(&json!({"scan": scan, "kind": kind, "options": options}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::CREATED, "{:?}", r.text().await);
+    r.json::<Value>().await.unwrap()["id"].as_i64().unwrap()
+}
+
+async fn wait_job(c: &reqwest::Client, base: &str, job: i64, limit: Duration) -> Value {
+    let start = Instant::now();
+    loop {
+        let j = get(c, format!("{base}/api/jobs/{job}")).await;
+        if j["state"] == "done" || j["state"] == "failed" {
+            return j;
+        }
+        assert!(start.elapsed() < limit, "job did not finish: {j}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// Reads a daemon's SSE stream until a `job` event for `job` in state `done` arrives.
+async fn wait_job_event(
+    c: reqwest::Client,
+    url: String,
+    job: i64,
+    ready: tokio::sync::oneshot::Sender<()>,
+) {
+    use futures::StreamExt;
+    let r = c.get(url).send().await.unwrap();
+    assert_eq!(r.status(), StatusCode::OK);
+    let _ = ready.send(());
+    let mut stream = r.bytes_stream();
+    let mut buf = String::new();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(240);
+    loop {
+        let chunk = tokio::time::timeout_at(deadline, stream.next())
+            .await
+            .unwrap_or_else(|_| panic!("no `done` event for job {job}"))
+            .expect("event stream ended")
+            .unwrap();
+        buf.push_str(&String::from_utf8_lossy(&chunk));
+        while let Some(end) = buf.find("\n\n") {
+            let frame: String = buf.drain(..end + 2).collect();
+            let is_job = frame
+                .lines()
+                .any(|l| l.trim() == "event: job" || l.trim() == "event:job");
+            let data: String = frame
+                .lines()
+                .filter_map(|l| l.strip_prefix("data:"))
+                .map(str::trim)
+                .collect();
+            if is_job {
+                if let Ok(v) = serde_json::from_str::<Value>(&data) {
+                    if v["id"] == job && v["state"] == "done" {
+                        return;
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn daemon_on_postgres_fits_through_two_remote_workers() {
+    let Some(db) = fresh_db("pg_daemon_flow") else {
+        return;
+    };
+    let d = daemon(&db, "lab-a", "0");
+    let _w1 = Worker::start(&db, 5.0);
+    let _w2 = Worker::start(&db, 5.0);
+    rt().block_on(async {
+        let c = reqwest::Client::new();
+        let scan = measure(&c, &d.base, "paper A").await;
+        assert_eq!(scan["instrument"], "lab-a", "{scan}");
+        let id = scan["id"].as_i64().unwrap();
+        let jobs = [
+            enqueue(
+                &c,
+                &d.base,
+                id,
+                "walter",
+                json!({"restarts": 1, "ttree_res": 4}),
+            )
+            .await,
+            enqueue(&c, &d.base, id, "ward", json!({"rank": 3, "resolution": 4})).await,
+            enqueue(&c, &d.base, id, "compare", json!({"quick": true})).await,
+        ];
+        for j in jobs {
+            let v = wait_job(&c, &d.base, j, Duration::from_secs(400)).await;
+            assert_eq!(v["state"], "done", "{v}");
+            let m = v["model"].as_i64().unwrap();
+            let r = c
+                .get(format!("{}/api/models/{m}/xml", d.base))
+                .send()
+                .await
+                .unwrap();
+            if v["kind"] != "compare" {
+                assert_eq!(r.status(), StatusCode::OK, "model {m}");
+                assert!(r.text().await.unwrap().contains("WindowElement"));
+            }
+        }
+        // The catalogue: every model of instrument lab-a, with its scan's provenance.
+        let r = c
+            .get(format!("{}/api/models?instrument=lab-a&limit=2", d.base))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), StatusCode::OK);
+        assert_eq!(r.headers()["x-total-count"], "3");
+        assert!(r.headers()["link"].to_str().unwrap().contains("offset=2"));
+        let page: Value = r.json().await.unwrap();
+        assert_eq!(page.as_array().unwrap().len(), 2);
+        assert_eq!(page[0]["provenance"]["instruments"], json!(["lab-a"]));
+        assert_eq!(page[0]["provenance"]["materials"], json!(["paper A"]));
+        let none: Value = get(&c, format!("{}/api/models?instrument=lab-b", d.base)).await;
+        assert_eq!(none, json!([]));
+        let r = c
+            .get(format!("{}/api/scans?created_after=yesterday", d.base))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), StatusCode::UNPROCESSABLE_ENTITY);
+    });
+}
+
+#[test]
+fn two_instruments_measure_into_one_database_and_see_each_others_jobs() {
+    let Some(db) = fresh_db("pg_two_instruments") else {
+        return;
+    };
+    let a = daemon(&db, "lab-a", "0");
+    let b = daemon(&db, "lab-b", "0");
+    // A second daemon for the same instrument is refused.
+    let out = Command::new(common::goniod_bin())
+        .arg("serve")
+        .env("GONIOD_LISTEN", "127.0.0.1:0")
+        .env("GONIOD_DATABASE", &db)
+        .env("GONIOD_DEVICE__INSTRUMENT", "lab-a")
+        .env("GONIOD_DEVICE__SPEED", "1000")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("lab-a"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let _w = Worker::start(&db, 5.0);
+    rt().block_on(async {
+        let c = reqwest::Client::new();
+        let (sa, sb) = tokio::join!(
+            measure(&c, &a.base, "paper A"),
+            measure(&c, &b.base, "paper B")
+        );
+        assert_eq!(
+            (sa["instrument"].clone(), sb["instrument"].clone()),
+            (json!("lab-a"), json!("lab-b"))
+        );
+        assert_ne!(sa["id"], sb["id"]);
+        assert_eq!(sa["progress"]["done"], sa["progress"]["total"]);
+        assert_eq!(sb["progress"]["done"], sb["progress"]["total"]);
+        // Each daemon lists both instruments' scans, and filters them.
+        let all = get(&c, format!("{}/api/scans", a.base)).await;
+        assert_eq!(all.as_array().unwrap().len(), 2, "{all}");
+        let only_b = get(&c, format!("{}/api/scans?instrument=lab-b", a.base)).await;
+        assert_eq!(only_b.as_array().unwrap().len(), 1);
+        assert_eq!(only_b[0]["material"], "paper B");
+
+        // A job queued through one daemon and fitted by the worker shows up finished in the
+        // other daemon's event stream.
+        for (from, watch, scan) in [(&a, &b, &sa), (&b, &a, &sb)] {
+            let (tx, rx) = tokio::sync::oneshot::channel();
+            let url = format!("{}/api/events", watch.base);
+            let c2 = c.clone();
+            let sid = scan["id"].as_i64().unwrap();
+            // The job's id is not known before it is queued: watch for the next one.
+            let next: i64 = get(&c, format!("{}/api/jobs", from.base))
+                .await
+                .as_array()
+                .map_or(0, |v| v.len() as i64)
+                + 1;
+            let follower = tokio::spawn(wait_job_event(c2, url, next, tx));
+            rx.await.unwrap();
+            let job = enqueue(&c, &from.base, sid, "walter", json!({"restarts": 1})).await;
+            assert_eq!(job, next);
+            follower.await.unwrap();
+        }
+    });
+}
+
+/// Measures one scan for the queue tests, through a daemon that then goes away.
+fn one_scan(db: &str) -> i64 {
+    let d = daemon(db, "lab-q", "0");
+    rt().block_on(async {
+        let c = reqwest::Client::new();
+        measure(&c, &d.base, "paper Q").await["id"]
+            .as_i64()
+            .unwrap()
+    })
+}
+
+async fn lease_owner(store: &goniod::store::Store, job: i64) -> Option<String> {
+    sqlx::query_scalar::<_, Option<String>>("SELECT lease_owner FROM jobs WHERE id = $1")
+        .bind(job)
+        .fetch_one(store.pool())
+        .await
+        .unwrap()
+}
+
+#[test]
+fn forty_jobs_over_three_workers_run_once_and_leases_survive_kill_and_pause() {
+    let Some(db) = fresh_db("pg_forty_jobs") else {
+        return;
+    };
+    let scan = one_scan(&db);
+    rt().block_on(async {
+        let store = goniod::store::Store::open(&db).await.unwrap();
+        let q = goniod::jobs::Queue::new(store.clone());
+        let opts = json!({"restarts": 1});
+        let mut ids = Vec::new();
+        for _ in 0..40 {
+            ids.push(q.enqueue("walter", &[scan], &opts, 3).await.unwrap());
+        }
+        {
+            let _w: Vec<Worker> = (0..3).map(|_| Worker::start(&db, 5.0)).collect();
+            let start = Instant::now();
+            loop {
+                let done = q
+                    .list()
+                    .await
+                    .unwrap()
+                    .iter()
+                    .filter(|j| j.state == "done")
+                    .count();
+                if done == 40 {
+                    break;
+                }
+                assert!(
+                    start.elapsed() < Duration::from_secs(600),
+                    "{done} of 40 done"
+                );
+                tokio::time::sleep(Duration::from_millis(250)).await;
+            }
+        }
+        let jobs = q.list().await.unwrap();
+        assert!(
+            jobs.iter().all(|j| j.state == "done" && j.attempts == 1),
+            "{jobs:?}"
+        );
+        let models = store.model_views().await.unwrap();
+        assert_eq!(models.len(), 40, "one model per job");
+        let mut job_models: Vec<i64> = jobs.iter().filter_map(|j| j.model).collect();
+        job_models.sort();
+        job_models.dedup();
+        assert_eq!(job_models.len(), 40);
+
+        // kill -9 mid-job: the job finishes on another worker as attempt 2, with one model.
+        let slow = json!({"rank": 3, "resolution": 5});
+        for (signal, name) in [(libc::SIGKILL, "kill -9"), (libc::SIGSTOP, "SIGSTOP")] {
+            let before = store.model_views().await.unwrap().len();
+            let job = q.enqueue("ward", &[scan], &slow, 3).await.unwrap();
+            let first = Worker::start(&db, 2.0);
+            let start = Instant::now();
+            loop {
+                if let Some(owner) = lease_owner(&store, job).await {
+                    assert!(owner.contains(&format!("-{}-", first.pid())), "{owner}");
+                    break;
+                }
+                assert!(
+                    start.elapsed() < Duration::from_secs(60),
+                    "{name}: never claimed"
+                );
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+            first.signal(signal);
+            let second = Worker::start(&db, 2.0);
+            let start = Instant::now();
+            let v = loop {
+                let v = q.get(job).await.unwrap().unwrap();
+                if v.state == "done" {
+                    break v;
+                }
+                assert!(start.elapsed() < Duration::from_secs(300), "{name}: {v:?}");
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            };
+            assert_eq!(v.attempts, 2, "{name}: {v:?}");
+            if signal == libc::SIGSTOP {
+                // The paused worker wakes up, finishes its fit, and is refused.
+                first.signal(libc::SIGCONT);
+                let start = Instant::now();
+                while !first.logged("lease was lost") {
+                    assert!(
+                        start.elapsed() < Duration::from_secs(300),
+                        "the paused worker never reported its refused result"
+                    );
+                    tokio::time::sleep(Duration::from_millis(200)).await;
+                }
+            }
+            let after = store.model_views().await.unwrap().len();
+            assert_eq!(after, before + 1, "{name}: exactly one model");
+            assert_eq!(q.get(job).await.unwrap().unwrap().model, v.model);
+            drop(second);
+            drop(first);
+        }
+    });
+}
+
+#[test]
+fn db_copy_moves_everything_both_ways_with_identical_checksums() {
+    let Some(pg) = fresh_db("pg_db_copy") else {
+        return;
+    };
+    // A lab's SQLite database with a measured scan, a fitted model and a compare report.
+    let d = Daemon::start(&[("GONIOD_JOBS__LEASE_S", "5")]);
+    let sqlite = d.dir.path().join("data/goniod.db");
+    rt().block_on(async {
+        let c = reqwest::Client::new();
+        let s = measure(&c, &d.base, "paper C").await;
+        let id = s["id"].as_i64().unwrap();
+        let j = enqueue(&c, &d.base, id, "walter", json!({"restarts": 1})).await;
+        assert_eq!(
+            wait_job(&c, &d.base, j, Duration::from_secs(300)).await["state"],
+            "done"
+        );
+    });
+    let dir = d.kill9();
+    let sqlite_copy = dir.path().join("back.db");
+    let run = |args: &[&str]| {
+        let out = Command::new(common::goniod_bin())
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "goniod {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    let s = sqlite.to_string_lossy().to_string();
+    let b = sqlite_copy.to_string_lossy().to_string();
+    run(&["db", "copy", "--from", &s, "--to", &pg]);
+    run(&["db", "copy", "--from", &pg, "--to", &b]);
+    let sums: Vec<Value> = [&s, &pg, &b]
+        .iter()
+        .map(|db| {
+            serde_json::from_str(&run(&["db", "checksum", "--database", db, "--json"])).unwrap()
+        })
+        .collect();
+    assert_eq!(sums[0], sums[1]);
+    assert_eq!(sums[1], sums[2]);
+    let rows = |t: &str| {
+        sums[0]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|x| x["table"] == t)
+            .unwrap()["rows"]
+            .as_u64()
+            .unwrap()
+    };
+    assert!(rows("segments") > 0 && rows("models") == 1 && rows("jobs") == 1);
+    // A copy into a database that holds data is refused, naming the table.
+    let out = Command::new(common::goniod_bin())
+        .args(["db", "copy", "--from", &s, "--to", &pg])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not empty"));
+    // The copy serves: a daemon on it lists the scan and its model, and new ids follow on.
+    let d = Daemon::start(&[
+        ("GONIOD_DATABASE", pg.as_str()),
+        ("GONIOD_JOBS__WORKERS", "1"),
+    ]);
+    rt().block_on(async {
+        let c = reqwest::Client::new();
+        let models = get(&c, format!("{}/api/models", d.base)).await;
+        assert_eq!(models.as_array().unwrap().len(), 1);
+        let s = measure(&c, &d.base, "paper D").await;
+        assert_eq!(s["id"], 2);
+    });
+}
