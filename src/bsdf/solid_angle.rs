@@ -40,8 +40,6 @@
 
 use super::geom::{Dir, Side};
 use rayon::prelude::*;
-use spade::handles::{FixedFaceHandle, FixedVertexHandle, InnerTag};
-use spade::{DelaunayTriangulation, HasPosition, Point2, Triangulation};
 use std::f64::consts::{PI, SQRT_2};
 use thiserror::Error;
 
@@ -139,20 +137,8 @@ pub fn common_side(dirs: &[Dir]) -> Result<Side, SolidAngleError> {
     Ok(first.map(|(_, s)| s).unwrap_or(Side::Front))
 }
 
-/// A projected point remembering which unique input position it is.
-#[derive(Clone, Copy, Debug)]
-struct Site {
-    p: Point2<f64>,
-    /// Index into the unique positions; `u32::MAX` for a ghost.
-    unique: u32,
-}
-
-impl HasPosition for Site {
-    type Scalar = f64;
-    fn position(&self) -> Point2<f64> {
-        self.p
-    }
-}
+mod delaunay;
+use delaunay::{Delaunay, InsertError, NONE};
 
 /// Radius of the projected hemisphere: the disk's area is 2π.
 const DISK_R: f64 = SQRT_2;
@@ -161,22 +147,22 @@ const DISK_R: f64 = SQRT_2;
 /// polygon contains the disk with room to spare.
 const GHOST_R: f64 = 10.0 * SQRT_2;
 const GHOSTS: usize = 64;
-/// Below this many unique positions one thread does the sorting and the cells.
+/// Below this many samples one thread does the sorting and the cells.
 const PARALLEL_MIN: usize = 20_000;
-/// The first insertion round of the biased randomised order holds at most this many points.
+/// The first insertion round of the biased randomised order holds about this many points.
 const FIRST_ROUND: usize = 256;
 
 /// Lambert azimuthal equal-area projection of the hemisphere of `d` onto the disk of radius √2.
-fn project(d: Dir) -> Point2<f64> {
+fn project(d: Dir) -> [f64; 2] {
     let z = d.z().abs().min(1.0);
     let s = (2.0 / (1.0 + z)).sqrt();
-    // spade rejects tiny non-zero coordinates (underflow in its exact predicates).
+    // Tiny non-zero coordinates would underflow in the exact predicates' error bounds.
     let fix = |v: f64| if v.abs() < 1e-30 { 0.0 } else { v };
-    Point2::new(fix(d.x() * s), fix(d.y() * s))
+    [fix(d.x() * s), fix(d.y() * s)]
 }
 
 /// Z-order (Morton) key of a point of the disk on a 2^16 x 2^16 grid.
-fn morton(p: Point2<f64>) -> u32 {
+fn morton(p: [f64; 2]) -> u32 {
     let q = |v: f64| (((v + DISK_R) / (2.0 * DISK_R)).clamp(0.0, 1.0) * 65535.0) as u32;
     let spread = |mut v: u32| {
         v = (v | (v << 8)) & 0x00FF_00FF;
@@ -184,46 +170,106 @@ fn morton(p: Point2<f64>) -> u32 {
         v = (v | (v << 2)) & 0x3333_3333;
         (v | (v << 1)) & 0x5555_5555
     };
-    spread(q(p.x)) | (spread(q(p.y)) << 1)
+    spread(q(p[0])) | (spread(q(p[1])) << 1)
 }
 
-/// The order in which the unique positions are inserted into the triangulation: a biased
-/// randomised insertion order (rounds of doubling size drawn from a fixed-seed permutation,
-/// each round in Z-order). pgII samples lie on rings of constant theta and in regular peak
-/// patches, so nearly every quadruple of neighbours is close to cocircular; inserted in sorted
-/// or sweep order, each new point starts long cascades of edge flips and exact-arithmetic
-/// circle tests, while this order keeps both local (about 8x fewer operations on pgII scans).
-/// The order depends only on the positions, never on timing.
-fn insertion_order(sites: &[Point2<f64>]) -> Vec<u32> {
-    let n = sites.len();
-    let mut perm: Vec<u32> = (0..n as u32).collect();
-    let mut state = 0x9E37_79B9_7F4A_7C15u64;
-    for i in (1..n).rev() {
-        // xorshift64*: any fixed generator will do; only determinism matters.
-        state ^= state >> 12;
-        state ^= state << 25;
-        state ^= state >> 27;
-        let r = state.wrapping_mul(0x2545_F491_4F6C_DD1D);
-        perm.swap(i, (r % (i as u64 + 1)) as usize);
+/// The unique projected positions in Z-order, which unique position each input is, and how
+/// many inputs share each. One sort by (Z-order key, input index) serves both the
+/// deduplication (exact duplicates share a key) and the locality of the insertion order.
+struct Unique {
+    pts: Vec<[f64; 2]>,
+    of: Vec<u32>,
+    multiplicity: Vec<u32>,
+}
+
+fn unique_positions(pts: &[[f64; 2]]) -> Unique {
+    let mut keys: Vec<(u32, u32)> = pts
+        .iter()
+        .enumerate()
+        .map(|(k, &p)| (morton(p), k as u32))
+        .collect();
+    if keys.len() >= PARALLEL_MIN {
+        keys.par_sort_unstable();
+    } else {
+        keys.sort_unstable();
     }
-    let mut bounds = vec![n];
-    let mut m = n;
-    while m > FIRST_ROUND {
-        m /= 2;
-        bounds.push(m);
-    }
-    bounds.push(0);
-    bounds.reverse();
-    let keys: Vec<u32> = sites.iter().map(|&p| morton(p)).collect();
-    for w in bounds.windows(2) {
-        let round = &mut perm[w[0]..w[1]];
-        if round.len() >= PARALLEL_MIN {
-            round.par_sort_unstable_by_key(|&k| (keys[k as usize], k));
-        } else {
-            round.sort_unstable_by_key(|&k| (keys[k as usize], k));
+    let mut u = Unique {
+        pts: Vec::with_capacity(pts.len()),
+        of: vec![0; pts.len()],
+        multiplicity: Vec::with_capacity(pts.len()),
+    };
+    let by_position = |a: &(u32, u32), b: &(u32, u32)| {
+        let (p, q) = (pts[a.1 as usize], pts[b.1 as usize]);
+        p[0].total_cmp(&q[0])
+            .then(p[1].total_cmp(&q[1]))
+            .then(a.1.cmp(&b.1))
+    };
+    let mut start = 0;
+    while start < keys.len() {
+        let mut end = start + 1;
+        while end < keys.len() && keys[end].0 == keys[start].0 {
+            end += 1;
         }
+        // Points sharing a grid cell: in position order, so equal positions are adjacent.
+        let run = &mut keys[start..end];
+        if run.len() > 1 {
+            run.sort_unstable_by(by_position);
+        }
+        let mut prev: Option<[f64; 2]> = None;
+        for &(_, k) in run.iter() {
+            let p = pts[k as usize];
+            // `==`, not bits: 0.0 and -0.0 are one position.
+            if prev != Some(p) {
+                u.pts.push(p);
+                u.multiplicity.push(0);
+                prev = Some(p);
+            }
+            let last = u.pts.len() - 1;
+            u.of[k as usize] = last as u32;
+            u.multiplicity[last] += 1;
+        }
+        start = end;
     }
-    perm
+    u
+}
+
+/// The order in which the unique positions (given in Z-order) are inserted: a biased
+/// randomised insertion order, rounds of doubling size, each round in Z-order. pgII samples
+/// lie on rings of constant theta and in regular peak patches, so nearly every quadruple of
+/// neighbours is close to cocircular; inserted in sorted or sweep order, each new point
+/// starts long cascades of edge flips and exact circle tests, while this order keeps both
+/// local. A position's round comes from a fixed hash of its rank (round r from the end with
+/// probability 2^-(r+1)), and one stable counting pass keeps the Z-order within rounds. The
+/// order depends only on the positions, never on timing.
+fn insertion_order(n: usize) -> Vec<u32> {
+    let mut rounds = 0u32;
+    while (n >> rounds) > FIRST_ROUND {
+        rounds += 1;
+    }
+    let level = |k: usize| {
+        // splitmix64 finaliser of the rank.
+        let mut z = (k as u64).wrapping_add(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        z.trailing_zeros().min(rounds)
+    };
+    let levels: Vec<u32> = (0..n).map(level).collect();
+    // Highest level first.
+    let mut count = vec![0usize; rounds as usize + 2];
+    for &l in &levels {
+        count[(rounds - l) as usize + 1] += 1;
+    }
+    for r in 1..count.len() {
+        count[r] += count[r - 1];
+    }
+    let mut order = vec![0u32; n];
+    for (k, &l) in levels.iter().enumerate() {
+        let slot = &mut count[(rounds - l) as usize];
+        order[*slot] = k as u32;
+        *slot += 1;
+    }
+    order
 }
 
 /// Solid-angle weights with explicit options; see [`solid_angle_weights`].
@@ -239,102 +285,87 @@ pub fn solid_angle_weights_with(
         return Err(SolidAngleError::Empty);
     }
     common_side(dirs)?;
-
-    // Deduplicate on the projected position: spade would merge them silently.
-    let pts: Vec<Point2<f64>> = dirs.iter().map(|&d| project(d)).collect();
-    let mut order: Vec<usize> = (0..pts.len()).collect();
-    let by_position = |&a: &usize, &b: &usize| {
-        (pts[a].x, pts[a].y)
-            .partial_cmp(&(pts[b].x, pts[b].y))
-            .unwrap_or(std::cmp::Ordering::Equal)
-    };
-    if pts.len() >= PARALLEL_MIN {
-        order.par_sort_unstable_by(by_position);
-    } else {
-        order.sort_unstable_by(by_position);
-    }
-    let mut unique_of = vec![0usize; pts.len()];
-    let mut unique: Vec<Point2<f64>> = Vec::with_capacity(pts.len());
-    let mut multiplicity: Vec<u32> = Vec::with_capacity(pts.len());
-    for (n, &k) in order.iter().enumerate() {
-        let dup = n > 0 && {
-            let prev = pts[order[n - 1]];
-            prev.x == pts[k].x && prev.y == pts[k].y
-        };
-        if !dup {
-            unique.push(pts[k]);
-            multiplicity.push(0);
-        }
-        let u = unique.len() - 1;
-        unique_of[k] = u;
-        multiplicity[u] += 1;
-    }
-    let n_real = unique.len();
-
-    // Ghosts first: every real site then falls inside the hull, so no insertion extends it.
-    let mut tri = DelaunayTriangulation::<Site>::new();
-    let tri_err = |e: spade::InsertionError| SolidAngleError::Triangulation(format!("{e:?}"));
-    for g in 0..GHOSTS {
-        let a = 2.0 * PI * (g as f64 + 0.5) / GHOSTS as f64;
-        tri.insert(Site {
-            p: Point2::new(GHOST_R * a.cos(), GHOST_R * a.sin()),
-            unique: u32::MAX,
-        })
-        .map_err(tri_err)?;
-    }
-    for k in insertion_order(&unique) {
-        tri.insert(Site {
-            p: unique[k as usize],
-            unique: k,
-        })
-        .map_err(tri_err)?;
-    }
-    if tri.num_vertices() != n_real + GHOSTS {
+    if dirs.len() >= u32::MAX as usize - GHOSTS {
         return Err(SolidAngleError::Triangulation(format!(
-            "expected {} vertices after deduplication, triangulation kept {}",
-            n_real + GHOSTS,
-            tri.num_vertices()
+            "{} directions are more than one set can hold",
+            dirs.len()
         )));
     }
 
-    // Circumcentres (Voronoi vertices) by face index; face 0 is the outer face.
-    let faces: Vec<FixedFaceHandle<InnerTag>> = tri.fixed_inner_faces().collect();
-    let centres: Vec<Point2<f64>> = if n_real >= PARALLEL_MIN {
-        faces
-            .par_iter()
-            .map(|&f| tri.face(f).circumcenter())
-            .collect()
-    } else {
-        faces.iter().map(|&f| tri.face(f).circumcenter()).collect()
-    };
-    let mut centre = vec![Point2::new(f64::NAN, f64::NAN); tri.num_all_faces()];
-    for (f, c) in faces.iter().zip(centres) {
-        centre[f.index()] = c;
+    // Deduplicate on the projected position: each unique position is one Voronoi site.
+    let pts: Vec<[f64; 2]> = dirs.iter().map(|&d| project(d)).collect();
+    let unique = unique_positions(&pts);
+    drop(pts);
+    let n_real = unique.pts.len();
+
+    // Vertices: the ghosts, then the unique positions (vertex GHOSTS + u is position u).
+    // Ghosts first: every real site then falls inside their ring, so no insertion extends it.
+    let mut verts: Vec<[f64; 2]> = Vec::with_capacity(GHOSTS + n_real);
+    for g in 0..GHOSTS {
+        let a = 2.0 * PI * (g as f64 + 0.5) / GHOSTS as f64;
+        verts.push([GHOST_R * a.cos(), GHOST_R * a.sin()]);
     }
+    verts.extend_from_slice(&unique.pts);
+    let mut tri = Delaunay::with_ring(&verts, GHOSTS, n_real);
+    for u in insertion_order(n_real) {
+        tri.insert(GHOSTS as u32 + u).map_err(|e| {
+            SolidAngleError::Triangulation(match e {
+                InsertError::Duplicate { point, vertex } => format!(
+                    "position {} coincides with vertex {vertex} after deduplication",
+                    point as usize - GHOSTS
+                ),
+                InsertError::Outside { point } => format!(
+                    "position {} lies outside the ghost ring",
+                    point as usize - GHOSTS
+                ),
+            })
+        })?;
+    }
+    let (tris, nbrs) = (&tri.tri, &tri.nbr);
+
+    // Circumcentres (Voronoi vertices) by triangle.
+    let circumcentre = |t: &[u32; 3]| {
+        let [a, b, c] = t.map(|v| verts[v as usize]);
+        circumcenter(a, b, c)
+    };
+    let centre: Vec<[f64; 2]> = if n_real >= PARALLEL_MIN {
+        tris.par_iter().map(circumcentre).collect()
+    } else {
+        tris.iter().map(circumcentre).collect()
+    };
 
     // Cell areas by the shoelace formula, one pass over the Delaunay edges: the Voronoi edge
     // dual to v -> w runs from the circumcentre right of it to the one left of it, and adds
     // cross(right, left) / 2 to v's cell and the opposite to w's. Cells with a vertex outside
     // the disk (those on the horizon, or beside the ghosts) are measured again below, walking
-    // their polygon and clipping it to the disk. Vertex k is the k-th inserted: ghosts first.
-    let mut twice_area = vec![0.0f64; GHOSTS + n_real];
-    let mut clip = vec![false; GHOSTS + n_real];
+    // their polygon and clipping it to the disk.
+    let nv = GHOSTS + n_real;
+    let mut twice_area = vec![0.0f64; nv];
+    let mut clip = vec![false; nv];
+    // One triangle at each vertex, for the walks around clipped cells.
+    let mut at = vec![NONE; nv];
     let r2 = DISK_R * DISK_R;
-    for e in tri.undirected_edges() {
-        let d = e.as_directed();
-        let (from, to) = (d.from().fix().index(), d.to().fix().index());
-        match (d.face().as_inner(), d.rev().face().as_inner()) {
-            (Some(l), Some(r)) => {
-                let (cl, cr) = (centre[l.fix().index()], centre[r.fix().index()]);
-                let cross = cr.x * cl.y - cl.x * cr.y;
-                twice_area[from] += cross;
-                twice_area[to] -= cross;
-                if cl.x * cl.x + cl.y * cl.y > r2 || cr.x * cr.x + cr.y * cr.y > r2 {
-                    clip[from] = true;
-                    clip[to] = true;
-                }
+    for (t, (v, n)) in tris.iter().zip(nbrs).enumerate() {
+        let cl = centre[t];
+        let outside_l = cl[0] * cl[0] + cl[1] * cl[1] > r2;
+        for i in 0..3 {
+            let (from, to) = (v[(i + 1) % 3] as usize, v[(i + 2) % 3] as usize);
+            at[from] = t as u32;
+            let o = n[i];
+            if o == NONE {
+                clip[from] = true;
+                clip[to] = true;
+                continue;
             }
-            _ => {
+            if (o as usize) < t {
+                continue;
+            }
+            // t is left of from -> to (counter-clockwise), o right of it.
+            let cr = centre[o as usize];
+            let cross = cr[0] * cl[1] - cl[0] * cr[1];
+            twice_area[from] += cross;
+            twice_area[to] -= cross;
+            if outside_l || cr[0] * cr[0] + cr[1] * cr[1] > r2 {
                 clip[from] = true;
                 clip[to] = true;
             }
@@ -342,25 +373,31 @@ pub fn solid_angle_weights_with(
     }
     let mut cell: Vec<Option<f64>> = vec![None; n_real];
     let mut poly: Vec<(f64, f64)> = Vec::with_capacity(16);
-    for k in GHOSTS..GHOSTS + n_real {
-        let v = tri.vertex(FixedVertexHandle::from_index(k));
+    for k in GHOSTS..nv {
         let area = if clip[k] {
+            // The triangles around k, counter-clockwise: in (k, a, b) the next one shares
+            // the edge (k, b), opposite a.
             poly.clear();
-            let mut bounded = true;
-            for e in v.out_edges() {
-                let f = e.face();
-                if f.is_outer() {
+            let start = at[k];
+            let mut t = start;
+            let mut bounded = start != NONE;
+            while bounded {
+                let c = centre[t as usize];
+                poly.push((c[0], c[1]));
+                let v = tris[t as usize];
+                let i = v.iter().position(|&x| x as usize == k).unwrap_or(0);
+                t = nbrs[t as usize][(i + 1) % 3];
+                if t == NONE || poly.len() > tris.len() {
                     bounded = false;
+                } else if t == start {
                     break;
                 }
-                let c = centre[f.fix().index()];
-                poly.push((c.x, c.y));
             }
             (bounded && poly.len() >= 3).then(|| polygon_disk_area(&poly, DISK_R))
         } else {
             Some(0.5 * twice_area[k].abs())
         };
-        cell[v.data().unique as usize] = area.filter(|a| a.is_finite() && *a >= 0.0);
+        cell[k - GHOSTS] = area.filter(|a| a.is_finite() && *a >= 0.0);
     }
 
     // Cells that could not be measured (never expected: ghosts bound every real cell) fall back
@@ -378,14 +415,26 @@ pub fn solid_angle_weights_with(
         .map(|f| f * median);
     let per_unique: Vec<f64> = cell
         .iter()
-        .zip(&multiplicity)
+        .zip(&unique.multiplicity)
         .map(|(a, &m)| {
             let a = a.unwrap_or(median);
             let a = cap.map_or(a, |c| a.min(c));
             a / m as f64
         })
         .collect();
-    Ok(unique_of.iter().map(|&u| per_unique[u]).collect())
+    Ok(unique.of.iter().map(|&u| per_unique[u as usize]).collect())
+}
+
+/// Circumcentre of the triangle (a, b, c), computed relative to `a`.
+fn circumcenter(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> [f64; 2] {
+    let (bx, by) = (b[0] - a[0], b[1] - a[1]);
+    let (cx, cy) = (c[0] - a[0], c[1] - a[1]);
+    let d = 2.0 * (bx * cy - cx * by);
+    let (lb, lc) = (bx * bx + by * by, cx * cx + cy * cy);
+    let inv = 1.0 / d;
+    let x = (lb * cy - lc * by) * inv;
+    let y = (-lb * cx + lc * bx) * inv;
+    [x + a[0], y + a[1]]
 }
 
 /// Area of a polygon (vertices in counter-clockwise order) intersected with the disk of radius
@@ -726,5 +775,67 @@ mod bench {
             dt.as_secs_f64() * 1e3,
             w.iter().sum::<f64>()
         );
+    }
+
+    /// pgII-like rings (3 degree paths, `along` degree steps) plus a regular 0.1 degree peak
+    /// patch; prints the time of each phase and the walk steps and flips per point.
+    #[test]
+    #[ignore]
+    fn pgii_rings_by_phase() {
+        use crate::bsdf::geom::Angles;
+        for along in [0.2, 0.07] {
+            let mut dirs = Vec::new();
+            let mut t: f64 = 1.5;
+            while t < 88.0 {
+                let n = ((360.0 * t.to_radians().sin()) / along).round().max(6.0) as usize;
+                for k in 0..n {
+                    dirs.push(Angles::new(t, 360.0 * k as f64 / n as f64).dir());
+                }
+                t += 3.0;
+            }
+            for i in 0..60 {
+                for j in 0..60 {
+                    dirs.push(Angles::new(27.0 + 0.1 * i as f64, -3.0 + 0.1 * j as f64).dir());
+                }
+            }
+            let t0 = std::time::Instant::now();
+            let pts: Vec<[f64; 2]> = dirs.iter().map(|&d| project(d)).collect();
+            let t1 = std::time::Instant::now();
+            let u = unique_positions(&pts);
+            let t2 = std::time::Instant::now();
+            let order = insertion_order(u.pts.len());
+            let t3 = std::time::Instant::now();
+            let mut verts: Vec<[f64; 2]> = (0..GHOSTS)
+                .map(|g| {
+                    let a = 2.0 * PI * (g as f64 + 0.5) / GHOSTS as f64;
+                    [GHOST_R * a.cos(), GHOST_R * a.sin()]
+                })
+                .collect();
+            verts.extend_from_slice(&u.pts);
+            let mut tri = Delaunay::with_ring(&verts, GHOSTS, u.pts.len());
+            for &k in &order {
+                tri.insert(GHOSTS as u32 + k).unwrap();
+            }
+            let t4 = std::time::Instant::now();
+            let w = solid_angle_weights(&dirs).unwrap();
+            let t5 = std::time::Instant::now();
+            let ms = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f64() * 1e3;
+            let n = dirs.len() as f64;
+            println!(
+                "{} samples: project {:.1} ms, unique {:.1} ms, order {:.1} ms, triangulate {:.1} ms \
+                 ({:.2} steps, {:.2} flips per point); whole {:.1} ms = {:.3} us per sample \
+                 (sum {:.6})",
+                dirs.len(),
+                ms(t0, t1),
+                ms(t1, t2),
+                ms(t2, t3),
+                ms(t3, t4),
+                tri.steps as f64 / n,
+                tri.flips as f64 / n,
+                ms(t4, t5),
+                ms(t4, t5) * 1e3 / n,
+                w.iter().sum::<f64>()
+            );
+        }
     }
 }

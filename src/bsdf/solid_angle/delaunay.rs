@@ -1,0 +1,293 @@
+//! A planar Delaunay triangulation of points inside a convex ring of "ghost" vertices, built
+//! for one thing: the Voronoi cells of a pgII scan after the equal-area projection.
+//!
+//! The general-purpose library this replaces keeps a doubly-connected edge list with handles
+//! and checks; here the ring of ghosts is triangulated first (as a fan: its vertices are
+//! cocircular, so any triangulation of them is Delaunay) and every real point lies strictly
+//! inside it, so an insertion never extends the hull and needs no boundary cases. Triangles are
+//! three vertex indices and three neighbour indices in flat arrays; a point is located by a
+//! walk from the last triangle made and inserted by Lawson flips. Both predicates
+//! (orientation and in-circle) are exact (`robust`, Shewchuk's adaptive arithmetic), so the
+//! triangulation is a true Delaunay triangulation whatever the rounding: on pgII rings and
+//! regular patches nearly every quadruple of neighbours is close to cocircular. Where four
+//! points are exactly cocircular the edge between them is kept (no flip), which also bounds
+//! the flips.
+
+use robust::{incircle, orient2d, Coord};
+
+/// No neighbour (an edge of the ghost ring).
+pub(super) const NONE: u32 = u32::MAX;
+
+/// Why a point could not be inserted (not expected for deduplicated points inside the ring).
+#[derive(Debug, Clone, PartialEq)]
+pub(super) enum InsertError {
+    /// The point coincides with vertex `vertex` (the input was not deduplicated).
+    Duplicate { point: u32, vertex: u32 },
+    /// The point lies outside the ghost ring.
+    Outside { point: u32 },
+}
+
+/// The triangulation: vertex `k` is `pts[k]`; triangle `t` has counter-clockwise vertices
+/// `tri[t]` and `nbr[t][i]` across the edge opposite `tri[t][i]` (from `tri[t][i + 1]` to
+/// `tri[t][i + 2]`, indices mod 3).
+pub(super) struct Delaunay<'a> {
+    pub pts: &'a [[f64; 2]],
+    pub tri: Vec<[u32; 3]>,
+    pub nbr: Vec<[u32; 3]>,
+    /// Triangle the next walk starts from.
+    last: u32,
+    /// Triangles whose edge opposite vertex 0 (the new point) may need a flip.
+    stack: Vec<u32>,
+    /// State of the walk's choice of first edge (deterministic).
+    walk_rng: u64,
+    /// Walk steps and flips so far (for the throughput check).
+    pub steps: u64,
+    pub flips: u64,
+}
+
+#[inline]
+fn c(p: [f64; 2]) -> Coord<f64> {
+    Coord { x: p[0], y: p[1] }
+}
+
+#[inline]
+fn next(i: usize) -> usize {
+    if i == 2 {
+        0
+    } else {
+        i + 1
+    }
+}
+
+#[inline]
+fn prev(i: usize) -> usize {
+    if i == 0 {
+        2
+    } else {
+        i - 1
+    }
+}
+
+impl<'a> Delaunay<'a> {
+    /// The ghost ring `pts[0..ghosts]` (a convex polygon, counter-clockwise) as a fan from
+    /// vertex 0; real points are inserted with [`Delaunay::insert`].
+    pub fn with_ring(pts: &'a [[f64; 2]], ghosts: usize, capacity: usize) -> Self {
+        let n_tri = ghosts - 2;
+        let mut tri = Vec::with_capacity(2 * capacity + ghosts);
+        let mut nbr = Vec::with_capacity(2 * capacity + ghosts);
+        for g in 1..ghosts - 1 {
+            let t = (g - 1) as u32;
+            tri.push([0, g as u32, g as u32 + 1]);
+            // Opposite 0: the ring edge g -> g+1; opposite g: the fan edge (g+1, 0), shared
+            // with the next triangle; opposite g+1: the fan edge (0, g), the previous one.
+            let after = if g + 1 < ghosts - 1 { t + 1 } else { NONE };
+            let before = if g > 1 { t - 1 } else { NONE };
+            nbr.push([NONE, after, before]);
+        }
+        debug_assert_eq!(tri.len(), n_tri);
+        Delaunay {
+            pts,
+            tri,
+            nbr,
+            last: 0,
+            stack: Vec::with_capacity(64),
+            walk_rng: 0x9E37_79B9_7F4A_7C15,
+            steps: 0,
+            flips: 0,
+        }
+    }
+
+    #[inline]
+    fn p(&self, v: u32) -> [f64; 2] {
+        self.pts[v as usize]
+    }
+
+    /// In `t`, the index of the edge whose neighbour is `of`.
+    #[inline]
+    fn index_of_nbr(&self, t: u32, of: u32) -> usize {
+        let n = self.nbr[t as usize];
+        if n[0] == of {
+            0
+        } else if n[1] == of {
+            1
+        } else {
+            2
+        }
+    }
+
+    /// Redirects `t`'s pointer to `old` so that it points to `new` (nothing for `NONE`).
+    #[inline]
+    fn repoint(&mut self, t: u32, old: u32, new: u32) {
+        if t != NONE {
+            let i = self.index_of_nbr(t, old);
+            self.nbr[t as usize][i] = new;
+        }
+    }
+
+    /// Locates `p`: the triangle holding it, and the index of the edge it lies on, if any.
+    /// A visibility walk from the last triangle made; the first edge tried at each step is
+    /// chosen at random (a fixed sequence), which makes the walk terminate on any
+    /// triangulation, Delaunay or not.
+    fn locate(&mut self, p: [f64; 2], point: u32) -> Result<(u32, Option<usize>), InsertError> {
+        let mut t = self.last;
+        let mut steps = 0usize;
+        'walk: loop {
+            steps += 1;
+            self.steps += 1;
+            if steps > 4 * self.tri.len() + 16 {
+                // Never seen; a plain scan is correct on any triangulation.
+                return self.scan(p, point);
+            }
+            let v = self.tri[t as usize];
+            self.walk_rng ^= self.walk_rng << 13;
+            self.walk_rng ^= self.walk_rng >> 7;
+            self.walk_rng ^= self.walk_rng << 17;
+            let first = (self.walk_rng % 3) as usize;
+            let mut on_edge = None;
+            let mut zeros = 0;
+            let mut i = first;
+            for _ in 0..3 {
+                let a = self.p(v[next(i)]);
+                let b = self.p(v[prev(i)]);
+                let o = orient2d(c(a), c(b), c(p));
+                if o < 0.0 {
+                    let n = self.nbr[t as usize][i];
+                    if n == NONE {
+                        return Err(InsertError::Outside { point });
+                    }
+                    t = n;
+                    continue 'walk;
+                }
+                if o == 0.0 {
+                    zeros += 1;
+                    on_edge = Some(i);
+                }
+                i = next(i);
+            }
+            if zeros >= 2 {
+                // On two edges: at their common vertex.
+                let vertex = v.into_iter().find(|&x| self.p(x) == p).unwrap_or(v[0]);
+                return Err(InsertError::Duplicate { point, vertex });
+            }
+            return Ok((t, on_edge));
+        }
+    }
+
+    /// The triangle holding `p` by testing every triangle.
+    fn scan(&self, p: [f64; 2], point: u32) -> Result<(u32, Option<usize>), InsertError> {
+        for (t, v) in self.tri.iter().enumerate() {
+            let o = [0, 1, 2].map(|i| orient2d(c(self.p(v[next(i)])), c(self.p(v[prev(i)])), c(p)));
+            if o.iter().all(|&x| x >= 0.0) {
+                let zeros: Vec<usize> = (0..3).filter(|&i| o[i] == 0.0).collect();
+                return match zeros[..] {
+                    [] => Ok((t as u32, None)),
+                    [i] => Ok((t as u32, Some(i))),
+                    _ => Err(InsertError::Duplicate {
+                        point,
+                        vertex: v[3 - zeros[0] - zeros[1]],
+                    }),
+                };
+            }
+        }
+        Err(InsertError::Outside { point })
+    }
+
+    /// Inserts vertex `k` (its position is `pts[k]`).
+    pub fn insert(&mut self, k: u32) -> Result<(), InsertError> {
+        let p = self.p(k);
+        let (t, on_edge) = self.locate(p, k)?;
+        match on_edge {
+            None => self.split_triangle(t, k),
+            Some(i) => self.split_edge(t, i, k),
+        }
+        self.legalize(k);
+        Ok(())
+    }
+
+    /// `t = (a, b, c)` becomes `(k, b, c)`, `(k, c, a)`, `(k, a, b)`.
+    fn split_triangle(&mut self, t: u32, k: u32) {
+        let [a, b, cc] = self.tri[t as usize];
+        let [na, nb, nc] = self.nbr[t as usize];
+        let t1 = self.tri.len() as u32;
+        let t2 = t1 + 1;
+        self.tri[t as usize] = [k, b, cc];
+        self.nbr[t as usize] = [na, t1, t2];
+        self.tri.push([k, cc, a]);
+        self.nbr.push([nb, t2, t]);
+        self.tri.push([k, a, b]);
+        self.nbr.push([nc, t, t1]);
+        self.repoint(nb, t, t1);
+        self.repoint(nc, t, t2);
+        self.stack.extend([t, t1, t2]);
+        self.last = t;
+    }
+
+    /// `k` lies on the edge of `t` opposite `tri[t][i]`: both triangles beside that edge are
+    /// split in two.
+    fn split_edge(&mut self, t: u32, i: usize, k: u32) {
+        let v = self.tri[t as usize];
+        let n = self.nbr[t as usize];
+        // t = (cc, a, b) with the edge a -> b.
+        let (cc, a, b) = (v[i], v[next(i)], v[prev(i)]);
+        let (u, n_a, n_b) = (n[i], n[next(i)], n[prev(i)]);
+        // u = (d, b, a): every real point is strictly inside the ring, so u exists.
+        let j = self.index_of_nbr(u, t);
+        let w = self.tri[u as usize];
+        let m = self.nbr[u as usize];
+        let d = w[j];
+        // In u = (d, b, a): opposite b is the edge (a, d), opposite a the edge (d, b).
+        let (m_b, m_a) = if w[next(j)] == b {
+            (m[next(j)], m[prev(j)])
+        } else {
+            (m[prev(j)], m[next(j)])
+        };
+        let t2 = self.tri.len() as u32;
+        let u2 = t2 + 1;
+        // t1 = (k, cc, a), t2 = (k, b, cc), u1 = (k, d, b), u2 = (k, a, d).
+        self.tri[t as usize] = [k, cc, a];
+        self.nbr[t as usize] = [n_b, u2, t2];
+        self.tri[u as usize] = [k, d, b];
+        self.nbr[u as usize] = [m_a, t2, u2];
+        self.tri.push([k, b, cc]);
+        self.nbr.push([n_a, t, u]);
+        self.tri.push([k, a, d]);
+        self.nbr.push([m_b, u, t]);
+        self.repoint(n_a, t, t2);
+        self.repoint(m_b, u, u2);
+        self.stack.extend([t, t2, u, u2]);
+        self.last = t;
+    }
+
+    /// Lawson flips around the new vertex `k`: every triangle on the stack is `(k, b, c)`; if
+    /// the vertex across `b -> c` lies strictly inside its circumcircle the edge is flipped.
+    fn legalize(&mut self, k: u32) {
+        let p = self.p(k);
+        while let Some(t) = self.stack.pop() {
+            let [_, b, cc] = self.tri[t as usize];
+            let [nn, n_b, n_c] = self.nbr[t as usize];
+            if nn == NONE {
+                continue;
+            }
+            let j = self.index_of_nbr(nn, t);
+            let w = self.tri[nn as usize];
+            let d = w[j];
+            if incircle(c(p), c(self.p(b)), c(self.p(cc)), c(self.p(d))) <= 0.0 {
+                continue;
+            }
+            // nn = (d, c, b): opposite c the edge (b, d), opposite b the edge (d, c).
+            let m = self.nbr[nn as usize];
+            let (m_c, m_b) = (m[next(j)], m[prev(j)]);
+            debug_assert_eq!(w[next(j)], cc);
+            self.flips += 1;
+            // t = (k, b, d), nn = (k, d, c).
+            self.tri[t as usize] = [k, b, d];
+            self.nbr[t as usize] = [m_c, nn, n_c];
+            self.tri[nn as usize] = [k, d, cc];
+            self.nbr[nn as usize] = [m_b, n_b, t];
+            self.repoint(m_c, nn, t);
+            self.repoint(n_b, t, nn);
+            self.stack.push(t);
+            self.stack.push(nn);
+        }
+    }
+}
