@@ -11,17 +11,19 @@
 //! Each sample's weight is the area of its Voronoi cell on the hemisphere, measured after the
 //! Lambert azimuthal equal-area projection `(x, y) * sqrt(2 / (1 + |z|))`. That projection maps
 //! the hemisphere onto the disk of radius `sqrt(2)` and preserves area, so a planar area there *is*
-//! a solid angle in steradians, and the planar Voronoi diagram (from `spade`'s Delaunay
-//! triangulation) is a good stand-in for the spherical one at pgII sample spacings.
+//! a solid angle in steradians, and the planar Voronoi diagram (dual of a Delaunay
+//! triangulation built here, `delaunay`) is a good stand-in for the spherical one at pgII
+//! sample spacings.
 //!
 //! * Cells are clipped exactly to the disk (the horizon), so the weights of a set of samples that
 //!   covers the hemisphere sum to 2π.
 //! * A ring of far-away ghost points makes every real cell bounded and keeps the triangulation
 //!   two-dimensional, so collinear inputs (one detector path) and single samples work.
 //! * Exact duplicate directions share their cell equally.
-//! * Cost: about 1 µs per sample on pgII-like scans (O(n log n)); see `insertion_order` for why
-//!   the order of insertion matters on rings and regular patches. `goniod bench walter`
-//!   measures it end to end.
+//! * Cost: O(n log n), about 0.5 µs per sample on pgII-like scans, nearly all of it the
+//!   triangulation (`cargo test --release --lib bsdf::solid_angle::bench -- --ignored
+//!   --nocapture` prints it by phase); see `insertion_order` for why the order of insertion
+//!   matters on rings and regular patches. `goniod bench walter` measures it end to end.
 //! * A cell can still be huge where the samples leave a gap (the sample holder, the shadow of the
 //!   detector head). [`SolidAngleOptions::cap_factor`] caps each weight at a multiple of the
 //!   median weight so that one sample at the edge of a gap does not stand for the whole gap.
@@ -147,7 +149,7 @@ const DISK_R: f64 = SQRT_2;
 /// polygon contains the disk with room to spare.
 const GHOST_R: f64 = 10.0 * SQRT_2;
 const GHOSTS: usize = 64;
-/// Below this many samples one thread does the sorting and the cells.
+/// Below this many unique positions one thread computes the circumcentres.
 const PARALLEL_MIN: usize = 20_000;
 /// The first insertion round of the biased randomised order holds about this many points.
 const FIRST_ROUND: usize = 256;
@@ -188,11 +190,7 @@ fn unique_positions(pts: &[[f64; 2]]) -> Unique {
         .enumerate()
         .map(|(k, &p)| (morton(p), k as u32))
         .collect();
-    if keys.len() >= PARALLEL_MIN {
-        keys.par_sort_unstable();
-    } else {
-        keys.sort_unstable();
-    }
+    radix_sort(&mut keys);
     let mut u = Unique {
         pts: Vec::with_capacity(pts.len()),
         of: vec![0; pts.len()],
@@ -231,6 +229,33 @@ fn unique_positions(pts: &[[f64; 2]]) -> Unique {
         start = end;
     }
     u
+}
+
+/// Sorts `(key, index)` pairs built in index order by key, then index: a stable least
+/// significant digit radix sort on the key, three passes of 11 bits (no comparisons; a few
+/// times faster than a comparison sort at pgII set sizes).
+fn radix_sort(keys: &mut Vec<(u32, u32)>) {
+    if keys.len() < 256 {
+        keys.sort_unstable();
+        return;
+    }
+    let mut other = vec![(0u32, 0u32); keys.len()];
+    for shift in [0u32, 11, 22] {
+        let digit = |k: u32| ((k >> shift) & 0x7FF) as usize;
+        let mut count = vec![0usize; 2049];
+        for &(k, _) in keys.iter() {
+            count[digit(k) + 1] += 1;
+        }
+        for d in 1..count.len() {
+            count[d] += count[d - 1];
+        }
+        for &e in keys.iter() {
+            let slot = &mut count[digit(e.0)];
+            other[*slot] = e;
+            *slot += 1;
+        }
+        std::mem::swap(keys, &mut other);
+    }
 }
 
 /// The order in which the unique positions (given in Z-order) are inserted: a biased
@@ -275,7 +300,7 @@ fn insertion_order(n: usize) -> Vec<u32> {
 /// Solid-angle weights with explicit options; see [`solid_angle_weights`].
 ///
 /// The Delaunay triangulation is built by incremental insertion in `insertion_order`; for
-/// large inputs the sort and the circumcentres run in parallel. Every step depends only on the
+/// large inputs the circumcentres are computed in parallel. Every step depends only on the
 /// input, so the weights do not depend on the thread count.
 pub fn solid_angle_weights_with(
     dirs: &[Dir],
@@ -321,11 +346,11 @@ pub fn solid_angle_weights_with(
             })
         })?;
     }
-    let (tris, nbrs) = (&tri.tri, &tri.nbr);
+    let tris = &tri.tri;
 
     // Circumcentres (Voronoi vertices) by triangle.
-    let circumcentre = |t: &[u32; 3]| {
-        let [a, b, c] = t.map(|v| verts[v as usize]);
+    let circumcentre = |t: &delaunay::Tri| {
+        let [a, b, c] = t.v.map(|v| verts[v as usize]);
         circumcenter(a, b, c)
     };
     let centre: Vec<[f64; 2]> = if n_real >= PARALLEL_MIN {
@@ -345,7 +370,7 @@ pub fn solid_angle_weights_with(
     // One triangle at each vertex, for the walks around clipped cells.
     let mut at = vec![NONE; nv];
     let r2 = DISK_R * DISK_R;
-    for (t, (v, n)) in tris.iter().zip(nbrs).enumerate() {
+    for (t, &delaunay::Tri { v, n }) in tris.iter().enumerate() {
         let cl = centre[t];
         let outside_l = cl[0] * cl[0] + cl[1] * cl[1] > r2;
         for i in 0..3 {
@@ -384,9 +409,9 @@ pub fn solid_angle_weights_with(
             while bounded {
                 let c = centre[t as usize];
                 poly.push((c[0], c[1]));
-                let v = tris[t as usize];
+                let v = tris[t as usize].v;
                 let i = v.iter().position(|&x| x as usize == k).unwrap_or(0);
-                t = nbrs[t as usize][(i + 1) % 3];
+                t = tris[t as usize].n[(i + 1) % 3];
                 if t == NONE || poly.len() > tris.len() {
                     bounded = false;
                 } else if t == start {
@@ -729,6 +754,46 @@ mod tests {
     }
 
     #[test]
+    fn radix_sort_orders_by_key_then_index() {
+        let mut rng = Rng(21);
+        for n in [0, 1, 255, 256, 5000] {
+            // Few distinct keys, so many ties; some keys use all 32 bits.
+            let keys: Vec<(u32, u32)> = (0..n)
+                .map(|k| {
+                    let key = if rng.next() < 0.5 {
+                        (rng.next() * 40.0) as u32
+                    } else {
+                        (rng.next() * u32::MAX as f64) as u32
+                    };
+                    (key, k as u32)
+                })
+                .collect();
+            let mut want = keys.clone();
+            want.sort_unstable();
+            let mut got = keys;
+            radix_sort(&mut got);
+            assert_eq!(got, want, "n = {n}");
+        }
+    }
+
+    #[test]
+    fn insertion_order_is_a_permutation_in_rounds() {
+        for n in [0, 1, 300, 10_000] {
+            let order = insertion_order(n);
+            let mut seen = vec![false; n];
+            for &k in &order {
+                assert!(!seen[k as usize]);
+                seen[k as usize] = true;
+            }
+            assert!(seen.iter().all(|&s| s), "n = {n}");
+        }
+        // The last round (half the points, in Z-order rank) is increasing.
+        let order = insertion_order(10_000);
+        let last = &order[order.len() * 3 / 5..];
+        assert!(last.windows(2).all(|w| w[0] < w[1]));
+    }
+
+    #[test]
     fn disk_clip_is_exact() {
         // A big square around the disk: the intersection is the disk.
         let sq = [(-5.0, -5.0), (5.0, -5.0), (5.0, 5.0), (-5.0, 5.0)];
@@ -836,6 +901,29 @@ mod bench {
                 ms(t4, t5) * 1e3 / n,
                 w.iter().sum::<f64>()
             );
+            // Without the rounds, many more flips: (steps, flips) per point, best of 3.
+            let try_order = |order: &[u32]| {
+                let mut best = f64::INFINITY;
+                let mut stats = (0, 0);
+                for _ in 0..3 {
+                    let t = std::time::Instant::now();
+                    let mut tri = Delaunay::with_ring(&verts, GHOSTS, u.pts.len());
+                    for &k in order {
+                        tri.insert(GHOSTS as u32 + k).unwrap();
+                    }
+                    best = best.min(t.elapsed().as_secs_f64() * 1e3);
+                    stats = (tri.steps, tri.flips);
+                }
+                let n = order.len() as f64;
+                format!(
+                    "{:.2} steps {:.2} flips {best:.1} ms",
+                    stats.0 as f64 / n,
+                    stats.1 as f64 / n
+                )
+            };
+            let z: Vec<u32> = (0..u.pts.len() as u32).collect();
+            println!("  BRIO + Z-order: {}", try_order(&order));
+            println!("  Z-order only: {}", try_order(&z));
         }
     }
 }

@@ -27,13 +27,19 @@ pub(super) enum InsertError {
     Outside { point: u32 },
 }
 
-/// The triangulation: vertex `k` is `pts[k]`; triangle `t` has counter-clockwise vertices
-/// `tri[t]` and `nbr[t][i]` across the edge opposite `tri[t][i]` (from `tri[t][i + 1]` to
-/// `tri[t][i + 2]`, indices mod 3).
+/// One triangle: counter-clockwise vertices `v`, and `n[i]` the neighbour across the edge
+/// opposite `v[i]` (from `v[i + 1]` to `v[i + 2]`, indices mod 3). Vertices and neighbours
+/// side by side: a step of the walk or a flip reads one cache line per triangle.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Tri {
+    pub v: [u32; 3],
+    pub n: [u32; 3],
+}
+
+/// The triangulation: vertex `k` is `pts[k]`.
 pub(super) struct Delaunay<'a> {
     pub pts: &'a [[f64; 2]],
-    pub tri: Vec<[u32; 3]>,
-    pub nbr: Vec<[u32; 3]>,
+    pub tri: Vec<Tri>,
     /// Triangle the next walk starts from.
     last: u32,
     /// Triangles whose edge opposite vertex 0 (the new point) may need a flip.
@@ -74,21 +80,22 @@ impl<'a> Delaunay<'a> {
     pub fn with_ring(pts: &'a [[f64; 2]], ghosts: usize, capacity: usize) -> Self {
         let n_tri = ghosts - 2;
         let mut tri = Vec::with_capacity(2 * capacity + ghosts);
-        let mut nbr = Vec::with_capacity(2 * capacity + ghosts);
         for g in 1..ghosts - 1 {
             let t = (g - 1) as u32;
-            tri.push([0, g as u32, g as u32 + 1]);
+            let v = [0, g as u32, g as u32 + 1];
             // Opposite 0: the ring edge g -> g+1; opposite g: the fan edge (g+1, 0), shared
             // with the next triangle; opposite g+1: the fan edge (0, g), the previous one.
             let after = if g + 1 < ghosts - 1 { t + 1 } else { NONE };
             let before = if g > 1 { t - 1 } else { NONE };
-            nbr.push([NONE, after, before]);
+            tri.push(Tri {
+                v,
+                n: [NONE, after, before],
+            });
         }
         debug_assert_eq!(tri.len(), n_tri);
         Delaunay {
             pts,
             tri,
-            nbr,
             last: 0,
             stack: Vec::with_capacity(64),
             walk_rng: 0x9E37_79B9_7F4A_7C15,
@@ -105,7 +112,7 @@ impl<'a> Delaunay<'a> {
     /// In `t`, the index of the edge whose neighbour is `of`.
     #[inline]
     fn index_of_nbr(&self, t: u32, of: u32) -> usize {
-        let n = self.nbr[t as usize];
+        let n = self.tri[t as usize].n;
         if n[0] == of {
             0
         } else if n[1] == of {
@@ -120,7 +127,7 @@ impl<'a> Delaunay<'a> {
     fn repoint(&mut self, t: u32, old: u32, new: u32) {
         if t != NONE {
             let i = self.index_of_nbr(t, old);
-            self.nbr[t as usize][i] = new;
+            self.tri[t as usize].n[i] = new;
         }
     }
 
@@ -130,6 +137,8 @@ impl<'a> Delaunay<'a> {
     /// triangulation, Delaunay or not.
     fn locate(&mut self, p: [f64; 2], point: u32) -> Result<(u32, Option<usize>), InsertError> {
         let mut t = self.last;
+        // The triangle the walk came from: `p` is strictly inside the edge shared with it.
+        let mut from = NONE;
         let mut steps = 0usize;
         'walk: loop {
             steps += 1;
@@ -138,29 +147,30 @@ impl<'a> Delaunay<'a> {
                 // Never seen; a plain scan is correct on any triangulation.
                 return self.scan(p, point);
             }
-            let v = self.tri[t as usize];
+            let v = self.tri[t as usize].v;
+            let n = self.tri[t as usize].n;
+            let q = [self.p(v[0]), self.p(v[1]), self.p(v[2])];
             self.walk_rng ^= self.walk_rng << 13;
             self.walk_rng ^= self.walk_rng >> 7;
             self.walk_rng ^= self.walk_rng << 17;
-            let first = (self.walk_rng % 3) as usize;
+            let mut i = (self.walk_rng % 3) as usize;
             let mut on_edge = None;
             let mut zeros = 0;
-            let mut i = first;
             for _ in 0..3 {
-                let a = self.p(v[next(i)]);
-                let b = self.p(v[prev(i)]);
-                let o = orient2d(c(a), c(b), c(p));
-                if o < 0.0 {
-                    let n = self.nbr[t as usize][i];
-                    if n == NONE {
-                        return Err(InsertError::Outside { point });
+                if n[i] != from || from == NONE {
+                    let o = orient2d(c(q[next(i)]), c(q[prev(i)]), c(p));
+                    if o < 0.0 {
+                        if n[i] == NONE {
+                            return Err(InsertError::Outside { point });
+                        }
+                        from = t;
+                        t = n[i];
+                        continue 'walk;
                     }
-                    t = n;
-                    continue 'walk;
-                }
-                if o == 0.0 {
-                    zeros += 1;
-                    on_edge = Some(i);
+                    if o == 0.0 {
+                        zeros += 1;
+                        on_edge = Some(i);
+                    }
                 }
                 i = next(i);
             }
@@ -175,7 +185,7 @@ impl<'a> Delaunay<'a> {
 
     /// The triangle holding `p` by testing every triangle.
     fn scan(&self, p: [f64; 2], point: u32) -> Result<(u32, Option<usize>), InsertError> {
-        for (t, v) in self.tri.iter().enumerate() {
+        for (t, v) in self.tri.iter().map(|x| x.v).enumerate() {
             let o = [0, 1, 2].map(|i| orient2d(c(self.p(v[next(i)])), c(self.p(v[prev(i)])), c(p)));
             if o.iter().all(|&x| x >= 0.0) {
                 let zeros: Vec<usize> = (0..3).filter(|&i| o[i] == 0.0).collect();
@@ -206,16 +216,20 @@ impl<'a> Delaunay<'a> {
 
     /// `t = (a, b, c)` becomes `(k, b, c)`, `(k, c, a)`, `(k, a, b)`.
     fn split_triangle(&mut self, t: u32, k: u32) {
-        let [a, b, cc] = self.tri[t as usize];
-        let [na, nb, nc] = self.nbr[t as usize];
+        let [a, b, cc] = self.tri[t as usize].v;
+        let [na, nb, nc] = self.tri[t as usize].n;
         let t1 = self.tri.len() as u32;
         let t2 = t1 + 1;
-        self.tri[t as usize] = [k, b, cc];
-        self.nbr[t as usize] = [na, t1, t2];
-        self.tri.push([k, cc, a]);
-        self.nbr.push([nb, t2, t]);
-        self.tri.push([k, a, b]);
-        self.nbr.push([nc, t, t1]);
+        self.tri[t as usize].v = [k, b, cc];
+        self.tri[t as usize].n = [na, t1, t2];
+        self.tri.push(Tri {
+            v: [k, cc, a],
+            n: [nb, t2, t],
+        });
+        self.tri.push(Tri {
+            v: [k, a, b],
+            n: [nc, t, t1],
+        });
         self.repoint(nb, t, t1);
         self.repoint(nc, t, t2);
         self.stack.extend([t, t1, t2]);
@@ -225,15 +239,15 @@ impl<'a> Delaunay<'a> {
     /// `k` lies on the edge of `t` opposite `tri[t][i]`: both triangles beside that edge are
     /// split in two.
     fn split_edge(&mut self, t: u32, i: usize, k: u32) {
-        let v = self.tri[t as usize];
-        let n = self.nbr[t as usize];
+        let v = self.tri[t as usize].v;
+        let n = self.tri[t as usize].n;
         // t = (cc, a, b) with the edge a -> b.
         let (cc, a, b) = (v[i], v[next(i)], v[prev(i)]);
         let (u, n_a, n_b) = (n[i], n[next(i)], n[prev(i)]);
         // u = (d, b, a): every real point is strictly inside the ring, so u exists.
         let j = self.index_of_nbr(u, t);
-        let w = self.tri[u as usize];
-        let m = self.nbr[u as usize];
+        let w = self.tri[u as usize].v;
+        let m = self.tri[u as usize].n;
         let d = w[j];
         // In u = (d, b, a): opposite b is the edge (a, d), opposite a the edge (d, b).
         let (m_b, m_a) = if w[next(j)] == b {
@@ -244,14 +258,18 @@ impl<'a> Delaunay<'a> {
         let t2 = self.tri.len() as u32;
         let u2 = t2 + 1;
         // t1 = (k, cc, a), t2 = (k, b, cc), u1 = (k, d, b), u2 = (k, a, d).
-        self.tri[t as usize] = [k, cc, a];
-        self.nbr[t as usize] = [n_b, u2, t2];
-        self.tri[u as usize] = [k, d, b];
-        self.nbr[u as usize] = [m_a, t2, u2];
-        self.tri.push([k, b, cc]);
-        self.nbr.push([n_a, t, u]);
-        self.tri.push([k, a, d]);
-        self.nbr.push([m_b, u, t]);
+        self.tri[t as usize].v = [k, cc, a];
+        self.tri[t as usize].n = [n_b, u2, t2];
+        self.tri[u as usize].v = [k, d, b];
+        self.tri[u as usize].n = [m_a, t2, u2];
+        self.tri.push(Tri {
+            v: [k, b, cc],
+            n: [n_a, t, u],
+        });
+        self.tri.push(Tri {
+            v: [k, a, d],
+            n: [m_b, u, t],
+        });
         self.repoint(n_a, t, t2);
         self.repoint(m_b, u, u2);
         self.stack.extend([t, t2, u, u2]);
@@ -263,31 +281,152 @@ impl<'a> Delaunay<'a> {
     fn legalize(&mut self, k: u32) {
         let p = self.p(k);
         while let Some(t) = self.stack.pop() {
-            let [_, b, cc] = self.tri[t as usize];
-            let [nn, n_b, n_c] = self.nbr[t as usize];
+            let [_, b, cc] = self.tri[t as usize].v;
+            let [nn, n_b, n_c] = self.tri[t as usize].n;
             if nn == NONE {
                 continue;
             }
             let j = self.index_of_nbr(nn, t);
-            let w = self.tri[nn as usize];
+            let w = self.tri[nn as usize].v;
             let d = w[j];
             if incircle(c(p), c(self.p(b)), c(self.p(cc)), c(self.p(d))) <= 0.0 {
                 continue;
             }
             // nn = (d, c, b): opposite c the edge (b, d), opposite b the edge (d, c).
-            let m = self.nbr[nn as usize];
+            let m = self.tri[nn as usize].n;
             let (m_c, m_b) = (m[next(j)], m[prev(j)]);
             debug_assert_eq!(w[next(j)], cc);
             self.flips += 1;
             // t = (k, b, d), nn = (k, d, c).
-            self.tri[t as usize] = [k, b, d];
-            self.nbr[t as usize] = [m_c, nn, n_c];
-            self.tri[nn as usize] = [k, d, cc];
-            self.nbr[nn as usize] = [m_b, n_b, t];
+            self.tri[t as usize].v = [k, b, d];
+            self.tri[t as usize].n = [m_c, nn, n_c];
+            self.tri[nn as usize].v = [k, d, cc];
+            self.tri[nn as usize].n = [m_b, n_b, t];
             self.repoint(m_c, nn, t);
             self.repoint(n_b, t, nn);
             self.stack.push(t);
             self.stack.push(nn);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::PI;
+
+    /// Checks that `d` is a valid Delaunay triangulation of all its points: every triangle
+    /// counter-clockwise, neighbours mutual, no vertex strictly inside a neighbour's
+    /// circumcircle, and Euler's count for a convex hull of `hull` vertices.
+    fn check(d: &Delaunay, hull: usize, what: &str) {
+        let nv = d.pts.len();
+        assert_eq!(d.tri.len(), 2 * nv - hull - 2, "{what}: triangle count");
+        for (t, x) in d.tri.iter().enumerate() {
+            let [a, b, cc] = x.v.map(|v| c(d.pts[v as usize]));
+            assert!(
+                orient2d(a, b, cc) > 0.0,
+                "{what}: triangle {t} not counter-clockwise"
+            );
+            for i in 0..3 {
+                let o = x.n[i];
+                if o == NONE {
+                    continue;
+                }
+                let back = d.tri[o as usize].n.iter().position(|&y| y == t as u32);
+                let j = back.unwrap_or_else(|| panic!("{what}: {o} does not point back to {t}"));
+                let across = c(d.pts[d.tri[o as usize].v[j] as usize]);
+                assert!(
+                    incircle(a, b, cc, across) <= 0.0,
+                    "{what}: edge {i} of triangle {t} is not Delaunay"
+                );
+            }
+        }
+    }
+
+    fn ring() -> Vec<[f64; 2]> {
+        (0..64)
+            .map(|g| {
+                let a = 2.0 * PI * (g as f64 + 0.5) / 64.0;
+                [14.0 * a.cos(), 14.0 * a.sin()]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn triangulations_are_delaunay_on_awkward_points() {
+        let mut s = 0x2545_F491_4F6C_DD1Du64;
+        let mut rnd = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let cases: Vec<(&str, Vec<[f64; 2]>)> = vec![
+            (
+                "random",
+                (0..3000)
+                    .map(|_| [rnd() * 2.0 - 1.0, rnd() * 2.0 - 1.0])
+                    .collect(),
+            ),
+            // Cocircular everywhere, and points on existing edges.
+            (
+                "grid",
+                (0..900)
+                    .map(|k| [(k % 30) as f64 * 0.05 - 0.7, (k / 30) as f64 * 0.05 - 0.7])
+                    .collect(),
+            ),
+            (
+                "line",
+                (0..500).map(|k| [k as f64 * 0.002 - 0.5, 0.25]).collect(),
+            ),
+            (
+                "rings",
+                (0..40)
+                    .flat_map(|r| {
+                        let n = 8 + 6 * r;
+                        (0..n).map(move |k| {
+                            let a = 2.0 * PI * k as f64 / n as f64;
+                            let rad = 0.03 * (r + 1) as f64;
+                            [rad * a.cos(), rad * a.sin()]
+                        })
+                    })
+                    .collect(),
+            ),
+            (
+                "cluster",
+                (0..400)
+                    .map(|_| [0.3 + 1e-9 * rnd(), -0.2 + 1e-9 * rnd()])
+                    .collect(),
+            ),
+        ];
+        for (what, mut pts) in cases {
+            pts.sort_by(|a, b| a.partial_cmp(b).unwrap());
+            pts.dedup();
+            let mut all = ring();
+            all.extend_from_slice(&pts);
+            let mut d = Delaunay::with_ring(&all, 64, pts.len());
+            for k in 64..all.len() {
+                d.insert(k as u32).unwrap();
+            }
+            check(&d, 64, what);
+        }
+    }
+
+    #[test]
+    fn duplicates_and_outside_points_are_errors() {
+        let mut all = ring();
+        all.push([0.1, 0.2]);
+        all.push([0.1, 0.2]);
+        all.push([30.0, 0.0]);
+        let mut d = Delaunay::with_ring(&all, 64, 3);
+        d.insert(64).unwrap();
+        assert_eq!(
+            d.insert(65),
+            Err(InsertError::Duplicate {
+                point: 65,
+                vertex: 64
+            })
+        );
+        assert_eq!(d.insert(66), Err(InsertError::Outside { point: 66 }));
     }
 }
