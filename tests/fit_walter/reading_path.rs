@@ -2,8 +2,9 @@
 //! `fit::walter::weights_for`, `goniod fit walter`) against the straightforward computation it
 //! replaces, written out here: files read one after another with a plain line parser, each
 //! set's solid-angle weights from a plain Voronoi construction (spade's sorted bulk load, cells
-//! one after another). Samples agree bit for bit. The weights come from a triangulation built
-//! in another insertion order: the Voronoi cells are the same, but where four sites are
+//! one after another). Samples agree bit for bit. The weights come from goniod's own
+//! triangulation (`bsdf::solid_angle`), built in another insertion order: the Voronoi cells are
+//! the same, but where four sites are
 //! cocircular (rings, regular peak patches) the two triangulations pick different diagonals,
 //! so a cell's vertices are computed from different triangles and its area sums them in
 //! another order: the weights agree to rounding ([`close_weights`]), and so do the fitted
@@ -424,6 +425,6 @@ fn fit_walter_from_files_matches_the_reference_fit() {
         ("alpha_t", g.alpha_t, w.alpha_t),
     ] {
         println!("{name}: {a} vs reference {b} ({:.1e} relative)", rel(a, b));
-        assert!(rel(a, b) < 1e-7, "{name}: {a} vs reference {b}");
+        assert!(rel(a, b) < 1e-8, "{name}: {a} vs reference {b}");
     }
 }
