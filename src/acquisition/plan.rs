@@ -54,7 +54,14 @@ fn default_theta_max() -> f64 {
 }
 
 /// Incident directions, either listed or as the product of theta and phi lists.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+///
+/// Serialised untagged (a list or a table). Deserialised by hand: serde's untagged enums
+/// buffer the value and try each variant, so an error inside one (a text theta in the third
+/// direction) would surface as "did not match any variant" at `incident`. The shape decides
+/// the variant instead (a list is [`IncidentSpec::List`], a table [`IncidentSpec::Grid`]), and
+/// the elements are read straight from the parser, so every error keeps its leaf path
+/// (`incident[2].theta`, `incident.phi[1]`) and, in TOML, its line.
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
 #[serde(untagged)]
 pub enum IncidentSpec {
     /// Explicit directions, measured in this order.
@@ -73,6 +80,32 @@ pub struct IncidentGrid {
     /// Incident azimuths, degrees, in [0, 360).
     #[schema(min_items = 1)]
     pub phi: Vec<f64>,
+}
+
+impl<'de> Deserialize<'de> for IncidentSpec {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Shape;
+        impl<'de> serde::de::Visitor<'de> for Shape {
+            type Value = IncidentSpec;
+
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str(
+                    "a list of {theta, phi} directions or a {theta = [...], phi = [...]} grid",
+                )
+            }
+
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, seq: A) -> Result<Self::Value, A::Error> {
+                Vec::<Angles>::deserialize(serde::de::value::SeqAccessDeserializer::new(seq))
+                    .map(IncidentSpec::List)
+            }
+
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, map: A) -> Result<Self::Value, A::Error> {
+                IncidentGrid::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+                    .map(IncidentSpec::Grid)
+            }
+        }
+        d.deserialize_any(Shape)
+    }
 }
 
 impl IncidentSpec {
@@ -240,18 +273,44 @@ impl ToSchema for Hemisphere {}
 /// [`super::validate::Violation`]s instead.
 #[derive(Debug, Error)]
 pub enum PlanError {
-    #[error("{origin}: not a valid JSON scan plan: {source}")]
+    #[error("{origin}: not a valid JSON scan plan: {}{source}", at(.field))]
     Json {
         origin: String,
+        /// Where in the plan, as a path like `incident[2].theta` (none for a syntax error
+        /// before the first key).
+        field: Option<String>,
         #[source]
         source: serde_json::Error,
     },
-    #[error("{origin}: not a valid TOML scan plan: {source}")]
+    #[error("{origin}: not a valid TOML scan plan: {}{source}", at(.field))]
     Toml {
         origin: String,
+        /// As for JSON; TOML's own message adds the line and column.
+        field: Option<String>,
         #[source]
         source: toml::de::Error,
     },
+}
+
+/// `"incident[2].theta: "`, or nothing without a field.
+fn at(field: &Option<String>) -> String {
+    field.as_ref().map(|f| format!("{f}: ")).unwrap_or_default()
+}
+
+/// serde_path_to_error's path as a field path: `incident[2].theta`; `None` at the top level
+/// and where the parser never got to read a key (`?`).
+fn field_path(path: &serde_path_to_error::Path) -> Option<String> {
+    let text = path.to_string();
+    (!text.is_empty() && text != "." && !text.contains('?')).then_some(text)
+}
+
+impl PlanError {
+    /// The field the error is about (`incident[2].theta`), when it is about one.
+    pub fn field(&self) -> Option<&str> {
+        match self {
+            PlanError::Json { field, .. } | PlanError::Toml { field, .. } => field.as_deref(),
+        }
+    }
 }
 
 /// The text format a plan is written in.
@@ -278,17 +337,40 @@ impl PlanFormat {
 }
 
 impl ScanPlan {
-    /// Parses plan text; `origin` (a file name, "request body") goes into error messages.
+    /// Parses plan text; `origin` (a file name, "request body") goes into error messages,
+    /// with the field path of the value that does not fit (`incident[2].theta`).
     pub fn parse(text: &str, format: PlanFormat, origin: &str) -> Result<ScanPlan, PlanError> {
+        let origin = origin.to_string();
         match format {
-            PlanFormat::Json => serde_json::from_str(text).map_err(|source| PlanError::Json {
-                origin: origin.to_string(),
-                source,
-            }),
-            PlanFormat::Toml => toml::from_str(text).map_err(|source| PlanError::Toml {
-                origin: origin.to_string(),
-                source,
-            }),
+            PlanFormat::Json => {
+                let mut de = serde_json::Deserializer::from_str(text);
+                let plan: ScanPlan = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+                    PlanError::Json {
+                        origin: origin.clone(),
+                        field: field_path(e.path()),
+                        source: e.into_inner(),
+                    }
+                })?;
+                // Trailing text after the plan is as wrong as in serde_json::from_str.
+                de.end().map_err(|source| PlanError::Json {
+                    origin,
+                    field: None,
+                    source,
+                })?;
+                Ok(plan)
+            }
+            PlanFormat::Toml => {
+                let de = toml::Deserializer::parse(text).map_err(|source| PlanError::Toml {
+                    origin: origin.clone(),
+                    field: None,
+                    source,
+                })?;
+                serde_path_to_error::deserialize(de).map_err(|e| PlanError::Toml {
+                    origin,
+                    field: field_path(e.path()),
+                    source: e.into_inner(),
+                })
+            }
         }
     }
 
@@ -351,6 +433,50 @@ integration_ms = 2.0
         assert_eq!(p.incident.field_of(5, "phi"), "incident.phi[1]");
         let back = ScanPlan::parse(&p.to_json(), PlanFormat::Json, "j").unwrap();
         assert_eq!(back, p);
+    }
+
+    #[test]
+    fn type_errors_in_the_incident_list_name_the_leaf() {
+        let base = r#""hemispheres": ["reflection"], "path_spacing_deg": 3, "step_deg": 0.5"#;
+        let cases = [
+            (
+                r#"[{"theta": 0, "phi": 0}, {"theta": 10, "phi": 0}, {"theta": "x", "phi": 0}]"#,
+                "incident[2].theta",
+            ),
+            (r#"[{"theta": 0, "phi": 0}, {"theta": 10}]"#, "incident[1]"),
+            (r#"{"theta": [0, 30], "phi": [0, true]}"#, "incident.phi[1]"),
+            (r#"{"theta": [0], "phi": [0], "psi": [0]}"#, "incident.psi"),
+            (r#""all of them""#, "incident"),
+        ];
+        for (incident, want) in cases {
+            let text = format!(r#"{{"incident": {incident}, {base}}}"#);
+            let e = ScanPlan::parse(&text, PlanFormat::Json, "p.json").unwrap_err();
+            assert_eq!(e.field(), Some(want), "{incident}: {e}");
+            assert!(e.to_string().starts_with(&format!("p.json: not a valid JSON scan plan: {want}: ")), "{e}");
+        }
+        let e = ScanPlan::parse(
+            &format!(r#"{{"incident": [{{"theta": 0, "phi": 0}}], {base}}} x"#),
+            PlanFormat::Json,
+            "p.json",
+        )
+        .unwrap_err();
+        assert_eq!(e.field(), None, "{e}");
+
+        let head = "hemispheres = [\"reflection\"]\npath_spacing_deg = 3.0\nstep_deg = 0.5\n";
+        let list = format!(
+            "{head}[[incident]]\ntheta = 0.0\nphi = 0.0\n[[incident]]\ntheta = 10.0\nphi = 0.0\n\
+             [[incident]]\ntheta = \"steep\"\nphi = 0.0\n"
+        );
+        let e = ScanPlan::parse(&list, PlanFormat::Toml, "p.toml").unwrap_err();
+        assert_eq!(e.field(), Some("incident[2].theta"), "{e}");
+        // TOML's own text keeps the line of the offending value.
+        assert!(e.to_string().contains("line 11"), "{e}");
+        let grid = format!("{head}[incident]\ntheta = [0.0, \"x\"]\nphi = [0.0]\n");
+        let e = ScanPlan::parse(&grid, PlanFormat::Toml, "p.toml").unwrap_err();
+        assert_eq!(e.field(), Some("incident.theta[1]"), "{e}");
+        let e = ScanPlan::parse(&format!("{head}[detector]\nrange = \"high\"\n"), PlanFormat::Toml, "p.toml")
+            .unwrap_err();
+        assert_eq!(e.field(), Some("detector.range"), "{e}");
     }
 
     #[test]

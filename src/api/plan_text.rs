@@ -41,9 +41,10 @@ pub fn parse_text(q: &ParseQuery, body: &[u8]) -> Result<ScanPlan, ApiError> {
         return Err(ApiError::validation("plan", "the plan text is empty"));
     }
     let format = format_of(q, text)?;
+    // The field is the leaf the parser stopped at (`incident[2].theta`), else the text itself.
     ScanPlan::parse(text, format, "plan").map_err(|e| ApiError::Validation {
+        field: Some(e.field().unwrap_or("plan").to_string()),
         message: e.to_string(),
-        field: Some("plan".into()),
     })
 }
 
@@ -94,6 +95,22 @@ mod tests {
         };
         assert_eq!(field.as_deref(), Some("plan"));
         assert!(message.contains("line 1"), "{message}");
+        // A type error inside the incident list names its leaf, in TOML and in JSON.
+        let toml = "hemispheres = [\"reflection\"]\npath_spacing_deg = 6.0\nstep_deg = 0.5\n\
+                    [[incident]]\ntheta = 0.0\nphi = 0.0\n[[incident]]\ntheta = \"steep\"\nphi = 0.0\n";
+        let e = parse_text(&q(None), toml.as_bytes()).unwrap_err();
+        let ApiError::Validation { message, field } = e else {
+            panic!("not a validation error")
+        };
+        assert_eq!(field.as_deref(), Some("incident[1].theta"), "{message}");
+        assert!(message.contains("line 8"), "{message}");
+        let json = r#"{"incident": {"theta": [0, 30], "phi": [0, "x"]}, "hemispheres": ["reflection"],
+            "path_spacing_deg": 6, "step_deg": 0.5}"#;
+        let e = parse_text(&q(None), json.as_bytes()).unwrap_err();
+        let ApiError::Validation { field, .. } = e else {
+            panic!("not a validation error")
+        };
+        assert_eq!(field.as_deref(), Some("incident.phi[1]"));
         assert!(matches!(
             parse_text(&q(Some("yaml")), b"x"),
             Err(ApiError::Validation { .. })
