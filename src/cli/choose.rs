@@ -197,7 +197,7 @@ pub fn run(a: Args) -> Result<()> {
         .with_context(|| format!("cannot write {}", side("choice.md").display()))?;
     std::fs::write(
         side("choice.json"),
-        serde_json::to_string_pretty(&choice)? + "\n",
+        super::report_json(&choice)?,
     )
     .with_context(|| format!("cannot write {}", side("choice.json").display()))?;
     match (&choice.chosen, &choice.failure) {

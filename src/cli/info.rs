@@ -69,7 +69,7 @@ pub fn run(args: Args) -> Result<()> {
     let units = goniod::formats::model::units_of(&model, &text);
     let info = gather(&args.model, model.as_bsdf(), units);
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&info)?);
+        print!("{}", super::report_json(&info)?);
         return Ok(());
     }
     println!("file: {}", info.file);

@@ -169,6 +169,15 @@ pub fn run(cli: Cli) -> Result<()> {
     }
 }
 
+/// A JSON report for people, pretty-printed with a final newline: angles at 0.001 degree
+/// and other figures at nine significant digits, as `candidates.json`
+/// (`goniod::report::numbers::tidy_json`).
+pub fn report_json<T: serde::Serialize>(value: &T) -> Result<String> {
+    let mut v = serde_json::to_value(value)?;
+    goniod::report::numbers::tidy_json(&mut v);
+    Ok(serde_json::to_string_pretty(&v)? + "\n")
+}
+
 /// Reads and parses a model file (XML or Walter JSON), naming the file in any error.
 pub fn load_model(path: &std::path::Path) -> Result<goniod::formats::model::Model> {
     use anyhow::Context;

@@ -95,6 +95,6 @@ pub fn run(args: Args) -> Result<()> {
             );
         }
     }
-    println!("{}", serde_json::to_string_pretty(&r.scores)?);
+    print!("{}", super::report_json(&r.scores)?);
     Ok(())
 }

@@ -143,11 +143,9 @@ pub fn write_report(study: &Study, out: &Path, title: &str) -> Result<Vec<PathBu
     };
     put("stability.csv", &csv(study))?;
     // For people: angles at 0.001 degree, other figures at nine significant digits.
-    let mut json = serde_json::to_value(study).context("serialising the study")?;
-    goniod::report::numbers::tidy_json(&mut json);
     put(
         "stability.json",
-        &(serde_json::to_string_pretty(&json).context("serialising the study")? + "\n"),
+        &super::report_json(study).context("serialising the study")?,
     )?;
     for &m in &study.options.methods {
         for (kind, _) in &study.options.levels {

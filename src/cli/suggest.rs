@@ -85,7 +85,7 @@ pub fn run(a: Args) -> Result<()> {
     });
     let s = suggest(&r.per_incident, &measured, &grid, a.count);
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&s)?);
+        print!("{}", super::report_json(&s)?);
         return Ok(());
     }
     println!(
