@@ -25,8 +25,17 @@ function renderScans() {
   }
 }
 
+/** A running (or failed) job's stage as one line: "tree: 1 of 2 components, 14 s". */
+function stageText(j) {
+  const s = j.stage;
+  if (!s || !s.name) return "";
+  const secs = Number.isFinite(s.seconds) ? `${Math.round(s.seconds)} s` : "";
+  return [s.name, [s.detail, secs].filter(Boolean).join(", ")].filter(Boolean).join(": ");
+}
+
 function row(j) {
   const pct = Math.round((j.progress ?? 0) * 100);
+  const stage = stageText(j);
   return h(
     "tr",
     { id: `job-${j.id}`, "data-state": j.state },
@@ -37,8 +46,14 @@ function row(j) {
     h(
       "td",
       {},
-      h("progress", { max: 1, value: j.progress ?? 0, "aria-label": `Job ${j.id} progress`, "aria-valuetext": `${pct} percent` }),
+      h("progress", {
+        max: 1,
+        value: j.progress ?? 0,
+        "aria-label": `Job ${j.id} progress`,
+        "aria-valuetext": stage ? `${pct} percent, ${stage}` : `${pct} percent`,
+      }),
       ` ${pct}%`,
+      stage ? h("span", { class: "stage", id: `job-${j.id}-stage`, "data-stage": j.stage.name }, ` ${stage}`) : null,
     ),
     h("td", { class: "num" }, j.attempts),
     h("td", { class: "err" }, j.error ?? ""),

@@ -8,7 +8,9 @@
 //!   `heldout_error`, `per_incident`, plus `measured`, `pareto_time`, `pareto_storage`).
 //! * `GET /api/jobs/{id}/report/{file}`: one file (`candidates.json`, `candidates.csv`,
 //!   `candidates.md`, `error_vs_time.svg`, `error_vs_storage.svg`, `per_incident.svg`,
-//!   `hemisphere_map.svg`) with its content type.
+//!   `hemisphere_map.svg`) with its content type, or one candidate's model file
+//!   (`models/ward-tt3-g4.xml`, `models/walter-params.json`: the `file` of its row in
+//!   `candidates.json`), served as a download under its own name.
 
 use super::error::{ApiError, ApiPath};
 use super::scans::parse_id;
@@ -39,6 +41,16 @@ pub struct ReportView {
     /// The comparison (`candidates.json`).
     #[schema(value_type = Object)]
     pub comparison: Option<serde_json::Value>,
+}
+
+/// The content type a report file is served with: the stored one, except that model files
+/// say what they are (the store files XML as plain text).
+fn content_type(name: &str, stored: String) -> String {
+    if name.ends_with(".xml") {
+        "application/xml".into()
+    } else {
+        stored
+    }
 }
 
 /// The model of a finished compare job, or a 404 saying why there is none.
@@ -75,9 +87,9 @@ pub async fn index(
         .await
         .map_err(ApiError::from_store)?
         .into_iter()
-        .map(|(name, content_type, bytes)| ReportFile {
+        .map(|(name, stored, bytes)| ReportFile {
             url: format!("/api/jobs/{id}/report/{name}"),
-            content_type,
+            content_type: content_type(&name, stored),
             bytes,
             name,
         })
@@ -97,8 +109,8 @@ pub async fn index(
 
 #[utoipa::path(get, path = "/api/jobs/{id}/report/{file}", tag = "jobs",
     params(("id" = i64, Path, description = "Job id (a compare job)"),
-        ("file" = String, Path, description = "File name from the report index")),
-    responses((status = 200, description = "the file (SVG, JSON, CSV or Markdown)"),
+        ("file" = String, Path, description = "File name from the report index; a candidate's model file is `models/<name>`")),
+    responses((status = 200, description = "the file (SVG, JSON, CSV or Markdown; a model file as XML or JSON, with `Content-Disposition: attachment`)"),
         (status = 404, body = super::error::ErrorBody)))]
 pub async fn file(
     State(state): State<AppState>,
@@ -112,7 +124,23 @@ pub async fn file(
         .await
         .map_err(ApiError::from_store)?
         .ok_or_else(|| ApiError::NotFound(format!("job {id}'s report has no file {name:?}")))?;
-    Ok(([(header::CONTENT_TYPE, ct)], body).into_response())
+    let ct = content_type(&name, ct);
+    match name.strip_prefix("models/") {
+        // A model file downloads under its candidate's name (labels are `[a-z0-9-]`, so the
+        // header needs no quoting beyond the quotes).
+        Some(base) => Ok((
+            [
+                (header::CONTENT_TYPE, ct),
+                (
+                    header::CONTENT_DISPOSITION,
+                    format!("attachment; filename=\"{}\"", base.replace(['"', '\\'], "_")),
+                ),
+            ],
+            body,
+        )
+            .into_response()),
+        None => Ok(([(header::CONTENT_TYPE, ct)], body).into_response()),
+    }
 }
 
 /// The routes of compare jobs' reports.
@@ -120,5 +148,6 @@ pub fn router() -> axum::Router<super::AppState> {
     use axum::routing;
     axum::Router::new()
         .route("/api/jobs/{id}/report", routing::get(index))
-        .route("/api/jobs/{id}/report/{file}", routing::get(file))
+        // A wildcard: model files live under `models/`.
+        .route("/api/jobs/{id}/report/{*file}", routing::get(file))
 }

@@ -8,9 +8,8 @@
 //! option structs derive `ToSchema`, so the OpenAPI document describes the keys the parser
 //! accepts.
 
-use super::worker::{JobError, JobInput, JobRunner};
+use super::worker::{JobError, JobInput, JobRunner, Progress};
 use crate::bsdf::Bsdf;
-use crate::fit::export::tensor_tree_xml_text;
 use crate::fit::walter::{self, FitOptions, Objective};
 use crate::formats::xml::Metadata;
 use crate::store::NewModel;
@@ -415,11 +414,11 @@ impl FitRunner {
     fn walter(
         &self,
         input: &JobInput,
-        progress: &(dyn Fn(f64) + Send + Sync),
+        progress: &Progress<'_>,
     ) -> Result<NewModel, JobError> {
         let opts: WalterJobOptions = job_options(input)?;
         let started = Instant::now();
-        progress(0.05);
+        progress(0.0, "preparing", "");
         let weighted = opts.noise_weighted(input.raw);
         let fit_opts = FitOptions {
             noise: if weighted {
@@ -432,9 +431,16 @@ impl FitRunner {
             },
             ..opts.fit_options()
         };
-        let fit = walter::fit(&input.sets, &fit_opts)
-            .map_err(|e| JobError::permanent(format!("Walter fit: {e}")))?;
-        progress(0.7);
+        let walter_error = |e: walter::FitError| JobError::permanent(format!("Walter fit: {e}"));
+        // `walter::fit` in its two steps, so the job can say which one it is in.
+        let weights = walter::weights_for(&input.sets).map_err(walter_error)?;
+        // Timed as `walter::fit_weighted` times it: preparation and fit, not the weights.
+        let fit_started = Instant::now();
+        let mut prepared =
+            walter::Prepared::new(&input.sets, &weights, &fit_opts).map_err(walter_error)?;
+        progress(0.1, "fitting", &format!("{} samples", prepared.samples()));
+        let mut fit = prepared.fit();
+        fit.fit.seconds = fit_started.elapsed().as_secs_f64();
         let model = fit.model();
         let mut params_file = fit.params_file();
         if input.units == crate::formats::pabopto::calibration::RELATIVE_UNITS {
@@ -451,9 +457,10 @@ impl FitRunner {
             ..Metadata::default()
         }
         .with_units(&input.units);
-        let xml = tensor_tree_xml_text(&model, 3, opts.ttree_res.unwrap_or(6), &meta)
-            .map_err(|e| JobError::permanent(e.to_string()))?;
-        progress(0.95);
+        let xml = walter_tree_xml(&model, opts.ttree_res.unwrap_or(6), &meta, &|k, n| {
+            progress(0.7 + 0.28 * k as f64 / n.max(1) as f64, "tree", &format!("{k} of {n} components"))
+        })
+        .map_err(|e| JobError::permanent(e.to_string()))?;
         let summary = serde_json::json!({
             "components": model.components().iter().map(|c| c.name()).collect::<Vec<_>>(),
             "converged": fit.fit.converged,
@@ -482,7 +489,7 @@ impl FitRunner {
     fn ward(
         &self,
         input: &JobInput,
-        progress: &(dyn Fn(f64) + Send + Sync),
+        progress: &Progress<'_>,
     ) -> Result<NewModel, JobError> {
         use crate::fit::ward::{self, output, WardOptions};
         let opts: WardJobOptions = job_options(input)?;
@@ -490,14 +497,27 @@ impl FitRunner {
             .plan()
             .map_err(|(f, m)| JobError::permanent(format!("{f}: {m}")))?;
         let started = Instant::now();
-        progress(0.05);
         let wopts = WardOptions {
             symmetry: plan.symmetry,
             ..WardOptions::default()
         };
-        let (model, report) = ward::fit(&input.sets, &wopts)
+        // Lobes and transport of each component in turn take the first 40 % (lobes three
+        // quarters of a component's share), the tree the rest: it is the slow part at rank 4
+        // (`docs/benchmarks.md`, Ward route).
+        let (model, report) =
+            ward::fit_reporting(&input.sets, &wopts, &|stage, (c, n_c), k, n| {
+                let within = match stage {
+                    "lobes" => 0.75 * k as f64 / n.max(1) as f64,
+                    _ => 0.75,
+                };
+                let f = 0.4 * (c as f64 + within) / n_c.max(1) as f64;
+                let detail = match stage {
+                    "lobes" => format!("{k} of {n} incidences, component {} of {n_c}", c + 1),
+                    _ => format!("component {} of {n_c}", c + 1),
+                };
+                progress(f, stage, &detail)
+            })
             .map_err(|e| JobError::permanent(format!("Ward route: {e}")))?;
-        progress(0.4);
         let rank = plan.rank.unwrap_or_else(|| output::auto_rank(&model));
         let (resolution, note) = match plan.resolution {
             Some(n) => (n, format!("resolution {n} (given)")),
@@ -519,10 +539,22 @@ impl FitRunner {
             ..Metadata::default()
         }
         .with_units(&input.units);
-        let doc = output::tensor_tree_xml(&model, rank, resolution, plan.prune, &meta)
-            .map_err(|e| JobError::permanent(format!("tensor tree: {e}")))?;
+        let doc = output::tensor_tree_xml_reporting(
+            &model,
+            rank,
+            resolution,
+            plan.prune,
+            &meta,
+            &|k, n| {
+                progress(
+                    0.4 + 0.58 * k as f64 / n.max(1) as f64,
+                    "tree",
+                    &format!("{k} of {n} components, rank {rank}, -g {resolution}"),
+                )
+            },
+        )
+        .map_err(|e| JobError::permanent(format!("tensor tree: {e}")))?;
         let xml = crate::formats::xml::to_string(&doc);
-        progress(0.95);
         let summary = serde_json::json!({
             "rank": rank,
             "resolution": resolution,
@@ -556,12 +588,12 @@ impl FitRunner {
 impl FitRunner {
     /// Every candidate of `goniod compare` on the job's scans. The model row keeps the most
     /// accurate XML candidate (`/api/models/{id}/xml`), `candidates.json` as its summary, and
-    /// the report files (tables and charts; not the model files) for
+    /// the report files (tables, charts and every candidate's model file under `models/`) for
     /// `GET /api/jobs/{id}/report/{file}` (migration 0004 moves them to `report_files`).
     fn compare(
         &self,
         input: &JobInput,
-        progress: &(dyn Fn(f64) + Send + Sync),
+        progress: &Progress<'_>,
     ) -> Result<NewModel, JobError> {
         use crate::fit::compare::{self, map, Input};
         let opts: CompareJobOptions = job_options(input)?;
@@ -582,10 +614,13 @@ impl FitRunner {
             units: input.units.clone(),
             ..plan.opts.clone()
         };
-        let outcome = compare::compare(&inp, &copts, &crate::memory::AllocMeter, &|f, _| {
-            progress(0.95 * f)
+        // The comparison's own steps: weights, the Walter fit, the Ward route, then one
+        // `building <candidate>` per candidate and the held-out scoring.
+        let outcome = compare::compare(&inp, &copts, &crate::memory::AllocMeter, &|f, stage| {
+            progress(0.95 * f, stage, "")
         })
         .map_err(|e| JobError::permanent(format!("comparison: {e}")))?;
+        progress(0.95, "report", "");
         let hemi = map::best_map(&input.sets, &outcome, plan.map_incident, 40);
         let files = crate::report::report_files(&outcome.comparison, hemi.as_ref())
             .map_err(|e| JobError::permanent(format!("report: {e}")))?;
@@ -598,8 +633,11 @@ impl FitRunner {
             .min_by(|a, b| a.0.error.rel_rms.total_cmp(&b.0.error.rel_rms))
             .map(|(r, (_, text))| (r.label.clone(), text.clone().into_bytes()));
         let summary = serde_json::to_string(c).map_err(|e| JobError::permanent(e.to_string()))?;
+        // The candidates' own files (`models/<label>.xml`, `.json`) go with the report, under
+        // the names the candidate table gives them, so each one can be downloaded.
         let report: serde_json::Map<String, serde_json::Value> = files
             .into_iter()
+            .chain(outcome.files.iter().cloned())
             .map(|(n, t)| (n, serde_json::Value::String(t)))
             .collect();
         let metrics = serde_json::json!({
@@ -620,11 +658,41 @@ impl FitRunner {
     }
 }
 
+/// The Walter model's tensor-tree XML, as [`crate::fit::export::tensor_tree_xml_text`] at
+/// rank 3 makes it, one component's tree at a time so the job can count them:
+/// `tree(done, total)` before each and once after the last.
+fn walter_tree_xml(
+    model: &dyn Bsdf,
+    log2_res: u32,
+    meta: &Metadata,
+    tree: &dyn Fn(usize, usize),
+) -> Result<String, crate::fit::export::ExportError> {
+    use crate::bsdf::ttree::{Sampling, TreeOptions};
+    use crate::fit::export;
+    let opts = TreeOptions {
+        log2_res,
+        ..TreeOptions::default()
+    };
+    let comps = model.components();
+    if comps.is_empty() {
+        return Err(export::ExportError::Empty);
+    }
+    let mut trees = Vec::with_capacity(comps.len());
+    for (k, &c) in comps.iter().enumerate() {
+        tree(k, comps.len());
+        trees.extend(export::trees_sampled(&[c], 3, &opts, Sampling::Radiance, |_| {
+            |i: crate::bsdf::Dir, o: crate::bsdf::Dir| model.eval(i, o)
+        })?);
+    }
+    tree(comps.len(), comps.len());
+    Ok(crate::formats::xml::to_string(&export::trees_xml(meta, trees)?))
+}
+
 impl JobRunner for FitRunner {
     fn compute(
         &self,
         input: &JobInput,
-        progress: &(dyn Fn(f64) + Send + Sync),
+        progress: &Progress<'_>,
     ) -> Result<NewModel, JobError> {
         match input.job.kind.as_str() {
             "walter" => self.walter(input, progress),
@@ -638,6 +706,112 @@ impl JobRunner for FitRunner {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every progress report of one job run, in order.
+    fn run_recorded(kind: &str, options: serde_json::Value) -> Vec<(f64, String, String)> {
+        use crate::bsdf::walter::{WalterModel, WalterParams};
+        use crate::bsdf::Angles;
+        use crate::fit::walter::synth;
+        let truth = WalterModel {
+            front: Some(WalterParams {
+                kd: 0.1,
+                ksr: 0.8,
+                f0r: 0.05,
+                alpha_r: 0.2,
+                kst: 0.6,
+                eta_i: 1.0,
+                eta_o: 1.5,
+                f0t: 0.04,
+                alpha_t: 0.25,
+            }),
+            back: None,
+        };
+        let plan = synth::ScanPlan {
+            incident: [0.0, 20.0, 40.0, 60.0]
+                .iter()
+                .map(|&t| Angles::new(t, 0.0).dir())
+                .collect(),
+            path_spacing_deg: 6.0,
+            along_deg: 1.0,
+            peak_patch: None,
+            ..synth::ScanPlan::default()
+        };
+        let sets = synth::scan(&truth, &plan).sets;
+        let input = JobInput {
+            job: crate::store::JobRecord {
+                id: 1,
+                kind: kind.into(),
+                scan_ids: vec![1],
+                options_json: options.to_string(),
+                state: "running".into(),
+                lease_owner: None,
+                attempts: 1,
+                last_error: None,
+                progress_json: None,
+                model_id: None,
+            },
+            options,
+            sets,
+            units: "1/sr".into(),
+            raw: false,
+        };
+        let seen = std::sync::Mutex::new(Vec::new());
+        FitRunner::default()
+            .compute(&input, &|f, stage, detail| {
+                seen.lock()
+                    .unwrap()
+                    .push((f, stage.to_string(), detail.to_string()))
+            })
+            .unwrap();
+        seen.into_inner().unwrap()
+    }
+
+    /// The stages in the order they come (a run of reports of one stage counted once), and
+    /// that the fraction never goes back.
+    fn stages_in_order(seen: &[(f64, String, String)]) -> Vec<String> {
+        let mut out: Vec<String> = Vec::new();
+        for w in seen.windows(2) {
+            assert!(w[1].0 >= w[0].0, "fraction went back: {w:?}");
+        }
+        for (f, stage, _) in seen {
+            assert!((0.0..=1.0).contains(f), "{f}");
+            if out.last() != Some(stage) {
+                out.push(stage.clone());
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn walter_and_ward_jobs_report_their_stages_in_order() {
+        let seen = run_recorded("walter", serde_json::json!({"restarts": 1, "ttree_res": 3}));
+        assert_eq!(stages_in_order(&seen), ["preparing", "fitting", "tree"], "{seen:?}");
+        // The tree counts its components: front reflection and transmission.
+        let tree: Vec<&str> = seen.iter().filter(|s| s.1 == "tree").map(|s| s.2.as_str()).collect();
+        assert_eq!(tree, ["0 of 2 components", "1 of 2 components", "2 of 2 components"]);
+
+        let seen = run_recorded("ward", serde_json::json!({"rank": 3, "resolution": 3}));
+        // Reflection, then transmission: each component's lobes and transport, then the trees.
+        assert_eq!(
+            stages_in_order(&seen),
+            ["lobes", "transport", "lobes", "transport", "tree"],
+            "{seen:?}"
+        );
+        // The lobes count the component's measured sets up, one report each (and one at 0).
+        let lobes: Vec<&str> = seen.iter().filter(|s| s.1 == "lobes").map(|s| s.2.as_str()).collect();
+        assert_eq!(
+            lobes[..5],
+            [
+                "0 of 4 incidences, component 1 of 2",
+                "1 of 4 incidences, component 1 of 2",
+                "2 of 4 incidences, component 1 of 2",
+                "3 of 4 incidences, component 1 of 2",
+                "4 of 4 incidences, component 1 of 2"
+            ]
+        );
+        assert_eq!(lobes.len(), 10, "{lobes:?}");
+        assert!(seen.last().is_some_and(|s| s.0 > 0.9), "{seen:?}");
+    }
 
     #[test]
     fn options_are_checked_with_cli_names() {

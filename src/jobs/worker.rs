@@ -56,14 +56,30 @@ pub type Loader = Arc<
     dyn Fn(Store, Vec<i64>) -> BoxFuture<'static, Result<Vec<IncidentSet>, JobError>> + Send + Sync,
 >;
 
+/// How a running job reports its progress: the fraction done (0..1, never going back), the
+/// stage it is in (`fitting`) and where in that stage, when it counts something (`3 of 8
+/// incidences`; empty otherwise). Cheap to call often: the worker records the latest report
+/// a few times a second at most.
+pub type Progress<'a> = dyn Fn(f64, &str, &str) + Send + Sync + 'a;
+
 /// The CPU-bound part of a job; runs on a blocking thread.
 pub trait JobRunner: Send + Sync + 'static {
-    /// Computes the model for `input`, reporting progress in 0..1.
-    fn compute(
-        &self,
-        input: &JobInput,
-        progress: &(dyn Fn(f64) + Send + Sync),
-    ) -> Result<NewModel, JobError>;
+    /// Computes the model for `input`, reporting progress as it goes.
+    fn compute(&self, input: &JobInput, progress: &Progress<'_>) -> Result<NewModel, JobError>;
+}
+
+/// Longest time between two records of a running job's stage: its `seconds` move at least
+/// this often in the REST view and the console, also in a stage that counts nothing.
+pub const STAGE_REFRESH: Duration = Duration::from_secs(2);
+/// Shortest time between two records, so a stage that counts fast does not flood the store.
+const STAGE_COALESCE: Duration = Duration::from_millis(250);
+
+/// One progress report of a job thread.
+#[derive(Clone, Debug)]
+struct Report {
+    fraction: f64,
+    stage: String,
+    detail: String,
 }
 
 /// Worker settings.
@@ -297,8 +313,9 @@ async fn compute(
         raw,
     };
     let runner = runner.clone();
-    // Progress goes from the blocking thread to the database through a channel.
-    let (ptx, mut prx) = tokio::sync::mpsc::unbounded_channel::<f64>();
+    // Progress goes from the job thread to the database through a channel that keeps only
+    // the latest report.
+    let (ptx, prx) = watch::channel(None::<Report>);
     // A thread of its own (not the runtime's blocking pool, whose threads also serve device
     // I/O) at background priority, so acquisition and the API keep their share of the cores.
     let (done_tx, done_rx) = tokio::sync::oneshot::channel();
@@ -306,8 +323,12 @@ async fn compute(
         .name(format!("goniod-job-{id}"))
         .spawn(move || {
             lower_thread_priority();
-            let report = move |p: f64| {
-                let _ = ptx.send(p);
+            let report = move |fraction: f64, stage: &str, detail: &str| {
+                ptx.send_replace(Some(Report {
+                    fraction,
+                    stage: stage.to_string(),
+                    detail: detail.to_string(),
+                }));
             };
             let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                 runner.compute(&input, &report)
@@ -327,15 +348,13 @@ async fn compute(
             Err(_) => Err("the job thread ended without a result".to_string()),
         }
     };
-    let q = queue.clone();
-    let ev = events.clone();
-    let own = owner.to_string();
-    let progress = tokio::spawn(async move {
-        while let Some(p) = prx.recv().await {
-            let _ = q.set_progress(id, &own, p).await;
-            publish(&q, &ev, id).await;
-        }
-    });
+    let progress = tokio::spawn(record_stages(
+        queue.clone(),
+        events.clone(),
+        owner.to_string(),
+        id,
+        prx,
+    ));
     let result = task.await;
     let _ = progress.await;
     match result {
@@ -357,6 +376,47 @@ async fn compute(
     }
 }
 
+/// Records a job's latest progress report and publishes the job: at every new report (at
+/// most every [`STAGE_COALESCE`]) and at least every [`STAGE_REFRESH`], so the time spent in
+/// the current stage moves even where the stage counts nothing. Ends when the job thread
+/// drops its sender.
+async fn record_stages(
+    queue: Queue,
+    events: EventHub,
+    owner: String,
+    id: i64,
+    mut rx: watch::Receiver<Option<Report>>,
+) {
+    let mut current: Option<(String, std::time::Instant)> = None;
+    loop {
+        tokio::select! {
+            r = rx.changed() => if r.is_err() { return },
+            _ = tokio::time::sleep(STAGE_REFRESH) => {},
+        }
+        let Some(r) = rx.borrow_and_update().clone() else {
+            continue;
+        };
+        let since = match &current {
+            Some((name, t)) if *name == r.stage => *t,
+            _ => {
+                let now = std::time::Instant::now();
+                current = Some((r.stage.clone(), now));
+                now
+            }
+        };
+        let stage = crate::store::JobStage {
+            name: r.stage,
+            detail: (!r.detail.is_empty()).then_some(r.detail),
+            seconds: (since.elapsed().as_secs_f64() * 10.0).round() / 10.0,
+        };
+        if let Err(e) = queue.store().set_job_stage(id, &owner, r.fraction, &stage).await {
+            tracing::warn!(job = id, error = %e, "recording the job's progress failed");
+        }
+        publish(&queue, &events, id).await;
+        tokio::time::sleep(STAGE_COALESCE).await;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -367,13 +427,9 @@ mod tests {
     }
 
     impl JobRunner for Recorder {
-        fn compute(
-            &self,
-            input: &JobInput,
-            progress: &(dyn Fn(f64) + Send + Sync),
-        ) -> Result<NewModel, JobError> {
+        fn compute(&self, input: &JobInput, progress: &Progress<'_>) -> Result<NewModel, JobError> {
             self.seen.lock().unwrap().push(input.job.id);
-            progress(0.5);
+            progress(0.5, "recording", "");
             std::thread::sleep(Duration::from_millis(2));
             if input.job.kind == "bad" {
                 return Err(JobError::permanent("bad kind"));

@@ -37,6 +37,19 @@ pub enum JobOutcome {
     Failed { error: String, retry: bool },
 }
 
+/// What a running job is doing, as its worker last recorded it (the `progress_json` column).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct JobStage {
+    /// The stage: `preparing`, `fitting`, `tree` (walter); `lobes`, `transport`, `tree`
+    /// (ward); the comparison's own steps, one per candidate (`building ward-tt3-g4`, compare).
+    pub name: String,
+    /// Where in the stage, when it counts something (`3 of 8 incidences`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+    /// Seconds spent in this stage so far; the worker refreshes it every few seconds.
+    pub seconds: f64,
+}
+
 /// What a job looks like to the API.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, utoipa::ToSchema)]
 pub struct JobView {
@@ -47,6 +60,9 @@ pub struct JobView {
     pub state: String,
     /// 0..1.
     pub progress: f64,
+    /// The stage a running job is in (a failed one: the stage it failed in); null while
+    /// queued and once done.
+    pub stage: Option<JobStage>,
     pub attempts: i64,
     pub error: Option<String>,
     /// The model the job produced, once done.
@@ -65,12 +81,19 @@ pub struct JobView {
 fn view_from_row(r: &sqlx::sqlite::SqliteRow) -> Result<JobView, sqlx::Error> {
     let ids: String = r.try_get("scan_ids_json")?;
     let opts: String = r.try_get("options_json")?;
+    let state: String = r.try_get("state")?;
     Ok(JobView {
         id: r.try_get("id")?,
         kind: r.try_get("kind")?,
         scans: serde_json::from_str(&ids).unwrap_or_default(),
-        state: r.try_get("state")?,
+        state: state.clone(),
         progress: r.try_get("progress")?,
+        stage: match state.as_str() {
+            "running" | "failed" => r
+                .try_get::<Option<String>, _>("progress_json")?
+                .and_then(|t| serde_json::from_str(&t).ok()),
+            _ => None,
+        },
         attempts: r.try_get("attempts")?,
         error: r.try_get("last_error")?,
         model: r.try_get("model_id")?,
@@ -192,6 +215,34 @@ impl Store {
             .bind(owner)
             .execute(&mut *tx)
             .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Records progress (0..1) and the stage of a job we hold (`progress_json`).
+    pub async fn set_job_stage(
+        &self,
+        id: i64,
+        owner: &str,
+        progress: f64,
+        stage: &JobStage,
+    ) -> Result<(), StoreError> {
+        let p = if progress.is_finite() {
+            progress.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let json = serde_json::to_string(stage).unwrap_or_default();
+        let mut tx = self.pool.begin_with(BEGIN_IMMEDIATE).await?;
+        sqlx::query(
+            "UPDATE jobs SET progress = ?, progress_json = ? WHERE id = ? AND lease_owner = ?",
+        )
+        .bind(p)
+        .bind(json)
+        .bind(id)
+        .bind(owner)
+        .execute(&mut *tx)
+        .await?;
         tx.commit().await?;
         Ok(())
     }

@@ -16,7 +16,7 @@ mod scans;
 mod segments;
 
 pub use codec::StoredSample;
-pub use jobs::{JobOutcome, JobRecord, JobView};
+pub use jobs::{JobOutcome, JobRecord, JobStage, JobView};
 pub use models::{ModelRecord, ModelView, NewModel};
 pub use scans::{InterruptionRecord, NewScan, ScanRecord, ScanSource};
 pub use segments::{SegmentRecord, SegmentRow};

@@ -16,6 +16,7 @@ mod daemon_safety;
 mod duration_model;
 mod guard;
 mod inprocess;
+mod job_progress;
 mod plan_errors;
 mod raw_api;
 mod readme_commands;

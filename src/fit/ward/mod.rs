@@ -132,6 +132,20 @@ pub struct FitReport {
 
 /// Runs lobes, mesh and transport on measured sets (any mix of components and sides).
 pub fn fit(sets: &[IncidentSet], opts: &WardOptions) -> Result<(WardModel, FitReport), WardError> {
+    fit_reporting(sets, opts, &|_, _, _, _| {})
+}
+
+/// How far [`fit_reporting`] is: in component `component.0` of `component.1`, `lobes` after
+/// each of the component's measured sets (`done` of `total` sets), then `transport` once
+/// before its leave-one-out, mesh and transport plans (`done` = `total` = 1).
+pub type StageFn<'a> = dyn Fn(&str, (usize, usize), usize, usize) + Sync + 'a;
+
+/// As [`fit`], telling `stage` how far it is. Reports come one at a time, in order.
+pub fn fit_reporting(
+    sets: &[IncidentSet],
+    opts: &WardOptions,
+    stage: &StageFn<'_>,
+) -> Result<(WardModel, FitReport), WardError> {
     if sets.is_empty() {
         return Err(WardError::NoData);
     }
@@ -140,7 +154,8 @@ pub fn fit(sets: &[IncidentSet], opts: &WardOptions) -> Result<(WardModel, FitRe
     comps.sort();
     comps.dedup();
     let mut models = Vec::new();
-    for component in comps {
+    let n_comps = comps.len();
+    for (k_comp, component) in comps.into_iter().enumerate() {
         let group: Vec<IncidentSet> = sets
             .iter()
             .filter(|s| s.component == component)
@@ -148,11 +163,23 @@ pub fn fit(sets: &[IncidentSet], opts: &WardOptions) -> Result<(WardModel, FitRe
             .collect();
         let group = merge_duplicates(group);
         let t0 = Instant::now();
+        let at = (k_comp, n_comps);
+        stage("lobes", at, 0, group.len());
+        // The count and the report under one lock, so reports arrive in order.
+        let lobes_done = std::sync::Mutex::new(0usize);
         let fitted: Result<Vec<LobeSet>, WardError> = group
             .par_iter()
-            .map(|s| lobes::fit_lobes(s, &opts.lobes))
+            .map(|s| {
+                let r = lobes::fit_lobes(s, &opts.lobes);
+                if let Ok(mut done) = lobes_done.lock() {
+                    *done += 1;
+                    stage("lobes", at, *done, group.len());
+                }
+                r
+            })
             .collect();
         let fitted = fitted?;
+        stage("transport", at, 1, 1);
         report.seconds_lobes += t0.elapsed().as_secs_f64();
         let loo = leave_one_out(component, &fitted, &group, opts);
         for ((ls, s), interpolation) in fitted.iter().zip(&group).zip(loo) {

@@ -235,23 +235,34 @@ pub fn tensor_trees(
     log2_res: u32,
     prune: Prune,
 ) -> Result<Vec<(Component, TensorTree)>, OutputError> {
+    tensor_trees_reporting(model, rank, log2_res, prune, &|_, _| {})
+}
+
+/// As [`tensor_trees`], calling `tree(done, total)` before each component's tree and once
+/// after the last.
+pub fn tensor_trees_reporting(
+    model: &WardModel,
+    rank: u32,
+    log2_res: u32,
+    prune: Prune,
+    tree: &dyn Fn(usize, usize),
+) -> Result<Vec<(Component, TensorTree)>, OutputError> {
     let opts = TreeOptions {
         log2_res,
         supersample: true,
         prune,
     };
     let comps = model.components();
-    let caches: Vec<CellFields> = comps
-        .iter()
-        .map(|&c| CellFields::new(model, c, rank, log2_res))
-        .collect();
-    Ok(export::trees_with(&comps, rank, &opts, |c| {
-        let cache = comps.iter().position(|&x| x == c).map(|k| &caches[k]);
-        move |i: Dir, o: Dir| match cache {
-            Some(cf) => cf.eval(i, o),
-            None => model.eval(i, o),
-        }
-    })?)
+    let mut out = Vec::with_capacity(comps.len());
+    for (k, &c) in comps.iter().enumerate() {
+        tree(k, comps.len());
+        let cache = CellFields::new(model, c, rank, log2_res);
+        out.extend(export::trees_with(&[c], rank, &opts, |_| {
+            |i: Dir, o: Dir| cache.eval(i, o)
+        })?);
+    }
+    tree(comps.len(), comps.len());
+    Ok(out)
 }
 
 /// As [`tensor_trees`] without the incident-cell cache: every evaluation goes through
@@ -283,7 +294,19 @@ pub fn tensor_tree_xml(
     prune: Prune,
     meta: &Metadata,
 ) -> Result<XmlBsdf, OutputError> {
-    let trees = tensor_trees(model, rank, log2_res, prune)?;
+    tensor_tree_xml_reporting(model, rank, log2_res, prune, meta, &|_, _| {})
+}
+
+/// As [`tensor_tree_xml`], reporting each component's tree as [`tensor_trees_reporting`].
+pub fn tensor_tree_xml_reporting(
+    model: &WardModel,
+    rank: u32,
+    log2_res: u32,
+    prune: Prune,
+    meta: &Metadata,
+    tree: &dyn Fn(usize, usize),
+) -> Result<XmlBsdf, OutputError> {
+    let trees = tensor_trees_reporting(model, rank, log2_res, prune, tree)?;
     Ok(export::trees_xml(meta, trees)?)
 }
 
