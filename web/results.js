@@ -151,8 +151,20 @@ function cell(v, fmt = fmtValue) {
   return v === null || v === undefined ? "\u2013" : fmt(v);
 }
 
-/** The comparison's candidates (a compare job's summary) as one table, most accurate first. */
-function candidatesTable(c, kept) {
+/** A candidate's model file as a download from its job's report, when the job kept it. */
+function candidateFile(r, job, files) {
+  if (!r.file || !job) return "\u2013";
+  const f = files.find((x) => x.name === r.file);
+  if (!f) return "\u2013";
+  const base = r.file.replace(/^models\//, "");
+  return h("a", { href: f.url, download: base, class: "candidate-file", "data-label": r.label }, `${base} (${fmtBytes(f.bytes)})`);
+}
+
+/**
+ * The comparison's candidates (a compare job's summary) as one table, most accurate first;
+ * `files` is the job's report index, for the candidates' model files.
+ */
+function candidatesTable(c, kept, job, files = []) {
   const { out: verdict, best } = verdicts(c, kept);
   const list = [...(c.candidates ?? [])].sort(
     (a, b) => (a.error?.rel_rms ?? Infinity) - (b.error?.rel_rms ?? Infinity),
@@ -168,6 +180,7 @@ function candidatesTable(c, kept) {
     ["Storage", (r) => cell(r.bytes, fmtBytes)],
     ["Time", (r) => cell(r.seconds, fmtDuration)],
     ["Verdict", (r) => (verdict.get(r.label) ?? []).join("; ")],
+    ["Model file", (r) => candidateFile(r, job, files)],
   ];
   const keptRow = (c.candidates ?? []).find((r) => r.label === kept);
   const far = best && keptRow && best !== keptRow && keptRow.error?.rel_rms > FAR_LESS_ACCURATE * best.error.rel_rms;
@@ -221,9 +234,11 @@ async function showReport(m, links) {
         ]
       : null,
   );
-  for (const f of report.files) {
+  // The candidates' model files are in the candidate table, each on its row.
+  for (const f of report.files.filter((x) => !x.name.startsWith("models/"))) {
     links.push(h("li", {}, h("a", { href: f.url, download: f.name, class: "report-file" }, `report: ${f.name}`), ` (${fmtBytes(f.bytes)})`));
   }
+  return report;
 }
 
 async function open(id) {
@@ -276,8 +291,11 @@ async function open(id) {
   fill(dl, items, h("li", { id: "pabopto-pending" }, "pab-opto files: loading\u2026"));
   head.focus();
   const links = [];
-  await showReport(m, links);
+  const report = await showReport(m, links);
   if (openId !== id) return;
+  if (isCompare && report) {
+    fill($("#model-wide"), candidatesTable(m.summary, m.metrics?.xml_candidate, m.provenance?.job, report.files));
+  }
   // The scan's measurement files, as `goniod export` writes them.
   for (const s of scansOf(m)) {
     try {

@@ -1,7 +1,9 @@
 //! The operator console in a real browser: runs `tests/browser/console.test.mjs` (node,
 //! playwright-core, Debian's headless Chromium) against a real `goniod serve` with the simulated
 //! pgII, so `cargo test` covers the page end to end: a scan started from the form and followed
-//! to done, a Walter job, its result and XML download, a rejected plan, a lost device, axe-core
+//! to done, a Walter job, its result and XML download, a comparison with its verdicts, the
+//! kept-XML notice and every candidate's model file as a download, the model of a relatively
+//! calibrated (imported raw) scan in relative units, a rejected plan, a lost device, axe-core
 //! and console errors. Screenshots of every step land in `target/screenshots/`.
 //!
 //! Needs `node`, `tests/browser/node_modules` (`npm ci --prefix tests/browser`) and
@@ -9,6 +11,7 @@
 //! `REQUIRE_BROWSER=1` (set by `.ci/run`), which turns a missing prerequisite into a failure.
 
 use crate::common;
+use crate::raw_support;
 
 use common::Daemon;
 use std::io::Read;
@@ -90,9 +93,29 @@ fn console_end_to_end_in_chromium() {
         ));
     }
 
+    // A raw Mountain export imported with `--relative` before the daemon starts (scan 1): the
+    // page must say "relative units" for the model made from it.
+    let dir = common::tempdir();
+    let raw = raw_support::write_raw(
+        dir.path(),
+        "paper.txt",
+        &raw_support::walter_paper(),
+        30.0,
+        &raw_support::Sampling::coarse(),
+        41,
+        None,
+    );
+    let o = Command::new(common::goniod_bin())
+        .current_dir(dir.path())
+        .arg("import")
+        .arg(&raw.path)
+        .args(["--material", "relative paper", "--relative"])
+        .output()
+        .expect("run goniod import");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     // With a token, so the page's token handling is part of the run.
     const TOKEN: &str = "console-test-token";
-    let mut daemon = Daemon::start(&[("GONIOD_API__TOKEN", TOKEN)]);
+    let mut daemon = Daemon::start_in(dir, &[("GONIOD_API__TOKEN", TOKEN)]);
     let shots = root.join("target").join("screenshots");
     // Only this run's screenshots, so the count below means something.
     if let Ok(d) = std::fs::read_dir(&shots) {
@@ -111,6 +134,7 @@ fn console_end_to_end_in_chromium() {
         .env("SCREENSHOT_DIR", &shots)
         .env("CHROMIUM", &chromium)
         .env("GONIOD_TOKEN", TOKEN)
+        .env("GONIOD_RELATIVE_SCAN", "1")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()

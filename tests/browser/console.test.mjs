@@ -7,6 +7,8 @@
 //   CHROMIUM         the browser (default /usr/bin/chromium)
 //   GONIOD_TOKEN     the daemon's [api] token, if it has one: the test first shows that an
 //                    action without it is refused with a clear message, then enters it
+//   GONIOD_RELATIVE_SCAN  a scan imported with `--relative` (raw detector values), whose model
+//                    the Results view must show in relative units (its step is skipped without)
 // By hand: `node tests/browser/console.test.mjs` with the same variables.
 //
 // Every step checks the page at 1280x800, runs axe-core on the visible panel (no serious or
@@ -31,6 +33,7 @@ const SHOTS = process.env.SCREENSHOT_DIR ?? resolve(here, "../../target/screensh
 const CHROMIUM = process.env.CHROMIUM ?? "/usr/bin/chromium";
 const VIEWPORT = { width: 1280, height: 800 };
 const TOKEN = process.env.GONIOD_TOKEN ?? "";
+const RELATIVE_SCAN = Number(process.env.GONIOD_RELATIVE_SCAN ?? 0);
 
 // A scan the simulator measures in seconds at GONIOD_DEVICE__SPEED=1000, and a quick fit.
 const WALTER_OPTIONS = '{"restarts": 2, "ttree-res": 4}';
@@ -417,7 +420,10 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
         console.log("# compare step not run: this daemon has no /api/jobs/{id}/report");
         return;
       }
-      const row = await runJob(scanId, "compare", '{"quick": true}');
+      // The Walter parameters (a JSON candidate) against the one XML candidate, a coarse
+      // Ward tree: the XML the job keeps is far less accurate on this Walter material.
+      const row = await runJob(scanId, "compare", '{"quick": true, "candidates": "walter-params,ward-tt3-g4"}');
+      const jobId = Number((await row.getAttribute("id")).replace("job-", ""));
       await row.getByRole("button", { name: /Open model/ }).click();
       await page.locator("#h-model", { hasText: "comparison" }).waitFor();
       const rows = page.locator("#candidates tbody tr");
@@ -439,11 +445,57 @@ test("operator console end to end", { timeout: 240_000 }, async (t) => {
       assert.ok((await imgs.count()) >= 3, "the comparison's charts");
       await page.locator("a.report-file").first().waitFor();
       assert.ok((await page.locator("a.report-file").count()) >= 3, "report files to download");
+
+      // The kept-XML notice: shown exactly when the kept XML is more than twice as far off as
+      // the most accurate candidate, which the report itself says is the case here.
+      const report = await (await fetch(`${BASE}/api/jobs/${jobId}/report`)).json();
+      const cands = report.comparison.candidates;
+      const model = await (await fetch(`${BASE}/api/models/${report.model}`)).json();
+      const kept = cands.find((c) => c.label === model.metrics.xml_candidate);
+      const best = cands.reduce((a, c) => (c.error.rel_rms < a.error.rel_rms ? c : a));
+      assert.ok(kept && best.label === "walter-params", `kept ${kept?.label}, best ${best.label}`);
+      assert.ok(kept.error.rel_rms > 2 * best.error.rel_rms, `kept ${kept.error.rel_rms} vs best ${best.error.rel_rms}`);
+      const notice = page.locator("#kept-notice");
+      await notice.waitFor();
+      assert.match(await notice.innerText(), new RegExp(`keeps ${kept.label}.*${best.label} is far more accurate`, "s"));
+
+      // Every candidate's model file downloads from its row: the XML tree and the JSON parameters.
+      const links = page.locator("#candidates a.candidate-file");
+      await links.first().waitFor();
+      assert.equal(await links.count(), cands.length, "one model file per candidate");
+      for (const c of cands) {
+        const link = page.locator(`#candidates a.candidate-file[data-label="${c.label}"]`);
+        const [dl] = await Promise.all([page.waitForEvent("download"), link.click()]);
+        const name = c.file.replace(/^models\//, "");
+        assert.equal(dl.suggestedFilename(), name);
+        const path = join(downloads, name);
+        await dl.saveAs(path);
+        const text = readFileSync(path, "utf8");
+        if (name.endsWith(".xml")) assert.match(text, /<WindowElement/, `${name} is an LBNL XML`);
+        else assert.ok(typeof JSON.parse(text) === "object", `${name} is JSON`);
+      }
       assert.doesNotMatch(await page.locator("#model-detail").innerText(), /\[object |undefined|NaN/);
       await screenshot("results-compare");
       await fits("results, compare");
       await axe("results panel, comparison");
       noProblems("compare");
+    });
+
+    await step("a model of a relatively calibrated scan says relative units", async () => {
+      if (!RELATIVE_SCAN) {
+        console.log("# relative-units step not run: GONIOD_RELATIVE_SCAN is not set");
+        return;
+      }
+      const row = await runJob(RELATIVE_SCAN, "walter", WALTER_OPTIONS);
+      await row.getByRole("button", { name: /Open model/ }).click();
+      await page.locator("#h-model", { hasText: `scan ${RELATIVE_SCAN}` }).waitFor();
+      const facts = page.locator("#model-params table.kv").first();
+      const values = facts.locator("tr", { has: page.locator("th", { hasText: "Values in" }) });
+      assert.match(await values.innerText(), /relative units \(raw detector signal, not calibrated to 1\/sr\)/);
+      assert.match(await page.locator("#relative-notice").innerText(), /relative units/);
+      await screenshot("results-relative");
+      await axe("results panel, relative units");
+      noProblems("relative units");
     });
 
     await step("pause, resume and abort a second scan; the interruptions log records them", async () => {
