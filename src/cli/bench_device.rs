@@ -256,12 +256,17 @@ pub fn run(args: Args) -> Result<()> {
         .build()
         .context("cannot start the async runtime")?;
     let mut rows = Vec::new();
-    for &baud in &args.baud {
+    let n = args.baud.len() as u64;
+    let mut bar = super::progress::Progress::count("bench device", n, "lines");
+    for (k, &baud) in args.baud.iter().enumerate() {
+        bar.set_count(k as u64, n, &format!("{baud} baud for {} s", args.seconds));
         let row = rt
             .block_on(measure(&args, &exe, baud))
             .with_context(|| format!("benchmark at {baud} baud"))?;
         rows.push(row);
+        bar.set_count(k as u64 + 1, n, "");
     }
+    bar.finish();
     let t = table(&rows, !args.no_crc);
     print!("{t}");
     if let Some(p) = &args.write_docs {

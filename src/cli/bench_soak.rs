@@ -162,7 +162,9 @@ pub fn run(a: Args) -> Result<()> {
     let c = reqwest::Client::builder()
         .timeout(Duration::from_secs(30))
         .build()?;
+    let mut bar = super::progress::Progress::count("bench soak", a.cycles as u64, "cycles");
     for cycle in 0..a.cycles {
+        bar.set_count(cycle as u64, a.cycles as u64, "");
         let d = match daemon.take() {
             Some(d) => d,
             None => start_daemon_with(&dir, a.speed, &env)?,
@@ -229,8 +231,10 @@ pub fn run(a: Args) -> Result<()> {
                 daemon = Some(d);
             }
         }
-        eprintln!("cycle {cycle}: {tally:?}");
+        bar.note(&format!("cycle {cycle}: {tally:?}"));
+        bar.set_count(cycle as u64 + 1, a.cycles as u64, "");
     }
+    bar.finish();
     // Let everything finish: resume, submit what is left, wait for the fits.
     let d = match daemon.take() {
         Some(d) => d,

@@ -386,7 +386,10 @@ pub fn run(args: Args) -> Result<()> {
         ..FitOptions::default()
     };
     let mut rows = Vec::new();
-    for &n in &args.sizes {
+    let mut bar =
+        super::progress::Progress::count("bench walter", args.sizes.len() as u64, "sizes");
+    for (k, &n) in args.sizes.iter().enumerate() {
+        bar.set_count(k as u64, args.sizes.len() as u64, &format!("fitting {n} samples"));
         let s = scan_of_size(n, args.seed);
         let t0 = Instant::now();
         let f = fit_weighted(&s.sets, &s.weights, &opts)?;
@@ -397,10 +400,10 @@ pub fn run(args: Args) -> Result<()> {
             .iter()
             .map(|d| d.reflection.evals + d.transmission.evals)
             .sum();
-        eprintln!(
+        bar.note(&format!(
             "goniod: {} samples, {seconds:.2} s, objective {:.9e}, rel_rms vs truth {:.5}, converged {}, {evals} evaluations",
             f.fit.samples, f.fit.objective, sc.rel_rms, f.fit.converged
-        );
+        ));
         let mut row = Row {
             n: f.fit.samples,
             seconds,
@@ -412,6 +415,7 @@ pub fn run(args: Args) -> Result<()> {
             e2e: None,
         };
         if have_peer && n <= args.scipy_max {
+            bar.set_count(k as u64, args.sizes.len() as u64, &format!("scipy peer, {n} samples"));
             let data = write_exchange(&args.work_dir, &s)?;
             let prep = Prepared::new(&s.sets, &s.weights, &opts)?;
             let t = truth();
@@ -448,12 +452,12 @@ pub fn run(args: Args) -> Result<()> {
             let prel = score(&truth_m, &peer_model, &incident(), 32)
                 .map(|s| s.rel_rms)
                 .unwrap_or(f64::NAN);
-            eprintln!(
+            bar.note(&format!(
                 "scipy:  {:.2} s, objective {:.9e}, rel_rms vs truth {prel:.5}, {} evaluations; check objective goniod {check:.12e} rel diff {check_rel:.1e}",
                 num("seconds"),
                 num("objective"),
                 v["nfev"]
-            );
+            ));
             row.peer = Some(Peer {
                 seconds: num("seconds"),
                 objective: num("objective"),
@@ -463,13 +467,16 @@ pub fn run(args: Args) -> Result<()> {
             });
         }
         if !args.no_e2e {
+            bar.set_count(k as u64, args.sizes.len() as u64, &format!("end to end, {n} samples"));
             let d = &f.details[0];
             let starts = (&d.reflection.starts[..], &d.transmission.starts[..]);
             let peer = (have_peer && n <= args.scipy_max).then_some((python.as_path(), starts));
             row.e2e = Some(end_to_end(&args, &s, peer)?);
         }
         rows.push(row);
+        bar.set_count(k as u64 + 1, args.sizes.len() as u64, "");
     }
+    bar.finish();
     let table = markdown(&rows, &args);
     println!("{table}");
     if let Some(docs) = &args.docs {

@@ -442,7 +442,10 @@ pub fn run(args: Args) -> Result<()> {
             let measured: Vec<Dir> = c.measured.iter().map(|a| a.dir()).collect();
             let unmeasured: Vec<Dir> = c.unmeasured.iter().map(|a| a.dir()).collect();
             let mut out = serde_json::Map::new();
-            for f in &files {
+            let n = files.len() as u64;
+            let mut bar = super::progress::Progress::count("bench ward score", n, "files");
+            for (k, f) in files.iter().enumerate() {
+                bar.set_count(k as u64, n, &f.display().to_string());
                 let text = std::fs::read_to_string(f)
                     .with_context(|| format!("cannot read {}", f.display()))?;
                 let model = xml::read(&text, &f.display().to_string())?;
@@ -466,6 +469,8 @@ pub fn run(args: Args) -> Result<()> {
                     }),
                 );
             }
+            bar.set_count(n, n, "");
+            bar.finish();
             println!("{}", serde_json::to_string_pretty(&out)?);
             Ok(())
         }

@@ -1,4 +1,6 @@
-//! Progress of long commands (`scan run`, `compare`, `stability`, `results`) on stderr.
+//! Progress of long commands (`scan run`, `compare`, `stability`, `results`, and the long
+//! benchmarks `bench walter`, `bench ward battery`/`score`, `bench device`, `bench soak`) on
+//! stderr.
 //!
 //! On a terminal it is an indicatif bar with the count or percentage, the rate and the ETA,
 //! redrawn in place. In a log (stderr not a terminal) it is a plain line at most every
@@ -188,6 +190,15 @@ impl Progress {
                 );
                 self.plain(p, line, done >= total);
             }
+        }
+    }
+
+    /// A line of results or diagnostics on stderr, printed above the bar on a terminal (so
+    /// the bar is not torn) and as it is in a log; `--quiet` does not silence it.
+    pub fn note(&self, line: &str) {
+        match &self.sink {
+            Sink::Bar(b) => b.println(line),
+            _ => eprintln!("{line}"),
         }
     }
 

@@ -121,7 +121,10 @@ pub fn run(args: Args) -> Result<()> {
     };
     let exe = std::env::current_exe().context("cannot find the goniod executable")?;
     let mut rows = Vec::new();
-    for name in &names {
+    let n_cases = names.len() as u64;
+    let mut bar = crate::cli::progress::Progress::count("bench ward battery", n_cases, "cases");
+    for (k, name) in names.iter().enumerate() {
+        bar.set_count(k as u64, n_cases, name);
         let c = case(name, None)?;
         let d = args.dir.join(name);
         let files_dir = d.join("files");
@@ -135,7 +138,7 @@ pub fn run(args: Args) -> Result<()> {
         } else {
             3
         };
-        eprintln!("{name}: {} files, {samples} samples", files.len());
+        bar.note(&format!("{name}: {} files, {samples} samples", files.len()));
 
         let goniod_xml = d.join("goniod.xml");
         let summary = d.join("goniod_summary.json");
@@ -200,9 +203,11 @@ pub fn run(args: Args) -> Result<()> {
             floor,
             stages,
         };
-        eprintln!("{}", table_line(&row));
+        bar.note(&table_line(&row));
         rows.push(row);
+        bar.set_count(k as u64 + 1, n_cases, "");
     }
+    bar.finish();
     std::fs::create_dir_all(&args.dir)
         .with_context(|| format!("cannot create {}", args.dir.display()))?;
     let json = args.dir.join("battery.json");
