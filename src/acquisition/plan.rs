@@ -94,12 +94,18 @@ impl<'de> Deserialize<'de> for IncidentSpec {
                 )
             }
 
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, seq: A) -> Result<Self::Value, A::Error> {
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                seq: A,
+            ) -> Result<Self::Value, A::Error> {
                 Vec::<Angles>::deserialize(serde::de::value::SeqAccessDeserializer::new(seq))
                     .map(IncidentSpec::List)
             }
 
-            fn visit_map<A: serde::de::MapAccess<'de>>(self, map: A) -> Result<Self::Value, A::Error> {
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                map: A,
+            ) -> Result<Self::Value, A::Error> {
                 IncidentGrid::deserialize(serde::de::value::MapAccessDeserializer::new(map))
                     .map(IncidentSpec::Grid)
             }
@@ -287,8 +293,9 @@ pub enum PlanError {
         origin: String,
         /// As for JSON; TOML's own message adds the line and column.
         field: Option<String>,
+        /// Boxed: TOML's error carries the source text and is large.
         #[source]
-        source: toml::de::Error,
+        source: Box<toml::de::Error>,
     },
 }
 
@@ -344,13 +351,12 @@ impl ScanPlan {
         match format {
             PlanFormat::Json => {
                 let mut de = serde_json::Deserializer::from_str(text);
-                let plan: ScanPlan = serde_path_to_error::deserialize(&mut de).map_err(|e| {
-                    PlanError::Json {
+                let plan: ScanPlan =
+                    serde_path_to_error::deserialize(&mut de).map_err(|e| PlanError::Json {
                         origin: origin.clone(),
                         field: field_path(e.path()),
                         source: e.into_inner(),
-                    }
-                })?;
+                    })?;
                 // Trailing text after the plan is as wrong as in serde_json::from_str.
                 de.end().map_err(|source| PlanError::Json {
                     origin,
@@ -363,12 +369,12 @@ impl ScanPlan {
                 let de = toml::Deserializer::parse(text).map_err(|source| PlanError::Toml {
                     origin: origin.clone(),
                     field: None,
-                    source,
+                    source: Box::new(source),
                 })?;
                 serde_path_to_error::deserialize(de).map_err(|e| PlanError::Toml {
                     origin,
                     field: field_path(e.path()),
-                    source: e.into_inner(),
+                    source: Box::new(e.into_inner()),
                 })
             }
         }
@@ -452,7 +458,11 @@ integration_ms = 2.0
             let text = format!(r#"{{"incident": {incident}, {base}}}"#);
             let e = ScanPlan::parse(&text, PlanFormat::Json, "p.json").unwrap_err();
             assert_eq!(e.field(), Some(want), "{incident}: {e}");
-            assert!(e.to_string().starts_with(&format!("p.json: not a valid JSON scan plan: {want}: ")), "{e}");
+            assert!(
+                e.to_string()
+                    .starts_with(&format!("p.json: not a valid JSON scan plan: {want}: ")),
+                "{e}"
+            );
         }
         let e = ScanPlan::parse(
             &format!(r#"{{"incident": [{{"theta": 0, "phi": 0}}], {base}}} x"#),
@@ -474,8 +484,12 @@ integration_ms = 2.0
         let grid = format!("{head}[incident]\ntheta = [0.0, \"x\"]\nphi = [0.0]\n");
         let e = ScanPlan::parse(&grid, PlanFormat::Toml, "p.toml").unwrap_err();
         assert_eq!(e.field(), Some("incident.theta[1]"), "{e}");
-        let e = ScanPlan::parse(&format!("{head}[detector]\nrange = \"high\"\n"), PlanFormat::Toml, "p.toml")
-            .unwrap_err();
+        let e = ScanPlan::parse(
+            &format!("{head}[detector]\nrange = \"high\"\n"),
+            PlanFormat::Toml,
+            "p.toml",
+        )
+        .unwrap_err();
         assert_eq!(e.field(), Some("detector.range"), "{e}");
     }
 

@@ -133,7 +133,10 @@ pub async fn file(
                 (header::CONTENT_TYPE, ct),
                 (
                     header::CONTENT_DISPOSITION,
-                    format!("attachment; filename=\"{}\"", base.replace(['"', '\\'], "_")),
+                    format!(
+                        "attachment; filename=\"{}\"",
+                        base.replace(['"', '\\'], "_")
+                    ),
                 ),
             ],
             body,

@@ -389,7 +389,11 @@ pub fn run(args: Args) -> Result<()> {
     let mut bar =
         super::progress::Progress::count("bench walter", args.sizes.len() as u64, "sizes");
     for (k, &n) in args.sizes.iter().enumerate() {
-        bar.set_count(k as u64, args.sizes.len() as u64, &format!("fitting {n} samples"));
+        bar.set_count(
+            k as u64,
+            args.sizes.len() as u64,
+            &format!("fitting {n} samples"),
+        );
         let s = scan_of_size(n, args.seed);
         let t0 = Instant::now();
         let f = fit_weighted(&s.sets, &s.weights, &opts)?;
@@ -415,7 +419,11 @@ pub fn run(args: Args) -> Result<()> {
             e2e: None,
         };
         if have_peer && n <= args.scipy_max {
-            bar.set_count(k as u64, args.sizes.len() as u64, &format!("scipy peer, {n} samples"));
+            bar.set_count(
+                k as u64,
+                args.sizes.len() as u64,
+                &format!("scipy peer, {n} samples"),
+            );
             let data = write_exchange(&args.work_dir, &s)?;
             let prep = Prepared::new(&s.sets, &s.weights, &opts)?;
             let t = truth();
@@ -467,7 +475,11 @@ pub fn run(args: Args) -> Result<()> {
             });
         }
         if !args.no_e2e {
-            bar.set_count(k as u64, args.sizes.len() as u64, &format!("end to end, {n} samples"));
+            bar.set_count(
+                k as u64,
+                args.sizes.len() as u64,
+                &format!("end to end, {n} samples"),
+            );
             let d = &f.details[0];
             let starts = (&d.reflection.starts[..], &d.transmission.starts[..]);
             let peer = (have_peer && n <= args.scipy_max).then_some((python.as_path(), starts));

@@ -195,11 +195,8 @@ pub fn run(a: Args) -> Result<()> {
     let side = |ext: &str| PathBuf::from(format!("{}.{ext}", a.out.display()));
     std::fs::write(side("choice.md"), &text)
         .with_context(|| format!("cannot write {}", side("choice.md").display()))?;
-    std::fs::write(
-        side("choice.json"),
-        super::report_json(&choice)?,
-    )
-    .with_context(|| format!("cannot write {}", side("choice.json").display()))?;
+    std::fs::write(side("choice.json"), super::report_json(&choice)?)
+        .with_context(|| format!("cannot write {}", side("choice.json").display()))?;
     match (&choice.chosen, &choice.failure) {
         (Some(label), _) => {
             let r = c

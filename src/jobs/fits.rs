@@ -411,11 +411,7 @@ pub struct FitRunner {
 }
 
 impl FitRunner {
-    fn walter(
-        &self,
-        input: &JobInput,
-        progress: &Progress<'_>,
-    ) -> Result<NewModel, JobError> {
+    fn walter(&self, input: &JobInput, progress: &Progress<'_>) -> Result<NewModel, JobError> {
         let opts: WalterJobOptions = job_options(input)?;
         let started = Instant::now();
         progress(0.0, "preparing", "");
@@ -458,7 +454,11 @@ impl FitRunner {
         }
         .with_units(&input.units);
         let xml = walter_tree_xml(&model, opts.ttree_res.unwrap_or(6), &meta, &|k, n| {
-            progress(0.7 + 0.28 * k as f64 / n.max(1) as f64, "tree", &format!("{k} of {n} components"))
+            progress(
+                0.7 + 0.28 * k as f64 / n.max(1) as f64,
+                "tree",
+                &format!("{k} of {n} components"),
+            )
         })
         .map_err(|e| JobError::permanent(e.to_string()))?;
         let summary = serde_json::json!({
@@ -486,11 +486,7 @@ impl FitRunner {
 }
 
 impl FitRunner {
-    fn ward(
-        &self,
-        input: &JobInput,
-        progress: &Progress<'_>,
-    ) -> Result<NewModel, JobError> {
+    fn ward(&self, input: &JobInput, progress: &Progress<'_>) -> Result<NewModel, JobError> {
         use crate::fit::ward::{self, output, WardOptions};
         let opts: WardJobOptions = job_options(input)?;
         let plan = opts
@@ -504,20 +500,19 @@ impl FitRunner {
         // Lobes and transport of each component in turn take the first 40 % (lobes three
         // quarters of a component's share), the tree the rest: it is the slow part at rank 4
         // (`docs/benchmarks.md`, Ward route).
-        let (model, report) =
-            ward::fit_reporting(&input.sets, &wopts, &|stage, (c, n_c), k, n| {
-                let within = match stage {
-                    "lobes" => 0.75 * k as f64 / n.max(1) as f64,
-                    _ => 0.75,
-                };
-                let f = 0.4 * (c as f64 + within) / n_c.max(1) as f64;
-                let detail = match stage {
-                    "lobes" => format!("{k} of {n} incidences, component {} of {n_c}", c + 1),
-                    _ => format!("component {} of {n_c}", c + 1),
-                };
-                progress(f, stage, &detail)
-            })
-            .map_err(|e| JobError::permanent(format!("Ward route: {e}")))?;
+        let (model, report) = ward::fit_reporting(&input.sets, &wopts, &|stage, (c, n_c), k, n| {
+            let within = match stage {
+                "lobes" => 0.75 * k as f64 / n.max(1) as f64,
+                _ => 0.75,
+            };
+            let f = 0.4 * (c as f64 + within) / n_c.max(1) as f64;
+            let detail = match stage {
+                "lobes" => format!("{k} of {n} incidences, component {} of {n_c}", c + 1),
+                _ => format!("component {} of {n_c}", c + 1),
+            };
+            progress(f, stage, &detail)
+        })
+        .map_err(|e| JobError::permanent(format!("Ward route: {e}")))?;
         let rank = plan.rank.unwrap_or_else(|| output::auto_rank(&model));
         let (resolution, note) = match plan.resolution {
             Some(n) => (n, format!("resolution {n} (given)")),
@@ -590,11 +585,7 @@ impl FitRunner {
     /// accurate XML candidate (`/api/models/{id}/xml`), `candidates.json` as its summary, and
     /// the report files (tables, charts and every candidate's model file under `models/`) for
     /// `GET /api/jobs/{id}/report/{file}` (migration 0004 moves them to `report_files`).
-    fn compare(
-        &self,
-        input: &JobInput,
-        progress: &Progress<'_>,
-    ) -> Result<NewModel, JobError> {
+    fn compare(&self, input: &JobInput, progress: &Progress<'_>) -> Result<NewModel, JobError> {
         use crate::fit::compare::{self, map, Input};
         let opts: CompareJobOptions = job_options(input)?;
         let plan = opts
@@ -680,20 +671,22 @@ fn walter_tree_xml(
     let mut trees = Vec::with_capacity(comps.len());
     for (k, &c) in comps.iter().enumerate() {
         tree(k, comps.len());
-        trees.extend(export::trees_sampled(&[c], 3, &opts, Sampling::Radiance, |_| {
-            |i: crate::bsdf::Dir, o: crate::bsdf::Dir| model.eval(i, o)
-        })?);
+        trees.extend(export::trees_sampled(
+            &[c],
+            3,
+            &opts,
+            Sampling::Radiance,
+            |_| |i: crate::bsdf::Dir, o: crate::bsdf::Dir| model.eval(i, o),
+        )?);
     }
     tree(comps.len(), comps.len());
-    Ok(crate::formats::xml::to_string(&export::trees_xml(meta, trees)?))
+    Ok(crate::formats::xml::to_string(&export::trees_xml(
+        meta, trees,
+    )?))
 }
 
 impl JobRunner for FitRunner {
-    fn compute(
-        &self,
-        input: &JobInput,
-        progress: &Progress<'_>,
-    ) -> Result<NewModel, JobError> {
+    fn compute(&self, input: &JobInput, progress: &Progress<'_>) -> Result<NewModel, JobError> {
         match input.job.kind.as_str() {
             "walter" => self.walter(input, progress),
             "ward" => self.ward(input, progress),
@@ -785,10 +778,25 @@ mod tests {
     #[test]
     fn walter_and_ward_jobs_report_their_stages_in_order() {
         let seen = run_recorded("walter", serde_json::json!({"restarts": 1, "ttree_res": 3}));
-        assert_eq!(stages_in_order(&seen), ["preparing", "fitting", "tree"], "{seen:?}");
+        assert_eq!(
+            stages_in_order(&seen),
+            ["preparing", "fitting", "tree"],
+            "{seen:?}"
+        );
         // The tree counts its components: front reflection and transmission.
-        let tree: Vec<&str> = seen.iter().filter(|s| s.1 == "tree").map(|s| s.2.as_str()).collect();
-        assert_eq!(tree, ["0 of 2 components", "1 of 2 components", "2 of 2 components"]);
+        let tree: Vec<&str> = seen
+            .iter()
+            .filter(|s| s.1 == "tree")
+            .map(|s| s.2.as_str())
+            .collect();
+        assert_eq!(
+            tree,
+            [
+                "0 of 2 components",
+                "1 of 2 components",
+                "2 of 2 components"
+            ]
+        );
 
         let seen = run_recorded("ward", serde_json::json!({"rank": 3, "resolution": 3}));
         // Reflection, then transmission: each component's lobes and transport, then the trees.
@@ -798,7 +806,11 @@ mod tests {
             "{seen:?}"
         );
         // The lobes count the component's measured sets up, one report each (and one at 0).
-        let lobes: Vec<&str> = seen.iter().filter(|s| s.1 == "lobes").map(|s| s.2.as_str()).collect();
+        let lobes: Vec<&str> = seen
+            .iter()
+            .filter(|s| s.1 == "lobes")
+            .map(|s| s.2.as_str())
+            .collect();
         assert_eq!(
             lobes[..5],
             [

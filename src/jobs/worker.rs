@@ -409,7 +409,11 @@ async fn record_stages(
             detail: (!r.detail.is_empty()).then_some(r.detail),
             seconds: (since.elapsed().as_secs_f64() * 10.0).round() / 10.0,
         };
-        if let Err(e) = queue.store().set_job_stage(id, &owner, r.fraction, &stage).await {
+        if let Err(e) = queue
+            .store()
+            .set_job_stage(id, &owner, r.fraction, &stage)
+            .await
+        {
             tracing::warn!(job = id, error = %e, "recording the job's progress failed");
         }
         publish(&queue, &events, id).await;

@@ -43,7 +43,7 @@ fn a_compare_job_shows_its_stages_and_serves_its_model_files() {
         }
 
         // Four incidences, so the comparison also leaves the two interior ones out in turn.
-    let plan = json!({"incident": {"theta": [0, 20, 40, 60], "phi": [0]},
+        let plan = json!({"incident": {"theta": [0, 20, 40, 60], "phi": [0]},
             "hemispheres": ["reflection", "transmission"], "path_spacing_deg": 6, "step_deg": 0.5});
         let r = c
             .post(d.url("/api/scans"))
@@ -158,7 +158,11 @@ fn a_compare_job_shows_its_stages_and_serves_its_model_files() {
             );
             let ct = r.headers()["content-type"].to_str().unwrap().to_string();
             let body = r.bytes().await.unwrap();
-            assert_eq!(body.len() as i64, entry["bytes"].as_i64().unwrap(), "{file}");
+            assert_eq!(
+                body.len() as i64,
+                entry["bytes"].as_i64().unwrap(),
+                "{file}"
+            );
             let text = std::str::from_utf8(&body).unwrap();
             if file.ends_with(".xml") {
                 assert_eq!(ct, "application/xml", "{file}");

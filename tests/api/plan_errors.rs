@@ -29,7 +29,11 @@ fn plan_check(path: &std::path::Path) -> String {
         .arg(path)
         .output()
         .unwrap();
-    assert!(!o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
+    assert!(
+        !o.status.success(),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
@@ -39,14 +43,23 @@ fn plan_check_names_the_leaf_in_toml_and_json() {
     let p = dir.path().join("list.toml");
     std::fs::write(&p, toml_list()).unwrap();
     let err = plan_check(&p);
-    assert!(err.contains("list.toml: not a valid TOML scan plan: incident[2].theta: "), "{err}");
-    assert!(err.contains("line 11") && err.contains("\"steep\""), "{err}");
+    assert!(
+        err.contains("list.toml: not a valid TOML scan plan: incident[2].theta: "),
+        "{err}"
+    );
+    assert!(
+        err.contains("line 11") && err.contains("\"steep\""),
+        "{err}"
+    );
     // Printed once.
     assert_eq!(err.matches("incident[2].theta").count(), 1, "{err}");
 
     let p = dir.path().join("grid.toml");
-    std::fs::write(&p, format!("{HEAD}[incident]\ntheta = [0.0, 30.0]\nphi = [0.0, \"east\"]\n"))
-        .unwrap();
+    std::fs::write(
+        &p,
+        format!("{HEAD}[incident]\ntheta = [0.0, 30.0]\nphi = [0.0, \"east\"]\n"),
+    )
+    .unwrap();
     assert!(plan_check(&p).contains("incident.phi[1]: "));
 
     let p = dir.path().join("list.json");
@@ -54,7 +67,10 @@ fn plan_check_names_the_leaf_in_toml_and_json() {
         {"theta": "steep", "phi": 0}]));
     std::fs::write(&p, plan.to_string()).unwrap();
     let err = plan_check(&p);
-    assert!(err.contains("list.json: not a valid JSON scan plan: incident[2].theta: "), "{err}");
+    assert!(
+        err.contains("list.json: not a valid JSON scan plan: incident[2].theta: "),
+        "{err}"
+    );
 }
 
 #[test]

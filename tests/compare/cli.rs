@@ -147,7 +147,10 @@ fn compare_choose_and_suggest_from_files() {
         &std::fs::read_to_string(tmp.path().join("chosen.json.choice.json")).unwrap(),
     )
     .unwrap();
-    assert!(choice["rows"].as_array().is_some_and(|r| !r.is_empty()), "{choice}");
+    assert!(
+        choice["rows"].as_array().is_some_and(|r| !r.is_empty()),
+        "{choice}"
+    );
     assert_for_people(&choice);
 
     // An impossible scene: non-zero exit naming the requirement and the margin.
