@@ -197,3 +197,49 @@ impl Drop for Daemon {
         let _ = self.child.wait();
     }
 }
+
+/// Asserts that a JSON text prints its numbers for people, as `report::numbers::tidy_json`
+/// leaves them: no number outside a string has more than nine significant digits (angles at
+/// 0.001 degree have fewer). Read from the text itself, because parsing it back with
+/// serde_json may move a number by one unit in the last place.
+pub fn assert_numbers_for_people(json: &str) {
+    let mut in_string = false;
+    let mut escaped = false;
+    let mut token = String::new();
+    let check = |t: &str| {
+        let mantissa = t.split(['e', 'E']).next().unwrap_or("");
+        if !mantissa.contains('.') {
+            return; // integers are exact
+        }
+        let digits: String = mantissa.chars().filter(|c| c.is_ascii_digit()).collect();
+        let significant = digits.trim_start_matches('0').trim_end_matches('0');
+        assert!(
+            significant.len() <= 9,
+            "{t} has {} significant digits in {json}",
+            significant.len()
+        );
+    };
+    for c in json.chars() {
+        if in_string {
+            match (escaped, c) {
+                (true, _) => escaped = false,
+                (false, '\\') => escaped = true,
+                (false, '"') => in_string = false,
+                _ => {}
+            }
+            continue;
+        }
+        if c.is_ascii_digit() || matches!(c, '.' | 'e' | 'E' | '+' | '-') {
+            token.push(c);
+            continue;
+        }
+        if !token.is_empty() {
+            check(&token);
+            token.clear();
+        }
+        in_string = c == '"';
+    }
+    if !token.is_empty() {
+        check(&token);
+    }
+}

@@ -143,15 +143,13 @@ fn compare_choose_and_suggest_from_files() {
         .unwrap()
         .contains("\"walter\""));
     assert!(tmp.path().join("chosen.json.choice.md").exists());
-    let choice: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(tmp.path().join("chosen.json.choice.json")).unwrap(),
-    )
-    .unwrap();
+    let text = std::fs::read_to_string(tmp.path().join("chosen.json.choice.json")).unwrap();
+    let choice: serde_json::Value = serde_json::from_str(&text).unwrap();
     assert!(
         choice["rows"].as_array().is_some_and(|r| !r.is_empty()),
         "{choice}"
     );
-    assert_for_people(&choice);
+    common::assert_numbers_for_people(&text);
 
     // An impossible scene: non-zero exit naming the requirement and the margin.
     std::fs::write(&scene, "max_rel_rms = 1e-7\n").unwrap();
@@ -204,19 +202,11 @@ fn compare_choose_and_suggest_from_files() {
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert_for_people(&s);
+    common::assert_numbers_for_people(&String::from_utf8_lossy(&o.stdout));
     let first = s[0]["incident"]["theta"].as_f64().unwrap();
     assert!(first > 20.0 && first < 50.0, "{s}");
     assert!(s[0]["reason"]
         .as_str()
         .unwrap()
         .contains("nearest measured"));
-}
-
-/// The JSON is as a report prints numbers for people (`report::numbers::tidy_json` changes
-/// nothing): angles at 0.001 degree, other figures at nine significant digits.
-fn assert_for_people(v: &serde_json::Value) {
-    let mut t = v.clone();
-    goniod::report::numbers::tidy_json(&mut t);
-    assert_eq!(&t, v, "float noise in {v}");
 }

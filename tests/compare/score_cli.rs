@@ -67,7 +67,7 @@ fn different_models_and_a_simulator_material() {
     ]);
     assert!(o.status.success());
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert_for_people(&v);
+    common::assert_numbers_for_people(&String::from_utf8_lossy(&o.stdout));
     assert!(v["rel_rms"].as_f64().unwrap() > 0.0);
     // kd differs by 0.1: hemispherical reflectance differs by exactly 0.1 everywhere.
     let h = v["hemi_abs_err_max"].as_f64().unwrap();
@@ -128,12 +128,4 @@ fn bad_incident_is_named() {
         "90,0".as_ref(),
     ]);
     assert!(!o.status.success());
-}
-
-/// The JSON is as a report prints numbers for people (`report::numbers::tidy_json` changes
-/// nothing): angles at 0.001 degree, other figures at nine significant digits.
-fn assert_for_people(v: &serde_json::Value) {
-    let mut t = v.clone();
-    goniod::report::numbers::tidy_json(&mut t);
-    assert_eq!(&t, v, "float noise in {v}");
 }

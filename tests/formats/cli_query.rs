@@ -110,7 +110,7 @@ fn info_reports_normal_incidence_json() {
         String::from_utf8_lossy(&out.stderr)
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_for_people(&v);
+    common::assert_numbers_for_people(&String::from_utf8_lossy(&out.stdout));
     let ni = v["normal_incidence"].as_array().unwrap();
     assert_eq!(ni.len(), 2);
     let r = ni[0]["reflectance"].as_f64().unwrap();
@@ -238,12 +238,4 @@ fn info_matches_checkbsdf_on_sawtooth() {
     assert!((max - 0.699).abs() < 0.001, "max total {max}");
     let avg = v["health"]["reflection_front"]["avg_pct"].as_f64().unwrap();
     assert!((avg - 5.6).abs() < 0.05, "reciprocity avg {avg}");
-}
-
-/// The JSON is as a report prints numbers for people (`report::numbers::tidy_json` changes
-/// nothing): angles at 0.001 degree, other figures at nine significant digits.
-fn assert_for_people(v: &serde_json::Value) {
-    let mut t = v.clone();
-    goniod::report::numbers::tidy_json(&mut t);
-    assert_eq!(&t, v, "float noise in {v}");
 }
