@@ -16,6 +16,8 @@ mod daemon_safety;
 mod duration_model;
 mod guard;
 mod inprocess;
+mod job_progress;
+mod plan_errors;
 mod postgres;
 mod raw_api;
 mod readme_commands;

@@ -67,6 +67,7 @@ fn different_models_and_a_simulator_material() {
     ]);
     assert!(o.status.success());
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    common::assert_numbers_for_people(&String::from_utf8_lossy(&o.stdout));
     assert!(v["rel_rms"].as_f64().unwrap() > 0.0);
     // kd differs by 0.1: hemispherical reflectance differs by exactly 0.1 everywhere.
     let h = v["hemi_abs_err_max"].as_f64().unwrap();

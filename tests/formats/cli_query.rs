@@ -110,6 +110,7 @@ fn info_reports_normal_incidence_json() {
         String::from_utf8_lossy(&out.stderr)
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    common::assert_numbers_for_people(&String::from_utf8_lossy(&out.stdout));
     let ni = v["normal_incidence"].as_array().unwrap();
     assert_eq!(ni.len(), 2);
     let r = ni[0]["reflectance"].as_f64().unwrap();
