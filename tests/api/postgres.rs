@@ -528,3 +528,139 @@ fn db_copy_moves_everything_both_ways_with_identical_checksums() {
         assert_eq!(s["id"], 2);
     });
 }
+
+/// A PostgreSQL cluster of the test's own (the restart would cut every other test's
+/// connections on the shared one), stopped when dropped.
+struct OwnCluster {
+    base: std::path::PathBuf,
+    port: u16,
+    url: String,
+}
+
+impl OwnCluster {
+    fn script() -> std::path::PathBuf {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(".ci/postgres")
+    }
+
+    fn start(port: u16) -> OwnCluster {
+        let base = std::env::temp_dir().join(format!("goniod-pg-{}-{port}", std::process::id()));
+        let out = Command::new(Self::script())
+            .env("PGBASE", &base)
+            .env("GONIOD_PG_PORT", port.to_string())
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            ".ci/postgres: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let url = String::from_utf8_lossy(&out.stdout).trim().to_string();
+        OwnCluster { base, port, url }
+    }
+
+    fn restart(&self, down_s: u32) {
+        let out = Command::new(Self::script())
+            .arg("restart")
+            .env("PGBASE", &self.base)
+            .env("GONIOD_PG_PORT", self.port.to_string())
+            .env("GONIOD_PG_DOWN_S", down_s.to_string())
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            ".ci/postgres restart: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}
+
+impl Drop for OwnCluster {
+    fn drop(&mut self) {
+        let _ = Command::new(Self::script())
+            .arg("stop")
+            .env("PGBASE", &self.base)
+            .env("GONIOD_PG_PORT", self.port.to_string())
+            .output();
+        let _ = std::fs::remove_dir_all(&self.base);
+    }
+}
+
+/// (segment, samples) of a scan, in order.
+async fn segment_counts(store: &goniod::store::Store, scan: i64) -> Vec<(u32, usize)> {
+    store
+        .segments(scan, None)
+        .await
+        .unwrap()
+        .iter()
+        .map(|s| (s.seg_index, s.samples.len()))
+        .collect()
+}
+
+#[test]
+fn a_scan_outlives_a_postgres_restart_with_nothing_lost_or_doubled() {
+    // Needs PostgreSQL's programs, as every test here does: the shared server says they are.
+    if goniod::store::scratch::server_for_test("pg_restart_mid_scan").is_none() {
+        return;
+    }
+    let cluster = OwnCluster::start(54330 + (std::process::id() % 500) as u16);
+    let db = rt()
+        .block_on(goniod::store::scratch::create_database(&cluster.url, "restart"))
+        .unwrap();
+    // The reference: the same plan, uninterrupted, on SQLite.
+    let reference = Daemon::start(&[("GONIOD_DEVICE__SPEED", "100")]);
+    let d = Daemon::start(&[
+        ("GONIOD_DATABASE", db.as_str()),
+        ("GONIOD_DEVICE__SPEED", "100"),
+        ("GONIOD_JOBS__WORKERS", "0"),
+    ]);
+    rt().block_on(async {
+        let c = reqwest::Client::new();
+        let r = c
+            .post(format!("{}/api/scans", d.base))
+            .json(&json!({"material": "paper R", "plan": small_plan()}))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), StatusCode::CREATED);
+        let id = r.json::<Value>().await.unwrap()["id"].as_i64().unwrap();
+        // Wait for the first committed segment, then take the server down for 3 s.
+        let start = Instant::now();
+        loop {
+            let s = get(&c, format!("{}/api/scans/{id}", d.base)).await;
+            if s["progress"]["done"].as_u64().unwrap_or(0) > 0 {
+                assert_ne!(s["state"], "done", "the scan ended before the restart: {s}");
+                break;
+            }
+            assert!(start.elapsed() < Duration::from_secs(120), "{s}");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        cluster.restart(3);
+        let start = Instant::now();
+        let done = loop {
+            let r = c.get(format!("{}/api/scans/{id}", d.base)).send().await.unwrap();
+            if r.status() == StatusCode::OK {
+                let s: Value = r.json().await.unwrap();
+                if s["state"] == "done" {
+                    break s;
+                }
+                assert!(
+                    !matches!(s["state"].as_str(), Some("failed" | "aborted")),
+                    "{s}"
+                );
+            }
+            assert!(start.elapsed() < Duration::from_secs(300), "the scan did not finish");
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        };
+        assert_eq!(done["progress"]["done"], done["progress"]["total"], "{done}");
+        let uninterrupted = measure(&c, &reference.base, "paper R").await;
+        assert_eq!(done["progress"]["total"], uninterrupted["progress"]["total"]);
+        let pg = goniod::store::Store::open(&db).await.unwrap();
+        let sqlite = goniod::store::Store::open(reference.dir.path().join("data/goniod.db"))
+            .await
+            .unwrap();
+        assert_eq!(
+            segment_counts(&pg, id).await,
+            segment_counts(&sqlite, uninterrupted["id"].as_i64().unwrap()).await
+        );
+    });
+}
