@@ -604,7 +604,10 @@ fn a_scan_outlives_a_postgres_restart_with_nothing_lost_or_doubled() {
     }
     let cluster = OwnCluster::start(54330 + (std::process::id() % 500) as u16);
     let db = rt()
-        .block_on(goniod::store::scratch::create_database(&cluster.url, "restart"))
+        .block_on(goniod::store::scratch::create_database(
+            &cluster.url,
+            "restart",
+        ))
         .unwrap();
     // The reference: the same plan, uninterrupted, on SQLite.
     let reference = Daemon::start(&[("GONIOD_DEVICE__SPEED", "100")]);
@@ -637,7 +640,11 @@ fn a_scan_outlives_a_postgres_restart_with_nothing_lost_or_doubled() {
         cluster.restart(3);
         let start = Instant::now();
         let done = loop {
-            let r = c.get(format!("{}/api/scans/{id}", d.base)).send().await.unwrap();
+            let r = c
+                .get(format!("{}/api/scans/{id}", d.base))
+                .send()
+                .await
+                .unwrap();
             if r.status() == StatusCode::OK {
                 let s: Value = r.json().await.unwrap();
                 if s["state"] == "done" {
@@ -648,12 +655,21 @@ fn a_scan_outlives_a_postgres_restart_with_nothing_lost_or_doubled() {
                     "{s}"
                 );
             }
-            assert!(start.elapsed() < Duration::from_secs(300), "the scan did not finish");
+            assert!(
+                start.elapsed() < Duration::from_secs(300),
+                "the scan did not finish"
+            );
             tokio::time::sleep(Duration::from_millis(200)).await;
         };
-        assert_eq!(done["progress"]["done"], done["progress"]["total"], "{done}");
+        assert_eq!(
+            done["progress"]["done"], done["progress"]["total"],
+            "{done}"
+        );
         let uninterrupted = measure(&c, &reference.base, "paper R").await;
-        assert_eq!(done["progress"]["total"], uninterrupted["progress"]["total"]);
+        assert_eq!(
+            done["progress"]["total"],
+            uninterrupted["progress"]["total"]
+        );
         let pg = goniod::store::Store::open(&db).await.unwrap();
         let sqlite = goniod::store::Store::open(reference.dir.path().join("data/goniod.db"))
             .await
