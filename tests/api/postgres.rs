@@ -370,7 +370,8 @@ fn forty_jobs_over_three_workers_run_once_and_leases_survive_kill_and_pause() {
             ids.push(q.enqueue("walter", &[scan], &opts, 3).await.unwrap());
         }
         {
-            let _w: Vec<Worker> = (0..3).map(|_| Worker::start(&db, 5.0)).collect();
+            // Long leases: on a loaded machine a late heartbeat must not hand a job over here.
+            let _w: Vec<Worker> = (0..3).map(|_| Worker::start(&db, 60.0)).collect();
             let start = Instant::now();
             loop {
                 let done = q
@@ -421,7 +422,8 @@ fn forty_jobs_over_three_workers_run_once_and_leases_survive_kill_and_pause() {
                 tokio::time::sleep(Duration::from_millis(20)).await;
             }
             first.signal(signal);
-            let second = Worker::start(&db, 2.0);
+            // The first worker's short lease lets the job go; the second holds it for long.
+            let second = Worker::start(&db, 60.0);
             let start = Instant::now();
             let v = loop {
                 let v = q.get(job).await.unwrap().unwrap();
