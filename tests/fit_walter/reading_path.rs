@@ -367,9 +367,10 @@ fn parallel_weights_equal_the_reference_on_generated_sets() {
         let r = reference_weights(&dirs);
         // Samples all within 1e-6 degree of the horizon lie on one circle of the projection:
         // every triangle is a sliver whose circumcentre is ill-conditioned, and both
-        // constructions round at up to ~4e-9 there. Elsewhere ~1e-12.
+        // constructions round at up to ~4e-9 there. Elsewhere ~1e-12, but the last bits vary
+        // from run to run (parallel evaluation order): up to 1.0e-11 was seen, so 1e-10.
         let horizon_ring = matches!(k % 6, 3 | 5);
-        let tol = if horizon_ring { 1e-8 } else { 1e-11 };
+        let tol = if horizon_ring { 1e-8 } else { 1e-10 };
         let (abs, rel) = close_weights(w, &r, tol, &format!("case {k}"));
         println!(
             "case {k}: {} samples, max diff {abs:.1e} sr, {rel:.1e} relative",
