@@ -67,16 +67,6 @@ impl Queue {
         self.store.heartbeat_job(id, owner, token, lease_s).await
     }
 
-    /// Records progress (0..1) of a job we hold.
-    pub async fn set_progress(
-        &self,
-        id: i64,
-        owner: &str,
-        progress: f64,
-    ) -> Result<(), StoreError> {
-        self.store.set_job_progress(id, owner, progress).await
-    }
-
     /// Ends a run of a job we hold. A retryable failure below the attempt limit goes back to
     /// the queue after `backoff_s * 2^(attempts-1)` seconds; otherwise the job ends `failed`.
     /// Returns the job's new state.

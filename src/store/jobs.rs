@@ -229,33 +229,6 @@ impl Store {
         Ok(n == 1)
     }
 
-    /// Records progress (0..1) of a job we hold.
-    pub async fn set_job_progress(
-        &self,
-        id: i64,
-        owner: &str,
-        progress: f64,
-    ) -> Result<(), StoreError> {
-        let p = if progress.is_finite() {
-            progress.clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        let mut tx = self.begin_write().await?;
-        let n = sqlx::query("UPDATE jobs SET progress = $1 WHERE id = $2 AND lease_owner = $3")
-            .bind(p)
-            .bind(id)
-            .bind(owner)
-            .execute(&mut *tx)
-            .await?
-            .rows_affected();
-        if n > 0 {
-            self.announce(&mut tx, notify::Topic::Job, id).await?;
-        }
-        tx.commit().await?;
-        Ok(())
-    }
-
     /// Records progress (0..1) and the stage of a job we hold (`progress_json`).
     pub async fn set_job_stage(
         &self,
