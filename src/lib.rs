@@ -9,7 +9,8 @@
 //!   deterministic random numbers and content hashes every layer and the simulator share.
 //! * **shell**: [`device`] (protocol, driver, transports), [`acquisition`] (plans and the run
 //!   engine), [`store`] (SQLite through sqlx), [`jobs`] (workers), [`events`] (the event hub
-//!   workers and the API publish to) and [`api`] (axum). The shell wires the core to the world
+//!   workers and the API publish to), [`clock`] (the wall clock timed fits are given) and
+//!   [`api`] (axum). The shell wires the core to the world
 //!   and holds no numerics.
 //!
 //! The core never imports the shell.
@@ -26,6 +27,7 @@ pub mod text;
 
 pub mod acquisition;
 pub mod api;
+pub mod clock;
 pub mod config;
 pub mod device;
 pub mod events;

@@ -5,7 +5,7 @@
 //!   pab-opto files of the case's truth (one measured component, since `pabopto2bsdf` takes
 //!   one set at a time). Cases `frosted-glass` and `redirecting-film` scan the simulator's
 //!   material presets (`goniod::formats::material::preset`): frosted-glass ~80,000 and
-//!   redirecting-film ~45,000 points per file, the figures; `iso` and `aniso` scan analytic Gaussian peaks (`synth::PeakBsdf`; the
+//!   redirecting-film ~45,000 points per file (the scan sizes the lab measures); `iso` and `aniso` scan analytic Gaussian peaks (`synth::PeakBsdf`; the
 //!   aniso one is elongated 5 x 10 degrees, which the presets have no example of).
 //! * `goniod bench ward score --case iso|aniso XML...`: truth metrics (`goniod::fit::metrics`)
 //!   of each XML at the measured incident directions and at unmeasured ones between them.
@@ -150,8 +150,8 @@ fn case(name: &str, step: Option<f64>) -> Result<Case> {
                 .iter()
                 .map(|&t| Angles::new(t, 90.0))
                 .collect(),
-            // 0.08-degree along-path step: ~80,000 points per file, the figure for
-            // the isotropic case (0.15 gave 46,395).
+            // 0.08-degree along-path step: ~80,000 points per file, the size of the lab's
+            // isotropic scans.
             plan: ScanPlan {
                 step_deg: step.unwrap_or(0.08),
                 noise: 0.03,

@@ -190,7 +190,13 @@ pub fn run_into(input: &InputArgs, out: &Path, map_incident: Option<&str>) -> Re
     };
     let mut bar = super::progress::Progress::fraction("compare");
     let progress = |f: f64, stage: &str| bar.set_fraction(f, stage);
-    let outcome = compare::compare(&inp, &opts, &goniod::memory::AllocMeter, &progress)?;
+    let outcome = compare::compare(
+        &inp,
+        &opts,
+        &goniod::memory::AllocMeter,
+        &goniod::clock::WallClock::new(),
+        &progress,
+    )?;
     bar.finish();
     std::fs::create_dir_all(out.join("models"))
         .with_context(|| format!("cannot create {}", out.join("models").display()))?;

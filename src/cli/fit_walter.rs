@@ -5,7 +5,7 @@ use anyhow::{bail, Context, Result};
 use goniod::bsdf::walter::WalterModel;
 use goniod::bsdf::Bsdf;
 use goniod::fit::export;
-use goniod::fit::walter::{fit_weighted, weights_for, FitOptions, Objective, WalterFit};
+use goniod::fit::walter::{fit_weighted_timed, weights_for, FitOptions, Objective, WalterFit};
 use goniod::formats::pabopto::calibration::RELATIVE_UNITS;
 use goniod::formats::xml::{self, Metadata};
 use std::io::Write;
@@ -85,7 +85,7 @@ pub fn run(args: Args) -> Result<()> {
         sets.iter().map(|s| s.samples.len()).sum::<usize>(),
         sets.len()
     );
-    let result = fit_weighted(&sets, &weights, &opts)?;
+    let result = fit_weighted_timed(&sets, &weights, &opts, &goniod::clock::WallClock::new())?;
     write_params(&args.out, &result, units)?;
     report(&result, &args.out);
     if units == RELATIVE_UNITS {
@@ -160,7 +160,11 @@ pub fn write_ttree(path: &Path, model: &WalterModel, log2_res: u32, units: &str)
         bail!("the fitted model has no component with a nonzero weight; no tree to write");
     }
     let meta = Metadata::default().with_units(units);
-    let x = export::tensor_tree_xml(model, 3, log2_res, &meta)?;
+    let x = export::tensor_tree_xml(
+        model as &dyn Bsdf,
+        &export::TreeSpec::radiance(3, log2_res),
+        &meta,
+    )?;
     let mut f =
         std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     xml::write(&x, &mut f).with_context(|| format!("cannot write {}", path.display()))?;

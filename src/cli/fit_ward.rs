@@ -196,7 +196,7 @@ pub fn run(args: Args) -> Result<()> {
         },
         ..WardOptions::default()
     };
-    let (model, report) = ward::fit(&sets, &opts)?;
+    let (model, report) = ward::fit_timed(&sets, &opts, &goniod::clock::WallClock::new())?;
     let rank = match output::parse_rank(&args.rank).map_err(|e| anyhow::anyhow!("--rank {e}"))? {
         None => output::auto_rank(&model),
         Some(r) => r,
@@ -222,7 +222,11 @@ pub fn run(args: Args) -> Result<()> {
     }
     .with_units(units);
     let t1 = Instant::now();
-    let doc = output::tensor_tree_xml(&model, rank, resolution, prune, &meta)?;
+    let doc = goniod::fit::export::tensor_tree_xml(
+        &model,
+        &goniod::fit::export::TreeSpec::cells(rank, resolution, prune),
+        &meta,
+    )?;
     let text = xml::to_string(&doc);
     write(&args.out, &text)?;
     let tree_s = t1.elapsed().as_secs_f64();

@@ -104,7 +104,13 @@ pub fn study_material(name: &str, opts: &StudyOptions, quick: bool) -> Result<St
     let plan = material_plan(&truth, quick);
     let base = synth::scan(&truth, &plan).sets;
     let at = material_score_directions(&plan);
-    Ok(stability::run(&base, Reference::Truth(&truth), &at, opts)?)
+    Ok(stability::run(
+        &base,
+        Reference::Truth(&truth),
+        &at,
+        opts,
+        &goniod::clock::WallClock::new(),
+    )?)
 }
 
 /// The study of measured data: errors against each method's refit of the unperturbed data,
@@ -118,7 +124,13 @@ pub fn study_files(sets: &[IncidentSet], opts: &StudyOptions) -> Result<Study> {
         baseline_noise: 0.0,
         ..opts.clone()
     };
-    Ok(stability::run(sets, Reference::Refit, &at, &opts)?)
+    Ok(stability::run(
+        sets,
+        Reference::Refit,
+        &at,
+        &opts,
+        &goniod::clock::WallClock::new(),
+    )?)
 }
 
 /// The chart file of a method and kind, relative to the output directory.

@@ -1,20 +1,21 @@
-//! Sampling any model into a RADIANCE tensor tree XML: how a Walter fit, a Ward interpolant
-//! or any analytic model gets the LBNL XML every goniod model carries.
+//! Model to RADIANCE tensor-tree XML: the one path every goniod model takes to the LBNL XML
+//! it carries (a Walter fit, a Ward interpolant, any analytic model), with one error type.
 //!
-//! This is the one path from a model to trees: [`trees_with`] builds one tree per component
-//! from a per-component evaluator, so a model with a faster evaluator than
-//! [`Bsdf::eval`] (the Ward interpolant shares each incident cell's interpolated lobes
-//! across the builder's boxes, `fit::ward::output`) uses the same builder, error type and
-//! XML wrapping as everything else.
+//! [`tensor_tree_xml`] is the entry point: a [`TreeSource`] (any [`Bsdf`] through its `eval`,
+//! or a model with a faster per-component evaluator: the Ward interpolant shares each
+//! incident cell's interpolated lobes across the builder's boxes, `fit::ward::output`) is
+//! sampled as a [`TreeSpec`] says, one tree per component, and wrapped as XML.
+//! [`trees_with`] and [`trees_sampled`] are the builder underneath, for a caller that holds
+//! an evaluator rather than a model.
 
-use crate::bsdf::ttree::{Sampling, TensorTree, TreeOptions};
+use crate::bsdf::ttree::{Prune, Sampling, TensorTree, TreeOptions};
 use crate::bsdf::{Bsdf, Component, Dir};
 use crate::formats::xml::{self, Metadata, XmlBsdf};
 
-/// Why no tree could be made.
+/// Why no tree (or Klems matrix) could be made.
 #[derive(Debug, thiserror::Error)]
 pub enum ExportError {
-    #[error("the model has no component with data; there is no tree to write")]
+    #[error("the model has no component with data; there is nothing to write")]
     Empty,
     #[error("building the {component} tree: {message}")]
     Tree {
@@ -23,6 +24,100 @@ pub enum ExportError {
     },
     #[error("assembling the XML: {0}")]
     Xml(String),
+}
+
+/// How a model is sampled into trees.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TreeSpec {
+    /// 3 (isotropic) or 4; anything but 4 builds rank 3.
+    pub rank: u32,
+    pub opts: TreeOptions,
+    pub sampling: Sampling,
+}
+
+impl TreeSpec {
+    /// As `bsdf2ttree -t3`/`-t4 -g log2_res` samples a function ([`Sampling::Radiance`],
+    /// default pruning at the 90th percentile), so an analytic model's tree is the one
+    /// RADIANCE builds from its .cal file (the Walter fit's `--ttree`, job and comparison
+    /// trees).
+    pub fn radiance(rank: u32, log2_res: u32) -> TreeSpec {
+        TreeSpec {
+            rank,
+            opts: TreeOptions {
+                log2_res,
+                ..TreeOptions::default()
+            },
+            sampling: Sampling::Radiance,
+        }
+    }
+
+    /// goniod's own sampling ([`Sampling::CellCentres`], steep cells super-sampled), pruned
+    /// as `prune` says (the Ward route's trees).
+    pub fn cells(rank: u32, log2_res: u32, prune: Prune) -> TreeSpec {
+        TreeSpec {
+            rank,
+            opts: TreeOptions {
+                log2_res,
+                supersample: true,
+                prune,
+            },
+            sampling: Sampling::CellCentres,
+        }
+    }
+}
+
+/// A per-component evaluator the tree builder samples.
+pub type Evaluator<'a> = Box<dyn Fn(Dir, Dir) -> f64 + Sync + 'a>;
+
+/// A model the tree builder can sample.
+pub trait TreeSource {
+    /// The components to build a tree for.
+    fn tree_components(&self) -> Vec<Component>;
+    /// The function sampled for component `c` under `spec`.
+    fn evaluator(&self, c: Component, spec: &TreeSpec) -> Evaluator<'_>;
+}
+
+/// Any model, sampled through [`Bsdf::eval`].
+impl TreeSource for dyn Bsdf + '_ {
+    fn tree_components(&self) -> Vec<Component> {
+        self.components()
+    }
+    fn evaluator(&self, _: Component, _: &TreeSpec) -> Evaluator<'_> {
+        Box::new(move |i: Dir, o: Dir| self.eval(i, o))
+    }
+}
+
+/// One tree per component of `model`, sampled as `spec` says.
+pub fn tensor_trees<M: TreeSource + ?Sized>(
+    model: &M,
+    spec: &TreeSpec,
+) -> Result<Vec<(Component, TensorTree)>, ExportError> {
+    trees_sampled(
+        &model.tree_components(),
+        spec.rank,
+        &spec.opts,
+        spec.sampling,
+        |c| model.evaluator(c, spec),
+    )
+}
+
+/// One tree per component of `model`, sampled as `spec` says, wrapped as an LBNL XML
+/// document.
+pub fn tensor_tree_xml<M: TreeSource + ?Sized>(
+    model: &M,
+    spec: &TreeSpec,
+    meta: &Metadata,
+) -> Result<XmlBsdf, ExportError> {
+    trees_xml(meta, tensor_trees(model, spec)?)
+}
+
+/// As [`tensor_tree_xml`], serialised.
+pub fn tensor_tree_xml_text<M: TreeSource + ?Sized>(
+    model: &M,
+    spec: &TreeSpec,
+    meta: &Metadata,
+) -> Result<String, ExportError> {
+    Ok(xml::to_string(&tensor_tree_xml(model, spec, meta)?))
 }
 
 /// One tree per component in `components` (rank 3 or 4), each sampled from the function
@@ -77,39 +172,4 @@ pub fn trees_xml(
     trees: Vec<(Component, TensorTree)>,
 ) -> Result<XmlBsdf, ExportError> {
     XmlBsdf::new_ttree(meta, trees).map_err(|e| ExportError::Xml(e.to_string()))
-}
-
-/// One tree per component the model holds (rank 3 for isotropic models, 4 otherwise), at
-/// `2^log2_res` cells per dimension, wrapped as an LBNL XML document.
-///
-/// The model is sampled as `bsdf2ttree -t3`/`-t4 -g log2_res` samples a function
-/// ([`Sampling::Radiance`], default pruning at the 90th percentile), so an analytic model's
-/// tree is the one RADIANCE builds from its .cal file (the Walter fit's `--ttree`, job and
-/// comparison trees).
-pub fn tensor_tree_xml(
-    model: &dyn Bsdf,
-    rank: u32,
-    log2_res: u32,
-    meta: &Metadata,
-) -> Result<XmlBsdf, ExportError> {
-    let opts = TreeOptions {
-        log2_res,
-        ..TreeOptions::default()
-    };
-    let trees = trees_sampled(&model.components(), rank, &opts, Sampling::Radiance, |_| {
-        |i: Dir, o: Dir| model.eval(i, o)
-    })?;
-    trees_xml(meta, trees)
-}
-
-/// As [`tensor_tree_xml`], serialised.
-pub fn tensor_tree_xml_text(
-    model: &dyn Bsdf,
-    rank: u32,
-    log2_res: u32,
-    meta: &Metadata,
-) -> Result<String, ExportError> {
-    Ok(xml::to_string(&tensor_tree_xml(
-        model, rank, log2_res, meta,
-    )?))
 }

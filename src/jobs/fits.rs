@@ -10,7 +10,7 @@
 
 use super::worker::{JobError, JobInput, JobRunner};
 use crate::bsdf::Bsdf;
-use crate::fit::export::tensor_tree_xml_text;
+use crate::fit::export::{tensor_tree_xml, tensor_tree_xml_text, TreeSpec};
 use crate::fit::walter::{self, FitOptions, Objective};
 use crate::formats::xml::Metadata;
 use crate::store::NewModel;
@@ -432,7 +432,7 @@ impl FitRunner {
             },
             ..opts.fit_options()
         };
-        let fit = walter::fit(&input.sets, &fit_opts)
+        let fit = walter::fit_timed(&input.sets, &fit_opts, &crate::clock::WallClock::new())
             .map_err(|e| JobError::permanent(format!("Walter fit: {e}")))?;
         progress(0.7);
         let model = fit.model();
@@ -451,8 +451,12 @@ impl FitRunner {
             ..Metadata::default()
         }
         .with_units(&input.units);
-        let xml = tensor_tree_xml_text(&model, 3, opts.ttree_res.unwrap_or(6), &meta)
-            .map_err(|e| JobError::permanent(e.to_string()))?;
+        let xml = tensor_tree_xml_text(
+            &model as &dyn Bsdf,
+            &TreeSpec::radiance(3, opts.ttree_res.unwrap_or(6)),
+            &meta,
+        )
+        .map_err(|e| JobError::permanent(e.to_string()))?;
         progress(0.95);
         let summary = serde_json::json!({
             "components": model.components().iter().map(|c| c.name()).collect::<Vec<_>>(),
@@ -495,7 +499,7 @@ impl FitRunner {
             symmetry: plan.symmetry,
             ..WardOptions::default()
         };
-        let (model, report) = ward::fit(&input.sets, &wopts)
+        let (model, report) = ward::fit_timed(&input.sets, &wopts, &crate::clock::WallClock::new())
             .map_err(|e| JobError::permanent(format!("Ward route: {e}")))?;
         progress(0.4);
         let rank = plan.rank.unwrap_or_else(|| output::auto_rank(&model));
@@ -519,8 +523,12 @@ impl FitRunner {
             ..Metadata::default()
         }
         .with_units(&input.units);
-        let doc = output::tensor_tree_xml(&model, rank, resolution, plan.prune, &meta)
-            .map_err(|e| JobError::permanent(format!("tensor tree: {e}")))?;
+        let doc = tensor_tree_xml(
+            &model,
+            &TreeSpec::cells(rank, resolution, plan.prune),
+            &meta,
+        )
+        .map_err(|e| JobError::permanent(format!("tensor tree: {e}")))?;
         let xml = crate::formats::xml::to_string(&doc);
         progress(0.95);
         let summary = serde_json::json!({
@@ -582,9 +590,13 @@ impl FitRunner {
             units: input.units.clone(),
             ..plan.opts.clone()
         };
-        let outcome = compare::compare(&inp, &copts, &crate::memory::AllocMeter, &|f, _| {
-            progress(0.95 * f)
-        })
+        let outcome = compare::compare(
+            &inp,
+            &copts,
+            &crate::memory::AllocMeter,
+            &crate::clock::WallClock::new(),
+            &|f, _| progress(0.95 * f),
+        )
         .map_err(|e| JobError::permanent(format!("comparison: {e}")))?;
         let hemi = map::best_map(&input.sets, &outcome, plan.map_incident, 40);
         let files = crate::report::report_files(&outcome.comparison, hemi.as_ref())

@@ -49,7 +49,14 @@ fn run(material: &str, thetas: &[f64], phis: &[f64], cands: &str) -> Outcome {
         material: Some(material.into()),
         stored_blob_bytes: None,
     };
-    compare(&input, &o, &NoMeter, &|_, _| {}).unwrap()
+    compare(
+        &input,
+        &o,
+        &NoMeter,
+        &goniod::fit::clock::NoClock,
+        &|_, _| {},
+    )
+    .unwrap()
 }
 
 fn print(out: &Outcome) {

@@ -22,8 +22,22 @@ fn same_seeds_same_numbers() {
     let base = scan(&truth, &plan).sets;
     let at = material_score_directions(&plan);
     let opts = small();
-    let a = run(&base, Reference::Truth(&truth), &at, &opts).unwrap();
-    let b = run(&base, Reference::Truth(&truth), &at, &opts).unwrap();
+    let a = run(
+        &base,
+        Reference::Truth(&truth),
+        &at,
+        &opts,
+        &goniod::fit::clock::NoClock,
+    )
+    .unwrap();
+    let b = run(
+        &base,
+        Reference::Truth(&truth),
+        &at,
+        &opts,
+        &goniod::fit::clock::NoClock,
+    )
+    .unwrap();
     assert_eq!(a.rows.len(), 2 * 3);
     for (x, y) in a.trials.iter().zip(&b.trials) {
         assert_eq!(
@@ -58,7 +72,14 @@ fn refit_reference_gives_zero_error_without_perturbation() {
         baseline_noise: 0.0,
         ..small()
     };
-    let s = run(&base, Reference::Refit, &at, &opts).unwrap();
+    let s = run(
+        &base,
+        Reference::Refit,
+        &at,
+        &opts,
+        &goniod::fit::clock::NoClock,
+    )
+    .unwrap();
     let r0 = s
         .rows
         .iter()

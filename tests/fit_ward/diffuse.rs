@@ -8,7 +8,7 @@ use goniod::bsdf::walter::{WalterModel, WalterParams};
 use goniod::bsdf::{Angles, Bsdf, Component, Dir, Hemisphere, Side};
 use goniod::fit::metrics;
 use goniod::fit::ward::synth::{scan, ScanPlan};
-use goniod::fit::ward::{fit, output, LeaveOneOut, WardOptions};
+use goniod::fit::ward::{fit, LeaveOneOut, WardOptions};
 use goniod::formats::pabopto::{self, WriteHeader};
 use goniod::formats::xml::Metadata;
 
@@ -60,8 +60,12 @@ fn dirs(thetas: &[f64], phi: f64) -> Vec<Dir> {
 /// unmeasured incidences.
 fn scores(truth: &dyn Bsdf, sets: &[IncidentSet]) -> [f64; 4] {
     let (model, _) = fit(sets, &WardOptions::default()).unwrap();
-    let tree = output::tensor_tree_xml(&model, 3, 6, Prune::Percentile(90.0), &Metadata::default())
-        .unwrap();
+    let tree = goniod::fit::export::tensor_tree_xml(
+        &model,
+        &goniod::fit::export::TreeSpec::cells(3, 6, Prune::Percentile(90.0)),
+        &Metadata::default(),
+    )
+    .unwrap();
     let (m, u) = (dirs(&MEASURED, 0.0), dirs(&UNMEASURED, 90.0));
     let s = |b: &dyn Bsdf, d: &[Dir]| metrics::score(truth, b, d, 32).unwrap().rel_rms;
     [s(&model, &m), s(&model, &u), s(&tree, &m), s(&tree, &u)]

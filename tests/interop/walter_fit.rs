@@ -440,7 +440,12 @@ fn pairs(n: usize) -> Vec<(Dir, Dir)> {
 /// goniod's TensorTree3 XML of a Walter model, as `goniod fit walter --ttree` writes it
 /// (`-g 6`, RADIANCE's sampling and pruning).
 fn tree_of(model: &WalterModel) -> XmlBsdf {
-    let x = export::tensor_tree_xml(model, 3, 6, &Metadata::default()).unwrap();
+    let x = export::tensor_tree_xml(
+        model as &dyn goniod::bsdf::Bsdf,
+        &export::TreeSpec::radiance(3, 6),
+        &Metadata::default(),
+    )
+    .unwrap();
     // Through the text form, as a file would be read.
     xml::read(&xml::to_string(&x), "perturbed").unwrap()
 }

@@ -13,6 +13,7 @@ use super::quantize::Cells;
 use crate::bsdf::klems::KlemsBasis;
 use crate::bsdf::ttree::Prune;
 use crate::bsdf::Bsdf;
+use crate::fit::export::{self, TreeSpec};
 use crate::fit::walter::WalterFit;
 use crate::fit::ward::{output, WardModel};
 use crate::formats::xml::{self, Metadata, XmlBsdf};
@@ -228,7 +229,8 @@ pub fn build(
         }
         CandidateSpec::WalterTree3(g) => {
             let fit = need_walter()?;
-            let doc = crate::fit::export::tensor_tree_xml(&fit.model(), 3, g, meta)
+            let model: &dyn Bsdf = &fit.model();
+            let doc = export::tensor_tree_xml(model, &TreeSpec::radiance(3, g), meta)
                 .map_err(|e| e.to_string())?;
             from_xml(doc)
         }
@@ -239,8 +241,8 @@ pub fn build(
             } else {
                 4
             };
-            let doc = output::tensor_tree_xml(m, rank, g, Prune::Percentile(90.0), meta)
-                .map_err(|e| e.to_string())?;
+            let spec = TreeSpec::cells(rank, g, Prune::Percentile(90.0));
+            let doc = export::tensor_tree_xml(m, &spec, meta).map_err(|e| e.to_string())?;
             from_xml(doc)
         }
         CandidateSpec::Klems(kind) => {

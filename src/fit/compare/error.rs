@@ -13,6 +13,7 @@
 //! sums); at measured samples the RMS sums weigh each sample by its projected solid angle,
 //! solid angle × |cosθo| ([`Sums::add_projected`]), so both references weigh directions alike.
 
+use crate::bsdf::measured::{IncidentSet, Sample};
 use crate::bsdf::shirley_chiu::square_to_dir;
 use crate::bsdf::{Bsdf, Component, Dir};
 use crate::fit::metrics::LOG_EPS;
@@ -212,6 +213,32 @@ fn finite(v: f64) -> f64 {
         v
     } else {
         0.0
+    }
+}
+
+/// Calls `f(sample, weight, |cos θout|)` for the samples `idx` of `set` (all when `None`)
+/// that count in an error sum: a finite, non-negative solid-angle weight in `w`, a finite
+/// value, and `|cos θout|` at least `min_cos`.
+pub fn for_each_usable(
+    set: &IncidentSet,
+    w: &[f64],
+    idx: Option<&[usize]>,
+    min_cos: f64,
+    mut f: impl FnMut(&Sample, f64, f64),
+) {
+    let mut add = |j: usize| {
+        let (Some(x), Some(&wj)) = (set.samples.get(j), w.get(j)) else {
+            return;
+        };
+        let c = x.outgoing.z().abs();
+        if !(wj.is_finite() && wj >= 0.0 && x.value.is_finite()) || c < min_cos {
+            return;
+        }
+        f(x, wj, c);
+    };
+    match idx {
+        Some(list) => list.iter().for_each(|&j| add(j)),
+        None => (0..set.samples.len()).for_each(&mut add),
     }
 }
 

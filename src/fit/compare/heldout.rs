@@ -16,7 +16,7 @@
 //! (REFERENCE §4: beyond ~80-85° samples are unreliable), and would hide any difference
 //! between models. How many were left out is reported with the comparison.
 
-use super::error::{ErrorKind, IncidentError, Sums};
+use super::error::{for_each_usable, ErrorKind, IncidentError, Sums};
 use crate::bsdf::measured::{IncidentSet, Sample};
 use crate::bsdf::{Bsdf, Dir};
 
@@ -154,23 +154,12 @@ pub fn sample_error(
         .filter(|(x, w)| w.is_finite() && x.outgoing.z().abs() >= min_cos)
         .map(|(_, w)| w)
         .sum();
-    let mut add = |j: usize| {
-        let (Some(x), Some(&wj)) = (set.samples.get(j), w.get(j)) else {
-            return;
-        };
-        let c = x.outgoing.z().abs();
-        if !(wj.is_finite() && wj >= 0.0 && x.value.is_finite()) || c < min_cos {
-            return;
-        }
+    for_each_usable(set, w, idx, min_cos, |x, wj, c| {
         let fh = model.eval(set.incident, x.outgoing);
         let fh = if fh.is_finite() { fh } else { 0.0 };
         s.add_projected(x.value, fh, wj, c);
         w_used += wj;
-    };
-    match idx {
-        Some(list) => list.iter().for_each(|&j| add(j)),
-        None => (0..set.samples.len()).for_each(&mut add),
-    }
+    });
     if w_used <= 0.0 {
         return None;
     }

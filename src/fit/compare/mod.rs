@@ -1,4 +1,4 @@
-//! Speed against accuracy (issue 8): every candidate representation of one measured data set,
+//! Speed against accuracy: every candidate representation of one measured data set,
 //! with its compute time, peak memory, storage and error, so a lab can pick what a scene needs
 //! (core layer, pure: data in, data out).
 //!
@@ -30,6 +30,7 @@ pub mod suggest;
 
 use crate::bsdf::measured::IncidentSet;
 use crate::bsdf::{Angles, Bsdf, Component, Dir};
+use crate::fit::clock::Clock;
 use crate::fit::walter::{self, FitOptions, WalterFit};
 use crate::fit::ward::{self, WardModel, WardOptions};
 use crate::formats::xml::Metadata;
@@ -38,7 +39,6 @@ use error::{ErrorKind, ErrorSummary, IncidentError};
 use quantize::Quantized;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
-use std::time::Instant;
 use thiserror::Error;
 
 /// Measures the peak heap bytes of a piece of work. The core has no global state: the binary
@@ -340,11 +340,13 @@ fn measured_size(sets: &[IncidentSet], stored: Option<u64>) -> MeasuredSize {
     }
 }
 
-/// Runs the comparison. `progress` receives a fraction in 0..1 and a stage name.
+/// Runs the comparison; `meter` measures each fit's and build's peak memory, `clock` its
+/// seconds. `progress` receives a fraction in 0..1 and a stage name.
 pub fn compare(
     input: &Input<'_>,
     opts: &CompareOptions,
     meter: &dyn Meter,
+    clock: &dyn Clock,
     progress: &dyn Fn(f64, &str),
 ) -> Result<Outcome, CompareError> {
     let sets = input.sets;
@@ -379,13 +381,13 @@ pub fn compare(
     // The fits on all data, each timed and metered on its own.
     progress(0.05, "Walter fit");
     let mut walter_fit = None;
-    let t = Instant::now();
+    let t = clock.seconds();
     let walter_peak = if need.0 {
         meter.measure(&mut || walter_fit = Some(walter::fit_weighted(sets, &weights, &opts.walter)))
     } else {
         None
     };
-    let walter_s = t.elapsed().as_secs_f64();
+    let walter_s = clock.seconds() - t;
     let mut failed: Vec<(String, String)> = Vec::new();
     let walter_fit = match walter_fit {
         Some(Ok(f)) => Some(f),
@@ -397,14 +399,14 @@ pub fn compare(
     };
     progress(0.15, "Ward route");
     let mut ward_fit = None;
-    let t = Instant::now();
+    let t = clock.seconds();
     let ward_peak = if need.1 {
         let within = within_limit(sets, opts.max_theta_out);
         meter.measure(&mut || ward_fit = Some(ward::fit(&within, &opts.ward)))
     } else {
         None
     };
-    let ward_s = t.elapsed().as_secs_f64();
+    let ward_s = clock.seconds() - t;
     let ward_model = match ward_fit {
         Some(Ok((m, _))) => Some(m),
         Some(Err(e)) => {
@@ -434,7 +436,7 @@ pub fn compare(
     for (k, &spec) in opts.candidates.iter().enumerate() {
         progress(0.2 + 0.4 * k as f64 / n, &format!("building {spec}"));
         let mut built = None;
-        let t = Instant::now();
+        let t = clock.seconds();
         let peak = meter.measure(&mut || {
             built = Some(candidates::build(
                 spec,
@@ -445,7 +447,7 @@ pub fn compare(
                 opts.klems_strata,
             ))
         });
-        let out_s = t.elapsed().as_secs_f64();
+        let out_s = clock.seconds() - t;
         let built = match built {
             Some(Ok(b)) => b,
             Some(Err(e)) => {

@@ -2,7 +2,7 @@
 //! under the detector noise model estimated from the data ([`crate::fit::noise`]), shown next
 //! to each held-out figure so a reader sees which candidates are already at the noise.
 
-use super::error::Sums;
+use super::error::{for_each_usable, Sums};
 use crate::bsdf::measured::IncidentSet;
 use crate::fit::metrics::LOG_EPS;
 pub use crate::fit::noise::{NoiseModel, NEIGHBOUR_DEG};
@@ -21,14 +21,7 @@ pub fn sums(
 ) -> Sums {
     let mut s = Sums::default();
     let mut hemi_var = 0.0;
-    let mut add = |j: usize| {
-        let (Some(x), Some(&wj)) = (set.samples.get(j), w.get(j)) else {
-            return;
-        };
-        let c = x.outgoing.z().abs();
-        if !(wj.is_finite() && wj >= 0.0 && x.value.is_finite()) || c < min_cos {
-            return;
-        }
+    for_each_usable(set, w, idx, min_cos, |x, wj, c| {
         let wp = wj * c;
         let sigma = m.sigma(x.value, c);
         let f = x.value;
@@ -47,11 +40,7 @@ pub fn sums(
         s.sq_log += wp * (at(r3) + at(-r3)) / 6.0;
         s.weight += wp;
         hemi_var += (wj * c * sigma).powi(2);
-    };
-    match idx {
-        Some(list) => list.iter().for_each(|&j| add(j)),
-        None => (0..set.samples.len()).for_each(&mut add),
-    }
+    });
     s.hemi_diff = hemi_var.sqrt();
     s
 }

@@ -32,6 +32,7 @@ pub use summary::{Stat, ABS_FLOOR, ERROR_FLOOR};
 
 use crate::bsdf::measured::IncidentSet;
 use crate::bsdf::{Angles, Bsdf, Dir, Hemisphere};
+use crate::fit::clock::{timed, Clock};
 use crate::fit::metrics;
 use crate::fit::walter::synth::ScanPlan;
 use crate::fit::walter::{self, FitOptions};
@@ -41,7 +42,6 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
-use std::time::Instant;
 
 /// A fitting method under study.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -270,14 +270,16 @@ pub struct Study {
     pub seconds: f64,
 }
 
-/// Runs the study on `base` (the unperturbed scan), scoring at `score_at`.
+/// Runs the study on `base` (the unperturbed scan), scoring at `score_at`. The study's and
+/// each trial's seconds are measured by `clock`.
 pub fn run(
     base: &[IncidentSet],
     reference: Reference<'_>,
     score_at: &[Dir],
     opts: &StudyOptions,
+    clock: &dyn Clock,
 ) -> Result<Study, StudyError> {
-    let start = Instant::now();
+    let start = clock.seconds();
     if base.iter().all(|s| s.samples.is_empty()) {
         return Err(StudyError::NoData);
     }
@@ -322,7 +324,12 @@ pub fn run(
     }
     let trials: Vec<Trial> = jobs
         .par_iter()
-        .map(|&(mi, m, p, seed)| trial(base, refs[mi], score_at, opts, m, p, seed))
+        .map(|&(mi, m, p, seed)| {
+            let (mut t, seconds) =
+                timed(clock, || trial(base, refs[mi], score_at, opts, m, p, seed));
+            t.seconds = seconds;
+            t
+        })
         .collect();
     let mut rows = Vec::new();
     for &m in &opts.methods {
@@ -347,7 +354,7 @@ pub fn run(
         score_directions: score_at.iter().map(|d| d.angles()).collect(),
         rows,
         trials,
-        seconds: start.elapsed().as_secs_f64(),
+        seconds: clock.seconds() - start,
     })
 }
 
@@ -414,6 +421,7 @@ fn fit_model(
     }
 }
 
+/// One fit of one perturbed scan, scored; `seconds` is left 0 for the caller, which times it.
 fn trial(
     base: &[IncidentSet],
     reference: &dyn Bsdf,
@@ -423,7 +431,6 @@ fn trial(
     p: Perturbation,
     seed: u64,
 ) -> Trial {
-    let t0 = Instant::now();
     let sets = perturb::apply(base, p, opts.baseline_noise, seed);
     let nq = quantities(method).len();
     let mut t = Trial {
@@ -449,7 +456,6 @@ fn trial(
             t.values[3..].copy_from_slice(&f.values);
         }
     }
-    t.seconds = t0.elapsed().as_secs_f64();
     t
 }
 

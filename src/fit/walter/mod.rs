@@ -50,6 +50,7 @@ use crate::bsdf::measured::IncidentSet;
 use crate::bsdf::solid_angle::solid_angle_weights;
 use crate::bsdf::walter::{WalterModel, WalterParams};
 use crate::bsdf::{Dir, Side};
+use crate::fit::clock::{Clock, NoClock};
 use crate::fit::metrics::LOG_EPS;
 use component::{fit_reflection, fit_transmission, ComponentFit, ALPHA_MAX, ALPHA_MIN, ETA_M1_MAX};
 use problem::{refl_profile, refl_residual, trans_profile, trans_residual, ReflPoint, TransPoint};
@@ -257,9 +258,19 @@ fn side_index(s: Side) -> usize {
 }
 
 /// Fits `sets`, computing each set's solid-angle weights from its samples' neighbours.
+/// Untimed ([`fit_timed`] measures `fit.seconds`).
 pub fn fit(sets: &[IncidentSet], opts: &FitOptions) -> Result<WalterFit, FitError> {
+    fit_timed(sets, opts, &NoClock)
+}
+
+/// [`fit`], with the fit's seconds (weights excluded) measured by `clock`.
+pub fn fit_timed(
+    sets: &[IncidentSet],
+    opts: &FitOptions,
+    clock: &dyn Clock,
+) -> Result<WalterFit, FitError> {
     let weights = weights_for(sets)?;
-    fit_weighted(sets, &weights, opts)
+    fit_weighted_timed(sets, &weights, opts, clock)
 }
 
 /// Solid-angle weights of each set's outgoing directions, the sets in parallel. Each set's
@@ -285,16 +296,26 @@ pub fn weights_for(sets: &[IncidentSet]) -> Result<Vec<Vec<f64>>, FitError> {
 }
 
 /// Fits `sets` with explicit per-sample solid-angle weights (`weights[k][j]` for sample `j` of
-/// set `k`).
+/// set `k`). Untimed: `fit.seconds` is 0 ([`fit_weighted_timed`] times it).
 pub fn fit_weighted(
     sets: &[IncidentSet],
     weights: &[Vec<f64>],
     opts: &FitOptions,
 ) -> Result<WalterFit, FitError> {
-    let start = std::time::Instant::now();
+    fit_weighted_timed(sets, weights, opts, &NoClock)
+}
+
+/// [`fit_weighted`], with `fit.seconds` measured by `clock`.
+pub fn fit_weighted_timed(
+    sets: &[IncidentSet],
+    weights: &[Vec<f64>],
+    opts: &FitOptions,
+    clock: &dyn Clock,
+) -> Result<WalterFit, FitError> {
+    let start = clock.seconds();
     let mut prep = Prepared::new(sets, weights, opts)?;
     let mut fit = prep.fit();
-    fit.fit.seconds = start.elapsed().as_secs_f64();
+    fit.fit.seconds = clock.seconds() - start;
     Ok(fit)
 }
 

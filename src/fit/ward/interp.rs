@@ -23,13 +23,13 @@ use super::transport::{self, Plan};
 use super::{FitReport, WardError};
 use crate::bsdf::geom::{Component, Dir, Hemisphere, Side};
 use crate::bsdf::Bsdf;
+use crate::fit::clock::Clock;
 use glam::DVec3;
 use rayon::prelude::*;
 use std::cell::RefCell;
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::Instant;
+use thread_local::ThreadLocal;
 
 /// One measured component: its vertices (lobe sets, canonical front-source frame), mesh and
 /// one optimal plan per mesh edge.
@@ -220,8 +220,9 @@ impl ComponentModel {
         forced: Option<Symmetry>,
         neighbourhood_weight: f64,
         report: &mut FitReport,
+        clock: &dyn Clock,
     ) -> Result<ComponentModel, WardError> {
-        let t0 = Instant::now();
+        let t0 = clock.seconds();
         let mesh_err = |why: String| WardError::Mesh { component, why };
         // Sets without any lobe (nothing measured above zero) carry no mass to move; keep them
         // as zero-volume vertices by giving them one empty-volume lobe would break the plan,
@@ -299,8 +300,8 @@ impl ComponentModel {
             let dirs: Vec<Dir> = vertices.iter().map(|v| v.incident).collect();
             Mesh::delaunay(&dirs).map_err(mesh_err)?
         };
-        report.seconds_mesh += t0.elapsed().as_secs_f64();
-        let t1 = Instant::now();
+        report.seconds_mesh += clock.seconds() - t0;
+        let t1 = clock.seconds();
         let edges = mesh.edges();
         type Planned = Result<((usize, usize), Plan), WardError>;
         let solved: Vec<Planned> = edges
@@ -320,7 +321,7 @@ impl ComponentModel {
             let (k, p) = s?;
             plans.insert(k, p);
         }
-        report.seconds_transport += t1.elapsed().as_secs_f64();
+        report.seconds_transport += clock.seconds() - t1;
         Ok(ComponentModel {
             component,
             symmetry,
@@ -506,16 +507,22 @@ impl Frame {
     }
 }
 
-static NEXT_ID: AtomicU64 = AtomicU64::new(1);
-
 /// The data-driven BSDF: every measured component, interpolated at any incident direction.
 #[derive(Debug)]
 pub struct WardModel {
     pub components: Vec<ComponentModel>,
-    id: u64,
+    /// The last few interpolated lobe sets, per thread: evaluating many outgoing directions
+    /// for one incident direction (tensor-tree rows, hemispherical integrals) then
+    /// interpolates once. Per thread, so parallel builders working on different incident
+    /// directions neither share a lock nor evict each other's entries.
+    cache: ThreadLocal<RefCell<Vec<CacheEntry>>>,
 }
 
-type CacheEntry = (u64, Component, [u64; 3], Arc<LobeField>);
+/// A cached field: component, the incident direction's bits, the field.
+type CacheEntry = (Component, [u64; 3], Arc<LobeField>);
+
+/// Fields kept per thread by [`WardModel::lobes_at`].
+const CACHE_LEN: usize = 8;
 
 /// Exponent below which a lobe's contribution is dropped (e^-20 ~ 2e-9 of its peak).
 const CUTOFF: f64 = -20.0;
@@ -524,8 +531,9 @@ const CUTOFF: f64 = -20.0;
 ///
 /// An interpolated set holds hundreds of lobes, and a tensor tree evaluates it at hundreds of
 /// thousands of outgoing directions per incident cell (the builder super-samples every cell
-/// that differs from a neighbour, which noise-level backgrounds do everywhere; 8 x 8 calls
-/// each when this was written, 4 or 16 now); a plain sum made `exp` 2/3 of a rank-4 run. Two things make an evaluation cheap:
+/// that differs from a neighbour, which noise-level backgrounds do everywhere, with 4 or 16
+/// calls each), and with a plain sum `exp` dominates a rank-4 run. Two things make an
+/// evaluation cheap:
 ///
 /// * **Broad lobes** (sigma at least [`BROAD_CELLS`] table spacings, ~14 degrees) are smooth
 ///   on the detector hemisphere's equal-area square, so their sum is tabulated once on a
@@ -535,7 +543,7 @@ const CUTOFF: f64 = -20.0;
 /// * **Narrow lobes** are indexed: the square is cut into `BUCKETS x BUCKETS` cells, and each
 ///   cell lists the narrow lobes that reach it above [`CUTOFF`].
 ///
-/// The peaks, which carry what the peak-height and FWHM targets measure, are never
+/// The peaks, which carry the peak height and FWHM a fit is judged by, are never
 /// broad (peak sigma is capped at `LobeOptions::max_sigma_deg` = 12 degrees, and fitted
 /// peaks of interest are far narrower), so they are always evaluated exactly.
 #[derive(Debug)]
@@ -782,17 +790,11 @@ impl LobeField {
     }
 }
 
-thread_local! {
-    /// The last few interpolated lobe sets per thread: evaluating many outgoing directions for
-    /// one incident direction (tensor-tree rows, hemispherical integrals) then interpolates once.
-    static CACHE: RefCell<Vec<CacheEntry>> = const { RefCell::new(Vec::new()) };
-}
-
 impl WardModel {
     pub fn new(components: Vec<ComponentModel>) -> WardModel {
         WardModel {
             components,
-            id: NEXT_ID.fetch_add(1, Ordering::Relaxed),
+            cache: ThreadLocal::new(),
         }
     }
 
@@ -809,13 +811,13 @@ impl WardModel {
             incident.y().to_bits(),
             incident.z().to_bits(),
         ];
-        if let Some(hit) = CACHE.with(|cache| {
-            cache
-                .borrow()
-                .iter()
-                .find(|e| e.0 == self.id && e.1 == c && e.2 == key)
-                .map(|e| e.3.clone())
-        }) {
+        let cache = self.cache.get_or_default();
+        if let Some(hit) = cache
+            .borrow()
+            .iter()
+            .find(|e| e.0 == c && e.1 == key)
+            .map(|e| e.2.clone())
+        {
             return hit;
         }
         let (lobes, diffuse) = match self.component(c) {
@@ -832,13 +834,11 @@ impl WardModel {
             }
         };
         let lobes = Arc::new(LobeField::with_diffuse(lobes, diffuse));
-        CACHE.with(|cache| {
-            let mut cache = cache.borrow_mut();
-            if cache.len() >= 8 {
-                cache.remove(0);
-            }
-            cache.push((self.id, c, key, lobes.clone()));
-        });
+        let mut cache = cache.borrow_mut();
+        if cache.len() >= CACHE_LEN {
+            cache.remove(0);
+        }
+        cache.push((c, key, lobes.clone()));
         lobes
     }
 

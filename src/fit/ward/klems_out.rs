@@ -3,10 +3,10 @@
 //! than a patch).
 
 use super::interp::WardModel;
-use super::output::OutputError;
 use crate::bsdf::geom::{Component, Dir};
 use crate::bsdf::klems::{KlemsBasis, KlemsMatrix};
 use crate::bsdf::Bsdf;
+use crate::fit::export::ExportError;
 use crate::formats::xml::{Metadata, XmlBsdf};
 use glam::DVec3;
 use rayon::prelude::*;
@@ -54,7 +54,7 @@ pub fn klems_matrix<B: Bsdf + ?Sized>(
     basis: &KlemsBasis,
     k_in: usize,
     k_out: usize,
-) -> Result<KlemsMatrix, OutputError> {
+) -> Result<KlemsMatrix, ExportError> {
     let (k_in, k_out) = (k_in.max(1), k_out.max(1));
     let bounds = patch_bounds(basis);
     let n = basis.len();
@@ -97,7 +97,7 @@ pub fn klems_matrix<B: Bsdf + ?Sized>(
         }
     }
     KlemsMatrix::new(basis.clone(), basis.clone(), values)
-        .ok_or_else(|| OutputError::Xml("Klems matrix size mismatch".into()))
+        .ok_or_else(|| ExportError::Xml("Klems matrix size mismatch".into()))
 }
 
 /// The Klems Full XML document of a Ward model with every measured component.
@@ -106,7 +106,7 @@ pub fn klems_xml(
     k_in: usize,
     k_out: usize,
     meta: &Metadata,
-) -> Result<XmlBsdf, OutputError> {
+) -> Result<XmlBsdf, ExportError> {
     klems_xml_on(model, &KlemsBasis::full(), k_in, k_out, meta)
 }
 
@@ -117,16 +117,16 @@ pub fn klems_xml_on<B: Bsdf + ?Sized>(
     k_in: usize,
     k_out: usize,
     meta: &Metadata,
-) -> Result<XmlBsdf, OutputError> {
+) -> Result<XmlBsdf, ExportError> {
     let comps = model.components();
     if comps.is_empty() {
-        return Err(OutputError::Empty);
+        return Err(ExportError::Empty);
     }
     let mats = comps
         .into_iter()
         .map(|c| klems_matrix(model, c, basis, k_in, k_out).map(|m| (c, m)))
         .collect::<Result<Vec<_>, _>>()?;
-    XmlBsdf::new_klems(meta, mats).map_err(|e| OutputError::Xml(e.to_string()))
+    XmlBsdf::new_klems(meta, mats).map_err(|e| ExportError::Xml(e.to_string()))
 }
 
 #[cfg(test)]
@@ -273,6 +273,6 @@ mod tests {
             }
         }
         let e = klems_xml_on(&Nothing, &KlemsBasis::full(), 1, 1, &Metadata::default());
-        assert!(matches!(e, Err(OutputError::Empty)));
+        assert!(matches!(e, Err(ExportError::Empty)));
     }
 }

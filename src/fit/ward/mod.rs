@@ -1,4 +1,4 @@
-//! Ward et al. data-driven route (issue 7): sparse, irregular pgII scans to a BSDF at any
+//! Ward et al. data-driven route: sparse, irregular pgII scans to a BSDF at any
 //! incident direction (core layer, pure: no I/O, no async).
 //!
 //! The stages, one module each:
@@ -30,9 +30,9 @@ pub use mesh::{Mesh, Symmetry};
 
 use crate::bsdf::geom::{Angles, Component, Side};
 use crate::bsdf::measured::IncidentSet;
+use crate::fit::clock::{timed, Clock, NoClock};
 use rayon::prelude::*;
 use serde::Serialize;
-use std::time::Instant;
 use thiserror::Error;
 
 /// Why the route could not build a model.
@@ -131,7 +131,17 @@ pub struct FitReport {
 }
 
 /// Runs lobes, mesh and transport on measured sets (any mix of components and sides).
+/// Untimed: the report's stage seconds are 0 ([`fit_timed`] measures them).
 pub fn fit(sets: &[IncidentSet], opts: &WardOptions) -> Result<(WardModel, FitReport), WardError> {
+    fit_timed(sets, opts, &NoClock)
+}
+
+/// [`fit`], with the report's stage seconds measured by `clock`.
+pub fn fit_timed(
+    sets: &[IncidentSet],
+    opts: &WardOptions,
+    clock: &dyn Clock,
+) -> Result<(WardModel, FitReport), WardError> {
     if sets.is_empty() {
         return Err(WardError::NoData);
     }
@@ -147,13 +157,14 @@ pub fn fit(sets: &[IncidentSet], opts: &WardOptions) -> Result<(WardModel, FitRe
             .map(canonical)
             .collect();
         let group = merge_duplicates(group);
-        let t0 = Instant::now();
-        let fitted: Result<Vec<LobeSet>, WardError> = group
-            .par_iter()
-            .map(|s| lobes::fit_lobes(s, &opts.lobes))
-            .collect();
+        let (fitted, lobe_s) = timed(clock, || {
+            group
+                .par_iter()
+                .map(|s| lobes::fit_lobes(s, &opts.lobes))
+                .collect::<Result<Vec<LobeSet>, WardError>>()
+        });
         let fitted = fitted?;
-        report.seconds_lobes += t0.elapsed().as_secs_f64();
+        report.seconds_lobes += lobe_s;
         let loo = leave_one_out(component, &fitted, &group, opts);
         for ((ls, s), interpolation) in fitted.iter().zip(&group).zip(loo) {
             let a = uncanonical_dir(ls.incident, component.source).angles();
@@ -180,6 +191,7 @@ pub fn fit(sets: &[IncidentSet], opts: &WardOptions) -> Result<(WardModel, FitRe
             opts.symmetry,
             opts.neighbourhood_cost,
             &mut report,
+            clock,
         )?;
         report.meshes.push((
             component.name(),
@@ -261,6 +273,7 @@ fn leave_one_out(
                 symmetry,
                 opts.neighbourhood_cost,
                 &mut scratch,
+                &NoClock,
             )
             .ok()?;
             let inc = group[k].incident;

@@ -1,7 +1,7 @@
 //! Writing a [`WardModel`] as RADIANCE tensor trees and Klems matrices.
 //!
 //! The model is a [`Bsdf`], so a tree is "sample the model with the foundation's builder",
-//! through the same path as every other model (`fit::export::trees_with`; the builder
+//! through the same path as every other model (`fit::export::tensor_tree_xml`; the builder
 //! evaluates in bounded boxes, never a dense 2^7 rank-4 array). What this module adds is the
 //! choice of rank and resolution, a per-incident-cell cache of interpolated lobes
 //! ([`CellFields`]), and the Klems matrix with stratified sampling inside each patch pair
@@ -11,27 +11,11 @@ use super::interp::{LobeField, WardModel};
 use super::mesh::Symmetry;
 use crate::bsdf::geom::{Component, Dir};
 use crate::bsdf::shirley_chiu;
-use crate::bsdf::ttree::{Prune, TensorTree, TreeOptions};
+use crate::bsdf::ttree::{Prune, Sampling, TensorTree};
 use crate::bsdf::Bsdf;
-use crate::fit::export::{self, ExportError};
-use crate::formats::xml::{Metadata, XmlBsdf};
+use crate::fit::export::{self, Evaluator, ExportError, TreeSource, TreeSpec};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};
-use thiserror::Error;
-
-/// Why no output could be written.
-#[derive(Debug, Error)]
-pub enum OutputError {
-    #[error("the model has no measured component")]
-    Empty,
-    #[error("building the {component} tree: {message}")]
-    Tree {
-        component: Component,
-        message: String,
-    },
-    #[error("assembling the XML: {0}")]
-    Xml(String),
-}
 
 /// Rank 3 when every component is isotropic (the rank-3 tree is exactly what the isotropic
 /// chain can represent), else rank 4.
@@ -73,16 +57,6 @@ pub fn auto_resolution(model: &WardModel, rank: u32) -> (u32, String) {
             }
         ),
     )
-}
-
-impl From<ExportError> for OutputError {
-    fn from(e: ExportError) -> Self {
-        match e {
-            ExportError::Empty => OutputError::Empty,
-            ExportError::Tree { component, message } => OutputError::Tree { component, message },
-            ExportError::Xml(m) => OutputError::Xml(m),
-        }
-    }
 }
 
 /// Memory the incident-cell cache may hold per component (bytes); cells beyond it are
@@ -228,30 +202,29 @@ pub fn parse_resolution(s: &str, rank: Option<u32>) -> Result<Option<u32>, Strin
     }
 }
 
+/// The Ward interpolant as a tree source: each component's incident cells interpolated once
+/// ([`CellFields`]) when sampled at cell centres, else through [`WardModel::eval`].
+impl TreeSource for WardModel {
+    fn tree_components(&self) -> Vec<Component> {
+        self.components()
+    }
+    fn evaluator(&self, c: Component, spec: &TreeSpec) -> Evaluator<'_> {
+        if spec.sampling != Sampling::CellCentres {
+            return Box::new(move |i: Dir, o: Dir| self.eval(i, o));
+        }
+        let cells = CellFields::new(self, c, spec.rank, spec.opts.log2_res);
+        Box::new(move |i: Dir, o: Dir| cells.eval(i, o))
+    }
+}
+
 /// One tree per measured component, each incident cell interpolated once ([`CellFields`]).
 pub fn tensor_trees(
     model: &WardModel,
     rank: u32,
     log2_res: u32,
     prune: Prune,
-) -> Result<Vec<(Component, TensorTree)>, OutputError> {
-    let opts = TreeOptions {
-        log2_res,
-        supersample: true,
-        prune,
-    };
-    let comps = model.components();
-    let caches: Vec<CellFields> = comps
-        .iter()
-        .map(|&c| CellFields::new(model, c, rank, log2_res))
-        .collect();
-    Ok(export::trees_with(&comps, rank, &opts, |c| {
-        let cache = comps.iter().position(|&x| x == c).map(|k| &caches[k]);
-        move |i: Dir, o: Dir| match cache {
-            Some(cf) => cf.eval(i, o),
-            None => model.eval(i, o),
-        }
-    })?)
+) -> Result<Vec<(Component, TensorTree)>, ExportError> {
+    export::tensor_trees(model, &TreeSpec::cells(rank, log2_res, prune))
 }
 
 /// As [`tensor_trees`] without the incident-cell cache: every evaluation goes through
@@ -261,30 +234,9 @@ pub fn tensor_trees_uncached(
     rank: u32,
     log2_res: u32,
     prune: Prune,
-) -> Result<Vec<(Component, TensorTree)>, OutputError> {
-    let opts = TreeOptions {
-        log2_res,
-        supersample: true,
-        prune,
-    };
-    Ok(export::trees_with(
-        &model.components(),
-        rank,
-        &opts,
-        |_| |i: Dir, o: Dir| model.eval(i, o),
-    )?)
-}
-
-/// The tensor-tree XML document.
-pub fn tensor_tree_xml(
-    model: &WardModel,
-    rank: u32,
-    log2_res: u32,
-    prune: Prune,
-    meta: &Metadata,
-) -> Result<XmlBsdf, OutputError> {
-    let trees = tensor_trees(model, rank, log2_res, prune)?;
-    Ok(export::trees_xml(meta, trees)?)
+) -> Result<Vec<(Component, TensorTree)>, ExportError> {
+    let model: &dyn Bsdf = model;
+    export::tensor_trees(model, &TreeSpec::cells(rank, log2_res, prune))
 }
 
 // The Klems writer lives in its own module; re-exported so `output::klems_*` keeps working.
