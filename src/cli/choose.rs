@@ -18,6 +18,8 @@ use goniod::fit::compare::{estimate, Comparison};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+// `--from` and the flattened compare inputs are declared again in `goniod suggest`: clap
+// declarations, each with its own help text, which a shared struct would have to give up.
 /// Arguments of `goniod choose`.
 #[derive(clap::Args, Debug)]
 pub struct Args {

@@ -12,6 +12,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+// The files and `--out` arguments look like `goniod fit ward`'s, but their help differs
+// (what `--out` is, whether order matters): clap declarations, kept apart.
 /// Arguments of `goniod fit walter`.
 #[derive(clap::Args, Debug)]
 pub struct Args {

@@ -14,6 +14,8 @@ use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+// The files and `--out` arguments look like `goniod fit walter`'s, but their help differs
+// (what `--out` is, whether order matters): clap declarations, kept apart.
 /// Arguments of `goniod fit ward`.
 #[derive(clap::Args, Debug)]
 pub struct Args {

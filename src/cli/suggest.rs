@@ -10,6 +10,8 @@ use goniod::bsdf::{Angles, Dir};
 use goniod::fit::compare::suggest::suggest;
 use std::path::PathBuf;
 
+// `--from` and the flattened compare inputs are declared again in `goniod choose`: clap
+// declarations, each with its own help text, which a shared struct would have to give up.
 /// Arguments of `goniod suggest`.
 #[derive(clap::Args, Debug)]
 pub struct Args {

@@ -247,6 +247,8 @@ mod tests {
     use super::*;
     use crate::bsdf::{Angles, Hemisphere, Side};
 
+    // A constant test model, as `fit::metrics`'s tests have one: each test module keeps its
+    // own fixture rather than the library exporting a test-only model.
     struct Constant(f64);
     impl Bsdf for Constant {
         fn eval(&self, _i: Dir, _o: Dir) -> f64 {
