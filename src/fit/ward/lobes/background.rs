@@ -173,7 +173,11 @@ pub(super) fn refit_background(lobes: &mut Vec<Lobe>, targets: &[(DVec3, f64, f6
 /// to each lobe's own term of the normal equations.
 pub(super) const BACKGROUND_RIDGE: f64 = 0.05;
 
-/// Background lobe sigma as a fraction of its quadtree block's width (see `fit_lobes`).
+/// Background lobe sigma as a fraction of its quadtree block's width. Equal lobes one width
+/// apart ripple by about `2 exp(-2 pi^2 f^2)` per dimension (1e-4 at 0.7, 0.5% at 0.55, 4% at
+/// 0.45), and a narrower lobe blurs less across blocks of different sizes. 0.55 lowers the
+/// log error at measured and unmeasured incidences against 0.7 (docs/benchmarks.md, the Ward
+/// route's background lobes).
 pub(super) const BACKGROUND_SIGMA: f64 = 0.55;
 
 /// Fills empty cells from the mean of their known 8-neighbours, `passes` times.

@@ -174,8 +174,92 @@ fn tangent_basis(d: DVec3) -> (DVec3, DVec3) {
     (e1, e2)
 }
 
-/// Fits lobes to one incident set.
+/// Fits lobes to one incident set: the peaks (with their tails), the constant part, then the
+/// background on the grid, and the per-incident error of the result.
 pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardError> {
+    check_samples(set)?;
+    let detector_sign = set.component.detector().sign();
+    // Every sample passed, so the prepared set holds them all, in order. The background
+    // grid's cells give the solid-angle weights too.
+    let n = opts.background_res.max(4);
+    let prepared = Prepared::new(set, n);
+    let (mut lobes, mut resid) = peak_lobes(&prepared, opts);
+    let peaks = lobes.len();
+    let Prepared {
+        pts,
+        vals,
+        cells,
+        count,
+        floor,
+    } = prepared;
+
+    // The constant part, then the background on the grid.
+    let diffuse = diffuse_level(&pts, &resid, &cells, n * n);
+    if diffuse > 0.0 {
+        resid
+            .par_iter_mut()
+            .zip(pts.par_iter())
+            .for_each(|(r, &w)| *r -= diffuse * dsf_weight(w.z));
+    }
+    let (mean, se) = cell_means(&cells, &count, &resid, n);
+    let cell_omega = 2.0 * PI / (n * n) as f64;
+    let measured_integral = measured_integral(&cells, &count, &vals, n, cell_omega);
+    // Means are not clamped: where the peak lobes overshoot, the negative residual cancels
+    // positive neighbours in the same block instead of being thrown away (which would add
+    // energy). A block whose net integral is negative gives no lobe.
+    let bg: Vec<f64> = mean.iter().map(|m| m.unwrap_or(0.0)).collect();
+    let known: Vec<bool> = mean.iter().map(|m| m.is_some()).collect();
+    let zsign = detector_sign;
+    let mut tol = opts.merge_tolerance;
+    let under: Vec<f64> = (0..n * n)
+        .map(|c| {
+            let w = from_square(
+                ((c % n) as f64 + 0.5) / n as f64,
+                ((c / n) as f64 + 0.5) / n as f64,
+                zsign,
+            );
+            diffuse * dsf_weight(w.z)
+        })
+        .collect();
+    let mut leaves = quadtree_leaves(&bg, &se, &known, &under, n, tol);
+    while leaves.len() > opts.max_background.max(1) && tol < 100.0 {
+        tol *= 1.5;
+        leaves = quadtree_leaves(&bg, &se, &known, &under, n, tol);
+    }
+    let mut background = block_lobes(&leaves, &bg, n, zsign, measured_integral);
+    let targets = background_targets(&bg, &mean, &cells, &pts, n, zsign);
+    refit_background(&mut background, &targets);
+    let background_rel_rms = background_error(&background, &targets, &cells, &vals);
+    lobes.extend(background);
+
+    // Per-incident error, with solid-angle weights 1 / (samples in the cell), through the
+    // bucketed field the interpolated sets use (the broad lobes tabulated, ~1e-3 of their
+    // sum): the error report needs no more, and a plain sum over every lobe at every sample
+    // costs a large share of the fit.
+    let field = LobeField::with_diffuse(lobes, diffuse);
+    let (rel_rms, log_rms) = weighted_error(&pts, &vals, &cells, &count, floor, |w| field.dsf(w));
+    let lobes = field.lobes;
+    let error = FitQuality {
+        rel_rms,
+        log_rms,
+        background_rel_rms,
+        measured_integral,
+        model_volume: lobes.iter().map(|l| l.volume()).sum(),
+    };
+    Ok(LobeSet {
+        incident: set.incident,
+        component: set.component,
+        lobes,
+        peaks,
+        error,
+        floor,
+        diffuse,
+    })
+}
+
+/// Refuses a set that is empty, holds a value that is not finite, or a sample outside the
+/// component's detector hemisphere, naming the sample.
+fn check_samples(set: &IncidentSet) -> Result<(), WardError> {
     if set.samples.is_empty() {
         return Err(WardError::EmptySet {
             incident: set.incident.angles(),
@@ -202,69 +286,22 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
             });
         }
     }
-    // Every sample passed, so the prepared set holds them all, in order. The background
-    // grid's cells give the solid-angle weights too.
-    let n = opts.background_res.max(4);
-    let Prepared {
-        pts,
-        vals,
-        cells,
-        count,
-        floor,
-    } = Prepared::new(set, n);
+    Ok(())
+}
 
-    // 1. Peaks.
+/// The peak lobes (jointly re-weighted, with their tails when asked for) and the residual of
+/// the values after them.
+fn peak_lobes(p: &Prepared, opts: &LobeOptions) -> (Vec<Lobe>, Vec<f64>) {
+    let (pts, vals) = (&p.pts, &p.vals);
     let mut resid = vals.clone();
     let mut lobes: Vec<Lobe> = Vec::new();
     let min_r2 = opts.min_sigma_deg.to_radians().powi(2);
     let max_r2 = opts.max_sigma_deg.to_radians().powi(2);
     let mut first_amp = 0.0f64;
     for _ in 0..opts.max_peaks {
-        let Some((k, &top)) = resid.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) else {
+        let Some(found) = next_peak(pts, &resid, opts, min_r2, max_r2, &mut first_amp) else {
             break;
         };
-        if top <= 0.0 {
-            break;
-        }
-        let d0 = pts[k];
-        // Surroundings: the 10th percentile of residuals within 20 degrees.
-        let cos_r = 20f64.to_radians().cos();
-        let mut near: Vec<f64> = pts
-            .iter()
-            .zip(&resid)
-            .filter(|(w, _)| w.dot(d0) > cos_r)
-            .map(|(_, &v)| v)
-            .collect();
-        if near.len() < 3 {
-            break;
-        }
-        let p10 = near.len() / 10;
-        near.select_nth_unstable_by(p10, |a, b| a.total_cmp(b));
-        let b0 = near[p10].max(0.0);
-        let amp = top - b0;
-        let noise = local_noise(&pts, &resid, d0);
-        if amp <= opts.peak_contrast * b0
-            || amp <= 4.0 * noise
-            || (first_amp > 0.0 && amp < 0.02 * first_amp)
-        {
-            break;
-        }
-        let Some((lobe, b, _rms)) = fit_peak(&pts, &resid, d0, top, b0, min_r2, max_r2) else {
-            break;
-        };
-        // A fit that is not this candidate's peak (too broad, far away, or of another
-        // height) ends the search: what remains is background.
-        let sigma = lobe.r2.sqrt();
-        if !(lobe.peak.is_finite() && lobe.peak > 0.3 * amp && lobe.peak < 3.0 * amp)
-            || lobe.r2 >= 0.999 * max_r2
-            || lobe.dir.vec().dot(d0).clamp(-1.0, 1.0).acos() > (2.0 * sigma).max(1f64.to_radians())
-        {
-            break;
-        }
-        if first_amp == 0.0 {
-            first_amp = lobe.peak;
-        }
-        let found = elongate(&pts, &resid, &lobe, b, min_r2).unwrap_or_else(|| vec![lobe]);
         resid
             .par_iter_mut()
             .zip(pts.par_iter())
@@ -272,38 +309,91 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
         lobes.extend(found);
     }
     if lobes.len() > 1 {
-        joint_amplitudes(&pts, &vals, &mut lobes);
-        resid.copy_from_slice(&vals);
+        joint_amplitudes(pts, vals, &mut lobes);
+        resid.copy_from_slice(vals);
         resid
             .par_iter_mut()
             .zip(pts.par_iter())
             .for_each(|(r, &w)| *r -= dsf(&lobes, w));
     }
     if opts.tail_widths > 0 && !lobes.is_empty() {
-        fit_tails(&pts, &vals, &cells, &count, &mut lobes, opts);
-        resid.copy_from_slice(&vals);
+        fit_tails(pts, vals, &p.cells, &p.count, &mut lobes, opts);
+        resid.copy_from_slice(vals);
         resid
             .par_iter_mut()
             .zip(pts.par_iter())
             .for_each(|(r, &w)| *r -= dsf(&lobes, w));
     }
-    let peaks = lobes.len();
+    (lobes, resid)
+}
 
-    // 2. The constant part, then the background on the grid.
-    let diffuse = diffuse_level(&pts, &resid, &cells, n * n);
-    if diffuse > 0.0 {
-        resid
-            .par_iter_mut()
-            .zip(pts.par_iter())
-            .for_each(|(r, &w)| *r -= diffuse * dsf_weight(w.z));
+/// The lobes of the residual's highest peak (one, or a chain where it is elongated), or
+/// `None` when what remains is background. `first_amp` holds the first peak's height.
+fn next_peak(
+    pts: &[DVec3],
+    resid: &[f64],
+    opts: &LobeOptions,
+    min_r2: f64,
+    max_r2: f64,
+    first_amp: &mut f64,
+) -> Option<Vec<Lobe>> {
+    let (k, &top) = resid.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
+    if top <= 0.0 {
+        return None;
     }
+    let d0 = pts[k];
+    // Surroundings: the 10th percentile of residuals within 20 degrees.
+    let cos_r = 20f64.to_radians().cos();
+    let mut near: Vec<f64> = pts
+        .iter()
+        .zip(resid)
+        .filter(|(w, _)| w.dot(d0) > cos_r)
+        .map(|(_, &v)| v)
+        .collect();
+    if near.len() < 3 {
+        return None;
+    }
+    let p10 = near.len() / 10;
+    near.select_nth_unstable_by(p10, |a, b| a.total_cmp(b));
+    let b0 = near[p10].max(0.0);
+    let amp = top - b0;
+    let noise = local_noise(pts, resid, d0);
+    if amp <= opts.peak_contrast * b0
+        || amp <= 4.0 * noise
+        || (*first_amp > 0.0 && amp < 0.02 * *first_amp)
+    {
+        return None;
+    }
+    let (lobe, b, _rms) = fit_peak(pts, resid, d0, top, b0, min_r2, max_r2)?;
+    // A fit that is not this candidate's peak (too broad, far away, or of another height)
+    // ends the search: what remains is background.
+    let sigma = lobe.r2.sqrt();
+    if !(lobe.peak.is_finite() && lobe.peak > 0.3 * amp && lobe.peak < 3.0 * amp)
+        || lobe.r2 >= 0.999 * max_r2
+        || lobe.dir.vec().dot(d0).clamp(-1.0, 1.0).acos() > (2.0 * sigma).max(1f64.to_radians())
+    {
+        return None;
+    }
+    if *first_amp == 0.0 {
+        *first_amp = lobe.peak;
+    }
+    Some(elongate(pts, resid, &lobe, b, min_r2).unwrap_or_else(|| vec![lobe]))
+}
+
+/// Each grid cell's mean residual (`None` where no sample fell, two passes inpainted) and the
+/// standard error of the mean: merging tolerates differences the noise explains.
+fn cell_means(
+    cells: &[usize],
+    count: &[usize],
+    resid: &[f64],
+    n: usize,
+) -> (Vec<Option<f64>>, Vec<f64>) {
     let mut sum = vec![0.0f64; n * n];
     let mut sum2 = vec![0.0f64; n * n];
-    for (&c, &r) in cells.iter().zip(&resid) {
+    for (&c, &r) in cells.iter().zip(resid) {
         sum[c] += r;
         sum2[c] += r * r;
     }
-    // Standard error of each cell mean: merging tolerates differences the noise explains.
     let se: Vec<f64> = (0..n * n)
         .map(|c| {
             let k = count[c] as f64;
@@ -319,45 +409,44 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
         .map(|c| (count[c] > 0).then(|| sum[c] / count[c] as f64))
         .collect();
     inpaint(&mut mean, n, 2);
-    let cell_omega = 2.0 * PI / (n * n) as f64;
-    let measured_integral: f64 = {
-        let mut vsum = vec![0.0f64; n * n];
-        for (&c, &v) in cells.iter().zip(&vals) {
-            vsum[c] += v;
-        }
-        let mut m2: Vec<Option<f64>> = (0..n * n)
-            .map(|c| (count[c] > 0).then(|| vsum[c] / count[c] as f64))
-            .collect();
-        inpaint(&mut m2, n, 2);
-        m2.into_iter()
-            .flatten()
-            .map(|v| v.max(0.0) * cell_omega)
-            .sum()
-    };
-    // Means are not clamped: where the peak lobes overshoot, the negative residual cancels
-    // positive neighbours in the same block instead of being thrown away (which would add
-    // energy). A block whose net integral is negative gives no lobe.
-    let bg: Vec<f64> = mean.iter().map(|m| m.unwrap_or(0.0)).collect();
-    let known: Vec<bool> = mean.iter().map(|m| m.is_some()).collect();
-    let zsign = detector_sign;
-    let mut tol = opts.merge_tolerance;
-    let under: Vec<f64> = (0..n * n)
-        .map(|c| {
-            let w = from_square(
-                ((c % n) as f64 + 0.5) / n as f64,
-                ((c / n) as f64 + 0.5) / n as f64,
-                zsign,
-            );
-            diffuse * dsf_weight(w.z)
-        })
-        .collect();
-    let mut leaves = quadtree_leaves(&bg, &se, &known, &under, n, tol);
-    while leaves.len() > opts.max_background.max(1) && tol < 100.0 {
-        tol *= 1.5;
-        leaves = quadtree_leaves(&bg, &se, &known, &under, n, tol);
+    (mean, se)
+}
+
+/// The measured values' integral over the hemisphere: cell means (inpainted), clamped at 0,
+/// times the cell's solid angle.
+fn measured_integral(
+    cells: &[usize],
+    count: &[usize],
+    vals: &[f64],
+    n: usize,
+    cell_omega: f64,
+) -> f64 {
+    let mut vsum = vec![0.0f64; n * n];
+    for (&c, &v) in cells.iter().zip(vals) {
+        vsum[c] += v;
     }
+    let mut m2: Vec<Option<f64>> = (0..n * n)
+        .map(|c| (count[c] > 0).then(|| vsum[c] / count[c] as f64))
+        .collect();
+    inpaint(&mut m2, n, 2);
+    m2.into_iter()
+        .flatten()
+        .map(|v| v.max(0.0) * cell_omega)
+        .sum()
+}
+
+/// One background lobe per quadtree block: the block's volume at its value-weighted
+/// centroid, sigma [`BACKGROUND_SIGMA`] times the block's width.
+fn block_lobes(
+    leaves: &[(usize, usize, usize)],
+    bg: &[f64],
+    n: usize,
+    zsign: f64,
+    measured_integral: f64,
+) -> Vec<Lobe> {
+    let cell_omega = 2.0 * PI / (n * n) as f64;
     let mut background: Vec<Lobe> = Vec::with_capacity(leaves.len());
-    for (x0, y0, size) in leaves {
+    for &(x0, y0, size) in leaves {
         let mut vol = 0.0;
         let mut centroid = DVec3::ZERO;
         for iy in y0..y0 + size {
@@ -382,43 +471,10 @@ pub fn fit_lobes(set: &IncidentSet, opts: &LobeOptions) -> Result<LobeSet, WardE
             continue;
         };
         let width = (cell_omega * (size * size) as f64).sqrt();
-        // Lobe sigma as a fraction of the block's width. Equal lobes one width apart ripple by
-        // about 2 exp(-2 pi^2 f^2) per dimension: 1e-4 at f = 0.7 (the old value), 0.5% at
-        // 0.55, 4% at 0.45; a narrower lobe blurs less across blocks of different sizes.
-        // Measured (log_rms at measured / unmeasured incidences, TT -g 6): frosted glass
-        // 0.089 / 0.075 at 0.7, 0.080 / 0.067 at 0.55; the aniso case 0.069 / 0.079 and
-        // 0.058 / 0.079; the film unchanged.
         let r2 = (BACKGROUND_SIGMA * width).powi(2);
         background.push(Lobe::from_volume(dir, r2, vol));
     }
-    let targets = background_targets(&bg, &mean, &cells, &pts, n, zsign);
-    refit_background(&mut background, &targets);
-    let background_rel_rms = background_error(&background, &targets, &cells, &vals);
-    lobes.extend(background);
-
-    // 3. Per-incident error, with solid-angle weights 1 / (samples in the cell).
-    // Through the bucketed field the interpolated sets use (the broad lobes tabulated, ~1e-3
-    // of their sum): the error report needs no more, and a plain sum over every lobe at
-    // every sample was a sixth of the fit.
-    let field = LobeField::with_diffuse(lobes, diffuse);
-    let (rel_rms, log_rms) = weighted_error(&pts, &vals, &cells, &count, floor, |w| field.dsf(w));
-    let lobes = field.lobes;
-    let error = FitQuality {
-        rel_rms,
-        log_rms,
-        background_rel_rms,
-        measured_integral,
-        model_volume: lobes.iter().map(|l| l.volume()).sum(),
-    };
-    Ok(LobeSet {
-        incident: set.incident,
-        component: set.component,
-        lobes,
-        peaks,
-        error,
-        floor,
-        diffuse,
-    })
+    background
 }
 
 /// Relative and log RMS of a model DSF against a set's values `vals` at `pts`, each sample
