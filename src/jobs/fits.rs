@@ -10,6 +10,7 @@
 
 use super::worker::{JobError, JobInput, JobRunner, Progress};
 use crate::bsdf::Bsdf;
+use crate::fit::export::{tensor_tree_xml_reporting, TreeSpec};
 use crate::fit::walter::{self, FitOptions, Objective};
 use crate::formats::xml::Metadata;
 use crate::store::NewModel;
@@ -453,13 +454,19 @@ impl FitRunner {
             ..Metadata::default()
         }
         .with_units(&input.units);
-        let xml = walter_tree_xml(&model, opts.ttree_res.unwrap_or(6), &meta, &|k, n| {
-            progress(
-                0.7 + 0.28 * k as f64 / n.max(1) as f64,
-                "tree",
-                &format!("{k} of {n} components"),
-            )
-        })
+        let xml = tensor_tree_xml_reporting(
+            &model as &dyn Bsdf,
+            &TreeSpec::radiance(3, opts.ttree_res.unwrap_or(6)),
+            &meta,
+            &|k, n| {
+                progress(
+                    0.7 + 0.28 * k as f64 / n.max(1) as f64,
+                    "tree",
+                    &format!("{k} of {n} components"),
+                )
+            },
+        )
+        .map(|doc| crate::formats::xml::to_string(&doc))
         .map_err(|e| JobError::permanent(e.to_string()))?;
         let summary = serde_json::json!({
             "components": model.components().iter().map(|c| c.name()).collect::<Vec<_>>(),
@@ -500,7 +507,7 @@ impl FitRunner {
         // Lobes and transport of each component in turn take the first 40 % (lobes three
         // quarters of a component's share), the tree the rest: it is the slow part at rank 4
         // (`docs/benchmarks.md`, Ward route).
-        let (model, report) = ward::fit_reporting(&input.sets, &wopts, &|stage, (c, n_c), k, n| {
+        let (model, report) = ward::fit_reporting(&input.sets, &wopts, &crate::clock::WallClock::new(), &|stage, (c, n_c), k, n| {
             let within = match stage {
                 "lobes" => 0.75 * k as f64 / n.max(1) as f64,
                 _ => 0.75,
@@ -534,11 +541,9 @@ impl FitRunner {
             ..Metadata::default()
         }
         .with_units(&input.units);
-        let doc = output::tensor_tree_xml_reporting(
+        let doc = tensor_tree_xml_reporting(
             &model,
-            rank,
-            resolution,
-            plan.prune,
+            &TreeSpec::cells(rank, resolution, plan.prune),
             &meta,
             &|k, n| {
                 progress(
@@ -605,11 +610,13 @@ impl FitRunner {
             units: input.units.clone(),
             ..plan.opts.clone()
         };
-        // The comparison's own steps: weights, the Walter fit, the Ward route, then one
-        // `building <candidate>` per candidate and the held-out scoring.
-        let outcome = compare::compare(&inp, &copts, &crate::memory::AllocMeter, &|f, stage| {
-            progress(0.95 * f, stage, "")
-        })
+        let outcome = compare::compare(
+            &inp,
+            &copts,
+            &crate::memory::AllocMeter,
+            &crate::clock::WallClock::new(),
+            &|f, stage| progress(0.95 * f, stage, ""),
+        )
         .map_err(|e| JobError::permanent(format!("comparison: {e}")))?;
         progress(0.95, "report", "");
         let hemi = map::best_map(&input.sets, &outcome, plan.map_incident, 40);
@@ -647,42 +654,6 @@ impl FitRunner {
             units: Some(input.units.clone()),
         })
     }
-}
-
-/// The Walter model's tensor-tree XML, as [`crate::fit::export::tensor_tree_xml_text`] at
-/// rank 3 makes it, one component's tree at a time so the job can count them:
-/// `tree(done, total)` before each and once after the last.
-fn walter_tree_xml(
-    model: &dyn Bsdf,
-    log2_res: u32,
-    meta: &Metadata,
-    tree: &dyn Fn(usize, usize),
-) -> Result<String, crate::fit::export::ExportError> {
-    use crate::bsdf::ttree::{Sampling, TreeOptions};
-    use crate::fit::export;
-    let opts = TreeOptions {
-        log2_res,
-        ..TreeOptions::default()
-    };
-    let comps = model.components();
-    if comps.is_empty() {
-        return Err(export::ExportError::Empty);
-    }
-    let mut trees = Vec::with_capacity(comps.len());
-    for (k, &c) in comps.iter().enumerate() {
-        tree(k, comps.len());
-        trees.extend(export::trees_sampled(
-            &[c],
-            3,
-            &opts,
-            Sampling::Radiance,
-            |_| |i: crate::bsdf::Dir, o: crate::bsdf::Dir| model.eval(i, o),
-        )?);
-    }
-    tree(comps.len(), comps.len());
-    Ok(crate::formats::xml::to_string(&export::trees_xml(
-        meta, trees,
-    )?))
 }
 
 impl JobRunner for FitRunner {

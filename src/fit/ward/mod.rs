@@ -1,4 +1,4 @@
-//! Ward et al. data-driven route (issue 7): sparse, irregular pgII scans to a BSDF at any
+//! Ward et al. data-driven route: sparse, irregular pgII scans to a BSDF at any
 //! incident direction (core layer, pure: no I/O, no async).
 //!
 //! The stages, one module each:
@@ -30,9 +30,9 @@ pub use mesh::{Mesh, Symmetry};
 
 use crate::bsdf::geom::{Angles, Component, Side};
 use crate::bsdf::measured::IncidentSet;
+use crate::fit::clock::{timed, Clock, NoClock};
 use rayon::prelude::*;
 use serde::Serialize;
-use std::time::Instant;
 use thiserror::Error;
 
 /// Why the route could not build a model.
@@ -131,8 +131,18 @@ pub struct FitReport {
 }
 
 /// Runs lobes, mesh and transport on measured sets (any mix of components and sides).
+/// Untimed: the report's stage seconds are 0 ([`fit_timed`] measures them).
 pub fn fit(sets: &[IncidentSet], opts: &WardOptions) -> Result<(WardModel, FitReport), WardError> {
-    fit_reporting(sets, opts, &|_, _, _, _| {})
+    fit_timed(sets, opts, &NoClock)
+}
+
+/// [`fit`], with the report's stage seconds measured by `clock`.
+pub fn fit_timed(
+    sets: &[IncidentSet],
+    opts: &WardOptions,
+    clock: &dyn Clock,
+) -> Result<(WardModel, FitReport), WardError> {
+    fit_reporting(sets, opts, clock, &|_, _, _, _| {})
 }
 
 /// How far [`fit_reporting`] is: in component `component.0` of `component.1`, `lobes` after
@@ -140,10 +150,11 @@ pub fn fit(sets: &[IncidentSet], opts: &WardOptions) -> Result<(WardModel, FitRe
 /// before its leave-one-out, mesh and transport plans (`done` = `total` = 1).
 pub type StageFn<'a> = dyn Fn(&str, (usize, usize), usize, usize) + Sync + 'a;
 
-/// As [`fit`], telling `stage` how far it is. Reports come one at a time, in order.
+/// As [`fit_timed`], telling `stage` how far it is. Reports come one at a time, in order.
 pub fn fit_reporting(
     sets: &[IncidentSet],
     opts: &WardOptions,
+    clock: &dyn Clock,
     stage: &StageFn<'_>,
 ) -> Result<(WardModel, FitReport), WardError> {
     if sets.is_empty() {
@@ -162,25 +173,26 @@ pub fn fit_reporting(
             .map(canonical)
             .collect();
         let group = merge_duplicates(group);
-        let t0 = Instant::now();
         let at = (k_comp, n_comps);
         stage("lobes", at, 0, group.len());
         // The count and the report under one lock, so reports arrive in order.
         let lobes_done = std::sync::Mutex::new(0usize);
-        let fitted: Result<Vec<LobeSet>, WardError> = group
-            .par_iter()
-            .map(|s| {
-                let r = lobes::fit_lobes(s, &opts.lobes);
-                if let Ok(mut done) = lobes_done.lock() {
-                    *done += 1;
-                    stage("lobes", at, *done, group.len());
-                }
-                r
-            })
-            .collect();
+        let (fitted, lobe_s) = timed(clock, || {
+            group
+                .par_iter()
+                .map(|s| {
+                    let r = lobes::fit_lobes(s, &opts.lobes);
+                    if let Ok(mut done) = lobes_done.lock() {
+                        *done += 1;
+                        stage("lobes", at, *done, group.len());
+                    }
+                    r
+                })
+                .collect::<Result<Vec<LobeSet>, WardError>>()
+        });
         let fitted = fitted?;
         stage("transport", at, 1, 1);
-        report.seconds_lobes += t0.elapsed().as_secs_f64();
+        report.seconds_lobes += lobe_s;
         let loo = leave_one_out(component, &fitted, &group, opts);
         for ((ls, s), interpolation) in fitted.iter().zip(&group).zip(loo) {
             let a = uncanonical_dir(ls.incident, component.source).angles();
@@ -207,6 +219,7 @@ pub fn fit_reporting(
             opts.symmetry,
             opts.neighbourhood_cost,
             &mut report,
+            clock,
         )?;
         report.meshes.push((
             component.name(),
@@ -288,6 +301,7 @@ fn leave_one_out(
                 symmetry,
                 opts.neighbourhood_cost,
                 &mut scratch,
+                &NoClock,
             )
             .ok()?;
             let inc = group[k].incident;
