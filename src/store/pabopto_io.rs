@@ -102,8 +102,8 @@ impl Block {
             "{}-{}-theta{}-phi{}.txt",
             self.source().as_str(),
             self.hemisphere.as_str(),
-            angle(self.incident.theta),
-            angle(self.incident.phi)
+            instrument_angle(self.incident.theta),
+            instrument_angle(self.incident.phi)
         )
     }
 }
@@ -267,37 +267,11 @@ pub async fn import(
         flip: iopts.flip,
         raw: RawHandling::Uncalibrated,
     };
-    // Streamed, never read whole (real exports run to 100,000+ lines per file), several files
-    // at once; then each file's digest (of the samples as read), calibration and written
-    // angles (a second streamed pass), in parallel as well. Errors are the first failing
-    // file's, in the order given.
-    let each: Vec<Result<Prepared, ExchangeError>> = read_files(files, opts)?
-        .into_par_iter()
-        .zip(files.par_iter())
-        .map(|(ReadFile { name, data: mut p }, f)| {
-            let digest = file_digest(&p);
-            let c =
-                calibration::calibrate(&mut p, &name, iopts.calibration.as_ref(), &iopts.policy)?;
-            let angles =
-                written_angles(open(f)?, &p, opts).map_err(|source| ExchangeError::Io {
-                    path: f.clone(),
-                    source,
-                })?;
-            Ok(Prepared {
-                name,
-                data: p,
-                angles,
-                digest,
-                applied: c.applied,
-                warnings: c.warnings,
-            })
-        })
-        .collect();
     let mut read = Vec::with_capacity(files.len());
     let mut digests = Vec::with_capacity(files.len());
     let mut applied = Vec::with_capacity(files.len());
     let mut warnings = Vec::new();
-    for r in each {
+    for r in prepare(files, opts, iopts)? {
         let r = r?;
         digests.push(r.digest);
         warnings.extend(r.warnings.iter().map(|w| format!("{}: {w}", r.name)));
@@ -325,28 +299,7 @@ pub async fn import(
         .find(|c| **c != Calibration::AsMeasured)
         .cloned()
         .unwrap_or(Calibration::AsMeasured);
-    let mut plan = ImportPlan {
-        imported_from: Vec::new(),
-        blocks: Vec::new(),
-        calibration: applied.iter().map(Calibration::note).collect(),
-        units: Some(units.to_string()),
-    };
-    for (name, p, _) in &read {
-        let incident = match (
-            opts.flip,
-            p.header.upphi == 90.0,
-            p.header.incident_as_written(),
-        ) {
-            (false, true, Some(a)) => a,
-            _ => p.set.incident.angles(),
-        };
-        plan.imported_from.push(name.clone());
-        plan.blocks.push(Block {
-            incident,
-            hemisphere: p.set.component.kind,
-        });
-        warnings.extend(p.warnings.iter().map(|w| format!("{name}: {w}")));
-    }
+    let plan = import_plan(&read, opts.flip, &applied, units, &mut warnings);
     let total: u64 = read
         .iter()
         .map(|(_, p, _)| p.set.samples.len() as u64)
@@ -364,40 +317,7 @@ pub async fn import(
             instrument: None,
         })
         .await?;
-    for (i, (_, p, angles)) in read.iter().enumerate() {
-        let samples: Vec<StoredSample> = p
-            .set
-            .samples
-            .iter()
-            .enumerate()
-            .map(|(k, s)| StoredSample {
-                seq: k as u32,
-                time_s: f64::NAN,
-                outgoing: angles
-                    .as_ref()
-                    .map(|a| a[k])
-                    .unwrap_or_else(|| s.outgoing.angles()),
-                raw: f64::NAN,
-                range: u8::MAX,
-                bsdf: s.value,
-                flags: FLAG_IMPORTED,
-            })
-            .collect();
-        let b = plan.blocks[i];
-        let row = SegmentRow {
-            seg_index: i as u32,
-            block: i as u32,
-            pass: "import",
-            incident: b.incident,
-            hemisphere: b.hemisphere,
-            det_theta: None,
-            det_phi_from: None,
-            det_phi_to: None,
-            points: samples.len() as u32,
-            lamp_monitor: None,
-        };
-        store.commit_segment(scan, None, &row, &samples).await?;
-    }
+    commit_files(store, scan, &read, &plan).await?;
     store
         .set_scan_import(
             scan,
@@ -415,6 +335,119 @@ pub async fn import(
         calibration: scan_calibration,
         content_hash: hash,
     })
+}
+
+/// A file as read for import: its name, data and the outgoing angles as written.
+type ReadBack = (String, PabOpto, Option<Vec<Angles>>);
+
+/// The stored plan of an import: where each block came from, its incident direction (as
+/// written in the file where that is exact) and hemisphere, and the calibration applied.
+fn import_plan(
+    read: &[ReadBack],
+    flip: bool,
+    applied: &[Calibration],
+    units: &str,
+    warnings: &mut Vec<String>,
+) -> ImportPlan {
+    let mut plan = ImportPlan {
+        imported_from: Vec::new(),
+        blocks: Vec::new(),
+        calibration: applied.iter().map(Calibration::note).collect(),
+        units: Some(units.to_string()),
+    };
+    for (name, p, _) in read {
+        let incident = match (flip, p.header.upphi == 90.0, p.header.incident_as_written()) {
+            (false, true, Some(a)) => a,
+            _ => p.set.incident.angles(),
+        };
+        plan.imported_from.push(name.clone());
+        plan.blocks.push(Block {
+            incident,
+            hemisphere: p.set.component.kind,
+        });
+        warnings.extend(p.warnings.iter().map(|w| format!("{name}: {w}")));
+    }
+    plan
+}
+
+/// Each file as one committed segment of `scan`, block by block.
+async fn commit_files(
+    store: &Store,
+    scan: i64,
+    read: &[ReadBack],
+    plan: &ImportPlan,
+) -> Result<(), ExchangeError> {
+    for (i, ((_, p, angles), b)) in read.iter().zip(&plan.blocks).enumerate() {
+        let samples = stored_samples(p, angles.as_deref());
+        let row = SegmentRow {
+            seg_index: i as u32,
+            block: i as u32,
+            pass: "import",
+            incident: b.incident,
+            hemisphere: b.hemisphere,
+            det_theta: None,
+            det_phi_from: None,
+            det_phi_to: None,
+            points: samples.len() as u32,
+            lamp_monitor: None,
+        };
+        store.commit_segment(scan, None, &row, &samples).await?;
+    }
+    Ok(())
+}
+
+/// Reads, digests and calibrates every file, several at once. Reading is streamed, never whole
+/// (real exports run to 100,000+ lines per file); each file's digest (of the samples as read),
+/// calibration and written angles (a second streamed pass) follow in parallel as well. The
+/// results keep the order given, so the first error is the first failing file's.
+fn prepare(
+    files: &[PathBuf],
+    opts: &ReadOptions,
+    iopts: &ImportOptions,
+) -> Result<Vec<Result<Prepared, ExchangeError>>, ExchangeError> {
+    Ok(read_files(files, opts)?
+        .into_par_iter()
+        .zip(files.par_iter())
+        .map(|(ReadFile { name, data: mut p }, f)| {
+            let digest = file_digest(&p);
+            let c =
+                calibration::calibrate(&mut p, &name, iopts.calibration.as_ref(), &iopts.policy)?;
+            let angles =
+                written_angles(open(f)?, &p, opts).map_err(|source| ExchangeError::Io {
+                    path: f.clone(),
+                    source,
+                })?;
+            Ok(Prepared {
+                name,
+                data: p,
+                angles,
+                digest,
+                applied: c.applied,
+                warnings: c.warnings,
+            })
+        })
+        .collect())
+}
+
+/// A file's samples as stored: the angles as written where they were read (`angles`), no
+/// detector values or times (an import has none).
+fn stored_samples(p: &PabOpto, angles: Option<&[Angles]>) -> Vec<StoredSample> {
+    p.set
+        .samples
+        .iter()
+        .enumerate()
+        .map(|(k, s)| StoredSample {
+            seq: k as u32,
+            time_s: f64::NAN,
+            outgoing: angles
+                .and_then(|a| a.get(k).copied())
+                .unwrap_or_else(|| s.outgoing.angles()),
+            raw: f64::NAN,
+            range: u8::MAX,
+            bsdf: s.value,
+            flags: FLAG_IMPORTED,
+        })
+        .collect()
 }
 
 /// What an export wrote.
@@ -518,16 +551,12 @@ pub async fn export(
             source,
         };
         let mut out = std::io::BufWriter::new(std::fs::File::create(&path).map_err(io)?);
-        let name: String = rec
-            .material
-            .chars()
-            .map(|c| if c == '"' || c == '\n' { '\'' } else { c })
-            .collect();
-        write!(
-            out,
-            "#sample_name \"{name}\"\n#format: theta phi BSDF\n#upphi 90\n#intheta {}\n#inphi {}\n",
-            angle(block.incident.theta),
-            angle(block.incident.phi)
+        pabopto::write_header(
+            &mut out,
+            &rec.material,
+            pabopto::WriteFormat::Bsdf,
+            instrument_angle(block.incident.theta),
+            instrument_angle(block.incident.phi),
         )
         .map_err(io)?;
         let mut written = 0usize;
@@ -545,14 +574,8 @@ pub async fn export(
                 report.skipped += 1;
                 continue;
             }
-            writeln!(
-                out,
-                "{} {} {}",
-                num(s.outgoing.theta),
-                num(s.outgoing.phi),
-                num(s.bsdf)
-            )
-            .map_err(io)?;
+            pabopto::write_record(&mut out, s.outgoing.theta, s.outgoing.phi, s.bsdf)
+                .map_err(io)?;
             written += 1;
         }
         out.flush().map_err(io)?;
@@ -561,22 +584,15 @@ pub async fn export(
     Ok(report)
 }
 
-/// An incident angle at the instrument's resolution (0.001°), shortest text: `26.842`, not
+/// An incident angle at the instrument's resolution (0.001°), so the header reads `26.842`, not
 /// `26.842099999999995`.
-fn angle(deg: f64) -> String {
+fn instrument_angle(deg: f64) -> f64 {
     let r = (deg * 1000.0).round() / 1000.0;
     // -0.0 would print as "-0".
-    num(if r == 0.0 { 0.0 } else { r })
-}
-
-/// Shortest text that reads back to the same f64; exponent form for tiny and huge magnitudes
-/// (C's `strtod` reads both).
-fn num(v: f64) -> String {
-    let a = v.abs();
-    if v == 0.0 || (1e-5..1e15).contains(&a) {
-        format!("{v}")
+    if r == 0.0 {
+        0.0
     } else {
-        format!("{v:e}")
+        r
     }
 }
 
@@ -651,8 +667,5 @@ mod tests {
         };
         assert_eq!(b.file_name(), "back-transmission-theta150-phi22.5.txt");
         assert_eq!(b.detector(), Side::Front);
-        for v in [0.1 + 0.2, 1e-300, -3.5e-7, 12345.678, 0.0] {
-            assert_eq!(num(v).parse::<f64>().unwrap().to_bits(), v.to_bits());
-        }
     }
 }

@@ -65,4 +65,6 @@ mod write;
 pub use error::{ErrorKind, PabOptoError};
 pub use header::{Colorimetry, Header, HeaderKey, ValueFormat};
 pub use read::{read, read_str, PabOpto, RawHandling, ReadOptions, Warning};
-pub use write::{write, WriteFormat, WriteHeader, WriteReport, HORIZON_NUDGE};
+pub use write::{
+    write, write_header, write_record, WriteFormat, WriteHeader, WriteReport, HORIZON_NUDGE,
+};

@@ -58,24 +58,8 @@ pub fn write<W: Write>(
         .as_deref()
         .or(set.label.as_deref())
         .unwrap_or("goniod");
-    let name: String = name
-        .chars()
-        .map(|c| match c {
-            '"' => '\'',
-            '\n' | '\r' => ' ',
-            c => c,
-        })
-        .collect();
-    let fmt = match header.format {
-        WriteFormat::Bsdf => "BSDF",
-        WriteFormat::Dsf => "DSF",
-    };
     let inc = set.incident.angles();
-    writeln!(out, "#sample_name \"{name}\"")?;
-    writeln!(out, "#format: theta phi {fmt}")?;
-    writeln!(out, "#upphi 90")?;
-    writeln!(out, "#intheta {}", num(inc.theta))?;
-    writeln!(out, "#inphi {}", num(inc.phi))?;
+    write_header(out, name, header.format, inc.theta, inc.phi)?;
     let mut report = WriteReport::default();
     let toward = set.component.detector();
     for s in &set.samples {
@@ -91,10 +75,44 @@ pub fn write<W: Write>(
             WriteFormat::Bsdf => s.value,
             WriteFormat::Dsf => s.value * s.outgoing.z().abs(),
         };
-        writeln!(out, "{} {} {}", num(theta), num(phi), num(v))?;
+        write_record(out, theta, phi, v)?;
         report.written += 1;
     }
     Ok(report)
+}
+
+/// The header goniod writes in every pab-opto file: the sample name (quotes become `'` and line
+/// breaks spaces, since the name ends at the first `"` in RADIANCE's reader), the value column,
+/// `#upphi 90` (plain RADIANCE coordinates, no rotation on reading) and the incident angles.
+pub fn write_header<W: Write>(
+    out: &mut W,
+    sample_name: &str,
+    format: WriteFormat,
+    intheta: f64,
+    inphi: f64,
+) -> io::Result<()> {
+    let name: String = sample_name
+        .chars()
+        .map(|c| match c {
+            '"' => '\'',
+            '\n' | '\r' => ' ',
+            c => c,
+        })
+        .collect();
+    let fmt = match format {
+        WriteFormat::Bsdf => "BSDF",
+        WriteFormat::Dsf => "DSF",
+    };
+    writeln!(out, "#sample_name \"{name}\"")?;
+    writeln!(out, "#format: theta phi {fmt}")?;
+    writeln!(out, "#upphi 90")?;
+    writeln!(out, "#intheta {}", num(intheta))?;
+    writeln!(out, "#inphi {}", num(inphi))
+}
+
+/// One data record, `theta phi value`, each number in its shortest round-trip text.
+pub fn write_record<W: Write>(out: &mut W, theta: f64, phi: f64, value: f64) -> io::Result<()> {
+    writeln!(out, "{} {} {}", num(theta), num(phi), num(value))
 }
 
 /// Theta and phi of an outgoing direction, theta never exactly 90.
