@@ -41,6 +41,19 @@ const MAX_POINTS: u64 = 2_000_000_000;
 /// Checks `plan` against itself and the instrument's soft limits.
 pub fn validate(plan: &ScanPlan, instrument: &InstrumentModel) -> Vec<Violation> {
     let mut v = Vec::new();
+    check_incident(&mut v, plan, instrument);
+    check_hemispheres(&mut v, plan);
+    check_sampling(&mut v, plan);
+    check_detector(&mut v, plan, instrument);
+    // Only lay out paths once the numbers they depend on are sane.
+    if v.is_empty() {
+        check_paths(&mut v, plan, instrument);
+    }
+    v
+}
+
+/// The incident directions: present, finite, not grazing, within the sample axes, no repeats.
+fn check_incident(v: &mut Vec<Violation>, plan: &ScanPlan, instrument: &InstrumentModel) {
     let dirs = plan.incident.directions();
     if dirs.is_empty() {
         v.push(Violation::new("incident", "no incident directions"));
@@ -58,29 +71,24 @@ pub fn validate(plan: &ScanPlan, instrument: &InstrumentModel) -> Vec<Violation>
         let tf = plan.incident.field_of(i, "theta");
         let pf = plan.incident.field_of(i, "phi");
         if !a.theta.is_finite() {
-            push_once(
-                &mut v,
-                &mut seen_fields,
-                &tf,
-                "must be a finite number".into(),
-            );
+            push_once(v, &mut seen_fields, &tf, "must be a finite number".into());
         } else if a.theta == 90.0 {
             push_once(
-                &mut v,
+                v,
                 &mut seen_fields,
                 &tf,
                 "exactly 90 degrees is grazing incidence: use [0, 90) for the front or (90, 180] for the back".into(),
             );
         } else if !(0.0..=180.0).contains(&a.theta) {
             push_once(
-                &mut v,
+                v,
                 &mut seen_fields,
                 &tf,
                 format!("{} is outside [0, 90) u (90, 180]", a.theta),
             );
         } else if !instrument.axis(Axis::SampleTheta).allows(a.theta) {
             push_once(
-                &mut v,
+                v,
                 &mut seen_fields,
                 &tf,
                 format!(
@@ -92,22 +100,17 @@ pub fn validate(plan: &ScanPlan, instrument: &InstrumentModel) -> Vec<Violation>
             );
         }
         if !a.phi.is_finite() {
-            push_once(
-                &mut v,
-                &mut seen_fields,
-                &pf,
-                "must be a finite number".into(),
-            );
+            push_once(v, &mut seen_fields, &pf, "must be a finite number".into());
         } else if !(0.0..360.0).contains(&a.phi) {
             push_once(
-                &mut v,
+                v,
                 &mut seen_fields,
                 &pf,
                 format!("{} is outside [0, 360)", a.phi),
             );
         } else if !instrument.axis(Axis::SamplePhi).allows(a.phi) {
             push_once(
-                &mut v,
+                v,
                 &mut seen_fields,
                 &pf,
                 format!(
@@ -130,6 +133,10 @@ pub fn validate(plan: &ScanPlan, instrument: &InstrumentModel) -> Vec<Violation>
             }
         }
     }
+}
+
+/// The hemispheres: at least one, none twice.
+fn check_hemispheres(v: &mut Vec<Violation>, plan: &ScanPlan) {
     if plan.hemispheres.is_empty() {
         v.push(Violation::new("hemispheres", "no hemispheres"));
     }
@@ -141,8 +148,12 @@ pub fn validate(plan: &ScanPlan, instrument: &InstrumentModel) -> Vec<Violation>
             ));
         }
     }
-    positive(&mut v, "path_spacing_deg", plan.path_spacing_deg, 45.0);
-    positive(&mut v, "step_deg", plan.step_deg, 10.0);
+}
+
+/// Path spacing, step, outgoing theta limit and the peak patch.
+fn check_sampling(v: &mut Vec<Violation>, plan: &ScanPlan) {
+    positive(v, "path_spacing_deg", plan.path_spacing_deg, 45.0);
+    positive(v, "step_deg", plan.step_deg, 10.0);
     if !(plan.theta_out_max_deg > 0.0 && plan.theta_out_max_deg < 90.0) {
         v.push(Violation::new(
             "theta_out_max_deg",
@@ -158,8 +169,8 @@ pub fn validate(plan: &ScanPlan, instrument: &InstrumentModel) -> Vec<Violation>
         ));
     }
     if let Some(p) = plan.peak {
-        positive(&mut v, "peak.radius_deg", p.radius_deg, 30.0);
-        positive(&mut v, "peak.step_deg", p.step_deg, 10.0);
+        positive(v, "peak.radius_deg", p.radius_deg, 30.0);
+        positive(v, "peak.step_deg", p.step_deg, 10.0);
         if p.step_deg > 0.0 && p.radius_deg > 0.0 && p.step_deg >= p.radius_deg {
             v.push(Violation::new(
                 "peak.step_deg",
@@ -170,6 +181,10 @@ pub fn validate(plan: &ScanPlan, instrument: &InstrumentModel) -> Vec<Violation>
             ));
         }
     }
+}
+
+/// Integration time and a fixed range the detector has.
+fn check_detector(v: &mut Vec<Violation>, plan: &ScanPlan, instrument: &InstrumentModel) {
     let d = plan.detector;
     if !(d.integration_ms.is_finite() && d.integration_ms > 0.0 && d.integration_ms <= 10_000.0) {
         v.push(Violation::new(
@@ -188,65 +203,66 @@ pub fn validate(plan: &ScanPlan, instrument: &InstrumentModel) -> Vec<Violation>
             ));
         }
     }
-    // Only lay out paths once the numbers they depend on are sane.
-    if v.is_empty() {
-        let layouts = path::layout(plan, instrument);
-        let points: u64 = layouts.iter().map(|b| b.points()).sum();
-        if points > MAX_POINTS {
+}
+
+/// The laid-out paths: a bounded sample count, at least one path per block, and every
+/// segment's ends inside the soft limits of every axis.
+fn check_paths(v: &mut Vec<Violation>, plan: &ScanPlan, instrument: &InstrumentModel) {
+    let layouts = path::layout(plan, instrument);
+    let points: u64 = layouts.iter().map(|b| b.points()).sum();
+    if points > MAX_POINTS {
+        v.push(Violation::new(
+            "step_deg",
+            format!("the plan has {points} samples, more than {MAX_POINTS}"),
+        ));
+    }
+    for b in &layouts {
+        if b.coarse.is_empty() {
             v.push(Violation::new(
-                "step_deg",
-                format!("the plan has {points} samples, more than {MAX_POINTS}"),
+                "path_spacing_deg",
+                format!(
+                    "no detector path for incident {} {}: spacing too coarse for theta_out_max_deg",
+                    b.incident,
+                    b.hemisphere.as_str()
+                ),
+            ));
+            continue;
+        }
+        let bad = b.coarse.iter().find_map(|s| {
+            [s.start(), s.end()]
+                .into_iter()
+                .find_map(|p| instrument.kinematics.violation(p))
+                .map(|axis| (s, axis))
+        });
+        if let Some((s, axis)) = bad {
+            let (field, what) = match axis {
+                Axis::SampleTheta => (
+                    plan.incident
+                        .field_of((b.block as usize) / plan.hemispheres.len().max(1), "theta"),
+                    "sample theta",
+                ),
+                Axis::SamplePhi => (
+                    plan.incident
+                        .field_of((b.block as usize) / plan.hemispheres.len().max(1), "phi"),
+                    "sample phi",
+                ),
+                Axis::DetTheta => ("theta_out_max_deg".to_string(), "detector theta"),
+                Axis::DetPhi => ("theta_out_max_deg".to_string(), "detector phi"),
+            };
+            let l = instrument.axis(axis);
+            v.push(Violation::new(
+                field,
+                format!(
+                    "incident {} {}: segment {} needs the {what} axis beyond its soft limits [{}, {}]",
+                    b.incident,
+                    b.hemisphere.as_str(),
+                    s.index,
+                    l.min,
+                    l.max
+                ),
             ));
         }
-        for b in &layouts {
-            if b.coarse.is_empty() {
-                v.push(Violation::new(
-                    "path_spacing_deg",
-                    format!(
-                        "no detector path for incident {} {}: spacing too coarse for theta_out_max_deg",
-                        b.incident,
-                        b.hemisphere.as_str()
-                    ),
-                ));
-                continue;
-            }
-            let bad = b.coarse.iter().find_map(|s| {
-                [s.start(), s.end()]
-                    .into_iter()
-                    .find_map(|p| instrument.kinematics.violation(p))
-                    .map(|axis| (s, axis))
-            });
-            if let Some((s, axis)) = bad {
-                let (field, what) = match axis {
-                    Axis::SampleTheta => (
-                        plan.incident
-                            .field_of((b.block as usize) / plan.hemispheres.len().max(1), "theta"),
-                        "sample theta",
-                    ),
-                    Axis::SamplePhi => (
-                        plan.incident
-                            .field_of((b.block as usize) / plan.hemispheres.len().max(1), "phi"),
-                        "sample phi",
-                    ),
-                    Axis::DetTheta => ("theta_out_max_deg".to_string(), "detector theta"),
-                    Axis::DetPhi => ("theta_out_max_deg".to_string(), "detector phi"),
-                };
-                let l = instrument.axis(axis);
-                v.push(Violation::new(
-                    field,
-                    format!(
-                        "incident {} {}: segment {} needs the {what} axis beyond its soft limits [{}, {}]",
-                        b.incident,
-                        b.hemisphere.as_str(),
-                        s.index,
-                        l.min,
-                        l.max
-                    ),
-                ));
-            }
-        }
     }
-    v
 }
 
 fn push_once(

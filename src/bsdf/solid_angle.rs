@@ -331,7 +331,25 @@ pub fn solid_angle_weights_with(
         verts.push([GHOST_R * a.cos(), GHOST_R * a.sin()]);
     }
     verts.extend_from_slice(&unique.pts);
-    let mut tri = Delaunay::with_ring(&verts, GHOSTS, n_real);
+    let tri = triangulate(&verts, n_real)?;
+
+    // Circumcentres (Voronoi vertices) by triangle.
+    let circumcentre = |t: &delaunay::Tri| {
+        let [a, b, c] = t.v.map(|v| verts[v as usize]);
+        circumcenter(a, b, c)
+    };
+    let centre: Vec<[f64; 2]> = if n_real >= PARALLEL_MIN {
+        tri.tri.par_iter().map(circumcentre).collect()
+    } else {
+        tri.tri.iter().map(circumcentre).collect()
+    };
+    let cell = cell_areas(&tri.tri, &centre, n_real);
+    Ok(weights_of_cells(&cell, &unique, opts))
+}
+
+/// The Delaunay triangulation of `verts` (the ghost ring, then `n_real` unique positions).
+fn triangulate(verts: &[[f64; 2]], n_real: usize) -> Result<Delaunay<'_>, SolidAngleError> {
+    let mut tri = Delaunay::with_ring(verts, GHOSTS, n_real);
     for u in insertion_order(n_real) {
         tri.insert(GHOSTS as u32 + u).map_err(|e| {
             SolidAngleError::Triangulation(match e {
@@ -346,24 +364,17 @@ pub fn solid_angle_weights_with(
             })
         })?;
     }
-    let tris = &tri.tri;
+    Ok(tri)
+}
 
-    // Circumcentres (Voronoi vertices) by triangle.
-    let circumcentre = |t: &delaunay::Tri| {
-        let [a, b, c] = t.v.map(|v| verts[v as usize]);
-        circumcenter(a, b, c)
-    };
-    let centre: Vec<[f64; 2]> = if n_real >= PARALLEL_MIN {
-        tris.par_iter().map(circumcentre).collect()
-    } else {
-        tris.iter().map(circumcentre).collect()
-    };
-
-    // Cell areas by the shoelace formula, one pass over the Delaunay edges: the Voronoi edge
-    // dual to v -> w runs from the circumcentre right of it to the one left of it, and adds
-    // cross(right, left) / 2 to v's cell and the opposite to w's. Cells with a vertex outside
-    // the disk (those on the horizon, or beside the ghosts) are measured again below, walking
-    // their polygon and clipping it to the disk.
+/// Each real site's Voronoi cell area inside the disk, `None` where it could not be measured.
+///
+/// Cell areas by the shoelace formula, one pass over the Delaunay edges: the Voronoi edge
+/// dual to v -> w runs from the circumcentre right of it to the one left of it, and adds
+/// cross(right, left) / 2 to v's cell and the opposite to w's. Cells with a vertex outside
+/// the disk (those on the horizon, or beside the ghosts) are measured again, walking their
+/// polygon and clipping it to the disk.
+fn cell_areas(tris: &[delaunay::Tri], centre: &[[f64; 2]], n_real: usize) -> Vec<Option<f64>> {
     let nv = GHOSTS + n_real;
     let mut twice_area = vec![0.0f64; nv];
     let mut clip = vec![false; nv];
@@ -396,37 +407,53 @@ pub fn solid_angle_weights_with(
             }
         }
     }
-    let mut cell: Vec<Option<f64>> = vec![None; n_real];
     let mut poly: Vec<(f64, f64)> = Vec::with_capacity(16);
-    for k in GHOSTS..nv {
-        let area = if clip[k] {
-            // The triangles around k, counter-clockwise: in (k, a, b) the next one shares
-            // the edge (k, b), opposite a.
-            poly.clear();
-            let start = at[k];
-            let mut t = start;
-            let mut bounded = start != NONE;
-            while bounded {
-                let c = centre[t as usize];
-                poly.push((c[0], c[1]));
-                let v = tris[t as usize].v;
-                let i = v.iter().position(|&x| x as usize == k).unwrap_or(0);
-                t = tris[t as usize].n[(i + 1) % 3];
-                if t == NONE || poly.len() > tris.len() {
-                    bounded = false;
-                } else if t == start {
-                    break;
-                }
-            }
-            (bounded && poly.len() >= 3).then(|| polygon_disk_area(&poly, DISK_R))
-        } else {
-            Some(0.5 * twice_area[k].abs())
-        };
-        cell[k - GHOSTS] = area.filter(|a| a.is_finite() && *a >= 0.0);
-    }
+    (GHOSTS..nv)
+        .map(|k| {
+            let area = if clip[k] {
+                clipped_area(k, at[k], tris, centre, &mut poly)
+            } else {
+                Some(0.5 * twice_area[k].abs())
+            };
+            area.filter(|a| a.is_finite() && *a >= 0.0)
+        })
+        .collect()
+}
 
-    // Cells that could not be measured (never expected: ghosts bound every real cell) fall back
-    // to the median, so the result stays finite.
+/// The area inside the disk of vertex `k`'s cell, walking the triangles around `k`
+/// counter-clockwise from `start`: in (k, a, b) the next one shares the edge (k, b), opposite
+/// a. `None` for a cell that is not closed.
+fn clipped_area(
+    k: usize,
+    start: u32,
+    tris: &[delaunay::Tri],
+    centre: &[[f64; 2]],
+    poly: &mut Vec<(f64, f64)>,
+) -> Option<f64> {
+    poly.clear();
+    let mut t = start;
+    let mut bounded = start != NONE;
+    while bounded {
+        let c = centre[t as usize];
+        poly.push((c[0], c[1]));
+        let v = tris[t as usize].v;
+        let i = v.iter().position(|&x| x as usize == k).unwrap_or(0);
+        t = tris[t as usize].n[(i + 1) % 3];
+        if t == NONE || poly.len() > tris.len() {
+            bounded = false;
+        } else if t == start {
+            break;
+        }
+    }
+    (bounded && poly.len() >= 3).then(|| polygon_disk_area(poly, DISK_R))
+}
+
+/// Each input direction's weight: its unique position's cell shared among the directions at
+/// that position, capped at `cap_factor` times the median cell. Cells that could not be
+/// measured (never expected: ghosts bound every real cell) fall back to the median, so the
+/// result stays finite.
+fn weights_of_cells(cell: &[Option<f64>], unique: &Unique, opts: &SolidAngleOptions) -> Vec<f64> {
+    let n_real = unique.pts.len();
     let mut known: Vec<f64> = cell.iter().flatten().copied().collect();
     let median = if known.is_empty() {
         2.0 * PI / n_real as f64
@@ -447,7 +474,7 @@ pub fn solid_angle_weights_with(
             a / m as f64
         })
         .collect();
-    Ok(unique.of.iter().map(|&u| per_unique[u as usize]).collect())
+    unique.of.iter().map(|&u| per_unique[u as usize]).collect()
 }
 
 /// Circumcentre of the triangle (a, b, c), computed relative to `a`.

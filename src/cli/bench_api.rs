@@ -388,98 +388,153 @@ fn measure(
     }
     let scan = post_id(addr, "/api/scans", PLAN)?;
     let path = format!("/api/scans/{scan}");
-    let stop = Arc::new(AtomicBool::new(false));
-    let lat = Arc::new(Mutex::new(Vec::<f64>::new()));
-    let errors = Arc::new(Mutex::new(0usize));
-    let mut handles = Vec::new();
-    if c.readers() {
-        for _ in 0..a.readers {
-            let (stop, lat, errors, path, nice) = (
-                stop.clone(),
-                lat.clone(),
-                errors.clone(),
-                path.clone(),
-                a.client_nice,
-            );
-            handles.push(std::thread::spawn(move || {
-                nice_this_thread(nice);
-                let mut local = Vec::new();
-                let mut errs = 0;
-                while !stop.load(Ordering::Relaxed) {
-                    let t = Instant::now();
-                    match request(addr, "GET", &path, None) {
-                        Ok((200, _)) => local.push(t.elapsed().as_secs_f64() * 1e3),
-                        _ => errs += 1,
-                    }
-                }
-                lat.lock().unwrap_or_else(|e| e.into_inner()).extend(local);
-                *errors.lock().unwrap_or_else(|e| e.into_inner()) += errs;
-            }));
-        }
-    }
-    let result = (|| {
-        wait_for("the scan did not start", 60.0, || {
-            Ok(get_json(addr, &path)?["state"] == "running")
-        })?;
-        // One second to settle (homing, first moves), then the window.
-        std::thread::sleep(Duration::from_secs(1));
-        let jobs0 = if c.fits() { jobs_running(addr)? } else { 0 };
-        let cpu0 = (
-            sim.and_then(cpu_seconds),
-            cpu_seconds(d.child.id()),
-            cpu_seconds(std::process::id()),
-        );
-        let t0 = epoch_now();
-        std::thread::sleep(Duration::from_secs_f64(a.seconds));
-        let t1 = epoch_now();
-        let cpu1 = (
-            sim.and_then(cpu_seconds),
-            cpu_seconds(d.child.id()),
-            cpu_seconds(std::process::id()),
-        );
-        let jobs1 = if c.fits() { jobs_running(addr)? } else { 0 };
-        let state = get_json(addr, &path)?["state"].clone();
-        if state != "running" {
-            bail!("the scan is {state} at the end of the window; use a lower --speed or --seconds");
-        }
-        anyhow::Ok((t0, t1, cpu0, cpu1, jobs0, jobs1))
-    })();
-    stop.store(true, Ordering::Relaxed);
-    for h in handles {
-        let _ = h.join();
-    }
+    let n_readers = if c.readers() { a.readers } else { 0 };
+    let readers = Readers::start(n_readers, addr, &path, a.client_nice);
+    let pids = (sim, d.child.id(), std::process::id());
+    let result = window(addr, &path, c.fits(), pids, a.seconds);
+    let (latencies_ms, errors) = readers.stop();
     drop(d);
-    let (t0, t1, cpu0, cpu1, jobs0, jobs1) = result?;
+    let w = result?;
     let rows: Vec<(i64, i64, f64)> = rt.block_on(async {
         let store = Store::open(&db).await?;
         let rows = store.segment_commit_times(scan).await?;
         store.close().await;
         anyhow::Ok(rows)
     })?;
+    let (t0, t1) = (w.t0, w.t1);
     let segments = rows
         .windows(2)
-        .filter(|w| w[0].2 >= t0 && w[1].2 <= t1 && w[1].0 == w[0].0 + 1)
-        .map(|w| (w[1].0, w[1].1, w[1].2 - w[0].2))
+        .filter(|x| x[0].2 >= t0 && x[1].2 <= t1 && x[1].0 == x[0].0 + 1)
+        .map(|x| (x[1].0, x[1].1, x[1].2 - x[0].2))
         .collect();
     let delta = |x: Option<f64>, y: Option<f64>| Some((y? - x?) / (t1 - t0));
-    let latencies_ms = std::mem::take(&mut *lat.lock().unwrap_or_else(|e| e.into_inner()));
-    let errors = *errors.lock().unwrap_or_else(|e| e.into_inner());
     Ok(Measured {
         condition: c,
         segments,
         latencies_ms,
         errors,
         window_s: t1 - t0,
-        sim_cpu: delta(cpu0.0, cpu1.0),
-        daemon_cpu: delta(cpu0.1, cpu1.1),
+        sim_cpu: delta(w.cpu0.0, w.cpu1.0),
+        daemon_cpu: delta(w.cpu0.1, w.cpu1.1),
         client_cpu: if c.readers() {
-            delta(cpu0.2, cpu1.2)
+            delta(w.cpu0.2, w.cpu1.2)
         } else {
             None
         },
-        jobs_running_start: jobs0,
-        jobs_running_end: jobs1,
+        jobs_running_start: w.jobs0,
+        jobs_running_end: w.jobs1,
         sim_reniced,
+    })
+}
+
+/// Client threads polling the scan's status as fast as they can, each request timed.
+struct Readers {
+    stop: Arc<AtomicBool>,
+    lat: Arc<Mutex<Vec<f64>>>,
+    errors: Arc<Mutex<usize>>,
+    handles: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Readers {
+    fn start(n: usize, addr: SocketAddr, path: &str, nice: i32) -> Readers {
+        let r = Readers {
+            stop: Arc::new(AtomicBool::new(false)),
+            lat: Arc::new(Mutex::new(Vec::new())),
+            errors: Arc::new(Mutex::new(0)),
+            handles: Vec::new(),
+        };
+        let handles = (0..n)
+            .map(|_| {
+                let (stop, lat, errors, path) = (
+                    r.stop.clone(),
+                    r.lat.clone(),
+                    r.errors.clone(),
+                    path.to_string(),
+                );
+                std::thread::spawn(move || {
+                    nice_this_thread(nice);
+                    let mut local = Vec::new();
+                    let mut errs = 0;
+                    while !stop.load(Ordering::Relaxed) {
+                        let t = Instant::now();
+                        match request(addr, "GET", &path, None) {
+                            Ok((200, _)) => local.push(t.elapsed().as_secs_f64() * 1e3),
+                            _ => errs += 1,
+                        }
+                    }
+                    lat.lock().unwrap_or_else(|e| e.into_inner()).extend(local);
+                    *errors.lock().unwrap_or_else(|e| e.into_inner()) += errs;
+                })
+            })
+            .collect();
+        Readers { handles, ..r }
+    }
+
+    /// Stops the threads; returns every latency (ms) and the failed requests.
+    fn stop(self) -> (Vec<f64>, usize) {
+        self.stop.store(true, Ordering::Relaxed);
+        for h in self.handles {
+            let _ = h.join();
+        }
+        let lat = std::mem::take(&mut *self.lat.lock().unwrap_or_else(|e| e.into_inner()));
+        let errors = *self.errors.lock().unwrap_or_else(|e| e.into_inner());
+        (lat, errors)
+    }
+}
+
+/// CPU seconds of the simulator, the daemon and this process.
+type CpuSeconds = (Option<f64>, Option<f64>, Option<f64>);
+
+/// The measurement window: its wall-clock ends, the CPU seconds at each end and the fit jobs
+/// running at each end.
+struct Window {
+    t0: f64,
+    t1: f64,
+    cpu0: CpuSeconds,
+    cpu1: CpuSeconds,
+    jobs0: usize,
+    jobs1: usize,
+}
+
+/// Waits for the scan to run, settles for a second (homing, first moves), then measures a
+/// window of `seconds`; the scan must still be running at its end. `pids` are the simulator's
+/// (if found), the daemon's and this process's.
+fn window(
+    addr: SocketAddr,
+    path: &str,
+    fits: bool,
+    pids: (Option<u32>, u32, u32),
+    seconds: f64,
+) -> Result<Window> {
+    let cpu = || {
+        (
+            pids.0.and_then(cpu_seconds),
+            cpu_seconds(pids.1),
+            cpu_seconds(pids.2),
+        )
+    };
+    wait_for("the scan did not start", 60.0, || {
+        Ok(get_json(addr, path)?["state"] == "running")
+    })?;
+    std::thread::sleep(Duration::from_secs(1));
+    let jobs0 = if fits { jobs_running(addr)? } else { 0 };
+    let cpu0 = cpu();
+    let t0 = epoch_now();
+    std::thread::sleep(Duration::from_secs_f64(seconds));
+    let t1 = epoch_now();
+    let cpu1 = cpu();
+    let jobs1 = if fits { jobs_running(addr)? } else { 0 };
+    let state = get_json(addr, path)?["state"].clone();
+    if state != "running" {
+        bail!("the scan is {state} at the end of the window; use a lower --speed or --seconds");
+    }
+    Ok(Window {
+        t0,
+        t1,
+        cpu0,
+        cpu1,
+        jobs0,
+        jobs1,
     })
 }
 

@@ -173,64 +173,7 @@ pub fn run(a: Args) -> Result<()> {
         rt.block_on(operate(&c, &base, &mut submitted, want, &mut fitted))
             .with_context(|| format!("cycle {cycle}"))?;
         std::thread::sleep(Duration::from_millis(200 + sched.below(1800)));
-        match sched.below(5) {
-            0 => {
-                tally.kill_daemon += 1;
-                drop(d); // SIGKILL
-            }
-            1 => {
-                tally.kill_sim += 1;
-                if let Some(pid) = simulator_pid(d.child.id()) {
-                    sigkill(pid);
-                }
-                daemon = Some(d);
-            }
-            2 => {
-                tally.sigterm += 1;
-                let mut d = d;
-                let streams: Vec<_> = (0..2)
-                    .filter_map(|_| rt.block_on(c.get(format!("{base}/api/events")).send()).ok())
-                    .collect();
-                let t = Instant::now();
-                sigterm(d.child.id());
-                loop {
-                    if d.child.try_wait()?.is_some() {
-                        break;
-                    }
-                    if t.elapsed() > Duration::from_secs(30) {
-                        bail!("cycle {cycle}: the daemon did not exit within 30 s of SIGTERM");
-                    }
-                    std::thread::sleep(Duration::from_millis(20));
-                }
-                tally.worst_sigterm_s = tally.worst_sigterm_s.max(t.elapsed().as_secs_f64());
-                drop(streams);
-            }
-            3 => {
-                tally.second_owner += 1;
-                let out = Command::new(std::env::current_exe()?)
-                    .current_dir(&dir)
-                    .args([
-                        "scan",
-                        "run",
-                        "plan.json",
-                        "--sim",
-                        "--material",
-                        "intruder",
-                    ])
-                    .args(["--database", "data/goniod.db"])
-                    .stdin(Stdio::null())
-                    .output()?;
-                let err = String::from_utf8_lossy(&out.stderr);
-                if out.status.success() || !err.contains("in use by") {
-                    bail!("cycle {cycle}: a second process was let in: {err}");
-                }
-                daemon = Some(d);
-            }
-            _ => {
-                tally.idle += 1;
-                daemon = Some(d);
-            }
-        }
+        daemon = inject_fault(sched.below(5), cycle, d, &rt, &c, &dir, &mut tally)?;
         bar.note(&format!("cycle {cycle}: {tally:?}"));
         bar.set_count(cycle as u64 + 1, a.cycles as u64, "");
     }
@@ -241,77 +184,176 @@ pub fn run(a: Args) -> Result<()> {
         None => start_daemon_with(&dir, a.speed, &env)?,
     };
     let base = format!("http://{}", d.addr);
-    let limit = Instant::now() + Duration::from_secs(900);
-    rt.block_on(async {
-        loop {
-            operate(&c, &base, &mut submitted, want, &mut fitted).await?;
-            let scans = get(&c, &base, "/api/scans").await?;
-            let jobs = get(&c, &base, "/api/jobs").await?;
-            let scans_done = scans
-                .as_array()
-                .is_some_and(|v| v.iter().all(|s| s["state"] == "done"));
-            let jobs_over = jobs.as_array().is_some_and(|v| {
-                v.iter()
-                    .all(|j| j["state"] == "done" || j["state"] == "failed")
-            });
-            if submitted >= want && scans_done && jobs_over && fitted.len() >= submitted {
-                return Ok::<_, anyhow::Error>(());
-            }
-            if Instant::now() > limit {
-                bail!("not finished within 900 s: scans {scans} jobs {jobs}");
-            }
-            tokio::time::sleep(Duration::from_millis(200)).await;
-        }
-    })?;
+    rt.block_on(settle(&c, &base, &mut submitted, want, &mut fitted))?;
     let models = rt.block_on(get(&c, &base, "/api/models"))?;
     let jobs = rt.block_on(get(&c, &base, "/api/jobs"))?;
     drop(d);
-    // The verdict, from the database itself.
-    rt.block_on(async {
-        let store = Store::open(dir.join("data/goniod.db")).await?;
-        let mut samples = 0u64;
-        for s in store.scans().await? {
-            if s.state != "done" {
-                bail!("scan {} ended {}", s.id, s.state);
+    let (samples, done) = rt.block_on(verdict(&dir, &models, &jobs))?;
+    println!(
+        "soak: {} cycles in {:.0} s, seed {}: {} scans done ({samples} samples, none lost \
+         or twice), {done} jobs done with one model each; faults: {} daemon kills, {} \
+         simulator kills, {} SIGTERMs (slowest exit {:.1} s), {} second owners refused, {} idle",
+        a.cycles,
+        started.elapsed().as_secs_f64(),
+        a.seed,
+        submitted,
+        tally.kill_daemon,
+        tally.kill_sim,
+        tally.sigterm,
+        tally.worst_sigterm_s,
+        tally.second_owner,
+        tally.idle
+    );
+    Ok(())
+}
+
+/// One fault of the schedule (`kind` 0..5): kill the daemon, kill its simulator, stop it with
+/// SIGTERM while event streams are open, start a second owner of the database (it must be
+/// refused), or nothing. Returns the daemon if it is still running.
+fn inject_fault(
+    kind: u64,
+    cycle: usize,
+    d: DaemonProcess,
+    rt: &tokio::runtime::Runtime,
+    c: &reqwest::Client,
+    dir: &std::path::Path,
+    tally: &mut Tally,
+) -> Result<Option<DaemonProcess>> {
+    let base = format!("http://{}", d.addr);
+    Ok(match kind {
+        0 => {
+            tally.kill_daemon += 1;
+            drop(d); // SIGKILL
+            None
+        }
+        1 => {
+            tally.kill_sim += 1;
+            if let Some(pid) = simulator_pid(d.child.id()) {
+                sigkill(pid);
             }
-            let segs = store.segments(s.id, None).await?;
-            let mut keys: Vec<(u32, u32)> = segs
-                .iter()
-                .flat_map(|g| g.samples.iter().map(move |x| (g.seg_index, x.seq)))
+            Some(d)
+        }
+        2 => {
+            tally.sigterm += 1;
+            let mut d = d;
+            let streams: Vec<_> = (0..2)
+                .filter_map(|_| rt.block_on(c.get(format!("{base}/api/events")).send()).ok())
                 .collect();
-            let n = keys.len() as u64;
-            keys.sort_unstable();
-            keys.dedup();
-            if keys.len() as u64 != n {
-                bail!("scan {}: {} samples stored twice", s.id, n - keys.len() as u64);
+            let t = Instant::now();
+            sigterm(d.child.id());
+            loop {
+                if d.child.try_wait()?.is_some() {
+                    break;
+                }
+                if t.elapsed() > Duration::from_secs(30) {
+                    bail!("cycle {cycle}: the daemon did not exit within 30 s of SIGTERM");
+                }
+                std::thread::sleep(Duration::from_millis(20));
             }
-            if n != s.total_samples {
-                bail!("scan {}: {n} samples stored, {} planned", s.id, s.total_samples);
+            tally.worst_sigterm_s = tally.worst_sigterm_s.max(t.elapsed().as_secs_f64());
+            drop(streams);
+            None
+        }
+        3 => {
+            tally.second_owner += 1;
+            let out = Command::new(std::env::current_exe()?)
+                .current_dir(&dir)
+                .args([
+                    "scan",
+                    "run",
+                    "plan.json",
+                    "--sim",
+                    "--material",
+                    "intruder",
+                ])
+                .args(["--database", "data/goniod.db"])
+                .stdin(Stdio::null())
+                .output()?;
+            let err = String::from_utf8_lossy(&out.stderr);
+            if out.status.success() || !err.contains("in use by") {
+                bail!("cycle {cycle}: a second process was let in: {err}");
             }
-            samples += n;
+            Some(d)
         }
-        let jobs = jobs.as_array().cloned().unwrap_or_default();
-        let models = models.as_array().map(|m| m.len()).unwrap_or(0);
-        let done = jobs.iter().filter(|j| j["state"] == "done").count();
-        if done != jobs.len() || models != done {
-            bail!("{} jobs, {done} done, {models} models: not one model per job", jobs.len());
+        _ => {
+            tally.idle += 1;
+            Some(d)
         }
-        store.close().await;
-        println!(
-            "soak: {} cycles in {:.0} s, seed {}: {} scans done ({samples} samples, none lost \
-             or twice), {done} jobs done with one model each; faults: {} daemon kills, {} \
-             simulator kills, {} SIGTERMs (slowest exit {:.1} s), {} second owners refused, {} idle",
-            a.cycles,
-            started.elapsed().as_secs_f64(),
-            a.seed,
-            submitted,
-            tally.kill_daemon,
-            tally.kill_sim,
-            tally.sigterm,
-            tally.worst_sigterm_s,
-            tally.second_owner,
-            tally.idle
-        );
-        Ok(())
     })
+}
+
+/// Lets everything finish: the daemon resumes, what is left is submitted, the fits end.
+async fn settle(
+    c: &reqwest::Client,
+    base: &str,
+    submitted: &mut usize,
+    want: usize,
+    fitted: &mut Vec<i64>,
+) -> Result<()> {
+    let limit = Instant::now() + Duration::from_secs(900);
+    loop {
+        operate(c, base, submitted, want, fitted).await?;
+        let scans = get(c, base, "/api/scans").await?;
+        let jobs = get(c, base, "/api/jobs").await?;
+        let scans_done = scans
+            .as_array()
+            .is_some_and(|v| v.iter().all(|s| s["state"] == "done"));
+        let jobs_over = jobs.as_array().is_some_and(|v| {
+            v.iter()
+                .all(|j| j["state"] == "done" || j["state"] == "failed")
+        });
+        if *submitted >= want && scans_done && jobs_over && fitted.len() >= *submitted {
+            return Ok(());
+        }
+        if Instant::now() > limit {
+            bail!("not finished within 900 s: scans {scans} jobs {jobs}");
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// The verdict, from the database itself: every scan done with each planned sample stored
+/// once, every job done with one model. Returns the samples stored and the jobs done.
+async fn verdict(dir: &std::path::Path, models: &Value, jobs: &Value) -> Result<(u64, usize)> {
+    let store = Store::open(dir.join("data/goniod.db")).await?;
+    let mut samples = 0u64;
+    for s in store.scans().await? {
+        if s.state != "done" {
+            bail!("scan {} ended {}", s.id, s.state);
+        }
+        let segs = store.segments(s.id, None).await?;
+        let mut keys: Vec<(u32, u32)> = segs
+            .iter()
+            .flat_map(|g| g.samples.iter().map(move |x| (g.seg_index, x.seq)))
+            .collect();
+        let n = keys.len() as u64;
+        keys.sort_unstable();
+        keys.dedup();
+        if keys.len() as u64 != n {
+            bail!(
+                "scan {}: {} samples stored twice",
+                s.id,
+                n - keys.len() as u64
+            );
+        }
+        if n != s.total_samples {
+            bail!(
+                "scan {}: {n} samples stored, {} planned",
+                s.id,
+                s.total_samples
+            );
+        }
+        samples += n;
+    }
+    let jobs = jobs.as_array().cloned().unwrap_or_default();
+    let models = models.as_array().map(|m| m.len()).unwrap_or(0);
+    let done = jobs.iter().filter(|j| j["state"] == "done").count();
+    if done != jobs.len() || models != done {
+        bail!(
+            "{} jobs, {done} done, {models} models: not one model per job",
+            jobs.len()
+        );
+    }
+    store.close().await;
+    Ok((samples, done))
 }

@@ -424,55 +424,7 @@ pub fn run(args: Args) -> Result<()> {
                 args.sizes.len() as u64,
                 &format!("scipy peer, {n} samples"),
             );
-            let data = write_exchange(&args.work_dir, &s)?;
-            let prep = Prepared::new(&s.sets, &s.weights, &opts)?;
-            let t = truth();
-            let (check, _) = prep.profile(Side::Front, t.alpha_r, t.alpha_t, t.eta_o / t.eta_i);
-            let d = &f.details[0];
-            let (v, check_rel) = run_peer(
-                &python,
-                &args.script,
-                &args.work_dir,
-                &data,
-                (&d.reflection.starts, &d.transmission.starts),
-                check,
-            )?;
-            let num = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
-            // Score the peer's parameters the same way.
-            let eta = num("eta");
-            let f0t = ((eta - 1.0) / (eta + 1.0)).powi(2);
-            let ksr = num("a") + num("b");
-            let pp = WalterParams {
-                kd: num("kd"),
-                ksr,
-                f0r: if ksr > 0.0 { num("a") / ksr } else { 0.0 },
-                alpha_r: num("alpha_r"),
-                kst: num("K") / (1.0 - f0t),
-                eta_i: 1.0,
-                eta_o: eta,
-                f0t,
-                alpha_t: num("alpha_t"),
-            };
-            let peer_model = WalterModel {
-                front: Some(pp),
-                back: None,
-            };
-            let prel = score(&truth_m, &peer_model, &incident(), 32)
-                .map(|s| s.rel_rms)
-                .unwrap_or(f64::NAN);
-            bar.note(&format!(
-                "scipy:  {:.2} s, objective {:.9e}, rel_rms vs truth {prel:.5}, {} evaluations; check objective goniod {check:.12e} rel diff {check_rel:.1e}",
-                num("seconds"),
-                num("objective"),
-                v["nfev"]
-            ));
-            row.peer = Some(Peer {
-                seconds: num("seconds"),
-                objective: num("objective"),
-                nfev: v["nfev"].as_u64().unwrap_or(0),
-                check_rel,
-                rel_rms: prel,
-            });
+            row.peer = Some(scipy_peer(&args, &python, &s, &f, &opts, &truth_m, &bar)?);
         }
         if !args.no_e2e {
             bar.set_count(
@@ -501,6 +453,68 @@ pub fn run(args: Args) -> Result<()> {
         eprintln!("appended to {}", docs.display());
     }
     Ok(())
+}
+
+/// The scipy peer on the same scan, from goniod's own starting points, scored against the
+/// truth the same way; `check` is goniod's objective at the truth, which the peer recomputes.
+fn scipy_peer(
+    args: &Args,
+    python: &Path,
+    s: &SynthScan,
+    f: &goniod::fit::walter::WalterFit,
+    opts: &FitOptions,
+    truth_m: &WalterModel,
+    bar: &super::progress::Progress,
+) -> Result<Peer> {
+    let data = write_exchange(&args.work_dir, s)?;
+    let prep = Prepared::new(&s.sets, &s.weights, opts)?;
+    let t = truth();
+    let (check, _) = prep.profile(Side::Front, t.alpha_r, t.alpha_t, t.eta_o / t.eta_i);
+    let d = &f.details[0];
+    let (v, check_rel) = run_peer(
+        python,
+        &args.script,
+        &args.work_dir,
+        &data,
+        (&d.reflection.starts, &d.transmission.starts),
+        check,
+    )?;
+    let num = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    // Score the peer's parameters the same way.
+    let eta = num("eta");
+    let f0t = ((eta - 1.0) / (eta + 1.0)).powi(2);
+    let ksr = num("a") + num("b");
+    let pp = WalterParams {
+        kd: num("kd"),
+        ksr,
+        f0r: if ksr > 0.0 { num("a") / ksr } else { 0.0 },
+        alpha_r: num("alpha_r"),
+        kst: num("K") / (1.0 - f0t),
+        eta_i: 1.0,
+        eta_o: eta,
+        f0t,
+        alpha_t: num("alpha_t"),
+    };
+    let peer_model = WalterModel {
+        front: Some(pp),
+        back: None,
+    };
+    let prel = score(truth_m, &peer_model, &incident(), 32)
+        .map(|s| s.rel_rms)
+        .unwrap_or(f64::NAN);
+    bar.note(&format!(
+        "scipy:  {:.2} s, objective {:.9e}, rel_rms vs truth {prel:.5}, {} evaluations; check objective goniod {check:.12e} rel diff {check_rel:.1e}",
+        num("seconds"),
+        num("objective"),
+        v["nfev"]
+    ));
+    Ok(Peer {
+        seconds: num("seconds"),
+        objective: num("objective"),
+        nfev: v["nfev"].as_u64().unwrap_or(0),
+        check_rel,
+        rel_rms: prel,
+    })
 }
 
 fn machine() -> String {

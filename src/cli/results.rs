@@ -274,8 +274,22 @@ fn cand_bytes(c: Option<&Value>) -> Option<f64> {
     c.and_then(|x| num(x, &["bytes"]))
 }
 
+/// `docs/results.md`: how it was made, then storage, time, accuracy and stability per preset
+/// beside the seed study's figures, and each preset's charts.
 fn page(args: &Args, rs: &[PresetResult], seconds: f64) -> String {
-    let mut s = String::from(
+    let mut s = String::new();
+    intro(&mut s, args, rs, seconds);
+    storage_table(&mut s, rs);
+    time_table(&mut s, rs);
+    accuracy_table(&mut s, rs);
+    stability_table(&mut s, rs);
+    preset_charts(&mut s, args, rs);
+    s
+}
+
+/// The command, the machine and what each preset's scan and scores are.
+fn intro(s: &mut String, args: &Args, rs: &[PresetResult], seconds: f64) {
+    s.push_str(
         "# Results: the simulator presets, both methods, side by side with the seed study\n\n",
     );
     let _ =
@@ -319,8 +333,10 @@ fn page(args: &Args, rs: &[PresetResult], seconds: f64) -> String {
             missing.join(", ")
         );
     }
+}
 
-    // Table 1: storage.
+/// The seed study's Table 1 with goniod's rows.
+fn storage_table(s: &mut String, rs: &[PresetResult]) {
     s.push_str("## Storage per method (seed study's Table 1)\n\n");
     s.push_str("| material | measured | Walter (params JSON) | Walter (TensorTree3 -g 6) | Ward route (most accurate tree) | Ward route (Klems Full) |\n|---|---|---|---|---|---|\n");
     for (m, a, b, c) in [
@@ -349,8 +365,10 @@ fn page(args: &Args, rs: &[PresetResult], seconds: f64) -> String {
             mb(cand_bytes(c.and_then(|c| find(c, "klems-full")))),
         );
     }
+}
 
-    // Table 2: time.
+/// Fit and build times beside the seed study's.
+fn time_table(s: &mut String, rs: &[PresetResult]) {
     s.push_str("\n## Time per method (seed: 12 min Walter, 46 min Ward, 4-core laptop)\n\n");
     s.push_str("| material | Walter fit | Walter + TensorTree3 | Ward route fit | Ward fit + most accurate tree | whole comparison |\n|---|---|---|---|---|---|\n");
     let _ = writeln!(
@@ -377,8 +395,10 @@ fn page(args: &Args, rs: &[PresetResult], seconds: f64) -> String {
             },
         );
     }
+}
 
-    // Table 3: accuracy.
+/// rel_rms / log_rms against the truth per method, and which route is the more accurate.
+fn accuracy_table(s: &mut String, rs: &[PresetResult]) {
     s.push_str("\n## Accuracy per method (rel_rms / log_rms against the truth)\n\n");
     s.push_str("The seed study reports accuracy qualitatively: the Walter fit is worse and cannot represent strongly anisotropic samples; the data-driven route is better.\n\n");
     s.push_str("| material | Walter (params) | Walter (TensorTree3) | Ward route (most accurate tree) | Ward route (Klems Full) | more accurate |\n|---|---|---|---|---|---|\n");
@@ -406,8 +426,10 @@ fn page(args: &Args, rs: &[PresetResult], seconds: f64) -> String {
             winner
         );
     }
+}
 
-    // Stability summary.
+/// The unstable levels of each preset's stability study.
+fn stability_table(s: &mut String, rs: &[PresetResult]) {
     s.push_str("\n## Stability (median and IQR over 5 seeds per level)\n\n");
     s.push_str("Unstable levels (IQR above half the median of an error or parameter, non-convergence, or a failed fit) per method; the full tables are linked.\n\n");
     s.push_str("| material | method | unstable levels | of | study time | report |\n|---|---|---|---|---|---|\n");
@@ -442,8 +464,10 @@ fn page(args: &Args, rs: &[PresetResult], seconds: f64) -> String {
         rs.len(),
         total
     );
+}
 
-    // Per-preset charts.
+/// Each preset's comparison and stability charts.
+fn preset_charts(s: &mut String, args: &Args, rs: &[PresetResult]) {
     for r in rs {
         let _ = writeln!(s, "## {}\n", r.name);
         if r.compare.is_some() {
@@ -481,5 +505,4 @@ fn page(args: &Args, rs: &[PresetResult], seconds: f64) -> String {
             );
         }
     }
-    s
 }

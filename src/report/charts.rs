@@ -199,14 +199,7 @@ fn scatter(
                 EmptyElement::at((p.0, p.1)) + Text::new(p.2.to_string(), (9, -14), (FONT, 13))
             }))
             .map_err(&e)?;
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 14))
-            .draw()
-            .map_err(&e)?;
+        legend(&mut chart, SeriesLabelPosition::UpperRight, 14).map_err(&e)?;
         root.present().map_err(&e)?;
     }
     Ok(svg)
@@ -238,16 +231,23 @@ pub fn error_vs_storage(c: &Comparison) -> Result<String, ChartError> {
     )
 }
 
-/// Chart (c): per-incident errors of the candidates on either Pareto front (at most 8), as
-/// grouped bars per measured incident direction.
-pub fn per_incident(c: &Comparison) -> Result<String, ChartError> {
-    let name = "per_incident";
-    let e = err(name);
-    let kind = if c.error_source == "truth" {
-        ErrorKind::Truth
-    } else {
-        ErrorKind::Samples
-    };
+/// The legend box every chart draws: white, framed, at `pos`.
+fn legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    pos: SeriesLabelPosition,
+    font_size: u32,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    chart
+        .configure_series_labels()
+        .position(pos)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font((FONT, font_size))
+        .draw()
+}
+
+/// The candidates on either Pareto front (every candidate if neither has one), at most 8.
+fn on_the_fronts(c: &Comparison) -> Vec<&crate::fit::compare::Candidate> {
     let mut chosen: Vec<&crate::fit::compare::Candidate> = c
         .candidates
         .iter()
@@ -257,12 +257,17 @@ pub fn per_incident(c: &Comparison) -> Result<String, ChartError> {
         chosen = c.candidates.iter().collect();
     }
     chosen.truncate(8);
-    let dirs = &c.measured.incident;
-    if dirs.is_empty() || chosen.is_empty() {
-        return Err(ChartError::NoData { chart: name });
-    }
-    // values[candidate][direction]
-    let values: Vec<Vec<Option<f64>>> = chosen
+    chosen
+}
+
+/// `values[candidate][direction]`: each candidate's rel_rms of `kind` at each measured
+/// incident direction, `None` where it has no entry there.
+fn per_direction(
+    chosen: &[&crate::fit::compare::Candidate],
+    dirs: &[crate::bsdf::Angles],
+    kind: ErrorKind,
+) -> Vec<Vec<Option<f64>>> {
+    chosen
         .iter()
         .map(|r| {
             dirs.iter()
@@ -277,7 +282,25 @@ pub fn per_incident(c: &Comparison) -> Result<String, ChartError> {
                 })
                 .collect()
         })
-        .collect();
+        .collect()
+}
+
+/// Chart (c): per-incident errors of the candidates on either Pareto front (at most 8), as
+/// grouped bars per measured incident direction.
+pub fn per_incident(c: &Comparison) -> Result<String, ChartError> {
+    let name = "per_incident";
+    let e = err(name);
+    let kind = if c.error_source == "truth" {
+        ErrorKind::Truth
+    } else {
+        ErrorKind::Samples
+    };
+    let chosen = on_the_fronts(c);
+    let dirs = &c.measured.incident;
+    if dirs.is_empty() || chosen.is_empty() {
+        return Err(ChartError::NoData { chart: name });
+    }
+    let values = per_direction(&chosen, dirs, kind);
     let ymax = values
         .iter()
         .flatten()
@@ -349,14 +372,7 @@ pub fn per_incident(c: &Comparison) -> Result<String, ChartError> {
                     Rectangle::new([(x - 6, y - 6), (x + 6, y + 6)], col.filled())
                 });
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 14))
-            .draw()
-            .map_err(&e)?;
+        legend(&mut chart, SeriesLabelPosition::UpperLeft, 14).map_err(&e)?;
         root.present().map_err(&e)?;
     }
     Ok(svg)
@@ -488,14 +504,7 @@ pub fn hemisphere_map(m: &HemiMap) -> Result<String, ChartError> {
                 .map_err(&e)?
                 .label("horizon (θo = 90°)")
                 .legend(|(x, y)| PathElement::new(vec![(x - 10, y), (x + 10, y)], BLACK));
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::LowerRight)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font((FONT, 12))
-                .draw()
-                .map_err(&e)?;
+            legend(&mut chart, SeriesLabelPosition::LowerRight, 12).map_err(&e)?;
         }
         root.present().map_err(&e)?;
     }

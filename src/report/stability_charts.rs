@@ -96,19 +96,7 @@ fn chart(
     let xs: Vec<f64> = rows.iter().map(|r| kind.axis_value(r.level)).collect();
     let (x0, x1) = (xs[0], xs[xs.len() - 1]);
     let pad = ((x1 - x0) * 0.05).max(0.1);
-    let mut ymin = f64::INFINITY;
-    let mut ymax = 0.0f64;
-    for r in &rows {
-        for name in names {
-            if let Some(s) = r.get(name).and_then(|q| q.stat) {
-                ymin = ymin.min(s.q1.max(Y_FLOOR));
-                ymax = ymax.max(s.q3.max(Y_FLOOR));
-            }
-        }
-    }
-    if !ymin.is_finite() || ymax <= 0.0 {
-        (ymin, ymax) = (Y_FLOOR, 1.0);
-    }
+    let (ymin, ymax) = data_range(&rows, names);
     // Headroom above the data (1.5 decades) keeps the legend clear of the lines.
     let (y0, y1) = ((ymin / 2.0).max(Y_FLOOR / 2.0), ymax * 30.0);
     let seeds = rows.iter().map(|r| r.trials).max().unwrap_or(0);
@@ -135,67 +123,13 @@ fn chart(
             .draw()
             .map_err(draw_err)?;
         for (ci, name) in names.iter().enumerate() {
-            let color = COLORS[ci % COLORS.len()];
-            let pts: Vec<(f64, f64, f64, f64)> = rows
-                .iter()
-                .zip(&xs)
-                .filter_map(|(r, &x)| {
-                    r.get(name).and_then(|q| q.stat).map(|s| {
-                        (
-                            x,
-                            s.median.max(Y_FLOOR),
-                            s.q1.max(Y_FLOOR),
-                            s.q3.max(Y_FLOOR),
-                        )
-                    })
-                })
-                .collect();
-            if pts.is_empty() {
-                continue;
+            let pts = quantity_points(&rows, &xs, name);
+            if !pts.is_empty() {
+                draw_quantity(&mut chart, &pts, name, COLORS[ci % COLORS.len()])?;
             }
-            let mut band: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.3)).collect();
-            band.extend(pts.iter().rev().map(|p| (p.0, p.2)));
-            chart
-                .draw_series(std::iter::once(Polygon::new(
-                    band,
-                    color.mix(0.18).filled(),
-                )))
-                .map_err(draw_err)?;
-            chart
-                .draw_series(LineSeries::new(
-                    pts.iter().map(|p| (p.0, p.1)),
-                    color.stroke_width(2),
-                ))
-                .map_err(draw_err)?
-                .label(format!("{name} median (IQR band)"))
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                });
-            chart
-                .draw_series(
-                    pts.iter()
-                        .map(|p| Circle::new((p.0, p.1), 3, color.filled())),
-                )
-                .map_err(draw_err)?;
         }
-        // Unstable levels: a red cross on each flagged quantity's median at that level, or on
-        // every quantity of this chart when the level is flagged for something not drawn here
-        // (non-convergence, failures, a quantity of the other chart).
-        let marks: Vec<(f64, f64)> = rows
-            .iter()
-            .zip(&xs)
-            .filter(|(r, _)| r.unstable())
-            .flat_map(|(r, &x)| {
-                names
-                    .iter()
-                    .filter(move |n| {
-                        r.flags.iter().any(|f| f == *n)
-                            || !r.flags.iter().any(|f| names.contains(&f.as_str()))
-                    })
-                    .filter_map(move |n| r.get(n).and_then(|q| q.stat))
-                    .map(move |s| (x, s.median.max(Y_FLOOR)))
-            })
-            .collect();
+        // A red cross at each unstable level.
+        let marks = unstable_marks(&rows, &xs, names);
         chart
             .draw_series(marks.iter().map(|&p| Cross::new(p, 7, RED.stroke_width(2))))
             .map_err(draw_err)?
@@ -212,6 +146,99 @@ fn chart(
         root.present().map_err(draw_err)?;
     }
     Ok(svg)
+}
+
+/// The smallest first quartile and largest third quartile of `names` over `rows` (floored at
+/// [`Y_FLOOR`]), or the default span when there is nothing to draw.
+fn data_range(rows: &[&Row], names: &[&str]) -> (f64, f64) {
+    let mut ymin = f64::INFINITY;
+    let mut ymax = 0.0f64;
+    for r in rows {
+        for name in names {
+            if let Some(s) = r.get(name).and_then(|q| q.stat) {
+                ymin = ymin.min(s.q1.max(Y_FLOOR));
+                ymax = ymax.max(s.q3.max(Y_FLOOR));
+            }
+        }
+    }
+    if !ymin.is_finite() || ymax <= 0.0 {
+        (Y_FLOOR, 1.0)
+    } else {
+        (ymin, ymax)
+    }
+}
+
+/// `(x, median, q1, q3)` of quantity `name` at each level that has it.
+fn quantity_points(rows: &[&Row], xs: &[f64], name: &str) -> Vec<(f64, f64, f64, f64)> {
+    rows.iter()
+        .zip(xs)
+        .filter_map(|(r, &x)| {
+            r.get(name).and_then(|q| q.stat).map(|s| {
+                (
+                    x,
+                    s.median.max(Y_FLOOR),
+                    s.q1.max(Y_FLOOR),
+                    s.q3.max(Y_FLOOR),
+                )
+            })
+        })
+        .collect()
+}
+
+/// One quantity: its IQR band, its median line (in the legend) and a dot per level.
+fn draw_quantity<DB: DrawingBackend>(
+    chart: &mut ChartContext<
+        '_,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, LogCoord<f64>>,
+    >,
+    pts: &[(f64, f64, f64, f64)],
+    name: &str,
+    color: RGBColor,
+) -> Result<(), ChartError> {
+    let mut band: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.3)).collect();
+    band.extend(pts.iter().rev().map(|p| (p.0, p.2)));
+    chart
+        .draw_series(std::iter::once(Polygon::new(
+            band,
+            color.mix(0.18).filled(),
+        )))
+        .map_err(draw_err)?;
+    chart
+        .draw_series(LineSeries::new(
+            pts.iter().map(|p| (p.0, p.1)),
+            color.stroke_width(2),
+        ))
+        .map_err(draw_err)?
+        .label(format!("{name} median (IQR band)"))
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+    chart
+        .draw_series(
+            pts.iter()
+                .map(|p| Circle::new((p.0, p.1), 3, color.filled())),
+        )
+        .map_err(draw_err)?;
+    Ok(())
+}
+
+/// Unstable levels: a mark on each flagged quantity's median at that level, or on every
+/// quantity of this chart when the level is flagged for something not drawn here
+/// (non-convergence, failures, a quantity of the other chart).
+fn unstable_marks(rows: &[&Row], xs: &[f64], names: &[&str]) -> Vec<(f64, f64)> {
+    rows.iter()
+        .zip(xs)
+        .filter(|(r, _)| r.unstable())
+        .flat_map(|(r, &x)| {
+            names
+                .iter()
+                .filter(move |n| {
+                    r.flags.iter().any(|f| f == *n)
+                        || !r.flags.iter().any(|f| names.contains(&f.as_str()))
+                })
+                .filter_map(move |n| r.get(n).and_then(|q| q.stat))
+                .map(move |s| (x, s.median.max(Y_FLOOR)))
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -65,6 +65,44 @@ impl Plan {
 /// Zero-mass sources and sinks are allowed (they get no flow). Equal costs are fine: any
 /// optimum is returned, deterministically for given inputs.
 pub fn solve(supply: &[f64], demand: &[f64], cost: &[f64]) -> Result<Plan, TransportError> {
+    check(supply, demand, cost)?;
+    let sa: f64 = supply.iter().sum();
+    let sb: f64 = demand.iter().sum();
+    if sa <= 0.0 || sb <= 0.0 {
+        return Err(TransportError::Empty);
+    }
+    let (n, m) = (supply.len(), demand.len());
+    let mut r = Residual::new(
+        supply.iter().map(|a| a / sa).collect(),
+        demand.iter().map(|b| b / sb).collect(),
+        cost,
+    );
+    let mut guard = 0usize;
+    while r.supply_left() > EPS && r.rem_b.iter().any(|&b| b > EPS) {
+        guard += 1;
+        if guard > 4 * (n + m) * (n + m) + 16 {
+            // Cannot happen with exact arithmetic; with rounding it bounds the loop.
+            break;
+        }
+        r.shortest_paths();
+        if !r.dist[r.t_node()].is_finite() {
+            break;
+        }
+        r.update_potentials();
+        let bottleneck = r.bottleneck();
+        if !(bottleneck.is_finite() && bottleneck > 0.0) {
+            break;
+        }
+        r.augment(bottleneck);
+    }
+    Ok(r.plan())
+}
+
+/// Masses below this are rounding residue, not mass to move.
+const EPS: f64 = 1e-13;
+
+/// Sizes match, and every mass and cost is finite and non-negative.
+fn check(supply: &[f64], demand: &[f64], cost: &[f64]) -> Result<(), TransportError> {
     let (n, m) = (supply.len(), demand.len());
     if cost.len() != n * m {
         return Err(TransportError::CostShape {
@@ -73,70 +111,91 @@ pub fn solve(supply: &[f64], demand: &[f64], cost: &[f64]) -> Result<Plan, Trans
             got: cost.len(),
         });
     }
-    for (index, &value) in supply.iter().enumerate() {
-        if !(value.is_finite() && value >= 0.0) {
-            return Err(TransportError::BadMass {
-                side: "supply",
-                index,
-                value,
-            });
+    for (side, masses) in [("supply", supply), ("demand", demand)] {
+        if let Some((index, &value)) = masses
+            .iter()
+            .enumerate()
+            .find(|(_, v)| !(v.is_finite() && **v >= 0.0))
+        {
+            return Err(TransportError::BadMass { side, index, value });
         }
     }
-    for (index, &value) in demand.iter().enumerate() {
-        if !(value.is_finite() && value >= 0.0) {
-            return Err(TransportError::BadMass {
-                side: "demand",
-                index,
-                value,
-            });
-        }
+    if let Some((k, &value)) = cost
+        .iter()
+        .enumerate()
+        .find(|(_, v)| !(v.is_finite() && **v >= 0.0))
+    {
+        return Err(TransportError::BadCost {
+            i: k / m.max(1),
+            j: k % m.max(1),
+            value,
+        });
     }
-    for (k, &value) in cost.iter().enumerate() {
-        if !(value.is_finite() && value >= 0.0) {
-            return Err(TransportError::BadCost {
-                i: k / m.max(1),
-                j: k % m.max(1),
-                value,
-            });
-        }
-    }
-    let sa: f64 = supply.iter().sum();
-    let sb: f64 = demand.iter().sum();
-    if sa <= 0.0 || sb <= 0.0 {
-        return Err(TransportError::Empty);
-    }
-    let mut rem_a: Vec<f64> = supply.iter().map(|a| a / sa).collect();
-    let mut rem_b: Vec<f64> = demand.iter().map(|b| b / sb).collect();
-    // Masses below this are rounding residue, not mass to move.
-    let eps = 1e-13;
-    let mut flow = vec![0.0f64; n * m];
+    Ok(())
+}
 
-    // Node layout: 0..n sources, n..n+m sinks, n+m the super source S, n+m+1 the super sink T.
-    let v_count = n + m + 2;
-    let s_node = n + m;
-    let t_node = n + m + 1;
-    let mut pot = vec![0.0f64; v_count];
-    let mut dist = vec![f64::INFINITY; v_count];
-    let mut done = vec![false; v_count];
-    let mut prev = vec![usize::MAX; v_count];
+/// The residual network of successive shortest paths and its search state.
+///
+/// Node layout: `0..n` sources, `n..n+m` sinks, `n+m` the super source S, `n+m+1` the super
+/// sink T. Arcs are generated on the fly: S to every source with supply left, every source to
+/// every sink (cost `c_ij`), a sink back to a source where flow can be cancelled (cost
+/// `-c_ij`), and every sink with demand left to T.
+struct Residual<'a> {
+    n: usize,
+    m: usize,
+    cost: &'a [f64],
+    rem_a: Vec<f64>,
+    rem_b: Vec<f64>,
+    flow: Vec<f64>,
+    pot: Vec<f64>,
+    dist: Vec<f64>,
+    done: Vec<bool>,
+    prev: Vec<usize>,
+}
 
-    let total_left = |ra: &[f64]| ra.iter().filter(|&&x| x > eps).sum::<f64>();
-    let mut guard = 0usize;
-    while total_left(&rem_a) > eps && rem_b.iter().any(|&b| b > eps) {
-        guard += 1;
-        if guard > 4 * (n + m) * (n + m) + 16 {
-            // Cannot happen with exact arithmetic; with rounding it bounds the loop.
-            break;
+impl<'a> Residual<'a> {
+    fn new(rem_a: Vec<f64>, rem_b: Vec<f64>, cost: &'a [f64]) -> Self {
+        let (n, m) = (rem_a.len(), rem_b.len());
+        let v_count = n + m + 2;
+        Residual {
+            n,
+            m,
+            cost,
+            rem_a,
+            rem_b,
+            flow: vec![0.0f64; n * m],
+            pot: vec![0.0f64; v_count],
+            dist: vec![f64::INFINITY; v_count],
+            done: vec![false; v_count],
+            prev: vec![usize::MAX; v_count],
         }
-        dist.iter_mut().for_each(|d| *d = f64::INFINITY);
-        done.iter_mut().for_each(|d| *d = false);
-        prev.iter_mut().for_each(|p| *p = usize::MAX);
-        dist[s_node] = 0.0;
+    }
+
+    fn s_node(&self) -> usize {
+        self.n + self.m
+    }
+
+    fn t_node(&self) -> usize {
+        self.n + self.m + 1
+    }
+
+    fn supply_left(&self) -> f64 {
+        self.rem_a.iter().filter(|&&x| x > EPS).sum::<f64>()
+    }
+
+    /// Dijkstra from S on reduced costs (dense: the unsettled node of least distance is found
+    /// by a scan, arcs are generated from the cost matrix).
+    fn shortest_paths(&mut self) {
+        let (n, m) = (self.n, self.m);
+        let (s_node, t_node) = (self.s_node(), self.t_node());
+        self.dist.iter_mut().for_each(|d| *d = f64::INFINITY);
+        self.done.iter_mut().for_each(|d| *d = false);
+        self.prev.iter_mut().for_each(|p| *p = usize::MAX);
+        self.dist[s_node] = 0.0;
         loop {
-            // Pick the unsettled node of least distance (dense Dijkstra).
             let mut u = usize::MAX;
             let mut best = f64::INFINITY;
-            for (v, (&d, &fin)) in dist.iter().zip(done.iter()).enumerate() {
+            for (v, (&d, &fin)) in self.dist.iter().zip(self.done.iter()).enumerate() {
                 if !fin && d < best {
                     best = d;
                     u = v;
@@ -145,9 +204,10 @@ pub fn solve(supply: &[f64], demand: &[f64], cost: &[f64]) -> Result<Plan, Trans
             if u == usize::MAX {
                 break;
             }
-            done[u] = true;
-            let du = dist[u];
-            let relax = |v: usize, c: f64, dist: &mut [f64], prev: &mut [usize]| {
+            self.done[u] = true;
+            let du = self.dist[u];
+            let (pot, dist, prev, done) = (&self.pot, &mut self.dist, &mut self.prev, &self.done);
+            let mut relax = |v: usize, c: f64| {
                 // Reduced costs are >= 0 up to rounding; clamp so Dijkstra stays valid.
                 let rc = (c + pot[u] - pot[v]).max(0.0);
                 if du + rc < dist[v] {
@@ -156,101 +216,113 @@ pub fn solve(supply: &[f64], demand: &[f64], cost: &[f64]) -> Result<Plan, Trans
                 }
             };
             if u == s_node {
-                for (i, &ra) in rem_a.iter().enumerate() {
-                    if ra > eps && !done[i] {
-                        relax(i, 0.0, &mut dist, &mut prev);
+                for (i, &ra) in self.rem_a.iter().enumerate() {
+                    if ra > EPS && !done[i] {
+                        relax(i, 0.0);
                     }
                 }
             } else if u < n {
-                let row = &cost[u * m..(u + 1) * m];
+                let row = &self.cost[u * m..(u + 1) * m];
                 for (j, &c) in row.iter().enumerate() {
                     if !done[n + j] {
-                        relax(n + j, c, &mut dist, &mut prev);
+                        relax(n + j, c);
                     }
                 }
             } else if u < n + m {
                 let j = u - n;
                 for i in 0..n {
-                    if flow[i * m + j] > eps && !done[i] {
-                        relax(i, -cost[i * m + j], &mut dist, &mut prev);
+                    if self.flow[i * m + j] > EPS && !done[i] {
+                        relax(i, -self.cost[i * m + j]);
                     }
                 }
-                if rem_b[j] > eps && !done[t_node] {
-                    relax(t_node, 0.0, &mut dist, &mut prev);
+                if self.rem_b[j] > EPS && !done[t_node] {
+                    relax(t_node, 0.0);
                 }
             }
         }
-        if !dist[t_node].is_finite() {
-            break;
+    }
+
+    /// Johnson potentials from the last search, so the next one sees non-negative costs.
+    fn update_potentials(&mut self) {
+        let dt = self.dist[self.t_node()];
+        for (p, &d) in self.pot.iter_mut().zip(&self.dist) {
+            *p += if d.is_finite() { d } else { dt };
         }
-        for v in 0..v_count {
-            if dist[v].is_finite() {
-                pot[v] += dist[v];
-            } else {
-                pot[v] += dist[t_node];
-            }
-        }
-        // Walk the path back from T and find the bottleneck.
+    }
+
+    /// The most mass the path S -> T found by the last search can carry.
+    fn bottleneck(&self) -> f64 {
+        let (n, m) = (self.n, self.m);
+        let s_node = self.s_node();
         let mut bottleneck = f64::INFINITY;
-        let mut v = t_node;
+        let mut v = self.t_node();
         while v != s_node {
-            let u = prev[v];
+            let u = self.prev[v];
             if u == s_node {
-                bottleneck = bottleneck.min(rem_a[v]);
-            } else if v == t_node {
-                bottleneck = bottleneck.min(rem_b[u - n]);
+                bottleneck = bottleneck.min(self.rem_a[v]);
+            } else if v == self.t_node() {
+                bottleneck = bottleneck.min(self.rem_b[u - n]);
             } else if u >= n && v < n {
                 // Reverse arc sink -> source: cancel flow.
-                bottleneck = bottleneck.min(flow[v * m + (u - n)]);
+                bottleneck = bottleneck.min(self.flow[v * m + (u - n)]);
             }
             v = u;
         }
-        if !(bottleneck.is_finite() && bottleneck > 0.0) {
-            break;
-        }
-        let mut v = t_node;
+        bottleneck
+    }
+
+    /// Moves `amount` along the path of the last search.
+    fn augment(&mut self, amount: f64) {
+        let (n, m) = (self.n, self.m);
+        let s_node = self.s_node();
+        let mut v = self.t_node();
         while v != s_node {
-            let u = prev[v];
+            let u = self.prev[v];
             if u == s_node {
-                rem_a[v] -= bottleneck;
-                if rem_a[v] <= eps {
-                    rem_a[v] = 0.0;
+                self.rem_a[v] -= amount;
+                if self.rem_a[v] <= EPS {
+                    self.rem_a[v] = 0.0;
                 }
-            } else if v == t_node {
-                rem_b[u - n] -= bottleneck;
-                if rem_b[u - n] <= eps {
-                    rem_b[u - n] = 0.0;
+            } else if v == self.t_node() {
+                self.rem_b[u - n] -= amount;
+                if self.rem_b[u - n] <= EPS {
+                    self.rem_b[u - n] = 0.0;
                 }
             } else if u < n {
-                flow[u * m + (v - n)] += bottleneck;
+                self.flow[u * m + (v - n)] += amount;
             } else {
                 let k = v * m + (u - n);
-                flow[k] -= bottleneck;
-                if flow[k] <= eps {
-                    flow[k] = 0.0;
+                self.flow[k] -= amount;
+                if self.flow[k] <= EPS {
+                    self.flow[k] = 0.0;
                 }
             }
             v = u;
         }
     }
-    // Rounding can leave a sliver (~1e-13) of unplaced mass; it is dropped.
-    let mut flows = Vec::new();
-    let mut total = 0.0;
-    for i in 0..n {
-        for j in 0..m {
-            let f = flow[i * m + j];
-            if f > 0.0 {
-                total += f * cost[i * m + j];
-                flows.push((i, j, f));
+
+    /// The non-zero flows and their cost. Rounding can leave a sliver (~1e-13) of unplaced
+    /// mass; it is dropped.
+    fn plan(self) -> Plan {
+        let (n, m) = (self.n, self.m);
+        let mut flows = Vec::new();
+        let mut total = 0.0;
+        for i in 0..n {
+            for j in 0..m {
+                let f = self.flow[i * m + j];
+                if f > 0.0 {
+                    total += f * self.cost[i * m + j];
+                    flows.push((i, j, f));
+                }
             }
         }
+        Plan {
+            n,
+            m,
+            flows,
+            cost: total,
+        }
     }
-    Ok(Plan {
-        n,
-        m,
-        flows,
-        cost: total,
-    })
 }
 
 #[cfg(test)]

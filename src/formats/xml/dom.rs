@@ -7,7 +7,7 @@
 //! Comments inside elements are kept; a comment before the XML declaration (seen in the wild)
 //! is accepted and written after it, where XML allows it.
 
-use quick_xml::events::Event;
+use quick_xml::events::{BytesRef, BytesStart, Event};
 use quick_xml::Reader;
 use std::fmt::Write as _;
 
@@ -184,17 +184,7 @@ pub fn parse(text: &str) -> Result<Document, SyntaxError> {
                     Event::Empty(s) => (s, true),
                     _ => unreachable!(),
                 };
-                let name = String::from_utf8_lossy(s.name().as_ref()).into_owned();
-                let mut attrs = Vec::new();
-                for a in s.attributes() {
-                    let a = a.map_err(|e| err(line, format!("bad attribute in <{name}>: {e}")))?;
-                    let key = String::from_utf8_lossy(a.key.as_ref()).into_owned();
-                    let val = a
-                        .unescape_value()
-                        .map_err(|e| err(line, format!("bad attribute {key} in <{name}>: {e}")))?
-                        .into_owned();
-                    attrs.push((key, val));
-                }
+                let el = element_at(s, line)?;
                 if stack.len() >= MAX_DEPTH {
                     return Err(err(
                         line,
@@ -202,14 +192,8 @@ pub fn parse(text: &str) -> Result<Document, SyntaxError> {
                     ));
                 }
                 if root.is_some() && stack.is_empty() {
-                    return Err(err(line, format!("second root element <{name}>")));
+                    return Err(err(line, format!("second root element <{}>", el.name)));
                 }
-                let el = Element {
-                    name,
-                    attrs,
-                    children: Vec::new(),
-                    line,
-                };
                 // An empty-element tag closes at once.
                 if self_closing {
                     close(el, &mut stack, &mut root);
@@ -241,20 +225,7 @@ pub fn parse(text: &str) -> Result<Document, SyntaxError> {
                 push_text(&mut stack, &s, line)?;
             }
             Event::GeneralRef(r) => {
-                let resolved: String = if r.is_char_ref() {
-                    match r.resolve_char_ref() {
-                        Ok(Some(c)) => c.to_string(),
-                        _ => {
-                            return Err(err(line, "invalid character reference".to_string()));
-                        }
-                    }
-                } else {
-                    let name = String::from_utf8_lossy(&r).into_owned();
-                    match quick_xml::escape::resolve_predefined_entity(&name) {
-                        Some(s) => s.to_string(),
-                        None => return Err(err(line, format!("unknown entity &{name};"))),
-                    }
-                };
+                let resolved = resolve_reference(&r, line)?;
                 push_text(&mut stack, &resolved, line)?;
             }
             Event::Comment(c) => {
@@ -280,6 +251,47 @@ pub fn parse(text: &str) -> Result<Document, SyntaxError> {
     }
     let root = root.ok_or_else(|| err(lines.at(text.len()), "no root element".to_string()))?;
     Ok(Document { comments, root })
+}
+
+/// A start or empty-element tag as an element without children: its name and unescaped
+/// attributes.
+fn element_at(s: &BytesStart<'_>, line: usize) -> Result<Element, SyntaxError> {
+    let err = |msg: String| SyntaxError { line, msg };
+    let name = String::from_utf8_lossy(s.name().as_ref()).into_owned();
+    let mut attrs = Vec::new();
+    for a in s.attributes() {
+        let a = a.map_err(|e| err(format!("bad attribute in <{name}>: {e}")))?;
+        let key = String::from_utf8_lossy(a.key.as_ref()).into_owned();
+        let val = a
+            .unescape_value()
+            .map_err(|e| err(format!("bad attribute {key} in <{name}>: {e}")))?
+            .into_owned();
+        attrs.push((key, val));
+    }
+    Ok(Element {
+        name,
+        attrs,
+        children: Vec::new(),
+        line,
+    })
+}
+
+/// The text of a character reference or one of XML's predefined entities; any other entity
+/// is an error (BSDF files declare none).
+fn resolve_reference(r: &BytesRef<'_>, line: usize) -> Result<String, SyntaxError> {
+    let err = |msg: String| SyntaxError { line, msg };
+    if r.is_char_ref() {
+        match r.resolve_char_ref() {
+            Ok(Some(c)) => Ok(c.to_string()),
+            _ => Err(err("invalid character reference".to_string())),
+        }
+    } else {
+        let name = String::from_utf8_lossy(r).into_owned();
+        match quick_xml::escape::resolve_predefined_entity(&name) {
+            Some(s) => Ok(s.to_string()),
+            None => Err(err(format!("unknown entity &{name};"))),
+        }
+    }
 }
 
 fn close(el: Element, stack: &mut [Element], root: &mut Option<Element>) {

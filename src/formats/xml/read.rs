@@ -151,25 +151,14 @@ impl XmlBsdf {
                 ),
             )
         })?;
-        let mut bases: Vec<KlemsBasis> = Vec::new();
-        if !structure.is_tree() {
-            for ab in dd.children_named("AngleBasis") {
-                bases.push(parse_basis(ab, file)?);
-            }
-        }
-        let basis_named = |name: &str, e: &Element| -> Result<KlemsBasis, XmlError> {
-            bases
-                .iter()
-                .find(|b| b.name() == name.trim())
-                .cloned()
-                .or_else(|| KlemsBasis::by_name(name))
-                .ok_or_else(|| {
-                    field(
-                        file,
-                        e,
-                        format!("angle basis '{}' is not defined", name.trim()),
-                    )
-                })
+        let bases = if structure.is_tree() {
+            Bases(Vec::new())
+        } else {
+            Bases(
+                dd.children_named("AngleBasis")
+                    .map(|ab| parse_basis(ab, file))
+                    .collect::<Result<_, _>>()?,
+            )
         };
         let mut supplied = supplied.map(|v| v.into_iter());
         let mut blocks = Vec::new();
@@ -186,26 +175,7 @@ impl XmlBsdf {
                 if blk.local_name() != "WavelengthDataBlock" {
                     continue;
                 }
-                let dir_el = blk
-                    .child("WavelengthDataDirection")
-                    .ok_or_else(|| field(file, blk, "no WavelengthDataDirection"))?;
-                let component = Component::from_xml_direction(&dir_el.text()).ok_or_else(|| {
-                    field(
-                        file,
-                        dir_el,
-                        format!("'{}' is not a WINDOW direction", dir_el.text().trim()),
-                    )
-                })?;
-                if let Some(t) = blk.child("ScatteringDataType") {
-                    let t = t.text();
-                    if !matches!(t.trim(), "BTDF" | "BRDF" | "BSDF") {
-                        return Err(field(
-                            file,
-                            blk,
-                            format!("ScatteringDataType '{}' is not a BSDF", t.trim()),
-                        ));
-                    }
-                }
+                let component = block_component(blk, file)?;
                 let (si, sd) = blk
                     .children
                     .iter()
@@ -217,66 +187,18 @@ impl XmlBsdf {
                     .ok_or_else(|| field(file, blk, "no ScatteringData"))?;
                 let mut path = layer_path.clone();
                 path.extend([wi, bi, si]);
+                let at = BlockAt {
+                    file,
+                    band: &band,
+                    component,
+                };
                 let data = if let Some(it) = supplied.as_mut() {
                     it.next()
                         .ok_or_else(|| XmlError::Invalid("fewer data than blocks".into()))?
                 } else if structure.is_tree() {
-                    let rank = if structure == Structure::TensorTree3 {
-                        3
-                    } else {
-                        4
-                    };
-                    let tree = TensorTree::parse_at(&sd.text(), rank, sd.line).map_err(|e| {
-                        let (line, msg) = match e {
-                            crate::bsdf::ttree::TreeError::Syntax { line, msg } => (line, msg),
-                            other => (sd.line, other.to_string()),
-                        };
-                        XmlError::Field {
-                            file: file.to_string(),
-                            line,
-                            element: "ScatteringData".into(),
-                            msg: format!("{} ({band}): {msg}", component.xml_direction()),
-                        }
-                    })?;
-                    BlockData::Tree(tree)
+                    BlockData::Tree(tree_data(sd, structure, &at)?)
                 } else {
-                    let col = blk
-                        .child_text("ColumnAngleBasis")
-                        .ok_or_else(|| field(file, blk, "no ColumnAngleBasis"))?;
-                    let row = blk
-                        .child_text("RowAngleBasis")
-                        .ok_or_else(|| field(file, blk, "no RowAngleBasis"))?;
-                    // Incident patches are the columns' basis, outgoing the rows', whichever
-                    // order the text runs in.
-                    let ib = basis_named(&col, blk)?;
-                    let ob = basis_named(&row, blk)?;
-                    let vals = parse_numbers(sd, file)?;
-                    let (ni, no) = (ib.len(), ob.len());
-                    if ni.checked_mul(no) != Some(vals.len()) {
-                        return Err(field(
-                            file,
-                            sd,
-                            format!(
-                                "{} ({band}): {} values, expected {no} x {ni}",
-                                component.xml_direction(),
-                                vals.len(),
-                            ),
-                        ));
-                    }
-                    let vals = if structure == Structure::Rows {
-                        let mut t = vec![0.0; ni * no];
-                        for i in 0..ni {
-                            for o in 0..no {
-                                t[o * ni + i] = vals[i * no + o];
-                            }
-                        }
-                        t
-                    } else {
-                        vals
-                    };
-                    let m = KlemsMatrix::new(ib, ob, vals)
-                        .ok_or_else(|| field(file, sd, "value count does not match the bases"))?;
-                    BlockData::Klems(m)
+                    BlockData::Klems(klems_data(blk, sd, structure, &bases, &at)?)
                 };
                 blocks.push(DataBlock {
                     band: band.clone(),
@@ -296,4 +218,126 @@ impl XmlBsdf {
             klems_digits: None,
         })
     }
+}
+
+/// The angle bases a Klems document defines, looked up by name (the standard Klems bases by
+/// name too, where the document does not define them).
+struct Bases(Vec<KlemsBasis>);
+
+impl Bases {
+    fn named(&self, name: &str, file: &str, e: &Element) -> Result<KlemsBasis, XmlError> {
+        self.0
+            .iter()
+            .find(|b| b.name() == name.trim())
+            .cloned()
+            .or_else(|| KlemsBasis::by_name(name))
+            .ok_or_else(|| {
+                field(
+                    file,
+                    e,
+                    format!("angle basis '{}' is not defined", name.trim()),
+                )
+            })
+    }
+}
+
+/// Where a data block is, for its error messages.
+struct BlockAt<'a> {
+    file: &'a str,
+    band: &'a str,
+    component: Component,
+}
+
+/// A block's WINDOW direction, with its data type checked to be a BSDF.
+fn block_component(blk: &Element, file: &str) -> Result<Component, XmlError> {
+    let dir_el = blk
+        .child("WavelengthDataDirection")
+        .ok_or_else(|| field(file, blk, "no WavelengthDataDirection"))?;
+    let component = Component::from_xml_direction(&dir_el.text()).ok_or_else(|| {
+        field(
+            file,
+            dir_el,
+            format!("'{}' is not a WINDOW direction", dir_el.text().trim()),
+        )
+    })?;
+    if let Some(t) = blk.child("ScatteringDataType") {
+        let t = t.text();
+        if !matches!(t.trim(), "BTDF" | "BRDF" | "BSDF") {
+            return Err(field(
+                file,
+                blk,
+                format!("ScatteringDataType '{}' is not a BSDF", t.trim()),
+            ));
+        }
+    }
+    Ok(component)
+}
+
+/// A tensor tree's `ScatteringData`, with a syntax error's own line.
+fn tree_data(sd: &Element, structure: Structure, at: &BlockAt<'_>) -> Result<TensorTree, XmlError> {
+    let rank = if structure == Structure::TensorTree3 {
+        3
+    } else {
+        4
+    };
+    TensorTree::parse_at(&sd.text(), rank, sd.line).map_err(|e| {
+        let (line, msg) = match e {
+            crate::bsdf::ttree::TreeError::Syntax { line, msg } => (line, msg),
+            other => (sd.line, other.to_string()),
+        };
+        XmlError::Field {
+            file: at.file.to_string(),
+            line,
+            element: "ScatteringData".into(),
+            msg: format!("{} ({}): {msg}", at.component.xml_direction(), at.band),
+        }
+    })
+}
+
+/// A Klems block's matrix, stored column-major by incident patch whichever order the text runs in.
+fn klems_data(
+    blk: &Element,
+    sd: &Element,
+    structure: Structure,
+    bases: &Bases,
+    at: &BlockAt<'_>,
+) -> Result<KlemsMatrix, XmlError> {
+    let file = at.file;
+    let col = blk
+        .child_text("ColumnAngleBasis")
+        .ok_or_else(|| field(file, blk, "no ColumnAngleBasis"))?;
+    let row = blk
+        .child_text("RowAngleBasis")
+        .ok_or_else(|| field(file, blk, "no RowAngleBasis"))?;
+    // Incident patches are the columns' basis, outgoing the rows', whichever order the text
+    // runs in.
+    let ib = bases.named(&col, file, blk)?;
+    let ob = bases.named(&row, file, blk)?;
+    let vals = parse_numbers(sd, file)?;
+    let (ni, no) = (ib.len(), ob.len());
+    if ni.checked_mul(no) != Some(vals.len()) {
+        return Err(field(
+            file,
+            sd,
+            format!(
+                "{} ({}): {} values, expected {no} x {ni}",
+                at.component.xml_direction(),
+                at.band,
+                vals.len(),
+            ),
+        ));
+    }
+    let vals = if structure == Structure::Rows {
+        let mut t = vec![0.0; ni * no];
+        for i in 0..ni {
+            for o in 0..no {
+                t[o * ni + i] = vals[i * no + o];
+            }
+        }
+        t
+    } else {
+        vals
+    };
+    KlemsMatrix::new(ib, ob, vals)
+        .ok_or_else(|| field(file, sd, "value count does not match the bases"))
 }
