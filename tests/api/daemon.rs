@@ -1,11 +1,11 @@
 //! The daemon as a client uses it, against a real `goniod serve` on a loopback port with the
 //! simulated pgII on a pseudo-terminal: a whole scan followed through `/api/events`, exported
 //! and re-imported, a fit job and its model; and hostile input that must leave the database
-//! unchanged.
+//! unchanged. Each test runs on SQLite and on PostgreSQL (`on_both_databases!`).
 
 use crate::common;
 
-use common::Daemon;
+use common::{Daemon, TestDb};
 use futures::StreamExt;
 use reqwest::StatusCode;
 use serde_json::{json, Value};
@@ -96,9 +96,14 @@ async fn wait_job(c: &reqwest::Client, base: &str, job: i64) -> Value {
     }
 }
 
-#[test]
-fn scan_follow_export_import_fit() {
-    let d = Daemon::start(&[]);
+on_both_databases!(
+    scan_follow_export_import_fit,
+    hostile_input_gets_4xx_and_changes_nothing,
+    job_survives_kill_9
+);
+
+fn scan_follow_export_import_fit(db: TestDb) {
+    let d = Daemon::start_on(&db, &[]);
     let base = d.base.clone();
     let dir = d.dir.path().to_path_buf();
     rt().block_on(async {
@@ -311,9 +316,8 @@ fn scan_follow_export_import_fit() {
     });
 }
 
-#[test]
-fn hostile_input_gets_4xx_and_changes_nothing() {
-    let d = Daemon::start(&[("GONIOD_API__TOKEN", "tok")]);
+fn hostile_input_gets_4xx_and_changes_nothing(db: TestDb) {
+    let d = Daemon::start_on(&db, &[("GONIOD_API__TOKEN", "tok")]);
     let base = d.base.clone();
     rt().block_on(async {
         let c = reqwest::Client::new();
@@ -454,10 +458,9 @@ fn hostile_input_gets_4xx_and_changes_nothing() {
 
 /// `kill -9` of the daemon while a job runs: at the next start the expired lease is requeued
 /// and the job finishes, counted as a second attempt.
-#[test]
-fn job_survives_kill_9() {
+fn job_survives_kill_9(db: TestDb) {
     let env = [("GONIOD_JOBS__LEASE_S", "2")];
-    let d = Daemon::start(&env);
+    let d = Daemon::start_on(&db, &env);
     let base = d.base.clone();
     let runtime = rt();
     let job = runtime.block_on(async {
@@ -516,7 +519,7 @@ fn job_survives_kill_9() {
         job
     });
     let dir = d.kill9();
-    let d = Daemon::start_in(dir, &env);
+    let d = Daemon::start_in_on(dir, &db, &env);
     let base = d.base.clone();
     runtime.block_on(async {
         let c = reqwest::Client::new();

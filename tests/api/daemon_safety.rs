@@ -1,11 +1,13 @@
 //! The operator's daemon under the things that happen in a lab: SIGTERM with console tabs
 //! open, a second process that wants to measure, a restart that must not move anything until
 //! someone asks, an instrument that is missing at start-up, and a disk that fills mid-scan.
-//! Every test runs a real `goniod serve` on loopback, a real simulator and a real SQLite file.
+//! Every test runs a real `goniod serve` on loopback and a real simulator, on SQLite and on
+//! PostgreSQL (`on_both_databases!`), except the two about the SQLite file itself: its single
+//! owner, and a full disk under it.
 
 use crate::common;
 
-use common::Daemon;
+use common::{Daemon, TestDb};
 use futures::StreamExt;
 use goniod::acquisition::connect::{sim_next_to, SimProcess};
 use goniod::store::Store;
@@ -85,7 +87,7 @@ fn sigterm(child: &std::process::Child) {
 /// (segment, seq, theta, phi, raw, range, bsdf, flags) as bits: all but the time stamp.
 type Key = (u32, u32, u64, u64, u64, u8, u64, u8);
 
-async fn sample_keys(db: &Path, scan: i64) -> Vec<Key> {
+async fn sample_keys(db: impl AsRef<Path>, scan: i64) -> Vec<Key> {
     let store = Store::open(db).await.unwrap();
     let segs = store.segments(scan, None).await.unwrap();
     let keys = segs
@@ -117,12 +119,21 @@ fn sim_env(speed: &str) -> Vec<(&'static str, String)> {
 }
 
 fn start(dir: tempfile::TempDir, env: &[(&'static str, String)]) -> Daemon {
-    let env: Vec<(&str, &str)> = env.iter().map(|(k, v)| (*k, v.as_str())).collect();
-    Daemon::start_in(dir, &env)
+    start_on(dir, &TestDb::Sqlite, env)
 }
 
-#[test]
-fn sigterm_with_event_clients_pauses_the_scan_and_resume_finishes_it_unchanged() {
+fn start_on(dir: tempfile::TempDir, db: &TestDb, env: &[(&'static str, String)]) -> Daemon {
+    let env: Vec<(&str, &str)> = env.iter().map(|(k, v)| (*k, v.as_str())).collect();
+    Daemon::start_in_on(dir, db, &env)
+}
+
+on_both_databases!(
+    sigterm_with_event_clients_pauses_the_scan_and_resume_finishes_it_unchanged,
+    after_a_crash_nothing_moves_until_the_operator_resumes,
+    a_device_missing_at_start_up_is_retried_and_a_queued_scan_then_runs,
+);
+
+fn sigterm_with_event_clients_pauses_the_scan_and_resume_finishes_it_unchanged(db: TestDb) {
     let runtime = rt();
     // The uninterrupted reference, on its own database.
     let reference = start(common::tempdir(), &sim_env("1000"));
@@ -142,8 +153,8 @@ fn sigterm_with_event_clients_pauses_the_scan_and_resume_finishes_it_unchanged()
         .await;
     });
 
-    let d = start(common::tempdir(), &sim_env("40"));
-    let db = d.dir.path().join("data/goniod.db");
+    let d = start_on(common::tempdir(), &db, &sim_env("40"));
+    let db = d.database();
     let mut d = d;
     let clients = runtime.block_on(async {
         let c = reqwest::Client::new();
@@ -207,8 +218,9 @@ fn sigterm_with_event_clients_pauses_the_scan_and_resume_finishes_it_unchanged()
     });
 
     // Restart, resume, finish: the same samples as the uninterrupted run.
+    let test_db = d.db.clone();
     let dir = d.kill9();
-    let d = start(dir, &sim_env("1000"));
+    let d = start_on(dir, &test_db, &sim_env("1000"));
     runtime.block_on(async {
         let c = reqwest::Client::new();
         let s = get(&c, &d.url("/api/scans/1")).await;
@@ -233,11 +245,13 @@ fn sigterm_with_event_clients_pauses_the_scan_and_resume_finishes_it_unchanged()
             );
         }
     });
-    drop(d);
-    drop(reference);
+    // The processes end; their directories (the SQLite files) stay until the comparison is made.
+    let _dir = d.kill9();
+    let _ref_dir = reference.kill9();
     runtime.block_on(async {
         let want = sample_keys(&ref_db, 1).await;
         let got = sample_keys(&db, 1).await;
+        assert!(!want.is_empty(), "the reference scan has no samples");
         assert_eq!(got.len(), want.len(), "sample count");
         assert!(
             got == want,
@@ -246,6 +260,8 @@ fn sigterm_with_event_clients_pauses_the_scan_and_resume_finishes_it_unchanged()
     });
 }
 
+/// SQLite only: one owner per database file (on PostgreSQL, one daemon per instrument, which
+/// `postgres::two_instruments_...` tests).
 #[test]
 fn a_second_process_never_measures_into_the_daemons_database() {
     let runtime = rt();
@@ -360,8 +376,7 @@ fn motion_lines(log: &Path) -> Vec<String> {
         .collect()
 }
 
-#[test]
-fn after_a_crash_nothing_moves_until_the_operator_resumes() {
+fn after_a_crash_nothing_moves_until_the_operator_resumes(db: TestDb) {
     let runtime = rt();
     let addr = free_port();
     let log = common::tempdir();
@@ -371,7 +386,7 @@ fn after_a_crash_nothing_moves_until_the_operator_resumes() {
         ("GONIOD_DEVICE__KIND", "tcp".to_string()),
         ("GONIOD_DEVICE__ADDRESS", addr.clone()),
     ];
-    let d = start(common::tempdir(), &env);
+    let d = start_on(common::tempdir(), &db, &env);
     runtime.block_on(async {
         let c = reqwest::Client::new();
         let (st, v) = post(
@@ -388,7 +403,7 @@ fn after_a_crash_nothing_moves_until_the_operator_resumes() {
     });
     let dir = d.kill9();
     std::fs::write(&log, "").unwrap();
-    let d = start(dir, &env);
+    let d = start_on(dir, &db, &env);
     runtime.block_on(async {
         let c = reqwest::Client::new();
         let s = wait_for(&c, &d.url("/api/scans/1"), "awaiting operator", |s| {
@@ -426,15 +441,14 @@ fn after_a_crash_nothing_moves_until_the_operator_resumes() {
     });
 }
 
-#[test]
-fn a_device_missing_at_start_up_is_retried_and_a_queued_scan_then_runs() {
+fn a_device_missing_at_start_up_is_retried_and_a_queued_scan_then_runs(db: TestDb) {
     let runtime = rt();
     let addr = free_port();
     let env = vec![
         ("GONIOD_DEVICE__KIND", "tcp".to_string()),
         ("GONIOD_DEVICE__ADDRESS", addr.clone()),
     ];
-    let d = start(common::tempdir(), &env);
+    let d = start_on(common::tempdir(), &db, &env);
     let log = d.dir.path().join("commands.log");
     runtime.block_on(async {
         let c = reqwest::Client::new();
@@ -503,6 +517,8 @@ impl Drop for Tmpfs {
     }
 }
 
+/// SQLite only: a full disk under the database file (a PostgreSQL outage is the server's
+/// restart, `postgres::a_scan_outlives_a_postgres_restart_...`).
 #[test]
 fn a_full_disk_suspends_the_scan_and_it_finishes_by_itself_once_there_is_room() {
     let runtime = rt();

@@ -43,8 +43,9 @@ fn same(a: f64, b: f64) -> bool {
     (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1.0)
 }
 
-#[test]
-fn cli_rest_and_queued_eta_agree_and_follow_the_configured_speed() {
+on_both_databases!(cli_rest_and_queued_eta_agree_and_follow_the_configured_speed);
+
+fn cli_rest_and_queued_eta_agree_and_follow_the_configured_speed(db: common::TestDb) {
     let dir = common::tempdir();
     let plan_file = dir.path().join("plan.json");
     std::fs::write(&plan_file, plan().to_string()).unwrap();
@@ -79,7 +80,7 @@ fn cli_rest_and_queued_eta_agree_and_follow_the_configured_speed() {
     assert!(d3 < d1 / 2.5, "{d1} {d3}");
 
     // The daemon at speed 3 (the simulator it starts reports its own model).
-    let d = Daemon::start(&[("GONIOD_DEVICE__SPEED", "3")]);
+    let d = Daemon::start_on(&db, &[("GONIOD_DEVICE__SPEED", "3")]);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

@@ -3,11 +3,19 @@
 //! POSTs with a foreign `Origin` or `Sec-Fetch-Site`), a foreign `Host` (DNS rebinding), and
 //! the JSON shape of every rejection; free-text hygiene; numbered, replayable events; the
 //! OpenAPI document's token scheme; and `goniod status` on a database that already holds
-//! control characters.
+//! control characters. The tests that write to the store run on SQLite and on PostgreSQL
+//! (`on_both_databases!`); the rest check the HTTP front door alone, which no database changes.
 
 use crate::common;
 
-use common::Daemon;
+use common::{Daemon, TestDb};
+
+on_both_databases!(
+    cross_site_and_foreign_host_requests_change_nothing,
+    names_and_reasons_refuse_control_and_bidi_characters,
+    status_escapes_control_characters_an_old_database_holds,
+    events_are_numbered_and_replayed_after_last_event_id,
+);
 use futures::StreamExt;
 use reqwest::StatusCode;
 use serde_json::{json, Value};
@@ -85,9 +93,8 @@ fn simple_bodies() -> Vec<(&'static str, Vec<u8>)> {
     ]
 }
 
-#[test]
-fn cross_site_and_foreign_host_requests_change_nothing() {
-    let d = Daemon::start(&[]);
+fn cross_site_and_foreign_host_requests_change_nothing(db: TestDb) {
+    let d = Daemon::start_on(&db, &[]);
     let base = d.base.clone();
     let own_host = base.trim_start_matches("http://").to_string();
     let port = own_host.rsplit(':').next().unwrap().to_string();
@@ -340,9 +347,8 @@ fn every_rejection_has_the_json_error_body() {
     });
 }
 
-#[test]
-fn names_and_reasons_refuse_control_and_bidi_characters() {
-    let d = Daemon::start(&[]);
+fn names_and_reasons_refuse_control_and_bidi_characters(db: TestDb) {
+    let d = Daemon::start_on(&db, &[]);
     let base = d.base.clone();
     rt().block_on(async {
         let c = reqwest::Client::new();
@@ -428,14 +434,16 @@ fn names_and_reasons_refuse_control_and_bidi_characters() {
     assert!(!dir.path().join("x.db").exists(), "nothing created");
 }
 
-#[test]
-fn status_escapes_control_characters_an_old_database_holds() {
+fn status_escapes_control_characters_an_old_database_holds(db: TestDb) {
     use goniod::store::{NewScan, ScanSource, Store};
     let dir = common::tempdir();
-    let nasty = "frosted\u{1b}]0;owned\u{7}\u{1b}[2J\u{202e}gnp.exe\u{0}\u{85}";
+    // PostgreSQL's text holds every character but NUL (SQLite's holds that too).
+    let nasty = match db {
+        TestDb::Sqlite => "frosted\u{1b}]0;owned\u{7}\u{1b}[2J\u{202e}gnp.exe\u{0}\u{85}",
+        TestDb::Postgres(_) => "frosted\u{1b}]0;owned\u{7}\u{1b}[2J\u{202e}gnp.exe\u{85}",
+    };
     rt().block_on(async {
-        let db = dir.path().join("data").join("goniod.db");
-        let store = Store::open(&db).await.unwrap();
+        let store = Store::open(db.locator(dir.path())).await.unwrap();
         store
             .create_scan(&NewScan {
                 material: nasty.into(),
@@ -452,7 +460,7 @@ fn status_escapes_control_characters_an_old_database_holds() {
             .unwrap();
         store.close().await;
     });
-    let d = Daemon::start_in(dir, &[]);
+    let d = Daemon::start_in_on(dir, &db, &[]);
     let addr = d.base.trim_start_matches("http://").to_string();
     for json in [false, true] {
         let mut cmd = std::process::Command::new(common::goniod_bin());
@@ -482,7 +490,11 @@ fn status_escapes_control_characters_an_old_database_holds() {
             );
         } else {
             assert!(text.contains("frosted\\x1b]0;owned\\x07"), "{text}");
-            assert!(text.contains("\\u{202e}gnp.exe\\x00\\u{85}"), "{text}");
+            let tail = match db {
+                TestDb::Sqlite => "\\u{202e}gnp.exe\\x00\\u{85}",
+                TestDb::Postgres(_) => "\\u{202e}gnp.exe\\u{85}",
+            };
+            assert!(text.contains(tail), "{text}");
         }
     }
 }
@@ -525,9 +537,8 @@ async fn frames(
     out
 }
 
-#[test]
-fn events_are_numbered_and_replayed_after_last_event_id() {
-    let d = Daemon::start(&[]);
+fn events_are_numbered_and_replayed_after_last_event_id(db: TestDb) {
+    let d = Daemon::start_on(&db, &[]);
     let base = d.base.clone();
     rt().block_on(async {
         let c = reqwest::Client::new();

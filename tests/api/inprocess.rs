@@ -3,7 +3,9 @@
 //! server's graceful shutdown completes although the client never hangs up (the daemon calls
 //! `close()` when it is told to stop); a database that cannot grow answers 507 naming the cause
 //! and a locked one 503, with real SQLite errors; jobs stored before goniod recorded job times
-//! get the best time known.
+//! get the best time known. SQLite only, by nature: the 507 and 503 answers come from SQLite's
+//! own errors on a file, the job times from SQLite's migration history (the PostgreSQL schema
+//! starts after it), and the event stream's end does not involve the database.
 
 use futures::StreamExt;
 use goniod::acquisition::kinematics::InstrumentModel;

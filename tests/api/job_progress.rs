@@ -17,9 +17,10 @@ async fn get_json(c: &reqwest::Client, url: String) -> Value {
     r.json().await.unwrap()
 }
 
-#[test]
-fn a_compare_job_shows_its_stages_and_serves_its_model_files() {
-    let d = Daemon::start(&[]);
+on_both_databases!(a_compare_job_shows_its_stages_and_serves_its_model_files);
+
+fn a_compare_job_shows_its_stages_and_serves_its_model_files(db: common::TestDb) {
+    let d = Daemon::start_on(&db, &[]);
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()

@@ -10,6 +10,30 @@ mod common;
 #[path = "../raw_support/mod.rs"]
 mod raw_support;
 
+/// Runs a test on every database the tests can reach: `on_both_databases!(name);` beside
+/// `fn name(db: common::TestDb)` makes the tests `name::sqlite` and `name::postgres`, each
+/// calling `name` with its database. Without a PostgreSQL server the second prints `SKIPPED`
+/// (and fails under `REQUIRE_POSTGRES=1`).
+macro_rules! on_both_databases {
+    ($($name:ident),+ $(,)?) => {
+        $(
+            mod $name {
+                #[test]
+                fn sqlite() {
+                    super::$name(crate::common::TestDb::Sqlite);
+                }
+
+                #[test]
+                fn postgres() {
+                    if let Some(db) = crate::common::TestDb::postgres(stringify!($name)) {
+                        super::$name(db);
+                    }
+                }
+            }
+        )+
+    };
+}
+
 mod console_browser;
 mod daemon;
 mod daemon_safety;

@@ -12,9 +12,11 @@ use raw_support::*;
 use serde_json::{json, Value};
 use std::time::{Duration, Instant};
 
-#[test]
-fn relative_scans_and_their_models_say_relative_units_over_http() {
+on_both_databases!(relative_scans_and_their_models_say_relative_units_over_http);
+
+fn relative_scans_and_their_models_say_relative_units_over_http(db: common::TestDb) {
     let dir = common::tempdir();
+    let database = db.locator(dir.path());
     let w = write_raw(
         dir.path(),
         "paper.txt",
@@ -28,7 +30,7 @@ fn relative_scans_and_their_models_say_relative_units_over_http() {
     let import = |extra: &[&str]| {
         let o = std::process::Command::new(common::goniod_bin())
             .current_dir(dir.path())
-            .args(["import", f, "--material", "paper"])
+            .args(["import", f, "--material", "paper", "--database", &database])
             .args(extra)
             .output()
             .unwrap();
@@ -37,7 +39,7 @@ fn relative_scans_and_their_models_say_relative_units_over_http() {
     import(&["--relative"]);
     let scale = (1.0 / (BEAM_UA * APERTURE_SR)).to_string();
     import(&["--scale", &scale, "--again"]);
-    let d = Daemon::start_in(dir, &[]);
+    let d = Daemon::start_in_on(dir, &db, &[]);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

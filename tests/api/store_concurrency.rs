@@ -1,6 +1,7 @@
 //! The store under concurrent writers: `BEGIN IMMEDIATE` plus the busy timeout means two
 //! handles (two processes in the daemon + CLI case) writing at once never see `SQLITE_BUSY`,
-//! and every segment commit moves the progress counter with its samples.
+//! and every segment commit moves the progress counter with its samples. The same on
+//! PostgreSQL, where the two handles are two clients of the server.
 
 use goniod::bsdf::{Angles, Hemisphere};
 use goniod::store::{NewScan, ScanSource, SegmentRow, Store, StoredSample};
@@ -19,10 +20,20 @@ fn samples(n: u32, seed: u32) -> Vec<StoredSample> {
         .collect()
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn two_handles_write_at_once_without_busy_errors() {
+on_both_databases!(two_handles_write_at_once_without_busy_errors);
+
+fn two_handles_write_at_once_without_busy_errors(db: crate::common::TestDb) {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+        .block_on(two_handles_write_at_once(db));
+}
+
+async fn two_handles_write_at_once(db: crate::common::TestDb) {
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("data").join("g.db");
+    let path = db.locator(&dir.path().join("x"));
     // Two independent handles (separate pools) open the fresh file at the same time.
     let (a, b) = tokio::join!(Store::open(&path), Store::open(&path));
     let (a, b) = (a.unwrap(), b.unwrap());

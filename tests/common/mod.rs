@@ -122,24 +122,84 @@ pub fn goniod_bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_goniod"))
 }
 
+/// The database a test's daemon (and the test itself) uses.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum TestDb {
+    /// The daemon's default SQLite file, `data/goniod.db` in its working directory.
+    Sqlite,
+    /// A fresh database of the test's own on the PostgreSQL test server (`store::scratch`).
+    Postgres(String),
+}
+
+impl TestDb {
+    /// A fresh PostgreSQL database for test `test`, or `None` after printing `SKIPPED` when no
+    /// server is configured (a failure under `REQUIRE_POSTGRES=1`).
+    pub fn postgres(test: &str) -> Option<TestDb> {
+        let server = goniod::store::scratch::server_for_test(test)?;
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .expect("runtime");
+        let url = rt
+            .block_on(goniod::store::scratch::create_database(&server, test))
+            .expect("create a PostgreSQL test database");
+        Some(TestDb::Postgres(url))
+    }
+
+    /// "sqlite" or "postgres", for messages.
+    pub fn name(&self) -> &'static str {
+        match self {
+            TestDb::Sqlite => "sqlite",
+            TestDb::Postgres(_) => "postgres",
+        }
+    }
+
+    /// Where the database is for a daemon working in `dir`: the SQLite file's path or the
+    /// server's URL (what `GONIOD_DATABASE`, `--database` and `Store::open` take).
+    pub fn locator(&self, dir: &Path) -> String {
+        match self {
+            TestDb::Sqlite => dir.join("data/goniod.db").to_string_lossy().into_owned(),
+            TestDb::Postgres(url) => url.clone(),
+        }
+    }
+
+    /// Opens the store a daemon working in `dir` uses.
+    pub async fn open(&self, dir: &Path) -> goniod::store::Store {
+        goniod::store::Store::open(self.locator(dir))
+            .await
+            .unwrap_or_else(|e| panic!("open the {} test database: {e}", self.name()))
+    }
+}
+
 /// A `goniod serve` process on a loopback port chosen by the OS, in its own working directory.
 /// It is killed when dropped.
 pub struct Daemon {
     pub child: std::process::Child,
     pub base: String,
     pub dir: tempfile::TempDir,
+    /// The database it serves.
+    pub db: TestDb,
 }
 
 impl Daemon {
     /// Starts the daemon with extra `GONIOD_*` variables and waits (bounded) for its
     /// `listening on http://ADDR` line.
     pub fn start(env: &[(&str, &str)]) -> Daemon {
-        let dir = tempdir();
-        Self::start_in(dir, env)
+        Self::start_on(&TestDb::Sqlite, env)
+    }
+
+    /// As [`Daemon::start`], on database `db`.
+    pub fn start_on(db: &TestDb, env: &[(&str, &str)]) -> Daemon {
+        Self::start_in_on(tempdir(), db, env)
     }
 
     /// As [`Daemon::start`], in an existing directory (to restart on the same database).
     pub fn start_in(dir: tempfile::TempDir, env: &[(&str, &str)]) -> Daemon {
+        Self::start_in_on(dir, &TestDb::Sqlite, env)
+    }
+
+    /// As [`Daemon::start_in`], on database `db`.
+    pub fn start_in_on(dir: tempfile::TempDir, db: &TestDb, env: &[(&str, &str)]) -> Daemon {
         use std::io::BufRead;
         let mut cmd = Command::new(goniod_bin());
         cmd.arg("serve")
@@ -148,6 +208,9 @@ impl Daemon {
             .env("GONIOD_DEVICE__SPEED", "1000")
             .stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::inherit());
+        if let TestDb::Postgres(url) = db {
+            cmd.env("GONIOD_DATABASE", url);
+        }
         for (k, v) in env {
             cmd.env(k, v);
         }
@@ -176,11 +239,26 @@ impl Daemon {
                 panic!("goniod serve did not report its address within 60 s");
             }
         };
-        Daemon { child, base, dir }
+        Daemon {
+            child,
+            base,
+            dir,
+            db: db.clone(),
+        }
     }
 
     pub fn url(&self, path: &str) -> String {
         format!("{}{}", self.base, path)
+    }
+
+    /// Where its database is (see [`TestDb::locator`]).
+    pub fn database(&self) -> String {
+        self.db.locator(self.dir.path())
+    }
+
+    /// Opens the store it serves, beside it.
+    pub async fn store(&self) -> goniod::store::Store {
+        self.db.open(self.dir.path()).await
     }
 
     /// Stops the process with SIGKILL and hands back its directory (database kept).
