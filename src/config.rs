@@ -89,6 +89,22 @@ pub struct AcquisitionConfig {
     /// What a scan the previous process left unfinished does at start-up: `ask` (wait paused
     /// for the operator) or `auto` (resume from the last checkpoint).
     pub resume: crate::acquisition::engine::ResumePolicy,
+    /// Measured segments the run engine holds in memory while the database does not take
+    /// writes (PostgreSQL restarting, a full disk); the scan keeps measuring until this many
+    /// are held, then it is suspended until the database takes them.
+    #[serde(default = "default_outage_segments")]
+    pub outage_segments: usize,
+    /// The same bound in MiB of held samples.
+    #[serde(default = "default_outage_mib")]
+    pub outage_mib: f64,
+}
+
+fn default_outage_segments() -> usize {
+    200
+}
+
+fn default_outage_mib() -> f64 {
+    64.0
 }
 
 /// Log output style.
@@ -182,6 +198,22 @@ impl Config {
             return bad(
                 "device.instrument",
                 format!("must be 1 to 64 printable characters, got {name:?}"),
+            );
+        }
+        if !(1..=100_000).contains(&self.acquisition.outage_segments) {
+            return bad(
+                "acquisition.outage_segments",
+                format!(
+                    "must be 1..=100000, got {}",
+                    self.acquisition.outage_segments
+                ),
+            );
+        }
+        let mib = self.acquisition.outage_mib;
+        if !(mib.is_finite() && (0.1..=65536.0).contains(&mib)) {
+            return bad(
+                "acquisition.outage_mib",
+                format!("must be 0.1 to 65536 MiB, got {mib}"),
             );
         }
         if !(self.jobs.lease_s.is_finite() && self.jobs.lease_s >= 1.0) {

@@ -6,11 +6,14 @@
 //! commits): the store's per-segment BLOB (`Store::commit_segment`) and batched multi-row
 //! `INSERT`s into a one-row-per-sample table. The store uses the BLOB because this benchmark
 //! favours it; the figures go to the "Store" section of docs/benchmarks.md.
+//!
+//! Given a PostgreSQL server, the same command also measures the shared database
+//! (`bench_postgres`): the store's ingest there, and jobs per minute with 1, 2 and 4 workers.
 
 use anyhow::{Context, Result};
 use goniod::bsdf::{Angles, Hemisphere};
 use goniod::store::codec::StoredSample;
-use goniod::store::{NewScan, ScanSource, SegmentRow, Store};
+use goniod::store::{scratch, NewScan, ScanSource, SegmentRow, Store};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -36,10 +39,22 @@ pub struct Args {
     /// Do not write the report file.
     #[arg(long)]
     pub no_report: bool,
+    /// PostgreSQL server for the shared-database figures: the same ingest on PostgreSQL, and
+    /// jobs per minute with `goniod worker` processes (a fresh database on it per figure).
+    /// Default: the server `GONIO_TEST_POSTGRES` names (`.ci/postgres` starts one); without
+    /// either, only SQLite is measured.
+    #[arg(long)]
+    pub postgres: Option<String>,
+    /// Worker process counts for jobs per minute, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
+    pub workers: Vec<u32>,
+    /// Walter jobs queued per worker count.
+    #[arg(long, default_value_t = 24)]
+    pub jobs: u32,
 }
 
 /// Deterministic, realistic-looking samples: a detector ring with a lobe and noise.
-fn segment_samples(seg: u32, n: u32) -> Vec<StoredSample> {
+pub(super) fn segment_samples(seg: u32, n: u32) -> Vec<StoredSample> {
     let theta = 1.5 + (seg % 30) as f64 * 3.0;
     (0..n)
         .map(|k| {
@@ -80,7 +95,7 @@ fn db_bytes(path: &Path) -> u64 {
         .sum()
 }
 
-async fn new_scan(store: &Store, total: u64) -> Result<i64> {
+pub(super) async fn new_scan(store: &Store, total: u64) -> Result<i64> {
     Ok(store
         .create_scan(&NewScan {
             material: "bench".into(),
@@ -101,9 +116,13 @@ struct Figures {
     bytes_per_100k: f64,
 }
 
-async fn bench_blob(path: &Path, segs: &[Vec<StoredSample>], total: u64) -> Result<Figures> {
-    let store = Store::open(path).await?;
-    let scan = new_scan(&store, total).await?;
+/// Commits `segs` into scan `scan` one segment per transaction, as the run engine does, and
+/// returns the wall seconds it took.
+pub(super) async fn commit_segments(
+    store: &Store,
+    scan: i64,
+    segs: &[Vec<StoredSample>],
+) -> Result<f64> {
     let t = Instant::now();
     for (i, s) in segs.iter().enumerate() {
         let row = SegmentRow {
@@ -120,7 +139,13 @@ async fn bench_blob(path: &Path, segs: &[Vec<StoredSample>], total: u64) -> Resu
         };
         store.commit_segment(scan, None, &row, s).await?;
     }
-    let secs = t.elapsed().as_secs_f64();
+    Ok(t.elapsed().as_secs_f64())
+}
+
+async fn bench_blob(path: &Path, segs: &[Vec<StoredSample>], total: u64) -> Result<Figures> {
+    let store = Store::open(path).await?;
+    let scan = new_scan(&store, total).await?;
+    let secs = commit_segments(&store, scan, segs).await?;
     store.checkpoint().await?;
     store.close().await;
     Ok(Figures {
@@ -192,7 +217,7 @@ pub fn run(a: Args) -> Result<()> {
     let cpu = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
-    let text = format!(
+    let mut text = format!(
         "\n## Store\n\n`goniod bench store --samples {} --segment {} --batch {}` ({} segments, \
          release build, {cpu} CPUs, database on {}).\n\n\
          | layout | ingest (samples/s) | DB bytes per 100,000 samples |\n|---|---|---|\n\
@@ -214,6 +239,16 @@ pub fn run(a: Args) -> Result<()> {
         rows.bytes_per_100k,
         text_per_100k
     );
+    let server = a.postgres.clone().or_else(scratch::server);
+    if let Some(server) = server {
+        let plan = super::bench_postgres::Plan {
+            server: &server,
+            workers: &a.workers,
+            jobs: a.jobs,
+        };
+        let (pg, jobs) = super::bench_postgres::measure(&rt, &plan, &segs)?;
+        text.push_str(&shared_section(&a, n_segs, per, blob.rate, pg, &jobs));
+    }
     print!("{text}");
     if !a.no_report {
         if let Some(parent) = a.report.parent().filter(|p| !p.as_os_str().is_empty()) {
@@ -227,6 +262,34 @@ pub fn run(a: Args) -> Result<()> {
         f.write_all(text.as_bytes())?;
     }
     Ok(())
+}
+
+/// The shared-database subsection: ingest on both databases, then jobs per minute.
+fn shared_section(
+    a: &Args,
+    n_segs: u32,
+    per: u32,
+    sqlite_rate: f64,
+    pg: (f64, f64),
+    jobs: &[super::bench_postgres::JobsRow],
+) -> String {
+    let workers: Vec<String> = a.workers.iter().map(|w| w.to_string()).collect();
+    format!(
+        "\n### Shared database (PostgreSQL)\n\n`goniod bench store --samples {} --segment {per} \
+         --postgres URL --workers {} --jobs {}` (the PostgreSQL server on the same machine).\n\n\
+         | database | ingest (samples/s) | segments/s |\n|---|---|---|\n\
+         | SQLite (file, WAL) | {sqlite_rate:.0} | {:.0} |\n\
+         | PostgreSQL | {:.0} | {:.0} |\n\n\
+         Ingest: {n_segs} segments of up to {per} samples, one transaction per segment (the run \
+         engine's checkpoint), one after the other.\n\n{}",
+        a.samples,
+        workers.join(","),
+        a.jobs,
+        sqlite_rate / per as f64,
+        pg.1,
+        pg.0,
+        super::bench_postgres::jobs_table(a.jobs, jobs)
+    )
 }
 
 fn tempfile_dir() -> Result<PathBuf> {

@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 
 mod bench_api;
 mod bench_device;
+mod bench_postgres;
 mod bench_soak;
 mod bench_store;
 mod bench_walter;
@@ -136,7 +137,7 @@ pub enum BenchCommand {
     Api(bench_api::Args),
     /// Driver throughput through a pseudo-terminal.
     Device(bench_device::Args),
-    /// SQLite sample ingest.
+    /// Sample ingest on SQLite (and PostgreSQL), jobs per minute with 1, 2, 4 workers.
     Store(bench_store::Args),
     /// Walter fit speed and accuracy.
     Walter(bench_walter::Args),

@@ -325,7 +325,7 @@ async fn serve(config: Config) -> Result<()> {
     let store = Store::connect(&locator, 4)
         .await
         .with_context(|| format!("database = {shown}"))?;
-    let _instrument_lock = store
+    let instrument_lock = store
         .lock_instrument(&config.device.instrument)
         .await
         .inspect_err(|e| tracing::error!(error = %e, "refused"))
@@ -380,7 +380,9 @@ async fn serve(config: Config) -> Result<()> {
     // commits queued behind every API reader waiting for one of the pool's connections.
     let engine_locator = locator.clone();
     let engine_store = acq_rt
-        .spawn(async move { Store::connect(&engine_locator, 2).await })
+        .spawn(async move {
+            Store::connect_waiting(&engine_locator, 2, std::time::Duration::from_secs(3)).await
+        })
         .await
         .context("the acquisition store task failed")?
         .with_context(|| format!("database = {shown}"))?;
@@ -390,10 +392,16 @@ async fn serve(config: Config) -> Result<()> {
             resume: config.acquisition.resume,
             clock_factor: goniod::acquisition::duration::clock_factor(&config.device),
             instrument: Some(config.device.instrument.clone()),
+            outage_segments: config.acquisition.outage_segments,
+            outage_bytes: (config.acquisition.outage_mib * (1u64 << 20) as f64) as usize,
             ..EngineConfig::default()
         };
         let _in_acquisition = acq_rt.enter();
-        Arc::new(Engine::new(engine_store, device.clone(), cfg).spawn(Mode::Forever))
+        Arc::new(
+            Engine::new(engine_store, device.clone(), cfg)
+                .with_instrument_lock(instrument_lock.state())
+                .spawn(Mode::Forever),
+        )
     };
 
     let (stop_tx, stop_rx) = watch::channel(false);

@@ -3,6 +3,11 @@
 //!
 //! Fits never run on the async runtime's threads, so the API stays responsive during a fit;
 //! the pool is bounded by the worker count so two cores are not oversubscribed.
+//!
+//! A database that cannot be reached (PostgreSQL restarting, a network cut) is waited out:
+//! claims are retried with exponential backoff (logged once per outage, and once when it
+//! ends), and a finished job's outcome is retried the same way until the database takes it
+//! or says the lease was lost.
 
 use super::queue::{JobOutcome, Queue};
 use crate::bsdf::measured::IncidentSet;
@@ -10,8 +15,12 @@ use crate::events::{EventHub, EventKind};
 use crate::store::{JobRecord, NewModel, Store};
 use futures::future::BoxFuture;
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use tokio::sync::{watch, Notify};
+
+/// First and longest wait between two attempts while the database cannot be reached.
+const OUTAGE_RETRY_FIRST: Duration = Duration::from_millis(250);
+const OUTAGE_RETRY_MAX: Duration = Duration::from_secs(8);
 
 /// Why a job run failed, and whether trying again may help.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -159,15 +168,36 @@ async fn worker_loop(
     wake: Arc<Notify>,
     mut shutdown: watch::Receiver<bool>,
 ) {
+    // Since when, and how long the next wait is, while claims fail.
+    let mut outage: Option<(Instant, Duration)> = None;
     loop {
         if *shutdown.borrow() {
             return;
         }
         let job = match queue.claim_of(&owner, cfg.lease_s, &cfg.kinds).await {
-            Ok(j) => j,
+            Ok(j) => {
+                if let Some((since, _)) = outage.take() {
+                    tracing::info!(%owner, lasted_s = since.elapsed().as_secs_f64(), "the database answers again; claiming jobs");
+                }
+                j
+            }
             Err(e) => {
-                tracing::warn!(%owner, error = %e, "claiming a job failed; retrying");
-                None
+                let delay = match &mut outage {
+                    None => {
+                        tracing::warn!(%owner, error = %e, "claiming a job failed; retrying with backoff until the database answers");
+                        outage = Some((Instant::now(), OUTAGE_RETRY_FIRST));
+                        OUTAGE_RETRY_FIRST
+                    }
+                    Some((_, d)) => {
+                        *d = (*d * 2).min(OUTAGE_RETRY_MAX);
+                        *d
+                    }
+                };
+                tokio::select! {
+                    _ = tokio::time::sleep(delay) => {},
+                    _ = shutdown.changed() => {},
+                }
+                continue;
             }
         };
         let Some(job) = job else {
@@ -193,7 +223,7 @@ async fn worker_loop(
                 return;
             }
         };
-        match queue.finish(id, &owner, token, &outcome, cfg.backoff_s).await {
+        match finish_durably(&queue, id, &owner, token, &outcome, cfg.backoff_s, &shutdown).await {
             Ok(state) if state == "lost" => tracing::warn!(
                 job = id,
                 "the job's lease was lost before it finished (another worker holds it): result dropped"
@@ -202,6 +232,34 @@ async fn worker_loop(
             Err(e) => tracing::error!(job = id, error = %e, "recording the job outcome failed"),
         }
         publish(&queue, &events, id).await;
+    }
+}
+
+/// Records a job's outcome, retrying with backoff while the database cannot be reached (the
+/// lease's fencing token decides, once it can, whether the result still counts).
+async fn finish_durably(
+    queue: &Queue,
+    id: i64,
+    owner: &str,
+    token: i64,
+    outcome: &JobOutcome,
+    backoff_s: f64,
+    shutdown: &watch::Receiver<bool>,
+) -> Result<String, crate::store::StoreError> {
+    let mut delay = OUTAGE_RETRY_FIRST;
+    let mut logged = false;
+    loop {
+        match queue.finish(id, owner, token, outcome, backoff_s).await {
+            Err(e) if e.is_transient() && !*shutdown.borrow() => {
+                if !logged {
+                    tracing::warn!(job = id, error = %e, "recording the job's outcome failed; retrying with backoff until the database answers");
+                    logged = true;
+                }
+                tokio::time::sleep(delay).await;
+                delay = (delay * 2).min(OUTAGE_RETRY_MAX);
+            }
+            r => return r,
+        }
     }
 }
 

@@ -221,11 +221,23 @@ impl Store {
 
     /// Opens the database `locator` names (see [`Store::open`]).
     pub async fn connect(locator: &Locator, max_connections: u32) -> Result<Store, StoreError> {
+        Self::connect_waiting(locator, max_connections, Duration::from_secs(10)).await
+    }
+
+    /// As [`Store::connect`], with a call on PostgreSQL waiting at most `acquire` for a
+    /// connection (a server that is down answers with an error after that long). The run
+    /// engine's store waits briefly: while the server is away it holds its segments and goes
+    /// on measuring instead of waiting.
+    pub async fn connect_waiting(
+        locator: &Locator,
+        max_connections: u32,
+        acquire: Duration,
+    ) -> Result<Store, StoreError> {
         sqlx::any::install_default_drivers();
         let (pool, backend) = match locator {
             Locator::Sqlite(path) => (open_sqlite(path, max_connections).await?, Backend::Sqlite),
             Locator::Postgres(url) => (
-                open_postgres(url, max_connections).await?,
+                open_postgres(url, max_connections, acquire).await?,
                 Backend::Postgres,
             ),
         };
@@ -348,11 +360,15 @@ async fn open_sqlite(path: &Path, max_connections: u32) -> Result<AnyPool, Store
     Ok(pool)
 }
 
-async fn open_postgres(url: &str, max_connections: u32) -> Result<AnyPool, StoreError> {
+async fn open_postgres(
+    url: &str,
+    max_connections: u32,
+    acquire: Duration,
+) -> Result<AnyPool, StoreError> {
     let shown = PathBuf::from(dialect::redact(url));
     let pool = AnyPoolOptions::new()
         .max_connections(max_connections.max(1))
-        .acquire_timeout(Duration::from_secs(10))
+        .acquire_timeout(acquire)
         .after_connect(|conn, _meta| {
             Box::pin(async move {
                 // A process stopped inside a transaction (SIGSTOP, a hung host) would hold its

@@ -533,6 +533,8 @@ fn a_full_disk_suspends_the_scan_and_it_finishes_by_itself_once_there_is_room() 
     let db = mnt.path().join("goniod.db");
     let mut env = sim_env("200");
     env.push(("GONIOD_DATABASE", db.display().to_string()));
+    // A small bound, so the scan reaches it long before its end.
+    env.push(("GONIOD_ACQUISITION__OUTAGE_SEGMENTS", "3".to_string()));
     let d = start(common::tempdir(), &env);
     let big = json!({
         "incident": [{"theta": 10, "phi": 0}, {"theta": 40, "phi": 0}, {"theta": 60, "phi": 0}],
@@ -554,15 +556,15 @@ fn a_full_disk_suspends_the_scan_and_it_finishes_by_itself_once_there_is_room() 
         })
         .await;
         assert!(h["reasons"].to_string().contains("disk full"), "{h}");
+        // First the scan goes on, its segments held in memory; at the bound it is suspended.
         let s = wait_for(&c, &d.url("/api/scans/1"), "scan suspended", |s| {
             s["state"] == "suspended"
         })
         .await;
+        let reason = s["state_reason"].as_str().unwrap_or("");
+        assert!(reason.contains("disk full"), "{s}");
         assert!(
-            s["state_reason"]
-                .as_str()
-                .unwrap_or("")
-                .contains("disk full"),
+            reason.contains("3 segments") && reason.contains("held in memory"),
             "{s}"
         );
         let dev = get(&c, &d.url("/api/device")).await;

@@ -560,17 +560,17 @@ impl OwnCluster {
         OwnCluster { base, port, url }
     }
 
-    fn restart(&self, down_s: u32) {
+    /// `.ci/postgres stop` (an immediate stop, as a crash: every connection is cut) or `up`.
+    fn run(&self, what: &str) {
         let out = Command::new(Self::script())
-            .arg("restart")
+            .arg(what)
             .env("PGBASE", &self.base)
             .env("GONIOD_PG_PORT", self.port.to_string())
-            .env("GONIOD_PG_DOWN_S", down_s.to_string())
             .output()
             .unwrap();
         assert!(
             out.status.success(),
-            ".ci/postgres restart: {}",
+            ".ci/postgres {what}: {}",
             String::from_utf8_lossy(&out.stderr)
         );
     }
@@ -587,17 +587,35 @@ impl Drop for OwnCluster {
     }
 }
 
-/// (segment, samples) of a scan, in order.
-async fn segment_counts(store: &goniod::store::Store, scan: i64) -> Vec<(u32, usize)> {
-    store
-        .segments(scan, None)
-        .await
-        .unwrap()
-        .iter()
-        .map(|s| (s.seg_index, s.samples.len()))
-        .collect()
+/// Polls `url` (bounded: a hang guard) until `pred` holds for its JSON.
+async fn wait_until(
+    c: &reqwest::Client,
+    url: String,
+    what: &str,
+    pred: impl Fn(&Value) -> bool,
+) -> Value {
+    let start = Instant::now();
+    loop {
+        if let Ok(r) = c.get(&url).send().await {
+            if let Ok(v) = r.json::<Value>().await {
+                if pred(&v) {
+                    return v;
+                }
+                assert!(
+                    start.elapsed() < Duration::from_secs(240),
+                    "{what}: not the case after 240 s: {v}"
+                );
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
 }
 
+/// The server goes down mid-scan and stays down until the daemon shows that it holds measured
+/// segments in memory (the scan goes on) and the worker has found it gone; then it comes back. The scan ends `done` with the
+/// samples of an uninterrupted run; the daemon holds its instrument lock again (a second
+/// daemon for the instrument is refused); a `goniod worker` rode out the outage with backoff,
+/// said so once, and fits a job queued afterwards.
 #[test]
 fn a_scan_outlives_a_postgres_restart_with_nothing_lost_or_doubled() {
     // Needs PostgreSQL's programs, as every test here does: the shared server says they are.
@@ -616,8 +634,10 @@ fn a_scan_outlives_a_postgres_restart_with_nothing_lost_or_doubled() {
     let d = Daemon::start(&[
         ("GONIOD_DATABASE", db.as_str()),
         ("GONIOD_DEVICE__SPEED", "100"),
+        ("GONIOD_DEVICE__INSTRUMENT", "lab-r"),
         ("GONIOD_JOBS__WORKERS", "0"),
     ]);
+    let worker = Worker::start(&db, 30.0);
     rt().block_on(async {
         let c = reqwest::Client::new();
         let r = c
@@ -639,7 +659,22 @@ fn a_scan_outlives_a_postgres_restart_with_nothing_lost_or_doubled() {
             assert!(start.elapsed() < Duration::from_secs(120), "{s}");
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
-        cluster.restart(3);
+        cluster.run("stop");
+        let h = wait_until(&c, format!("{}/api/health", d.base), "segments held", |h| {
+            h["reasons"].to_string().contains("held in memory")
+        })
+        .await;
+        assert_eq!(h["status"], "degraded", "{h}");
+        // ... and until the worker has found the server gone.
+        let start = Instant::now();
+        while !worker.logged("claiming a job failed") {
+            assert!(
+                start.elapsed() < Duration::from_secs(120),
+                "the worker never noticed the outage"
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        cluster.run("up");
         let start = Instant::now();
         let done = loop {
             let r = c
@@ -677,8 +712,167 @@ fn a_scan_outlives_a_postgres_restart_with_nothing_lost_or_doubled() {
             .await
             .unwrap();
         assert_eq!(
-            segment_counts(&pg, id).await,
-            segment_counts(&sqlite, uninterrupted["id"].as_i64().unwrap()).await
+            segment_keys(&pg, id).await,
+            segment_keys(&sqlite, uninterrupted["id"].as_i64().unwrap()).await,
+            "the samples differ from the uninterrupted run's"
         );
+        // The instrument lock was taken again after the restart.
+        let out = Command::new(common::goniod_bin())
+            .arg("serve")
+            .env("GONIOD_LISTEN", "127.0.0.1:0")
+            .env("GONIOD_DATABASE", &db)
+            .env("GONIOD_DEVICE__INSTRUMENT", "lab-r")
+            .env("GONIOD_DEVICE__SPEED", "1000")
+            .output()
+            .unwrap();
+        assert!(
+            !out.status.success(),
+            "a second daemon for lab-r was allowed"
+        );
+        assert!(String::from_utf8_lossy(&out.stderr).contains("lab-r"));
+        // The worker waited the outage out and works on.
+        let q = goniod::jobs::Queue::new(pg.clone());
+        let job = q
+            .enqueue("walter", &[id], &json!({"restarts": 1}), 3)
+            .await
+            .unwrap();
+        let start = Instant::now();
+        while q.get(job).await.unwrap().unwrap().state != "done" {
+            assert!(
+                start.elapsed() < Duration::from_secs(300),
+                "the worker fitted nothing after the outage"
+            );
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        let lines = worker.log.lock().unwrap().clone();
+        let failed = lines
+            .iter()
+            .filter(|l| l.contains("claiming a job failed"))
+            .count();
+        assert_eq!(failed, 1, "one warning per outage: {lines:#?}");
+        assert!(
+            lines
+                .iter()
+                .any(|l| l.contains("the database answers again")),
+            "{lines:#?}"
+        );
+    });
+}
+
+/// (segment, seq, theta, phi, raw, bsdf bits) of a scan's samples, in order.
+async fn segment_keys(
+    store: &goniod::store::Store,
+    scan: i64,
+) -> Vec<(u32, u32, u64, u64, u64, u64)> {
+    store
+        .segments(scan, None)
+        .await
+        .unwrap()
+        .iter()
+        .flat_map(|s| {
+            s.samples.iter().map(move |x| {
+                (
+                    s.seg_index,
+                    x.seq,
+                    x.outgoing.theta.to_bits(),
+                    x.outgoing.phi.to_bits(),
+                    x.raw.to_bits(),
+                    x.bsdf.to_bits(),
+                )
+            })
+        })
+        .collect()
+}
+
+/// Another session takes the instrument's lock while the daemon's lock connection is cut (as
+/// another daemon could after a server restart): the daemon stops measuring (the scan
+/// suspended, the engine degraded, naming the cause) until the lock is free, then takes it
+/// again and the scan ends `done` with every sample once.
+#[test]
+fn a_daemon_that_loses_its_instrument_to_another_measures_nothing_until_it_is_back() {
+    let Some(db) = fresh_db("pg_lock_taken") else {
+        return;
+    };
+    let d = Daemon::start(&[
+        ("GONIOD_DATABASE", db.as_str()),
+        ("GONIOD_DEVICE__SPEED", "100"),
+        ("GONIOD_DEVICE__INSTRUMENT", "lab-l"),
+        ("GONIOD_JOBS__WORKERS", "0"),
+    ]);
+    rt().block_on(async {
+        use sqlx::Connection;
+        let c = reqwest::Client::new();
+        let r = c
+            .post(format!("{}/api/scans", d.base))
+            .json(&json!({"material": "paper L", "plan": small_plan()}))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), StatusCode::CREATED);
+        let id = r.json::<Value>().await.unwrap()["id"].as_i64().unwrap();
+        wait_until(
+            &c,
+            format!("{}/api/scans/{id}", d.base),
+            "first segment",
+            |s| s["progress"]["done"].as_u64().unwrap_or(0) > 0,
+        )
+        .await;
+        // Cut the daemon's lock session and queue for the lock at once: the server grants it
+        // to this waiting session when the cut one ends, before the daemon can ask again.
+        let mut thief = sqlx::postgres::PgConnection::connect(&db).await.unwrap();
+        let cut: Vec<bool> = sqlx::query_scalar(
+            "SELECT pg_terminate_backend(pid) FROM pg_locks
+             WHERE locktype = 'advisory' AND granted AND pid <> pg_backend_pid()
+               AND database = (SELECT oid FROM pg_database WHERE datname = current_database())",
+        )
+        .fetch_all(&mut thief)
+        .await
+        .unwrap();
+        assert_eq!(cut, vec![true], "the daemon's lock session");
+        sqlx::query("SELECT pg_advisory_lock(hashtextextended('goniod instrument ' || $1, 0))")
+            .bind("lab-l")
+            .execute(&mut thief)
+            .await
+            .unwrap();
+        let h = wait_until(&c, format!("{}/api/health", d.base), "lock lost", |h| {
+            h["reasons"]
+                .to_string()
+                .contains("taken by another goniod daemon")
+        })
+        .await;
+        assert_eq!(h["status"], "degraded", "{h}");
+        let s = wait_until(&c, format!("{}/api/scans/{id}", d.base), "suspended", |s| {
+            s["state"] == "suspended"
+        })
+        .await;
+        assert_ne!(s["progress"]["done"], s["progress"]["total"], "{s}");
+        // The other holder goes away: the daemon takes its instrument back and finishes.
+        thief.close().await.unwrap();
+        let done = wait_until(&c, format!("{}/api/scans/{id}", d.base), "done", |s| {
+            s["state"] == "done"
+        })
+        .await;
+        assert_eq!(
+            done["progress"]["done"], done["progress"]["total"],
+            "{done}"
+        );
+        let store = goniod::store::Store::open(&db).await.unwrap();
+        let keys = segment_keys(&store, id).await;
+        let mut unique: Vec<(u32, u32)> = keys.iter().map(|k| (k.0, k.1)).collect();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(unique.len(), keys.len(), "duplicated samples");
+        assert_eq!(
+            keys.len() as u64,
+            store.scan(id).await.unwrap().total_samples
+        );
+        let ints = wait_until(
+            &c,
+            format!("{}/api/scans/{id}/interruptions", d.base),
+            "interruption",
+            |_| true,
+        )
+        .await;
+        assert!(ints.to_string().contains("instrument_lock"), "{ints}");
     });
 }

@@ -29,6 +29,15 @@ pub struct EngineConfig {
     pub resume: ResumePolicy,
     /// Longest wait between two attempts to write to a database that refused a write.
     pub storage_retry_max: Duration,
+    /// Measured segments held in memory, in order, while the database refuses writes (the
+    /// scan keeps measuring); holding this many suspends the scan until the database takes
+    /// them. At least one is always held.
+    pub outage_segments: usize,
+    /// The same bound in bytes of held samples.
+    pub outage_bytes: usize,
+    /// Bound on one attempt to commit held segments: a database that does not answer keeps
+    /// the next segment waiting no longer than this.
+    pub outage_probe: Duration,
     /// Device seconds per wall second, for the live ETA (see [`super::duration`]).
     pub clock_factor: f64,
     /// This engine's instrument: it resumes and measures only that instrument's scans (on
@@ -65,6 +74,9 @@ impl Default for EngineConfig {
             operator: None,
             resume: ResumePolicy::Auto,
             storage_retry_max: Duration::from_secs(30),
+            outage_segments: 200,
+            outage_bytes: 64 << 20,
+            outage_probe: Duration::from_secs(2),
             clock_factor: 1.0,
             instrument: None,
         }

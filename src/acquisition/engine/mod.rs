@@ -9,10 +9,20 @@
 //!   [`ResumePolicy`] says; a scan that was `stopping` is finished as aborted.
 //! * Shutdown stops the device at once and drops the unfinished segment; the scan keeps every
 //!   committed segment and waits (`paused`, or `queued` under [`ResumePolicy::Auto`]).
-//! * A write the database refuses for a reason that can pass (disk full, I/O error, locked
-//!   too long) suspends the scan: the device stops, the shutter closes, the engine reports
-//!   itself degraded and tries again with backoff; once a write succeeds the scan continues by
-//!   itself from its last committed segment. The engine itself never stops on such an error.
+//! * A segment commit the database refuses for a reason that can pass (PostgreSQL restarting
+//!   or unreachable, disk full, I/O error, locked too long) does not stop the scan: the
+//!   segment is held in memory and the scan keeps measuring, with the engine reporting itself
+//!   degraded; held segments are committed in order, before any later one, as soon as the
+//!   database takes writes (nothing lost, nothing doubled). When the bound
+//!   ([`EngineConfig::outage_segments`], [`EngineConfig::outage_bytes`]) is reached, or
+//!   another write cannot wait, the scan is suspended: the device stops, the shutter closes,
+//!   and the engine tries again with backoff; once the held segments are committed the scan
+//!   continues by itself. The engine itself never stops on such an error. A shutdown
+//!   meanwhile drops the held segments (they are measured again on resume).
+//! * On PostgreSQL the engine writes its instrument's scans only while the daemon holds the
+//!   instrument's lock (`store::instrument`): lost with a server restart, it is taken again;
+//!   if another daemon took the instrument meanwhile, the scan is suspended and nothing is
+//!   measured until the lock is back.
 //! * The shutter is open only while a segment is being measured.
 //! * Pause takes effect at the next segment boundary; abort stops the device at once, drops
 //!   the unfinished segment and keeps everything committed, with the reason.
@@ -48,6 +58,7 @@ use super::kinematics::InstrumentModel;
 use super::state::RunState;
 use super::validate::Violation;
 use crate::device::{DeviceError, Goniometer};
+use crate::store::instrument::LockState;
 use crate::store::{Store, StoreError};
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::AtomicBool;
@@ -133,6 +144,10 @@ pub struct Engine {
     /// commands (storage retries) still see it.
     stopping: Arc<AtomicBool>,
     shutdown: bool,
+    /// The daemon's hold on its instrument (PostgreSQL); `None`: nothing to hold.
+    lock: Option<watch::Receiver<LockState>>,
+    /// Segments measured but not yet taken by the database, oldest first (`storage`).
+    held: storage::Held,
 }
 
 /// Why a scan stopped running.
@@ -143,6 +158,12 @@ enum Stop {
     Failed(String),
     /// The database refused a write for a reason that can pass.
     Storage(StoreError),
+    /// The scan cannot go on until the database takes its held segments or the instrument
+    /// lock is back: the interruption's kind and its cause.
+    Outage {
+        kind: &'static str,
+        cause: String,
+    },
 }
 
 impl From<StoreError> for Stop {
@@ -170,7 +191,16 @@ impl Engine {
             degraded,
             stopping: Arc::new(AtomicBool::new(false)),
             shutdown: false,
+            lock: None,
+            held: storage::Held::default(),
         }
+    }
+
+    /// Makes the engine write its instrument's scans only while `lock` says the instrument is
+    /// this daemon's (see `store::instrument`).
+    pub fn with_instrument_lock(mut self, lock: watch::Receiver<LockState>) -> Engine {
+        self.lock = Some(lock);
+        self
     }
 
     /// The device's planning model.

@@ -34,6 +34,10 @@ pub(super) struct Ctx {
     pub(super) layouts: Vec<BlockLayout>,
     pub(super) committed: HashSet<u32>,
     pub(super) patches: HashMap<u32, Vec<Segment>>,
+    /// Samples of the coarse segments this run measured, by segment, until their block's
+    /// peak patch is placed: the patch is found from them (bit for bit what the store would
+    /// give back) without reading the database, which may not be answering.
+    pub(super) coarse_measured: HashMap<u32, Vec<StoredSample>>,
     /// Where the head is after the last committed segment.
     pub(super) at: AxisPositions,
     /// Device seconds per wall second.
@@ -108,20 +112,26 @@ impl Engine {
         tracing::info!(scan, run, reason, material = %rec.material, "scan started");
         let mut rec = rec;
         let outcome = loop {
-            match self.prepare_and_measure(&rec, run).await {
-                Err(Stop::Storage(e)) => match self.storage_outage(scan, run, &e).await {
-                    Ok(()) => {
-                        rec =
-                            self.durable("reading the scan back", |st| async move {
-                                st.scan(scan).await
-                            })
-                            .await?;
-                    }
-                    Err(stop) => break Err(stop),
-                },
+            let (kind, cause) = match self.prepare_and_measure(&rec, run).await {
+                Err(Stop::Storage(e)) => ("storage", super::storage::storage_cause(&e)),
+                Err(Stop::Outage { kind, cause }) => (kind, cause),
                 other => break other,
+            };
+            match self.storage_outage(scan, run, kind, cause).await {
+                Ok(()) => {
+                    rec = self
+                        .durable(
+                            "reading the scan back",
+                            |st| async move { st.scan(scan).await },
+                        )
+                        .await?;
+                }
+                Err(stop) => break Err(stop),
             }
         };
+        // Held segments left over (a shutdown or an abort during the outage) are measured
+        // again when the scan resumes.
+        self.drop_held(scan);
         // No segment is measured until the next one starts.
         self.close_shutter().await;
         let (end, why) = self.end_of(outcome);
@@ -170,6 +180,9 @@ impl Engine {
             Err(Stop::Aborted(why)) => (RunState::Aborted, Some(why)),
             Err(Stop::Failed(why)) => (RunState::Failed, Some(why)),
             Err(Stop::Storage(e)) => (RunState::Failed, Some(format!("store: {e}"))),
+            Err(Stop::Outage { kind, cause }) => {
+                (RunState::Failed, Some(format!("{kind}: {cause}")))
+            }
         }
     }
 
@@ -254,6 +267,7 @@ impl Engine {
             layouts: layouts.clone(),
             committed: committed.clone(),
             patches: HashMap::new(),
+            coarse_measured: HashMap::new(),
             at: home_position(),
             clock_factor: self.cfg.clock_factor,
             remaining_at_start_s: 0.0,
@@ -267,6 +281,16 @@ impl Engine {
         self.publish(&ctx, RunState::Running);
         for b in &layouts {
             self.measure_block(&mut ctx, b, &committed).await?;
+        }
+        // Every segment is measured; the scan is done once the database has them all.
+        if !self.flush_held().await? {
+            return Err(Stop::Outage {
+                kind: "storage",
+                cause: format!(
+                    "{}; the scan's last segments are held in memory until the database takes them",
+                    self.held_cause()
+                ),
+            });
         }
         Ok(())
     }
@@ -353,6 +377,9 @@ impl Engine {
             return Ok(());
         }
         let rows = self.peak_rows(ctx, b).await?;
+        for s in &b.coarse {
+            ctx.coarse_measured.remove(&s.index);
+        }
         // The patch is placed: cost it where it is from now on.
         let before = ctx.remaining_model_s;
         ctx.patches.insert(b.block, rows.clone());
@@ -373,14 +400,31 @@ impl Engine {
         let Some(peak) = ctx.plan.peak else {
             return Ok(Vec::new());
         };
-        let coarse: Vec<StoredSample> = self
-            .store
-            .segments(ctx.scan, Some(b.block))
-            .await?
-            .into_iter()
-            .filter(|s| s.pass == Pass::Coarse.as_str())
-            .flat_map(|s| s.samples)
-            .collect();
+        // The block's coarse samples in segment order: from this run's memory, and from the
+        // store only for segments an earlier run measured.
+        let mut by_segment: Vec<(u32, Vec<StoredSample>)> = Vec::new();
+        if !b
+            .coarse
+            .iter()
+            .all(|s| ctx.coarse_measured.contains_key(&s.index))
+        {
+            by_segment = self
+                .store
+                .segments(ctx.scan, Some(b.block))
+                .await?
+                .into_iter()
+                .filter(|s| s.pass == Pass::Coarse.as_str())
+                .filter(|s| !ctx.coarse_measured.contains_key(&s.seg_index))
+                .map(|s| (s.seg_index, s.samples))
+                .collect();
+        }
+        for s in &b.coarse {
+            if let Some(samples) = ctx.coarse_measured.get(&s.index) {
+                by_segment.push((s.index, samples.clone()));
+            }
+        }
+        by_segment.sort_by_key(|(i, _)| *i);
+        let coarse: Vec<StoredSample> = by_segment.into_iter().flat_map(|(_, s)| s).collect();
         let side = path::detector_side(b.incident, b.hemisphere);
         let in_hemisphere: Vec<StoredSample> = coarse
             .into_iter()

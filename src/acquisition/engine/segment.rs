@@ -1,11 +1,12 @@
 //! One segment: the lamp check before it, its sweep, the suspensions and retries its result
-//! calls for, commands meanwhile, and the commit that is its checkpoint.
+//! calls for, commands meanwhile, and the commit that is its checkpoint (or, while the
+//! database does not take writes, its place in the held segments, `storage`).
 
 use super::scan::Ctx;
 use super::suspenders::Suspender;
 use super::sweep::SweepResult;
 use super::{Engine, RunCommand, Stop};
-use crate::acquisition::path::Segment;
+use crate::acquisition::path::{Pass, Segment};
 use crate::acquisition::state::RunState;
 use crate::store::codec::{StoredSample, FLAG_SATURATED};
 use crate::store::SegmentRow;
@@ -16,6 +17,13 @@ impl Engine {
         let mut saturated_tries = 0u32;
         let mut comms_tries = 0u32;
         loop {
+            // Another daemon has the instrument: nothing is measured until it is ours again.
+            if self.instrument_taken() {
+                return Err(Stop::Outage {
+                    kind: "instrument_lock",
+                    cause: self.lock_problem().unwrap_or_default(),
+                });
+            }
             // Lamp drift suspender: check the monitor before committing time to a sweep.
             match self.bounded("LAMP", self.dev.lamp()).await {
                 Ok(l) => {
@@ -175,28 +183,57 @@ impl Engine {
             points: seg.points,
             lamp_monitor: lamp.is_finite().then_some(lamp),
         };
-        self.store
-            .commit_segment(ctx.scan, Some(ctx.run), &row, samples)
-            .await?;
+        // Segments held through an outage go first: the database takes them in order.
+        let refused = if !self.flush_held().await? {
+            Some(self.held_cause().to_string())
+        } else if let Some(why) = self.lock_problem() {
+            Some(why)
+        } else {
+            match self
+                .store
+                .commit_segment(ctx.scan, Some(ctx.run), &row, samples)
+                .await
+            {
+                Ok(()) => None,
+                Err(e) if e.is_transient() => Some(super::storage::storage_cause(&e)),
+                Err(e) => return Err(e.into()),
+            }
+        };
         ctx.done += samples.len() as u64;
         ctx.committed.insert(seg.index);
+        if seg.pass == Pass::Coarse {
+            ctx.coarse_measured.insert(seg.index, samples.to_vec());
+        }
         ctx.at = seg.end();
         ctx.refresh_remaining();
-        // Another process (`goniod scan abort`) may have forced the scan out of its state:
-        // honour it at this checkpoint.
-        let now = self.store.scan(ctx.scan).await?;
-        if now.state == RunState::Aborted.as_str() || now.state == RunState::Failed.as_str() {
-            let _ = self.bounded("STOP", self.dev.stop()).await;
-            return Err(Stop::Aborted(
-                now.state_reason
-                    .unwrap_or_else(|| "aborted from another process".into()),
-            ));
-        }
         let state = if ctx.paused_requested {
             RunState::Pausing
         } else {
             RunState::Running
         };
+        if let Some(cause) = refused {
+            // Held: the scan goes on measuring (the progress carries the cause).
+            self.publish(ctx, state);
+            return self.hold(ctx.scan, ctx.run, row, samples.to_vec(), cause);
+        }
+        // Another process (`goniod scan abort`) may have forced the scan out of its state:
+        // honour it at this checkpoint (a database that stops answering here is the next
+        // commit's concern).
+        match self.store.scan(ctx.scan).await {
+            Ok(now)
+                if now.state == RunState::Aborted.as_str()
+                    || now.state == RunState::Failed.as_str() =>
+            {
+                let _ = self.bounded("STOP", self.dev.stop()).await;
+                return Err(Stop::Aborted(
+                    now.state_reason
+                        .unwrap_or_else(|| "aborted from another process".into()),
+                ));
+            }
+            Ok(_) => {}
+            Err(e) if e.is_transient() => {}
+            Err(e) => return Err(e.into()),
+        }
         self.publish(ctx, state);
         Ok(())
     }
