@@ -507,18 +507,23 @@ impl FitRunner {
         // Lobes and transport of each component in turn take the first 40 % (lobes three
         // quarters of a component's share), the tree the rest: it is the slow part at rank 4
         // (`docs/benchmarks.md`, Ward route).
-        let (model, report) = ward::fit_reporting(&input.sets, &wopts, &crate::clock::WallClock::new(), &|stage, (c, n_c), k, n| {
-            let within = match stage {
-                "lobes" => 0.75 * k as f64 / n.max(1) as f64,
-                _ => 0.75,
-            };
-            let f = 0.4 * (c as f64 + within) / n_c.max(1) as f64;
-            let detail = match stage {
-                "lobes" => format!("{k} of {n} incidences, component {} of {n_c}", c + 1),
-                _ => format!("component {} of {n_c}", c + 1),
-            };
-            progress(f, stage, &detail)
-        })
+        let (model, report) = ward::fit_reporting(
+            &input.sets,
+            &wopts,
+            &crate::clock::WallClock::new(),
+            &|stage, (c, n_c), k, n| {
+                let within = match stage {
+                    "lobes" => 0.75 * k as f64 / n.max(1) as f64,
+                    _ => 0.75,
+                };
+                let f = 0.4 * (c as f64 + within) / n_c.max(1) as f64;
+                let detail = match stage {
+                    "lobes" => format!("{k} of {n} incidences, component {} of {n_c}", c + 1),
+                    _ => format!("component {} of {n_c}", c + 1),
+                };
+                progress(f, stage, &detail)
+            },
+        )
         .map_err(|e| JobError::permanent(format!("Ward route: {e}")))?;
         let rank = plan.rank.unwrap_or_else(|| output::auto_rank(&model));
         let (resolution, note) = match plan.resolution {

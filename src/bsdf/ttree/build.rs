@@ -187,6 +187,30 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
         let inc_cells = s.pow(n_in as u32);
         let inv = 1.0 / n as f64;
         let (x0, y0) = (origin[n_in], origin[n_in + 1]);
+        // Centres with a one-cell margin, for the neighbour test.
+        let ox0 = x0.saturating_sub(1);
+        let oy0 = y0.saturating_sub(1);
+        let ox1 = (x0 + s + 1).min(n);
+        let oy1 = (y0 + s + 1).min(n);
+        let (w, h) = (ox1 - ox0, oy1 - oy0);
+        // Every incident cell of the box samples the same outgoing directions: made once per
+        // box (the centres, and each steep cell's Gauss points when first needed) instead of
+        // once per incident cell, with the same arguments, so the same vectors.
+        let outs: Vec<Dir> = if self.sampling == Sampling::Radiance {
+            Vec::new()
+        } else {
+            (0..w * h)
+                .map(|k| {
+                    let (a, b) = (k / h, k % h);
+                    square_to_dir_on(
+                        ((ox0 + a) as f64 + 0.5) * inv,
+                        ((oy0 + b) as f64 + 0.5) * inv,
+                        self.out_sign,
+                    )
+                })
+                .collect()
+        };
+        let mut gauss_points: Vec<Option<Box<super::sampling::GaussPoints>>> = Vec::new();
         for li in 0..inc_cells {
             let cell: Vec<usize> = if n_in == 1 {
                 vec![origin[0] + li]
@@ -219,22 +243,9 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
                 }
                 continue;
             }
-            // Centres with a one-cell margin, for the neighbour test.
-            let ox0 = x0.saturating_sub(1);
-            let oy0 = y0.saturating_sub(1);
-            let ox1 = (x0 + s + 1).min(n);
-            let oy1 = (y0 + s + 1).min(n);
-            let (w, h) = (ox1 - ox0, oy1 - oy0);
             let mut centre = vec![0f64; w * h];
-            for a in 0..w {
-                for b in 0..h {
-                    let o = square_to_dir_on(
-                        ((ox0 + a) as f64 + 0.5) * inv,
-                        ((oy0 + b) as f64 + 0.5) * inv,
-                        self.out_sign,
-                    );
-                    centre[a * h + b] = self.call(inc, o)?;
-                }
+            for (c, &o) in centre.iter_mut().zip(&outs) {
+                *c = self.call(inc, o)?;
             }
             let base = li * out_block;
             for a in 0..s {
@@ -269,7 +280,13 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
                             v_out = if radiance {
                                 self.cell_mean(&cell, inc, x0 + a, y0 + b)?
                             } else {
-                                self.gauss_mean(inc, x0 + a, y0 + b, v)?
+                                if gauss_points.is_empty() {
+                                    gauss_points.resize_with(s * s, || None);
+                                }
+                                let pts = gauss_points[a * s + b].get_or_insert_with(|| {
+                                    Box::new(self.gauss_points(x0 + a, y0 + b))
+                                });
+                                self.gauss_mean_at(inc, pts, v)?
                             };
                         }
                     }

@@ -58,46 +58,60 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
         Ok(v)
     }
 
-    /// [`Sampling::CellCentres`]' mean of steep outgoing cell `(oa, ob)` with the incident
-    /// direction `inc` held, given its centre value: the 2 × 2 Gauss-Legendre rule (exact
+    /// The outgoing directions [`Grid::gauss_mean_at`] samples in cell `(oa, ob)`: the 2 × 2
+    /// rule's 4, then the 16 of the rule on each quarter, in summation order. They depend on
+    /// the outgoing cell only, so the builder makes them once per box for all its incident
+    /// cells.
+    pub(super) fn gauss_points(&self, oa: usize, ob: usize) -> GaussPoints {
+        let inv = 1.0 / self.n as f64;
+        let h = 0.5 / 3f64.sqrt();
+        let mut out = [Dir::FRONT_NORMAL; 20];
+        let mut k = 0;
+        for parts in [1usize, 2] {
+            let step = 1.0 / parts as f64;
+            for pu in 0..parts {
+                for pt in 0..parts {
+                    for du in [0.5 - h, 0.5 + h] {
+                        for dt in [0.5 - h, 0.5 + h] {
+                            out[k] = square_to_dir_on(
+                                (oa as f64 + (pu as f64 + du) * step) * inv,
+                                (ob as f64 + (pt as f64 + dt) * step) * inv,
+                                self.out_sign,
+                            );
+                            k += 1;
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// [`Sampling::CellCentres`]' mean of a steep outgoing cell with the incident
+    /// direction `inc` held, given its centre value and its [`Grid::gauss_points`]: the 2 × 2 Gauss-Legendre rule (exact
     /// for cubics in each coordinate; on a Gaussian lobe whose sigma is 0.8 cell widths it is
     /// within 0.3% where 4 × 4 midpoints were 0.7% off), and where that differs from the
     /// centre value by more than [`GAUSS_REFINE`] (the lobe is narrower than the cell), the
     /// same rule on each quarter of the cell (16 calls; within 0.2% down to sigma 0.3
     /// cells). Steep cells are nearly half of a frosted-glass transmission tree at `-g 6`,
     /// and 4 calls instead of 16 for most of them cut its build time by about half.
-    pub(super) fn gauss_mean(
+    pub(super) fn gauss_mean_at(
         &self,
         inc: Dir,
-        oa: usize,
-        ob: usize,
+        pts: &GaussPoints,
         centre: f64,
     ) -> Result<f64, TreeError> {
-        let inv = 1.0 / self.n as f64;
-        let h = 0.5 / 3f64.sqrt();
-        let mean_over = |parts: usize| -> Result<f64, TreeError> {
+        let mean_over = |dirs: &[Dir]| -> Result<f64, TreeError> {
             let mut sum = 0.0;
-            let step = 1.0 / parts as f64;
-            for pu in 0..parts {
-                for pt in 0..parts {
-                    for du in [0.5 - h, 0.5 + h] {
-                        for dt in [0.5 - h, 0.5 + h] {
-                            let o = square_to_dir_on(
-                                (oa as f64 + (pu as f64 + du) * step) * inv,
-                                (ob as f64 + (pt as f64 + dt) * step) * inv,
-                                self.out_sign,
-                            );
-                            sum += self.call(inc, o)?;
-                        }
-                    }
-                }
+            for &o in dirs {
+                sum += self.call(inc, o)?;
             }
-            Ok(sum / (4 * parts * parts) as f64)
+            Ok(sum / dirs.len() as f64)
         };
-        let g = mean_over(1)?;
+        let g = mean_over(&pts[..4])?;
         let m = g.abs().max(centre.abs());
         if m > 0.0 && (g - centre).abs() > GAUSS_REFINE * m {
-            mean_over(2)
+            mean_over(&pts[4..])
         } else {
             Ok(g)
         }
@@ -106,7 +120,7 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
     /// The mean of a steep cell under [`Sampling::Radiance`]: 4 × 4 outgoing and 4 × 4
     /// incident sub-cell centres of incident cell `cell` (for [`Sampling::CellCentres`],
     /// 4 × 4 outgoing sub-cell centres at `inc`; the builder itself uses
-    /// [`Grid::gauss_mean`] there).
+    /// [`Grid::gauss_mean_at`] there).
     pub(super) fn cell_mean(
         &self,
         cell: &[usize],
@@ -158,6 +172,9 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
 /// the mean is no worse than 4 × 4 midpoints on lobes 0.3-2 cells wide (the unit test) at
 /// about a third of the calls (docs/benchmarks.md, the adaptive Gauss-Legendre row).
 pub(super) const GAUSS_REFINE: f64 = 0.05;
+
+/// A steep cell's Gauss points ([`Grid::gauss_points`]).
+pub(super) type GaussPoints = [Dir; 20];
 
 /// Sub-cell centres per dimension of a steep cell's mean under [`Sampling::Radiance`]:
 /// incident (x and y) and outgoing (square x and y). RADIANCE's 64 random samples are an

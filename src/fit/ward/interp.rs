@@ -555,6 +555,16 @@ pub struct LobeField {
     buckets: Vec<Vec<u32>>,
     /// Sum of the broad lobes at the table nodes (row-major, y slowest), if tabulated.
     table: Vec<f32>,
+    /// Per lobe, the cosine to its centre below which it is certainly dropped (its exponent
+    /// below -40 in the plain sum, below [`CUTOFF`] in the bucketed one): a far lobe then
+    /// costs a dot product, not a division and an `exp`. Same values as without it.
+    far: Vec<f64>,
+}
+
+/// The cosine below which `(cos - 1) / r2 < e_min` whatever the rounding (a relative margin
+/// far above it).
+fn far_cosine(r2: f64, e_min: f64) -> f64 {
+    1.0 + e_min * r2 * (1.0 + 1e-9) - 1e-12
 }
 
 const BUCKETS: usize = 16;
@@ -617,12 +627,14 @@ impl LobeField {
         let up = lobes.iter().filter(|l| l.dir.z() >= 0.0).count();
         let zsign = if 2 * up >= lobes.len() { 1.0 } else { -1.0 };
         if lobes.len() < 48 {
+            let far = lobes.iter().map(|l| far_cosine(l.r2, -40.0)).collect();
             return LobeField {
                 lobes,
                 diffuse,
                 zsign,
                 buckets: Vec::new(),
                 table: Vec::new(),
+                far,
             };
         }
         let broad_r2 = (BROAD_CELLS * table_spacing()).powi(2);
@@ -701,12 +713,14 @@ impl LobeField {
                 }
             }
         }
+        let far = lobes.iter().map(|l| far_cosine(l.r2, CUTOFF)).collect();
         LobeField {
             lobes,
             diffuse,
             zsign,
             buckets,
             table,
+            far,
         }
     }
 
@@ -720,6 +734,7 @@ impl LobeField {
                 .map(|b| b.capacity() * 4 + std::mem::size_of::<Vec<u32>>())
                 .sum::<usize>()
             + self.table.len() * 4
+            + self.far.len() * 8
     }
 
     /// Whether the broad lobes are tabulated (else every lobe is summed exactly).
@@ -760,7 +775,22 @@ impl LobeField {
 
     /// DSF of the lobes alone toward `w`.
     fn lobe_dsf(&self, w: DVec3) -> f64 {
-        if self.buckets.is_empty() || w.z * self.zsign < 0.0 {
+        if self.buckets.is_empty() {
+            // As `lobes::dsf`, term for term (a far lobe's value is exactly 0 there too).
+            return self
+                .lobes
+                .iter()
+                .zip(&self.far)
+                .map(|(l, &far)| {
+                    if l.dir.vec().dot(w) < far {
+                        0.0
+                    } else {
+                        l.value(w)
+                    }
+                })
+                .sum();
+        }
+        if w.z * self.zsign < 0.0 {
             return lobes::dsf(&self.lobes, w);
         }
         let n = BUCKETS;
@@ -770,7 +800,11 @@ impl LobeField {
         let mut s = 0.0;
         for &k in &self.buckets[iy * n + ix] {
             let l = &self.lobes[k as usize];
-            let e = (l.dir.vec().dot(w) - 1.0) / l.r2;
+            let d = l.dir.vec().dot(w);
+            if d < self.far[k as usize] {
+                continue;
+            }
+            let e = (d - 1.0) / l.r2;
             if e > CUTOFF {
                 s += l.peak * fast_exp(e);
             }

@@ -168,7 +168,7 @@ pub fn fit_reporting(
     let n_comps = comps.len();
     for (k_comp, component) in comps.into_iter().enumerate() {
         let group: Vec<IncidentSet> = sets
-            .iter()
+            .par_iter()
             .filter(|s| s.component == component)
             .map(canonical)
             .collect();
@@ -364,8 +364,13 @@ fn merge_duplicates(mut group: Vec<IncidentSet>) -> Vec<IncidentSet> {
     }
     // Exactly repeated samples (the same file given twice) carry no new information; kept,
     // they would halve the background cells' standard errors and change the merges.
-    for s in out.iter_mut() {
-        let mut seen = std::collections::HashSet::with_capacity(s.samples.len());
+    // (A set per task, with a plain multiplicative hash: the default SipHash over a set's
+    // samples, one set after another, was a sixth of a small fit's time.)
+    out.par_iter_mut().for_each(|s| {
+        let mut seen = std::collections::HashSet::with_capacity_and_hasher(
+            s.samples.len(),
+            std::hash::BuildHasherDefault::<SampleHasher>::default(),
+        );
         s.samples.retain(|x| {
             let v = x.outgoing.vec();
             seen.insert([
@@ -375,6 +380,37 @@ fn merge_duplicates(mut group: Vec<IncidentSet>) -> Vec<IncidentSet> {
                 x.value.to_bits(),
             ])
         });
-    }
+    });
     out
+}
+
+/// A fast hasher for the bit patterns of samples (no adversary: the keys are the caller's
+/// own numbers): each word folded in by a multiply, the result avalanched.
+#[derive(Default)]
+struct SampleHasher(u64);
+
+impl std::hash::Hasher for SampleHasher {
+    fn write(&mut self, bytes: &[u8]) {
+        for chunk in bytes.chunks(8) {
+            let mut w = [0u8; 8];
+            w[..chunk.len()].copy_from_slice(chunk);
+            self.write_u64(u64::from_le_bytes(w));
+        }
+    }
+    #[inline]
+    fn write_u64(&mut self, x: u64) {
+        self.0 = (self.0.rotate_left(23) ^ x).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    }
+    #[inline]
+    fn write_usize(&mut self, x: usize) {
+        self.write_u64(x as u64);
+    }
+    #[inline]
+    fn finish(&self) -> u64 {
+        let mut h = self.0;
+        h ^= h >> 33;
+        h = h.wrapping_mul(0xff51_afd7_ed55_8ccd);
+        h ^= h >> 33;
+        h
+    }
 }

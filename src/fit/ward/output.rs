@@ -14,8 +14,10 @@ use crate::bsdf::shirley_chiu;
 use crate::bsdf::ttree::{Prune, Sampling, TensorTree};
 use crate::bsdf::Bsdf;
 use crate::fit::export::{self, Evaluator, ExportError, TreeSource, TreeSpec};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};
+use thread_local::ThreadLocal;
 
 /// Rank 3 when every component is isotropic (the rank-3 tree is exactly what the isotropic
 /// chain can represent), else rank 4.
@@ -82,6 +84,10 @@ pub struct CellFields<'m> {
     floor: f64,
     slots: Vec<OnceLock<Option<SharedField>>>,
     budget: AtomicUsize,
+    /// Per thread, the last incident vector's bits and its cell: the builder calls with one
+    /// incident direction for a whole outgoing box, and finding the cell (an `atan2`) was a
+    /// tenth of a rank-4 tree.
+    last: ThreadLocal<Cell<Option<([u64; 3], Option<usize>)>>>,
 }
 
 impl<'m> CellFields<'m> {
@@ -96,6 +102,7 @@ impl<'m> CellFields<'m> {
             floor: model.floor(component),
             slots: (0..cells).map(|_| OnceLock::new()).collect(),
             budget: AtomicUsize::new(CELL_CACHE_BYTES),
+            last: ThreadLocal::new(),
         }
     }
 
@@ -120,7 +127,17 @@ impl<'m> CellFields<'m> {
         if Component::of(i, o) != self.component {
             return self.model.eval(i, o);
         }
-        let Some(k) = self.cell_of(i) else {
+        let key = [i.x().to_bits(), i.y().to_bits(), i.z().to_bits()];
+        let last = self.last.get_or_default();
+        let cell = match last.get() {
+            Some((bits, cell)) if bits == key => cell,
+            _ => {
+                let cell = self.cell_of(i);
+                last.set(Some((key, cell)));
+                cell
+            }
+        };
+        let Some(k) = cell else {
             return self.model.eval(i, o);
         };
         let slot = self.slots[k].get_or_init(|| {

@@ -178,6 +178,10 @@ struct DataState {
     negative: usize,
     horizon: usize,
     horizon_first: u64,
+    /// The last outgoing theta (degrees, after the transform) and its sine and cosine:
+    /// pgII paths hold theta for whole rings, so most lines reuse them (bit for bit what
+    /// [`Angles::dir`] computes).
+    last_theta: Option<(u64, f64, f64)>,
 }
 
 impl DataState {
@@ -223,6 +227,7 @@ impl DataState {
             negative: 0,
             horizon: 0,
             horizon_first: 0,
+            last_theta: None,
         })
     }
 
@@ -295,7 +300,7 @@ impl DataState {
             }
             Some(_) => {}
         }
-        let outgoing = a.dir();
+        let outgoing = self.dir_of(a);
         if value < 0.0 {
             self.negative += 1;
         }
@@ -314,6 +319,22 @@ impl DataState {
             value: bsdf,
         });
         Ok(())
+    }
+
+    /// `a.dir()`, with theta's sine and cosine reused from the previous line when theta is
+    /// the same.
+    fn dir_of(&mut self, a: Angles) -> Dir {
+        let bits = a.theta.to_bits();
+        let (st, ct) = match self.last_theta {
+            Some((b, st, ct)) if b == bits => (st, ct),
+            _ => {
+                let (st, ct) = a.theta.to_radians().sin_cos();
+                self.last_theta = Some((bits, st, ct));
+                (st, ct)
+            }
+        };
+        let (sp, cp) = a.phi.to_radians().sin_cos();
+        Dir::from_unit(glam::DVec3::new(st * cp, st * sp, ct))
     }
 
     fn finish(self, mut header: Header, mut warnings: Vec<Warning>) -> Result<PabOpto, ErrorKind> {
@@ -375,6 +396,23 @@ mod tests {
 
     fn close(a: f64, b: f64) -> bool {
         (a - b).abs() < 1e-12
+    }
+
+    #[test]
+    fn reused_theta_gives_the_same_vectors_as_angles_dir() {
+        let mut text = head("");
+        let mut expected = Vec::new();
+        for t in [0.0, 1.5, 1.5, 1.5, 37.25, 37.25, 89.999, 12.0] {
+            for p in [0.0, 5.714285714285714, 359.1780821917808] {
+                text += &format!("{t} {p} 0.5\n");
+                expected.push(transform(Angles::new(t, p), false, 0.0).dir());
+            }
+        }
+        let p = read_str(&text, "t.txt", &OPTS).unwrap();
+        assert_eq!(p.set.samples.len(), expected.len());
+        for (s, e) in p.set.samples.iter().zip(&expected) {
+            assert_eq!(s.outgoing.vec().to_array(), e.vec().to_array());
+        }
     }
 
     #[test]
