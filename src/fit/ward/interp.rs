@@ -561,12 +561,6 @@ pub struct LobeField {
     far: Vec<f64>,
 }
 
-/// The cosine below which `(cos - 1) / r2 < e_min` whatever the rounding (a relative margin
-/// far above it).
-fn far_cosine(r2: f64, e_min: f64) -> f64 {
-    1.0 + e_min * r2 * (1.0 + 1e-9) - 1e-12
-}
-
 const BUCKETS: usize = 16;
 /// Contributions below this fraction of the field's largest peak are left out of the bucket
 /// lists (each is below ~1e-7 of the peak; a few dozen overlap anywhere).
@@ -627,7 +621,10 @@ impl LobeField {
         let up = lobes.iter().filter(|l| l.dir.z() >= 0.0).count();
         let zsign = if 2 * up >= lobes.len() { 1.0 } else { -1.0 };
         if lobes.len() < 48 {
-            let far = lobes.iter().map(|l| far_cosine(l.r2, -40.0)).collect();
+            let far = lobes
+                .iter()
+                .map(|l| lobes::far_cosine(l.r2, -40.0))
+                .collect();
             return LobeField {
                 lobes,
                 diffuse,
@@ -713,7 +710,10 @@ impl LobeField {
                 }
             }
         }
-        let far = lobes.iter().map(|l| far_cosine(l.r2, CUTOFF)).collect();
+        let far = lobes
+            .iter()
+            .map(|l| lobes::far_cosine(l.r2, CUTOFF))
+            .collect();
         LobeField {
             lobes,
             diffuse,

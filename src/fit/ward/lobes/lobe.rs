@@ -183,6 +183,37 @@ pub fn dsf(lobes: &[Lobe], w: DVec3) -> f64 {
     lobes.iter().map(|l| l.value(w)).sum()
 }
 
+/// The cosine to a lobe's centre below which its exponent `(cos - 1) / r2` is below `e_min`
+/// whatever the rounding (a relative margin far above it): there the lobe is certainly
+/// dropped, and it costs a dot product instead of a division and an `exp`.
+pub(crate) fn far_cosine(r2: f64, e_min: f64) -> f64 {
+    1.0 + e_min * r2 * (1.0 + 1e-9) - 1e-12
+}
+
+/// [`dsf`] subtracted from `resid` at every direction of `pts`, term for term the same
+/// values (a lobe past its [`far_cosine`] is exactly 0 in [`Lobe::value`] too), in parallel.
+/// The fit subtracts a few dozen narrow lobes from ~80,000 samples, most of them far from
+/// most lobes.
+pub(crate) fn subtract_dsf(lobes: &[Lobe], pts: &[DVec3], resid: &mut [f64]) {
+    let far: Vec<f64> = lobes.iter().map(|l| far_cosine(l.r2, -40.0)).collect();
+    resid
+        .par_iter_mut()
+        .zip(pts.par_iter())
+        .for_each(|(r, &w)| {
+            *r -= lobes
+                .iter()
+                .zip(&far)
+                .map(|(l, &f)| {
+                    if l.dir.vec().dot(w) < f {
+                        0.0
+                    } else {
+                        l.value(w)
+                    }
+                })
+                .sum::<f64>();
+        });
+}
+
 /// The factor between BSDF and DSF toward a direction of height `z`: `0.98 |z| + 0.02`,
 /// RADIANCE's regularised cosine (REFERENCE §5). Samples are multiplied by it before the
 /// lobes are fitted and the lobes' sum is divided by it, so the two conversions cancel

@@ -43,6 +43,8 @@ mod peaks;
 mod tails;
 
 use background::*;
+pub(crate) use lobe::far_cosine;
+use lobe::subtract_dsf;
 pub use lobe::{
     dsf, dsf_to_bsdf, dsf_weight, hemisphere_fraction, hemisphere_fraction_exact, volume_factor,
     Lobe,
@@ -302,27 +304,18 @@ fn peak_lobes(p: &Prepared, opts: &LobeOptions) -> (Vec<Lobe>, Vec<f64>) {
         let Some(found) = next_peak(pts, &resid, opts, min_r2, max_r2, &mut first_amp) else {
             break;
         };
-        resid
-            .par_iter_mut()
-            .zip(pts.par_iter())
-            .for_each(|(r, &w)| *r -= dsf(&found, w));
+        subtract_dsf(&found, pts, &mut resid);
         lobes.extend(found);
     }
     if lobes.len() > 1 {
         joint_amplitudes(pts, vals, &mut lobes);
         resid.copy_from_slice(vals);
-        resid
-            .par_iter_mut()
-            .zip(pts.par_iter())
-            .for_each(|(r, &w)| *r -= dsf(&lobes, w));
+        subtract_dsf(&lobes, pts, &mut resid);
     }
     if opts.tail_widths > 0 && !lobes.is_empty() {
         fit_tails(pts, vals, &p.cells, &p.count, &mut lobes, opts);
         resid.copy_from_slice(vals);
-        resid
-            .par_iter_mut()
-            .zip(pts.par_iter())
-            .for_each(|(r, &w)| *r -= dsf(&lobes, w));
+        subtract_dsf(&lobes, pts, &mut resid);
     }
     (lobes, resid)
 }

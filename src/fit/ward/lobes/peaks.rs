@@ -84,11 +84,16 @@ pub(super) fn elongate(
         })
         .collect();
     let r2 = sb * sb;
+    let far = far_cosine(r2, -40.0);
     let chain_at = |w: DVec3| -> f64 {
         shapes
             .iter()
             .map(|&(d, g)| {
-                let e = (d.dot(w) - 1.0) / r2;
+                let cos = d.dot(w);
+                if cos < far {
+                    return 0.0;
+                }
+                let e = (cos - 1.0) / r2;
                 if e > -40.0 {
                     g * fast_exp(e)
                 } else {

@@ -110,7 +110,12 @@ pub(super) fn fit_tails(
     // or scheduling (a rayon fold/reduce splits where work-stealing happens to).
     const BLOCK: usize = 256;
     const SPAN: usize = 16 * BLOCK;
-    let columns: Vec<(DVec3, f64)> = shapes.iter().map(|&(d, r2)| (d, 1.0 / r2)).collect();
+    // With each column's far cosine: a sample far from a narrow rung (most of them) costs a
+    // dot product there, not an `exp`; the entry is 0 either way.
+    let columns: Vec<(DVec3, f64, f64)> = shapes
+        .iter()
+        .map(|&(d, r2)| (d, 1.0 / r2, far_cosine(r2, -40.0)))
+        .collect();
     let span_sums: Vec<_> = pts
         .par_chunks(SPAN)
         .enumerate()
@@ -131,8 +136,12 @@ pub(super) fn fit_tails(
                     let scale = y.max(0.0) + eps * dsf_weight(w.z);
                     let wt = (1.0 / (scale * scale) + abs_w) / count[cell].max(1) as f64;
                     let sq = wt.sqrt();
-                    for (j, (d, inv_r2)) in columns.iter().enumerate() {
-                        let e = (d.dot(w) - 1.0) * inv_r2;
+                    for (j, (d, inv_r2, far)) in columns.iter().enumerate() {
+                        let cos = d.dot(w);
+                        if cos < *far {
+                            continue;
+                        }
+                        let e = (cos - 1.0) * inv_r2;
                         a[(r, j)] = if e > -40.0 { sq * fast_exp(e) } else { 0.0 };
                     }
                     a[(r, m - 1)] = sq * dsf_weight(w.z);
