@@ -146,6 +146,11 @@ pub fn solve(supply: &[f64], demand: &[f64], cost: &[f64]) -> Result<Plan, Trans
                 break;
             }
             done[u] = true;
+            if u == t_node {
+                // The path to T is final once T is settled: the rest of the search would
+                // only settle nodes farther than T (their potentials step by dist(T)).
+                break;
+            }
             let du = dist[u];
             let relax = |v: usize, c: f64, dist: &mut [f64], prev: &mut [usize]| {
                 // Reduced costs are >= 0 up to rounding; clamp so Dijkstra stays valid.
@@ -183,8 +188,10 @@ pub fn solve(supply: &[f64], demand: &[f64], cost: &[f64]) -> Result<Plan, Trans
         if !dist[t_node].is_finite() {
             break;
         }
+        // Settled nodes by their distance, the others (farther than T, or unreachable) by
+        // T's: reduced costs stay non-negative on every residual arc.
         for v in 0..v_count {
-            if dist[v].is_finite() {
+            if done[v] {
                 pot[v] += dist[v];
             } else {
                 pot[v] += dist[t_node];
