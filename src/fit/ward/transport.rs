@@ -205,6 +205,11 @@ impl<'a> Residual<'a> {
                 break;
             }
             self.done[u] = true;
+            if u == t_node {
+                // The path to T is final once T is settled: the rest of the search would
+                // only settle nodes farther than T (their potentials step by dist(T)).
+                break;
+            }
             let du = self.dist[u];
             let (pot, dist, prev, done) = (&self.pot, &mut self.dist, &mut self.prev, &self.done);
             let mut relax = |v: usize, c: f64| {
@@ -242,11 +247,13 @@ impl<'a> Residual<'a> {
         }
     }
 
-    /// Johnson potentials from the last search, so the next one sees non-negative costs.
+    /// Johnson potentials from the last search, so the next one sees non-negative costs:
+    /// settled nodes step by their distance, the others (farther than T, or unreachable)
+    /// by T's, so reduced costs stay non-negative on every residual arc.
     fn update_potentials(&mut self) {
         let dt = self.dist[self.t_node()];
-        for (p, &d) in self.pot.iter_mut().zip(&self.dist) {
-            *p += if d.is_finite() { d } else { dt };
+        for ((p, &d), &settled) in self.pot.iter_mut().zip(&self.dist).zip(&self.done) {
+            *p += if settled { d } else { dt };
         }
     }
 
