@@ -16,8 +16,10 @@
 //!   with stratified patch sampling, through the foundation's builders and XML writer.
 //! * [`synth`]: pgII-like synthetic scans from an analytic BSDF, for tests and benchmarks.
 
+pub mod field;
 pub mod interp;
 pub mod klems_out;
+pub mod lobe;
 pub mod lobes;
 pub mod mesh;
 pub mod output;
@@ -306,7 +308,7 @@ fn leave_one_out(
             .ok()?;
             let inc = group[k].incident;
             let (lobes, diffuse) = cm.lobes_at(inc);
-            let field = interp::LobeField::with_diffuse(lobes, diffuse);
+            let field = field::LobeField::with_diffuse(lobes, diffuse);
             let (rel_rms, log_rms) =
                 lobes::Prepared::new(&group[k], opts.lobes.background_res).error(&field);
             Some(StageError { rel_rms, log_rms })

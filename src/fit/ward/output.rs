@@ -7,7 +7,8 @@
 //! ([`CellFields`]), and the Klems matrix with stratified sampling inside each patch pair
 //! (the foundation's `KlemsMatrix::from_fn` samples centres only).
 
-use super::interp::{LobeField, WardModel};
+use super::field::LobeField;
+use super::interp::WardModel;
 use super::mesh::Symmetry;
 use crate::bsdf::geom::{Component, Dir};
 use crate::bsdf::shirley_chiu;

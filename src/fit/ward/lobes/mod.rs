@@ -27,28 +27,26 @@
 //!
 //! Every lobe's volume (integral over the sphere) is what the mass transport moves.
 
-use super::interp::{fast_exp, LobeField};
+use super::field::LobeField;
 use super::WardError;
 use crate::bsdf::geom::{Component, Dir};
 use crate::bsdf::measured::IncidentSet;
-use crate::bsdf::shirley_chiu;
 use glam::DVec3;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::f64::consts::PI;
 
 mod background;
-mod lobe;
 mod peaks;
 mod tails;
 
-use background::*;
-pub(crate) use lobe::far_cosine;
-use lobe::subtract_dsf;
-pub use lobe::{
+use super::lobe::subtract_dsf;
+pub use super::lobe::{
     dsf, dsf_to_bsdf, dsf_weight, hemisphere_fraction, hemisphere_fraction_exact, volume_factor,
     Lobe,
 };
+pub(crate) use super::lobe::{far_cosine, fast_exp, from_square, to_square};
+use background::*;
 use peaks::*;
 pub use tails::TAIL_RATIO;
 use tails::*;
@@ -148,24 +146,6 @@ impl LobeSet {
     pub fn volume(&self) -> f64 {
         self.lobes.iter().map(|l| l.volume()).sum()
     }
-}
-
-/// Lambert azimuthal (equal-area) then Shirley-Chiu: a point on `[0,1]^2` where equal areas
-/// are equal solid angles (the hemisphere is 2 pi).
-pub(crate) fn to_square(w: DVec3) -> (f64, f64) {
-    let s = (1.0 + w.z.abs()).sqrt();
-    shirley_chiu::disk_to_square((w.x / s).clamp(-1.0, 1.0), (w.y / s).clamp(-1.0, 1.0))
-}
-
-/// Inverse of [`to_square`] in the hemisphere of sign `zsign`.
-pub(crate) fn from_square(sx: f64, sy: f64, zsign: f64) -> DVec3 {
-    let (x, y) = shirley_chiu::square_to_disk(sx, sy);
-    let rho2 = (x * x + y * y).min(1.0);
-    // |z| = 1 - rho^2 for the Lambert map with radius 1 at the horizon.
-    let z = 1.0 - rho2;
-    let k = (1.0 + z).sqrt();
-    let v = DVec3::new(x * k, y * k, zsign * z);
-    v.normalize_or(DVec3::new(0.0, 0.0, zsign))
 }
 
 /// An orthonormal tangent basis at `d`.

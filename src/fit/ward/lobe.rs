@@ -1,7 +1,11 @@
 //! One Gaussian lobe of DSF, its volume (the hemisphere fraction table) and the DSF <-> BSDF
 //! conversion every stage shares.
 
-use super::*;
+use crate::bsdf::geom::Dir;
+use crate::bsdf::shirley_chiu;
+use glam::DVec3;
+use rayon::prelude::*;
+use std::f64::consts::PI;
 
 /// One isotropic Gaussian lobe of DSF: `peak * exp((dir . w - 1) / r2)`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -229,4 +233,41 @@ pub fn dsf_weight(z: f64) -> f64 {
 #[inline]
 pub fn dsf_to_bsdf(dsf: f64, w: DVec3) -> f64 {
     dsf / dsf_weight(w.z)
+}
+
+/// Lambert azimuthal (equal-area) then Shirley-Chiu: a point on `[0,1]^2` where equal areas
+/// are equal solid angles (the hemisphere is 2 pi).
+pub(crate) fn to_square(w: DVec3) -> (f64, f64) {
+    let s = (1.0 + w.z.abs()).sqrt();
+    shirley_chiu::disk_to_square((w.x / s).clamp(-1.0, 1.0), (w.y / s).clamp(-1.0, 1.0))
+}
+
+/// Inverse of [`to_square`] in the hemisphere of sign `zsign`.
+pub(crate) fn from_square(sx: f64, sy: f64, zsign: f64) -> DVec3 {
+    let (x, y) = shirley_chiu::square_to_disk(sx, sy);
+    let rho2 = (x * x + y * y).min(1.0);
+    // |z| = 1 - rho^2 for the Lambert map with radius 1 at the horizon.
+    let z = 1.0 - rho2;
+    let k = (1.0 + z).sqrt();
+    let v = DVec3::new(x * k, y * k, zsign * z);
+    v.normalize_or(DVec3::new(0.0, 0.0, zsign))
+}
+
+/// `exp(x)` for `x` in `[-59 ln 2, 0]` (lobe exponents above their cut-offs), to ~3e-9 relative: Cody-Waite reduction by ln 2 and a
+/// degree-7 Taylor polynomial, then the power of two set in the exponent bits. The lobe sums
+/// of tree output spent 2/3 of their time in libm's `exp` (call and wrapper).
+#[inline]
+pub(crate) fn fast_exp(x: f64) -> f64 {
+    // Round to nearest by the 1.5 * 2^52 trick (f64::round is a libm call here).
+    const SHIFT: f64 = 6_755_399_441_055_744.0;
+    let k = (x * std::f64::consts::LOG2_E + SHIFT) - SHIFT;
+    let r = x - k * std::f64::consts::LN_2;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0
+                    + r * (1.0 / 24.0
+                        + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    // k is in [-59, 0] here, far from the exponent's range limits.
+    p * f64::from_bits(((k as i64 + 1023) as u64) << 52)
 }
