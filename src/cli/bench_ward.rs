@@ -131,70 +131,50 @@ struct Case {
 }
 
 fn case(name: &str, step: Option<f64>) -> Result<Case> {
+    let six = [0.0, 15.0, 30.0, 45.0, 60.0, 75.0];
+    let front = |kind| Component::new(Side::Front, kind);
+    let preset = |name: &str, kind| -> Result<Arc<dyn Bsdf>> {
+        Ok(Arc::new(OneComponent {
+            inner: Arc::new(material::preset(name)?),
+            component: front(kind),
+        }))
+    };
+    let case = |truth: Arc<dyn Bsdf>,
+                kind: Hemisphere,
+                (measured, unmeasured): (Vec<Angles>, Vec<Angles>),
+                step_deg: f64,
+                patch: (f64, f64)| Case {
+        truth,
+        component: front(kind),
+        measured,
+        unmeasured,
+        plan: lab_plan(step.unwrap_or(step_deg)),
+        patch,
+    };
     Ok(match name {
-        // A frosted-glass-like transmitter with RADIANCE's failure peak (REFERENCE §5:
-        // sigma 8 degrees, 5.1/sr).
         // The simulator's frosted glass (Walter, alpha_t 0.3, refracted lobe), front
-        // transmission, 6 incidences in one azimuth: isotropic.
-        "frosted-glass" => Case {
-            truth: Arc::new(OneComponent {
-                inner: Arc::new(material::preset("frosted-glass")?),
-                component: Component::new(Side::Front, Hemisphere::Transmission),
-            }),
-            component: Component::new(Side::Front, Hemisphere::Transmission),
-            measured: [0.0, 15.0, 30.0, 45.0, 60.0, 75.0]
-                .iter()
-                .map(|&t| Angles::new(t, 0.0))
-                .collect(),
-            unmeasured: [7.5, 22.5, 37.5, 52.5, 67.5]
-                .iter()
-                .map(|&t| Angles::new(t, 90.0))
-                .collect(),
-            // 0.08-degree along-path step: ~80,000 points per file, the size of the lab's
-            // isotropic scans.
-            plan: ScanPlan {
-                step_deg: step.unwrap_or(0.08),
-                noise: 0.03,
-                additive_noise: 1e-4,
-                blind_deg: 3.0,
-                ..ScanPlan::default()
-            },
-            patch: (9.0, 0.25),
-        },
+        // transmission, 6 incidences in one azimuth: isotropic. A 0.08-degree along-path
+        // step gives ~80,000 points per file, the size of the lab's isotropic scans.
+        "frosted-glass" => case(
+            preset("frosted-glass", Hemisphere::Transmission)?,
+            Hemisphere::Transmission,
+            chain(&six),
+            0.08,
+            (9.0, 0.25),
+        ),
         // The simulator's daylight-redirecting film: a 6-degree transmitted beam bent 35
         // degrees about +X for every azimuth; front transmission, normal + 3 rings x 8.
-        "redirecting-film" => {
-            let mut measured = vec![Angles::new(0.0, 0.0)];
-            for &t in &[20.0, 40.0, 60.0] {
-                for k in 0..8 {
-                    measured.push(Angles::new(t, 45.0 * k as f64));
-                }
-            }
-            Case {
-                truth: Arc::new(OneComponent {
-                    inner: Arc::new(material::preset("redirecting-film")?),
-                    component: Component::new(Side::Front, Hemisphere::Transmission),
-                }),
-                component: Component::new(Side::Front, Hemisphere::Transmission),
-                measured,
-                unmeasured: vec![
-                    Angles::new(10.0, 22.5),
-                    Angles::new(30.0, 67.5),
-                    Angles::new(50.0, 202.5),
-                    Angles::new(30.0, 292.5),
-                ],
-                plan: ScanPlan {
-                    step_deg: step.unwrap_or(0.15),
-                    noise: 0.03,
-                    additive_noise: 1e-4,
-                    blind_deg: 3.0,
-                    ..ScanPlan::default()
-                },
-                patch: (10.0, 0.3),
-            }
-        }
-        "iso" => Case {
-            truth: Arc::new(PeakBsdf {
+        "redirecting-film" => case(
+            preset("redirecting-film", Hemisphere::Transmission)?,
+            Hemisphere::Transmission,
+            rings(),
+            0.15,
+            (10.0, 0.3),
+        ),
+        // An isotropic transmitted peak with RADIANCE's failure case (REFERENCE §5: sigma 8
+        // degrees, 5.1/sr).
+        "iso" => case(
+            Arc::new(PeakBsdf {
                 kd: 0.05,
                 peak: 5.1,
                 sigma_deg: 8.0,
@@ -202,59 +182,26 @@ fn case(name: &str, step: Option<f64>) -> Result<Case> {
                 kind: Hemisphere::Transmission,
                 redirect_deg: 0.0,
             }),
-            component: Component::new(Side::Front, Hemisphere::Transmission),
-            measured: [0.0, 15.0, 30.0, 45.0, 60.0, 75.0]
-                .iter()
-                .map(|&t| Angles::new(t, 0.0))
-                .collect(),
-            unmeasured: [7.5, 22.5, 37.5, 52.5, 67.5]
-                .iter()
-                .map(|&t| Angles::new(t, 90.0))
-                .collect(),
-            plan: ScanPlan {
-                step_deg: step.unwrap_or(0.15),
-                noise: 0.03,
-                additive_noise: 1e-4,
-                blind_deg: 3.0,
-                ..ScanPlan::default()
-            },
-            patch: (9.0, 0.1),
-        },
+            Hemisphere::Transmission,
+            chain(&six),
+            0.15,
+            (9.0, 0.1),
+        ),
         // A redirecting, elongated reflection lobe (daylight-redirecting film-like).
-        "aniso" => {
-            let mut measured = vec![Angles::new(0.0, 0.0)];
-            for &t in &[20.0, 40.0, 60.0] {
-                for k in 0..8 {
-                    measured.push(Angles::new(t, 45.0 * k as f64));
-                }
-            }
-            Case {
-                truth: Arc::new(PeakBsdf {
-                    kd: 0.1,
-                    peak: 6.0,
-                    sigma_deg: 5.0,
-                    elongation: 2.0,
-                    kind: Hemisphere::Reflection,
-                    redirect_deg: 15.0,
-                }),
-                component: Component::new(Side::Front, Hemisphere::Reflection),
-                measured,
-                unmeasured: vec![
-                    Angles::new(10.0, 22.5),
-                    Angles::new(30.0, 67.5),
-                    Angles::new(50.0, 202.5),
-                    Angles::new(30.0, 292.5),
-                ],
-                plan: ScanPlan {
-                    step_deg: step.unwrap_or(0.6),
-                    noise: 0.03,
-                    additive_noise: 1e-4,
-                    blind_deg: 3.0,
-                    ..ScanPlan::default()
-                },
-                patch: (6.0, 0.25),
-            }
-        }
+        "aniso" => case(
+            Arc::new(PeakBsdf {
+                kd: 0.1,
+                peak: 6.0,
+                sigma_deg: 5.0,
+                elongation: 2.0,
+                kind: Hemisphere::Reflection,
+                redirect_deg: 15.0,
+            }),
+            Hemisphere::Reflection,
+            rings(),
+            0.6,
+            (6.0, 0.25),
+        ),
         other => match battery_case(other, step)? {
             Some(c) => c,
             None => bail!(
@@ -263,6 +210,36 @@ fn case(name: &str, step: Option<f64>) -> Result<Case> {
             ),
         },
     })
+}
+
+/// The pgII-like paths of the preset cases: 3% multiplicative noise over a 1e-4 floor,
+/// 3 degrees blind around the source.
+fn lab_plan(step_deg: f64) -> ScanPlan {
+    ScanPlan {
+        step_deg,
+        noise: 0.03,
+        additive_noise: 1e-4,
+        blind_deg: 3.0,
+        ..ScanPlan::default()
+    }
+}
+
+/// Normal incidence and 3 rings (20, 40, 60 degrees) of 8 azimuths, with 4 unmeasured
+/// incidences between them.
+fn rings() -> (Vec<Angles>, Vec<Angles>) {
+    let mut measured = vec![Angles::new(0.0, 0.0)];
+    for &t in &[20.0, 40.0, 60.0] {
+        for k in 0..8 {
+            measured.push(Angles::new(t, 45.0 * k as f64));
+        }
+    }
+    let unmeasured = vec![
+        Angles::new(10.0, 22.5),
+        Angles::new(30.0, 67.5),
+        Angles::new(50.0, 202.5),
+        Angles::new(30.0, 292.5),
+    ];
+    (measured, unmeasured)
 }
 
 /// A Walter material (the simulator's model) restricted to one component.

@@ -167,11 +167,7 @@ fn parse_prune(s: &str) -> Result<Prune> {
 
 pub fn run(args: Args) -> Result<()> {
     let t_all = Instant::now();
-    let symmetry = Symmetry::parse(&args.symmetry).map_err(anyhow::Error::msg)?;
-    let prune = parse_prune(&args.prune)?;
-    if args.klems_strata == 0 {
-        bail!("--klems-strata must be at least 1");
-    }
+    let (opts, prune) = options(&args)?;
     let t0 = Instant::now();
     let (sets, units) = args
         .calibration
@@ -179,50 +175,10 @@ pub fn run(args: Args) -> Result<()> {
         .read_sets(&args.files)?;
     let read_s = t0.elapsed().as_secs_f64();
     let samples: usize = sets.iter().map(|s| s.samples.len()).sum();
-    if !(args.neighbourhood_cost.is_finite() && args.neighbourhood_cost >= 0.0) {
-        bail!(
-            "--neighbourhood-cost must be a finite number >= 0, got {}",
-            args.neighbourhood_cost
-        );
-    }
-    let opts = WardOptions {
-        symmetry,
-        neighbourhood_cost: args.neighbourhood_cost,
-        // The summary reports interpolation errors: cheap on chains, asked for elsewhere.
-        leave_one_out: if args.leave_one_out {
-            ward::LeaveOneOut::All
-        } else if args.summary.is_some() {
-            ward::LeaveOneOut::Chains
-        } else {
-            ward::LeaveOneOut::Off
-        },
-        ..WardOptions::default()
-    };
     let (model, report) = ward::fit_timed(&sets, &opts, &goniod::clock::WallClock::new())?;
-    let rank = match output::parse_rank(&args.rank).map_err(|e| anyhow::anyhow!("--rank {e}"))? {
-        None => output::auto_rank(&model),
-        Some(r) => r,
-    };
-    let (resolution, note) = match output::parse_resolution(&args.resolution, Some(rank))
-        .map_err(|e| anyhow::anyhow!("--resolution {e} for rank {rank}"))?
-    {
-        None => output::auto_resolution(&model, rank),
-        Some(n) => (n, format!("resolution {n} (given)")),
-    };
+    let (rank, resolution, note) = tree_size(&args, &model)?;
     println!("{note}");
-    let meta = Metadata {
-        name: args.name.clone(),
-        manufacturer: "goniod".into(),
-        comment: Some(format!(
-            "goniod {} Ward route: {} files, {} lobes, {} edges, rank {rank}, -g {resolution}",
-            goniod::VERSION,
-            args.files.len(),
-            report.lobes,
-            report.edges
-        )),
-        ..Metadata::default()
-    }
-    .with_units(units);
+    let meta = metadata(&args, &report, rank, resolution).with_units(units);
     let t1 = Instant::now();
     let doc = goniod::fit::export::tensor_tree_xml(
         &model,
@@ -249,23 +205,7 @@ pub fn run(args: Args) -> Result<()> {
         None => None,
     };
     let klems_s = t2.elapsed().as_secs_f64();
-    for (c, sym, mesh) in &report.meshes {
-        println!("{c}: {sym}, {mesh}");
-    }
-    let worst = report
-        .per_incident
-        .iter()
-        .map(|p| p.rel_rms)
-        .fold(0.0, f64::max);
-    println!(
-        "{} files, {samples} samples, {} lobes, {} edges; worst per-incident rel_rms {worst:.4}",
-        args.files.len(),
-        report.lobes,
-        report.edges
-    );
-    if units == goniod::formats::pabopto::calibration::RELATIVE_UNITS {
-        println!("values are in {units} (raw detector signal, no flux reference)");
-    }
+    print_report(&args, &report, samples, units);
     if let Some(path) = &args.summary {
         let s = Summary {
             units,
@@ -294,6 +234,88 @@ pub fn run(args: Args) -> Result<()> {
         write(path, &(serde_json::to_string_pretty(&s)? + "\n"))?;
     }
     Ok(())
+}
+
+/// The fit's options and the tree's pruning from the command line, checked before any file
+/// is read.
+fn options(args: &Args) -> Result<(WardOptions, Prune)> {
+    let symmetry = Symmetry::parse(&args.symmetry).map_err(anyhow::Error::msg)?;
+    let prune = parse_prune(&args.prune)?;
+    if args.klems_strata == 0 {
+        bail!("--klems-strata must be at least 1");
+    }
+    if !(args.neighbourhood_cost.is_finite() && args.neighbourhood_cost >= 0.0) {
+        bail!(
+            "--neighbourhood-cost must be a finite number >= 0, got {}",
+            args.neighbourhood_cost
+        );
+    }
+    let opts = WardOptions {
+        symmetry,
+        neighbourhood_cost: args.neighbourhood_cost,
+        // The summary reports interpolation errors: cheap on chains, asked for elsewhere.
+        leave_one_out: if args.leave_one_out {
+            ward::LeaveOneOut::All
+        } else if args.summary.is_some() {
+            ward::LeaveOneOut::Chains
+        } else {
+            ward::LeaveOneOut::Off
+        },
+        ..WardOptions::default()
+    };
+    Ok((opts, prune))
+}
+
+/// The tree's rank and resolution, given or chosen for the model, and a note saying which.
+fn tree_size(args: &Args, model: &ward::WardModel) -> Result<(u32, u32, String)> {
+    let rank = match output::parse_rank(&args.rank).map_err(|e| anyhow::anyhow!("--rank {e}"))? {
+        None => output::auto_rank(model),
+        Some(r) => r,
+    };
+    let (resolution, note) = match output::parse_resolution(&args.resolution, Some(rank))
+        .map_err(|e| anyhow::anyhow!("--resolution {e} for rank {rank}"))?
+    {
+        None => output::auto_resolution(model, rank),
+        Some(n) => (n, format!("resolution {n} (given)")),
+    };
+    Ok((rank, resolution, note))
+}
+
+/// The XML's metadata: the material's name and how the model was made.
+fn metadata(args: &Args, report: &ward::FitReport, rank: u32, resolution: u32) -> Metadata {
+    Metadata {
+        name: args.name.clone(),
+        manufacturer: "goniod".into(),
+        comment: Some(format!(
+            "goniod {} Ward route: {} files, {} lobes, {} edges, rank {rank}, -g {resolution}",
+            goniod::VERSION,
+            args.files.len(),
+            report.lobes,
+            report.edges
+        )),
+        ..Metadata::default()
+    }
+}
+
+/// The meshes and the worst per-incident error, on stdout.
+fn print_report(args: &Args, report: &ward::FitReport, samples: usize, units: &str) {
+    for (c, sym, mesh) in &report.meshes {
+        println!("{c}: {sym}, {mesh}");
+    }
+    let worst = report
+        .per_incident
+        .iter()
+        .map(|p| p.rel_rms)
+        .fold(0.0, f64::max);
+    println!(
+        "{} files, {samples} samples, {} lobes, {} edges; worst per-incident rel_rms {worst:.4}",
+        args.files.len(),
+        report.lobes,
+        report.edges
+    );
+    if units == goniod::formats::pabopto::calibration::RELATIVE_UNITS {
+        println!("values are in {units} (raw detector signal, no flux reference)");
+    }
 }
 
 fn write(path: &Path, text: &str) -> Result<()> {

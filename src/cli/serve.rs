@@ -10,7 +10,7 @@
 
 use anyhow::{Context, Result};
 use goniod::acquisition::connect::{connect_serial, sim_next_to, SimProcess};
-use goniod::acquisition::engine::{Engine, EngineConfig, Mode};
+use goniod::acquisition::engine::{Engine, EngineConfig, EngineHandle, Mode};
 use goniod::acquisition::kinematics::InstrumentModel;
 use goniod::api::{self, AppState};
 use goniod::config::{Config, DeviceKind, LogFormat};
@@ -20,7 +20,7 @@ use goniod::device::transport::TcpTransport;
 use goniod::device::{DetectorInfo, DeviceIdentity, Goniometer, Kinematics};
 use goniod::events::{EventHub, EventKind};
 use goniod::jobs::fits::FitRunner;
-use goniod::jobs::{self, Loader, Queue, WorkerConfig};
+use goniod::jobs::{self, Loader, Queue, WorkerConfig, Workers};
 use goniod::store::notify::{Listener, Topic};
 use goniod::store::owner::{Owner, OwnerLock};
 use goniod::store::{Backend, Locator, Store};
@@ -305,23 +305,7 @@ impl Drop for AcquisitionRuntime {
 async fn serve(config: Config) -> Result<()> {
     let locator = Locator::from_path(&config.database);
     let shown = locator.display();
-    // Only one process measures into an SQLite file: refuse to start beside another owner.
-    // On PostgreSQL the database is shared, one daemon per instrument (the instrument lock).
-    let mut owner = match locator.backend() {
-        Backend::Sqlite => Some(
-            OwnerLock::acquire(
-                &config.database,
-                &Owner {
-                    pid: std::process::id(),
-                    role: "daemon".into(),
-                    address: None,
-                },
-            )
-            .inspect_err(|e| tracing::error!(error = %e, "refused: the database has another owner"))
-            .with_context(|| format!("database = {shown}"))?,
-        ),
-        Backend::Postgres => None,
-    };
+    let mut owner = claim_database(&config, &locator)?;
     let store = Store::connect(&locator, 4)
         .await
         .with_context(|| format!("database = {shown}"))?;
@@ -350,79 +334,19 @@ async fn serve(config: Config) -> Result<()> {
             .build()
             .context("cannot start the acquisition runtime")?,
     ));
-    let acq_rt = acq.rt();
-    // The device is reached (and reached again after a loss) in the background, with backoff.
-    let dev_config = Arc::new(config.clone());
-    let connector: Connector = Arc::new(move || {
-        let c = dev_config.clone();
-        Box::pin(async move { open_device(&c).await.map_err(|e| format!("{e:#}")) })
-    });
-    let supervised = {
-        let _in_acquisition = acq_rt.enter();
-        Supervised::start(connector, nominal_device(), Backoff::default())
-    };
-    let mut availability = supervised.availability();
-    // Give the first attempt its chance, so plans are costed with the device's own model.
-    let _ = tokio::time::timeout(
-        Duration::from_secs(30),
-        availability.wait_for(|a| *a != Availability::Connecting),
-    )
-    .await;
+    let (supervised, instrument) = start_device(&config, acq.rt()).await;
     let device: Arc<dyn Goniometer> = supervised.clone();
-    // Before any device has answered, plans are costed on the model the configured device
-    // would report (the simulator's own for a simulated one).
-    let instrument = if *availability.borrow() == Availability::Connected {
-        InstrumentModel::of_device(device.as_ref())
-    } else {
-        goniod::acquisition::duration::offline_instrument(&config.device).0
-    };
-    // The engine writes through connections of its own: on the shared pool its checkpoint
-    // commits queued behind every API reader waiting for one of the pool's connections.
-    let engine_locator = locator.clone();
-    let engine_store = acq_rt
-        .spawn(async move {
-            Store::connect_waiting(&engine_locator, 2, std::time::Duration::from_secs(3)).await
-        })
-        .await
-        .context("the acquisition store task failed")?
-        .with_context(|| format!("database = {shown}"))?;
-    let engine = {
-        let cfg = EngineConfig {
-            operator: std::env::var("USER").ok(),
-            resume: config.acquisition.resume,
-            clock_factor: goniod::acquisition::duration::clock_factor(&config.device),
-            instrument: Some(config.device.instrument.clone()),
-            outage_segments: config.acquisition.outage_segments,
-            outage_bytes: (config.acquisition.outage_mib * (1u64 << 20) as f64) as usize,
-            ..EngineConfig::default()
-        };
-        let _in_acquisition = acq_rt.enter();
-        Arc::new(
-            Engine::new(engine_store, device.clone(), cfg)
-                .with_instrument_lock(instrument_lock.state())
-                .spawn(Mode::Forever),
-        )
-    };
+    let engine = start_engine(
+        &config,
+        &locator,
+        acq.rt(),
+        device.clone(),
+        instrument_lock.state(),
+    )
+    .await?;
 
     let (stop_tx, stop_rx) = watch::channel(false);
-    let loader: Loader = Arc::new(|store: Store, ids: Vec<i64>| {
-        Box::pin(async move { jobs::data::load_sets(&store, &ids).await })
-    });
-    let runner = Arc::new(FitRunner {
-        config_hash: Some(config.provenance_hash()),
-    });
-    let workers = jobs::spawn_workers(
-        queue.clone(),
-        runner,
-        loader,
-        events.clone(),
-        WorkerConfig {
-            workers: config.jobs.workers,
-            lease_s: config.jobs.lease_s,
-            ..WorkerConfig::default()
-        },
-        stop_rx,
-    );
+    let workers = start_workers(&config, queue.clone(), events.clone(), stop_rx);
 
     let listener = tokio::net::TcpListener::bind(config.listen)
         .await
@@ -459,37 +383,7 @@ async fn serve(config: Config) -> Result<()> {
     println!("listening on http://{addr}");
     tracing::info!("listening on http://{addr}");
 
-    let (signalled_tx, mut signalled) = watch::channel(false);
-    tokio::spawn(async move {
-        shutdown_signal().await;
-        let _ = signalled_tx.send(true);
-        // A second signal: leave at once. Every commit is atomic, so the data are safe.
-        shutdown_signal().await;
-        tracing::warn!("second signal: exiting at once");
-        std::process::exit(130);
-    });
-    let graceful = {
-        let mut s = signalled.clone();
-        async move {
-            let _ = s.wait_for(|v| *v).await;
-        }
-    };
-    let server = axum::serve(
-        listener,
-        app.into_make_service_with_connect_info::<api::guard::ServerAddr>(),
-    )
-    .with_graceful_shutdown(graceful);
-    let mut server = std::pin::pin!(server.into_future());
-    // The server also ends by itself once the signal has come: remember it, so it is not
-    // polled again after completion below.
-    let mut server_ended = false;
-    tokio::select! {
-        r = &mut server => {
-            r.context("server failed")?;
-            server_ended = true;
-        }
-        _ = signalled.wait_for(|v| *v) => {}
-    }
+    let server_end = listen_until_signal(listener, app).await?;
     let deadline = tokio::time::Instant::now() + shutdown_bound;
     // Event streams end, so the server's graceful shutdown is not held by open console tabs.
     events.close();
@@ -499,11 +393,7 @@ async fn serve(config: Config) -> Result<()> {
         .await;
     let _ = stop_tx.send(true);
     let (server_done, engine_done, workers_done) = tokio::join!(
-        tokio::time::timeout_at(deadline, async {
-            if !server_ended {
-                let _ = (&mut server).await;
-            }
-        }),
+        tokio::time::timeout_at(deadline, server_end),
         tokio::time::timeout_at(deadline, async {
             while !engine.is_finished() {
                 tokio::time::sleep(Duration::from_millis(20)).await;
@@ -537,4 +427,158 @@ async fn serve(config: Config) -> Result<()> {
     drop(owner);
     tracing::info!("stopped");
     Ok(())
+}
+
+/// Only one process measures into an SQLite file: refuses to start beside another owner.
+/// On PostgreSQL the database is shared, one daemon per instrument (the instrument lock).
+fn claim_database(config: &Config, locator: &Locator) -> Result<Option<OwnerLock>> {
+    match locator.backend() {
+        Backend::Sqlite => Ok(Some(
+            OwnerLock::acquire(
+                &config.database,
+                &Owner {
+                    pid: std::process::id(),
+                    role: "daemon".into(),
+                    address: None,
+                },
+            )
+            .inspect_err(|e| tracing::error!(error = %e, "refused: the database has another owner"))
+            .with_context(|| format!("database = {}", locator.display()))?,
+        )),
+        Backend::Postgres => Ok(None),
+    }
+}
+
+/// The device, reached (and reached again after a loss) in the background with backoff on
+/// the acquisition runtime, and the instrument model plans are costed with.
+async fn start_device(
+    config: &Config,
+    acq_rt: &tokio::runtime::Runtime,
+) -> (Arc<Supervised>, InstrumentModel) {
+    let dev_config = Arc::new(config.clone());
+    let connector: Connector = Arc::new(move || {
+        let c = dev_config.clone();
+        Box::pin(async move { open_device(&c).await.map_err(|e| format!("{e:#}")) })
+    });
+    let supervised = {
+        let _in_acquisition = acq_rt.enter();
+        Supervised::start(connector, nominal_device(), Backoff::default())
+    };
+    let mut availability = supervised.availability();
+    // Give the first attempt its chance, so plans are costed with the device's own model.
+    let _ = tokio::time::timeout(
+        Duration::from_secs(30),
+        availability.wait_for(|a| *a != Availability::Connecting),
+    )
+    .await;
+    // Before any device has answered, plans are costed on the model the configured device
+    // would report (the simulator's own for a simulated one).
+    let instrument = if *availability.borrow() == Availability::Connected {
+        InstrumentModel::of_device(supervised.as_ref())
+    } else {
+        goniod::acquisition::duration::offline_instrument(&config.device).0
+    };
+    (supervised, instrument)
+}
+
+/// The run engine, on the acquisition runtime, writing through connections of its own: on
+/// the shared pool its checkpoint commits queued behind every API reader waiting for one of
+/// the pool's connections.
+async fn start_engine(
+    config: &Config,
+    locator: &Locator,
+    acq_rt: &tokio::runtime::Runtime,
+    device: Arc<dyn Goniometer>,
+    lock: watch::Receiver<goniod::store::instrument::LockState>,
+) -> Result<Arc<EngineHandle>> {
+    let engine_locator = locator.clone();
+    let engine_store = acq_rt
+        .spawn(async move {
+            Store::connect_waiting(&engine_locator, 2, std::time::Duration::from_secs(3)).await
+        })
+        .await
+        .context("the acquisition store task failed")?
+        .with_context(|| format!("database = {}", locator.display()))?;
+    let cfg = EngineConfig {
+        operator: std::env::var("USER").ok(),
+        resume: config.acquisition.resume,
+        clock_factor: goniod::acquisition::duration::clock_factor(&config.device),
+        instrument: Some(config.device.instrument.clone()),
+        outage_segments: config.acquisition.outage_segments,
+        outage_bytes: (config.acquisition.outage_mib * (1u64 << 20) as f64) as usize,
+        ..EngineConfig::default()
+    };
+    let _in_acquisition = acq_rt.enter();
+    Ok(Arc::new(
+        Engine::new(engine_store, device, cfg)
+            .with_instrument_lock(lock)
+            .spawn(Mode::Forever),
+    ))
+}
+
+/// The daemon's own job workers (none with `[jobs] workers = 0`).
+fn start_workers(
+    config: &Config,
+    queue: Queue,
+    events: EventHub,
+    stop: watch::Receiver<bool>,
+) -> Workers {
+    let loader: Loader = Arc::new(|store: Store, ids: Vec<i64>| {
+        Box::pin(async move { jobs::data::load_sets(&store, &ids).await })
+    });
+    let runner = Arc::new(FitRunner {
+        config_hash: Some(config.provenance_hash()),
+    });
+    jobs::spawn_workers(
+        queue,
+        runner,
+        loader,
+        events,
+        WorkerConfig {
+            workers: config.jobs.workers,
+            lease_s: config.jobs.lease_s,
+            ..WorkerConfig::default()
+        },
+        stop,
+    )
+}
+
+/// Serves until the first SIGTERM or Ctrl-C (a second one exits at once); returns the
+/// server's graceful end, which the caller bounds.
+async fn listen_until_signal(
+    listener: tokio::net::TcpListener,
+    app: axum::Router,
+) -> Result<impl std::future::Future<Output = ()>> {
+    let (signalled_tx, mut signalled) = watch::channel(false);
+    tokio::spawn(async move {
+        shutdown_signal().await;
+        let _ = signalled_tx.send(true);
+        // A second signal: leave at once. Every commit is atomic, so the data are safe.
+        shutdown_signal().await;
+        tracing::warn!("second signal: exiting at once");
+        std::process::exit(130);
+    });
+    let graceful = {
+        let mut s = signalled.clone();
+        async move {
+            let _ = s.wait_for(|v| *v).await;
+        }
+    };
+    let server = axum::serve(
+        listener,
+        app.into_make_service_with_connect_info::<api::guard::ServerAddr>(),
+    )
+    .with_graceful_shutdown(graceful);
+    let mut server = Box::pin(server.into_future());
+    tokio::select! {
+        r = &mut server => {
+            r.context("server failed")?;
+            // Ended by itself (after the signal): nothing left to wait for.
+            return Ok(futures::future::Either::Left(std::future::ready(())));
+        }
+        _ = signalled.wait_for(|v| *v) => {}
+    }
+    Ok(futures::future::Either::Right(async move {
+        let _ = server.await;
+    }))
 }

@@ -2,13 +2,22 @@
 //! buffer).
 
 use super::{f, ClockMode, Device};
-use goniod::device::geometry::{Axis, AxisPositions, DetectorPos};
+use goniod::device::geometry::{Axis, DetectorPos, SamplePose};
 use goniod::device::goniometer::{RangeMode, SampleStatus};
 use goniod::device::protocol::{encode, ErrorCode, Event, Frame, SampleFrame, SweepCmd};
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::TrySendError;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+/// What every sample of one sweep shares: the sample's pose, the range mode and the
+/// shutter as the sweep starts, and the device clock once the head is at the start.
+struct SweepStart {
+    pose: SamplePose,
+    fixed: Option<u8>,
+    shutter: bool,
+    clock0: f64,
+}
 
 impl Device {
     pub(super) fn start_sweep(self: &Arc<Self>, tag: u32, c: SweepCmd) {
@@ -98,33 +107,28 @@ impl Device {
     /// The sweep generator: one sample per DAQ period at positions fixed by the index.
     pub(super) fn sweep(&self, c: SweepCmd, count: u32) {
         let g = self.generation.load(Ordering::SeqCst);
-        let pose = self.st().positions.sample;
-        let det_from = self.st().positions.detector;
-        let seed = self.cfg.seed;
-        let fixed = match self.st().range {
-            RangeMode::Auto => None,
-            RangeMode::Fixed(r) => Some(r),
+        // One lock of the state for all three (a guard lives to the end of its statement).
+        let at = {
+            let st = self.st();
+            SweepStart {
+                pose: st.positions.sample,
+                fixed: match st.range {
+                    RangeMode::Auto => None,
+                    RangeMode::Fixed(r) => Some(r),
+                },
+                shutter: st.shutter_open,
+                clock0: 0.0,
+            }
         };
-        let shutter = self.st().shutter_open;
-        // Run-up: move the head to the segment start (samples are taken at constant speed).
-        let mut here = self.st().positions;
-        here.detector = c.path.from;
-        let from = AxisPositions {
-            sample: pose,
-            detector: det_from,
-        };
-        // A head already at the start needs no run-up and has nothing to settle.
-        let run_up = if from == here {
-            0.0
-        } else {
-            self.cfg.kinematics.move_time(from, here)
-        };
-        if !self.wait(run_up, g) {
+        if !self.run_up(&c, g) {
             return self.end_sweep(c, c.start, g);
         }
+        let at = SweepStart {
+            clock0: self.clock(),
+            ..at
+        };
         let period = 1.0 / (c.rate_hz * self.cfg.speed);
         let t0 = Instant::now();
-        let clock0 = self.clock();
         let mut throttled = false;
         let mut idx = c.start;
         while idx < count {
@@ -144,69 +148,98 @@ impl Device {
                     return;
                 }
             }
-            let p = c.path.position(idx, c.rate_hz);
-            let dt = (p.theta * 1000.0).round() as i32;
-            let dp = (p.phi * 1000.0).round() as i32;
-            // Evaluate at the quantised position the frame reports, so a reader can recompute
-            // the exact expected value.
-            let q = DetectorPos {
-                theta: dt as f64 / 1000.0,
-                phi: dp as f64 / 1000.0,
-            };
-            let key = [seed, c.plan, c.segment as u64, idx as u64];
-            let mut r = self.inst.reading(
-                &self.material,
-                pose,
-                q,
-                self.lamp_now(),
-                shutter,
-                fixed,
-                1.0,
-                &key,
-            );
-            if self.cfg.faults.spikes(seed, &key) {
-                r.counts = self.cfg.instrument.full_scale;
-                r.range = self.cfg.instrument.ranges.saturating_sub(1);
-                r.status = SampleStatus::Saturated;
-            }
-            let seq = c.seq0 + (idx - c.start) as u64;
-            let frame = SampleFrame {
-                seq,
-                segment: c.segment,
-                index: idx,
-                time_us: (self.sample_clock(clock0, idx - c.start, c.rate_hz) * 1e6) as u64,
-                det_theta_mdeg: dt,
-                det_phi_mdeg: dp,
-                centicounts: (r.counts * 100.0).round().clamp(0.0, u32::MAX as f64) as u32,
-                range: r.range,
-                status: r.status,
-            };
-            let line = encode(&Frame::Sample(frame), self.crc()).into_bytes();
-            {
-                let mut rp = self.replay.lock().unwrap_or_else(|e| e.into_inner());
-                rp.push_back((seq, line.clone()));
-                while rp.len() > self.cfg.replay_samples {
-                    rp.pop_front();
-                }
-            }
-            match self.out.try_send(line) {
-                Ok(()) => {}
-                Err(TrySendError::Full(line)) => {
-                    // Buffer full: the head waits for the line (the sweep slows), never drops.
-                    if self.out.send(line).is_err() {
-                        return;
-                    }
-                    if !throttled {
-                        throttled = true;
-                        self.send(&Frame::Event(Event::Throttle { segment: c.segment }));
-                    }
-                }
-                Err(TrySendError::Disconnected(_)) => return,
+            let frame = self.sample_frame(&c, &at, idx);
+            if !self.emit(frame, &mut throttled) {
+                return;
             }
             self.count_sample();
             idx += 1;
         }
         self.end_sweep(c, idx, g);
+    }
+
+    /// Run-up: moves the head to the segment start (samples are taken at constant speed).
+    /// False if the sweep was cancelled meanwhile.
+    fn run_up(&self, c: &SweepCmd, g: u64) -> bool {
+        let from = self.st().positions;
+        let mut here = from;
+        here.detector = c.path.from;
+        // A head already at the start needs no run-up and has nothing to settle.
+        let run_up = if from == here {
+            0.0
+        } else {
+            self.cfg.kinematics.move_time(from, here)
+        };
+        self.wait(run_up, g)
+    }
+
+    /// Sample `idx` of the sweep, evaluated at the quantised position the frame reports, so
+    /// a reader can recompute the exact expected value.
+    fn sample_frame(&self, c: &SweepCmd, at: &SweepStart, idx: u32) -> SampleFrame {
+        let seed = self.cfg.seed;
+        let p = c.path.position(idx, c.rate_hz);
+        let dt = (p.theta * 1000.0).round() as i32;
+        let dp = (p.phi * 1000.0).round() as i32;
+        let q = DetectorPos {
+            theta: dt as f64 / 1000.0,
+            phi: dp as f64 / 1000.0,
+        };
+        let key = [seed, c.plan, c.segment as u64, idx as u64];
+        let mut r = self.inst.reading(
+            &self.material,
+            at.pose,
+            q,
+            self.lamp_now(),
+            at.shutter,
+            at.fixed,
+            1.0,
+            &key,
+        );
+        if self.cfg.faults.spikes(seed, &key) {
+            r.counts = self.cfg.instrument.full_scale;
+            r.range = self.cfg.instrument.ranges.saturating_sub(1);
+            r.status = SampleStatus::Saturated;
+        }
+        SampleFrame {
+            seq: c.seq0 + (idx - c.start) as u64,
+            segment: c.segment,
+            index: idx,
+            time_us: (self.sample_clock(at.clock0, idx - c.start, c.rate_hz) * 1e6) as u64,
+            det_theta_mdeg: dt,
+            det_phi_mdeg: dp,
+            centicounts: (r.counts * 100.0).round().clamp(0.0, u32::MAX as f64) as u32,
+            range: r.range,
+            status: r.status,
+        }
+    }
+
+    /// Sends a sample line, keeping it for `RESEND`. A full output buffer makes the head wait
+    /// for the line (the sweep slows, announced once by a throttle event), never drops it.
+    /// False once the host is gone.
+    fn emit(&self, frame: SampleFrame, throttled: &mut bool) -> bool {
+        let (seq, segment) = (frame.seq, frame.segment);
+        let line = encode(&Frame::Sample(frame), self.crc()).into_bytes();
+        {
+            let mut rp = self.replay.lock().unwrap_or_else(|e| e.into_inner());
+            rp.push_back((seq, line.clone()));
+            while rp.len() > self.cfg.replay_samples {
+                rp.pop_front();
+            }
+        }
+        match self.out.try_send(line) {
+            Ok(()) => true,
+            Err(TrySendError::Full(line)) => {
+                if self.out.send(line).is_err() {
+                    return false;
+                }
+                if !*throttled {
+                    *throttled = true;
+                    self.send(&Frame::Event(Event::Throttle { segment }));
+                }
+                true
+            }
+            Err(TrySendError::Disconnected(_)) => false,
+        }
     }
 
     pub(super) fn end_sweep(&self, c: SweepCmd, produced: u32, g: u64) {

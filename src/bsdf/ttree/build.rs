@@ -185,9 +185,35 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
         let mut vals = vec![0f32; s.pow(nd as u32)];
         let out_block = s * s;
         let inc_cells = s.pow(n_in as u32);
+        let frame = self.box_frame(origin);
+        let mut gauss_points: Vec<Option<Box<super::sampling::GaussPoints>>> = Vec::new();
+        for li in 0..inc_cells {
+            let cell: Vec<usize> = if n_in == 1 {
+                vec![origin[0] + li]
+            } else {
+                vec![origin[0] + li / s, origin[1] + li % s]
+            };
+            if nd == 3 && cell[0] >= n / 2 {
+                continue; // the unused upper half of dimension 0 stays zero
+            }
+            let inc = self.incident_dir(&cell);
+            let block = &mut vals[li * out_block..(li + 1) * out_block];
+            if self.sampling == Sampling::Radiance {
+                self.radiance_block(&cell, inc, &frame, block)?;
+            } else {
+                self.centre_block(inc, &frame, &mut gauss_points, block)?;
+            }
+        }
+        Ok(vals)
+    }
+
+    /// The outgoing cells of the box starting at `origin`, with a one-cell margin for the
+    /// neighbour test.
+    fn box_frame(&self, origin: &[usize; 4]) -> BoxFrame {
+        let (s, n) = (self.s, self.n);
+        let n_in = self.rank - 2;
         let inv = 1.0 / n as f64;
         let (x0, y0) = (origin[n_in], origin[n_in + 1]);
-        // Centres with a one-cell margin, for the neighbour test.
         let ox0 = x0.saturating_sub(1);
         let oy0 = y0.saturating_sub(1);
         let ox1 = (x0 + s + 1).min(n);
@@ -210,92 +236,113 @@ impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
                 })
                 .collect()
         };
-        let mut gauss_points: Vec<Option<Box<super::sampling::GaussPoints>>> = Vec::new();
-        for li in 0..inc_cells {
-            let cell: Vec<usize> = if n_in == 1 {
-                vec![origin[0] + li]
-            } else {
-                vec![origin[0] + li / s, origin[1] + li % s]
-            };
-            if nd == 3 && cell[0] >= n / 2 {
-                continue; // the unused upper half of dimension 0 stays zero
+        BoxFrame {
+            x0,
+            y0,
+            ox0,
+            oy0,
+            w,
+            h,
+            outs,
+        }
+    }
+
+    /// [`Sampling::Radiance`]: the box's part of the incident cell's outgoing plane, from
+    /// the cached planes or computed up to the box's last row.
+    fn radiance_block(
+        &self,
+        cell: &[usize],
+        inc: Dir,
+        f: &BoxFrame,
+        block: &mut [f32],
+    ) -> Result<(), TreeError> {
+        let (s, n) = (self.s, self.n);
+        let at = if cell.len() == 1 {
+            cell[0]
+        } else {
+            cell[0] * n + cell[1]
+        };
+        if let Some(p) = self.planes.as_ref().and_then(|p| p.get(at)) {
+            for a in 0..s {
+                let row = &p[(f.x0 + a) * n + f.y0..(f.x0 + a) * n + f.y0 + s];
+                block[a * s..a * s + s].copy_from_slice(row);
             }
-            let inc = self.incident_dir(&cell);
-            if self.sampling == Sampling::Radiance {
-                let base = li * out_block;
-                let at = if n_in == 1 {
-                    cell[0]
-                } else {
-                    cell[0] * n + cell[1]
-                };
-                if let Some(p) = self.planes.as_ref().and_then(|p| p.get(at)) {
-                    for a in 0..s {
-                        let row = &p[(x0 + a) * n + y0..(x0 + a) * n + y0 + s];
-                        vals[base + a * s..base + a * s + s].copy_from_slice(row);
-                    }
-                } else {
-                    let plane = self.radiance_plane(&cell, inc, x0 + s)?;
-                    for a in 0..s {
-                        for b in 0..s {
-                            vals[base + a * s + b] = plane[(x0 + a) * n + y0 + b] as f32;
-                        }
-                    }
-                }
-                continue;
-            }
-            let mut centre = vec![0f64; w * h];
-            for (c, &o) in centre.iter_mut().zip(&outs) {
-                *c = self.call(inc, o)?;
-            }
-            let base = li * out_block;
+        } else {
+            let plane = self.radiance_plane(cell, inc, f.x0 + s)?;
             for a in 0..s {
                 for b in 0..s {
-                    let (ga, gb) = (x0 + a - ox0, y0 + b - oy0);
-                    let v = centre[ga * h + gb];
-                    let mut v_out = v;
-                    if self.supersample {
-                        let radiance = self.sampling == Sampling::Radiance;
-                        let differs = |u: f64| {
-                            if radiance {
-                                (v - u).abs() > 0.35 * 0.5 * (v + u)
-                            } else {
-                                let m = v.abs().max(u.abs());
-                                m > 0.0 && (v - u).abs() > 0.35 * m
-                            }
-                        };
-                        let mut flag = false;
-                        if ga > 0 {
-                            flag |= differs(centre[(ga - 1) * h + gb]);
-                        }
-                        if ga + 1 < w {
-                            flag |= differs(centre[(ga + 1) * h + gb]);
-                        }
-                        if gb > 0 {
-                            flag |= differs(centre[ga * h + gb - 1]);
-                        }
-                        if gb + 1 < h {
-                            flag |= differs(centre[ga * h + gb + 1]);
-                        }
-                        if flag {
-                            v_out = if radiance {
-                                self.cell_mean(&cell, inc, x0 + a, y0 + b)?
-                            } else {
-                                if gauss_points.is_empty() {
-                                    gauss_points.resize_with(s * s, || None);
-                                }
-                                let pts = gauss_points[a * s + b].get_or_insert_with(|| {
-                                    Box::new(self.gauss_points(x0 + a, y0 + b))
-                                });
-                                self.gauss_mean_at(inc, pts, v)?
-                            };
-                        }
-                    }
-                    vals[base + a * s + b] = v_out as f32;
+                    block[a * s + b] = plane[(f.x0 + a) * n + f.y0 + b] as f32;
                 }
             }
         }
-        Ok(vals)
+        Ok(())
     }
+
+    /// [`Sampling::CellCentres`]: each outgoing cell's centre value, or (super-sampling) its
+    /// Gauss mean where it differs by more than 35% from a neighbour.
+    fn centre_block(
+        &self,
+        inc: Dir,
+        f: &BoxFrame,
+        gauss_points: &mut Vec<Option<Box<super::sampling::GaussPoints>>>,
+        block: &mut [f32],
+    ) -> Result<(), TreeError> {
+        let s = self.s;
+        let (w, h) = (f.w, f.h);
+        let mut centre = vec![0f64; w * h];
+        for (c, &o) in centre.iter_mut().zip(&f.outs) {
+            *c = self.call(inc, o)?;
+        }
+        for a in 0..s {
+            for b in 0..s {
+                let (ga, gb) = (f.x0 + a - f.ox0, f.y0 + b - f.oy0);
+                let v = centre[ga * h + gb];
+                let mut v_out = v;
+                if self.supersample {
+                    let differs = |u: f64| {
+                        let m = v.abs().max(u.abs());
+                        m > 0.0 && (v - u).abs() > 0.35 * m
+                    };
+                    let mut flag = false;
+                    if ga > 0 {
+                        flag |= differs(centre[(ga - 1) * h + gb]);
+                    }
+                    if ga + 1 < w {
+                        flag |= differs(centre[(ga + 1) * h + gb]);
+                    }
+                    if gb > 0 {
+                        flag |= differs(centre[ga * h + gb - 1]);
+                    }
+                    if gb + 1 < h {
+                        flag |= differs(centre[ga * h + gb + 1]);
+                    }
+                    if flag {
+                        if gauss_points.is_empty() {
+                            gauss_points.resize_with(s * s, || None);
+                        }
+                        let pts = gauss_points[a * s + b]
+                            .get_or_insert_with(|| Box::new(self.gauss_points(f.x0 + a, f.y0 + b)));
+                        v_out = self.gauss_mean_at(inc, pts, v)?;
+                    }
+                }
+                block[a * s + b] = v_out as f32;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The outgoing cells a dense box covers, with a one-cell margin: its first cell
+/// (`x0`, `y0`), the margin's first cell and size, and (cell centres) the margin's
+/// outgoing directions, column-major in `h`.
+struct BoxFrame {
+    x0: usize,
+    y0: usize,
+    ox0: usize,
+    oy0: usize,
+    w: usize,
+    h: usize,
+    outs: Vec<Dir>,
 }
 
 /// Index of a box value at local coordinates `c` (row-major, dimension 0 slowest).
@@ -510,40 +557,83 @@ impl TensorTree {
             planes: None,
         };
         if sampling == Sampling::Radiance {
-            // The scan-order steepness test runs over whole outgoing planes: compute each
-            // incident cell's plane once (in parallel) rather than per box.
-            let n_inc = if rank == 3 { n / 2 } else { n * n };
-            if n_inc * n * n <= cache_limit {
-                let planes = (0..n_inc)
-                    .into_par_iter()
-                    .map(|k| {
-                        let cell: Vec<usize> = if rank == 3 {
-                            vec![k]
-                        } else {
-                            vec![k / n, k % n]
-                        };
-                        let inc = grid.incident_dir(&cell);
-                        let p = grid.radiance_plane(&cell, inc, n)?;
-                        Ok(p.into_iter().map(|v| v as f32).collect())
-                    })
-                    .collect::<Result<Vec<Vec<f32>>, TreeError>>()?;
-                grid.planes = Some(planes);
-            }
+            grid.cache_planes(cache_limit)?;
         }
         let grid = grid;
-        let per_dim = n / s;
-        let nboxes = per_dim.pow(rank as u32);
-        let origin_of = |b: usize| {
-            let mut o = [0usize; 4];
-            let mut r = b;
-            for i in (0..rank).rev() {
-                o[i] = (r % per_dim) * s;
-                r /= per_dim;
-            }
-            o
+        let (rule, mut cache) = grid.prune_rule(opts.prune, cache_limit)?;
+        let box_node = |b: usize| -> Result<(Node, Stats), TreeError> {
+            let vals = match cache.as_ref().and_then(|c| c[b].as_ref()) {
+                Some(m) => std::mem::take(&mut *m.lock().unwrap_or_else(|e| e.into_inner())),
+                None => grid.box_values(&grid.box_origin(b))?,
+            };
+            Ok(build_local(&vals, rank, s, [0; 4], s, rule))
         };
-        let total = n.pow(rank as u32);
-        let (rule, mut cache) = match opts.prune {
+        let boxes = Boxes {
+            rank,
+            s,
+            per_dim: n / s,
+            rule,
+        };
+        let (root, _) = boxes.region([0; 4], n, &box_node)?;
+        cache.take();
+        Ok(TensorTree { rank, root })
+    }
+}
+
+/// Values of each dense box kept between the two passes of percentile pruning.
+type BoxCache = Vec<Option<std::sync::Mutex<Vec<f32>>>>;
+
+impl<F: Fn(Dir, Dir) -> f64 + Sync> Grid<'_, F> {
+    /// [`Sampling::Radiance`]: the scan-order steepness test runs over whole outgoing
+    /// planes, so each incident cell's plane is computed once (in parallel) rather than per
+    /// box, when all of them fit in `cache_limit` values.
+    fn cache_planes(&mut self, cache_limit: usize) -> Result<(), TreeError> {
+        let (rank, n) = (self.rank, self.n);
+        let n_inc = if rank == 3 { n / 2 } else { n * n };
+        if n_inc * n * n > cache_limit {
+            return Ok(());
+        }
+        let planes = (0..n_inc)
+            .into_par_iter()
+            .map(|k| {
+                let cell: Vec<usize> = if rank == 3 {
+                    vec![k]
+                } else {
+                    vec![k / n, k % n]
+                };
+                let inc = self.incident_dir(&cell);
+                let p = self.radiance_plane(&cell, inc, n)?;
+                Ok(p.into_iter().map(|v| v as f32).collect())
+            })
+            .collect::<Result<Vec<Vec<f32>>, TreeError>>()?;
+        self.planes = Some(planes);
+        Ok(())
+    }
+
+    /// The grid origin of dense box `b` (boxes in row-major order).
+    fn box_origin(&self, b: usize) -> [usize; 4] {
+        let per_dim = self.n / self.s;
+        let mut o = [0usize; 4];
+        let mut r = b;
+        for i in (0..self.rank).rev() {
+            o[i] = (r % per_dim) * self.s;
+            r /= per_dim;
+        }
+        o
+    }
+
+    /// The collapse rule of `prune`. A percentile needs the threshold over all finest
+    /// blocks first: a first pass over the boxes finds it, keeping their values for the
+    /// second when the whole grid fits in `cache_limit` values.
+    fn prune_rule(
+        &self,
+        prune: Prune,
+        cache_limit: usize,
+    ) -> Result<(Rule, Option<BoxCache>), TreeError> {
+        let (rank, s) = (self.rank, self.s);
+        let nboxes = (self.n / s).pow(rank as u32);
+        let total = self.n.pow(rank as u32);
+        Ok(match prune {
             Prune::None => (Rule::Never, None),
             Prune::MaxError { rel, abs } => {
                 if !(rel >= 0.0 && abs >= 0.0) {
@@ -559,7 +649,7 @@ impl TensorTree {
                 let pass1: Vec<(Option<Vec<f32>>, Vec<f32>)> = (0..nboxes)
                     .into_par_iter()
                     .map(|b| {
-                        let v = grid.box_values(&origin_of(b))?;
+                        let v = self.box_values(&self.box_origin(b))?;
                         let ms = finest_ms(&v, rank, s);
                         Ok((keep.then_some(v), ms))
                     })
@@ -573,7 +663,7 @@ impl TensorTree {
                 let k = ((p / 100.0) * (ms.len() - 1) as f64).round() as usize;
                 let (_, thr, _) = ms.select_nth_unstable_by(k, |a, b| a.total_cmp(b));
                 let mut thr = *thr as f64;
-                if sampling == Sampling::Radiance {
+                if self.sampling == Sampling::Radiance {
                     // rttree_reduce takes its threshold from a histogram of m in bins of
                     // 1/75: the upper edge of the bin holding the percentile (found with
                     // RADIANCE's own rttree_reduce on Walter trees at -t 50..99).
@@ -581,58 +671,60 @@ impl TensorTree {
                 }
                 (Rule::Threshold(thr), if keep { Some(cache) } else { None })
             }
-        };
-        let box_node = |b: usize| -> Result<(Node, Stats), TreeError> {
-            let vals = match cache.as_ref().and_then(|c| c[b].as_ref()) {
-                Some(m) => std::mem::take(&mut *m.lock().unwrap_or_else(|e| e.into_inner())),
-                None => grid.box_values(&origin_of(b))?,
-            };
-            Ok(build_local(&vals, rank, s, [0; 4], s, rule))
-        };
-        // Assemble the levels above the boxes; box index of a region origin is row-major.
-        fn region<G>(
-            lo: [usize; 4],
-            size: usize,
-            rank: usize,
-            s: usize,
-            per_dim: usize,
-            rule: Rule,
-            box_node: &G,
-        ) -> Result<(Node, Stats), TreeError>
-        where
-            G: Fn(usize) -> Result<(Node, Stats), TreeError> + Sync,
-        {
-            if size == s {
-                let mut b = 0;
-                for &x in lo.iter().take(rank) {
-                    b = b * per_dim + x / s;
-                }
-                return box_node(b);
+        })
+    }
+}
+
+/// The levels of a tree above its dense boxes.
+struct Boxes {
+    rank: usize,
+    /// Side of a dense box.
+    s: usize,
+    /// Boxes along each dimension.
+    per_dim: usize,
+    rule: Rule,
+}
+
+impl Boxes {
+    /// The node of the region of side `size` at `lo`: a box's own subtree, or the region's
+    /// children (in parallel), collapsed when the rule says so.
+    fn region<G>(
+        &self,
+        lo: [usize; 4],
+        size: usize,
+        box_node: &G,
+    ) -> Result<(Node, Stats), TreeError>
+    where
+        G: Fn(usize) -> Result<(Node, Stats), TreeError> + Sync,
+    {
+        let (rank, s) = (self.rank, self.s);
+        if size == s {
+            let mut b = 0;
+            for &x in lo.iter().take(rank) {
+                b = b * self.per_dim + x / s;
             }
-            let half = size / 2;
-            let children: Vec<(Node, Stats)> = (0..(1usize << rank))
-                .into_par_iter()
-                .map(|n| {
-                    let mut c = lo;
-                    for (i, x) in c.iter_mut().enumerate().take(rank) {
-                        *x += ((n >> i) & 1) * half;
-                    }
-                    region(c, half, rank, s, per_dim, rule, box_node)
-                })
-                .collect::<Result<_, _>>()?;
-            let mut st = Stats::empty();
-            let mut ch = Vec::with_capacity(children.len());
-            for (node, cs) in children {
-                st.merge(&cs);
-                ch.push(node);
-            }
-            if rule.collapse(&st) {
-                return Ok((Node::constant(st.mean() as f32), st));
-            }
-            Ok((Node::Branch(ch), st))
+            return box_node(b);
         }
-        let (root, _) = region([0; 4], n, rank, s, per_dim, rule, &box_node)?;
-        cache.take();
-        Ok(TensorTree { rank, root })
+        let half = size / 2;
+        let children: Vec<(Node, Stats)> = (0..(1usize << rank))
+            .into_par_iter()
+            .map(|n| {
+                let mut c = lo;
+                for (i, x) in c.iter_mut().enumerate().take(rank) {
+                    *x += ((n >> i) & 1) * half;
+                }
+                self.region(c, half, box_node)
+            })
+            .collect::<Result<_, _>>()?;
+        let mut st = Stats::empty();
+        let mut ch = Vec::with_capacity(children.len());
+        for (node, cs) in children {
+            st.merge(&cs);
+            ch.push(node);
+        }
+        if self.rule.collapse(&st) {
+            return Ok((Node::constant(st.mean() as f32), st));
+        }
+        Ok((Node::Branch(ch), st))
     }
 }

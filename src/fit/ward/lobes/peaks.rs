@@ -24,65 +24,11 @@ pub(super) fn elongate(
     min_r2: f64,
 ) -> Option<Vec<Lobe>> {
     let c = lobe.dir.vec();
-    let (e1, e2) = tangent_basis(c);
-    let sigma = lobe.r2.sqrt();
-    let cos_fit = (3.0 * sigma).min(0.6).cos();
-    let mut ata = nalgebra::Matrix6::<f64>::zeros();
-    let mut atb = nalgebra::Vector6::<f64>::zeros();
-    let mut used = 0usize;
-    for (w, &r) in pts.iter().zip(resid) {
-        let cw = w.dot(c);
-        let y = r - b;
-        if cw < cos_fit || y <= 0.1 * lobe.peak {
-            continue;
-        }
-        let (u, v) = (w.dot(e1) / cw, w.dot(e2) / cw);
-        let row = nalgebra::Vector6::new(1.0, u, v, u * u, v * v, u * v);
-        let wt = (y / lobe.peak).powi(2);
-        ata += wt * row * row.transpose();
-        atb += wt * y.ln() * row;
-        used += 1;
-    }
-    if used < 24 {
-        return None;
-    }
-    let q = ata.lu().solve(&atb)?;
-    // ln y = ... - 1/2 x^T A x with A = -[[2 q3, q5], [q5, 2 q4]].
-    let a = nalgebra::Matrix2::new(-2.0 * q[3], -q[5], -q[5], -2.0 * q[4]);
-    let eig = a.symmetric_eigen();
-    let (k_long, k_short) = if eig.eigenvalues[0] <= eig.eigenvalues[1] {
-        (0, 1)
-    } else {
-        (1, 0)
-    };
-    let (l_long, l_short) = (eig.eigenvalues[k_long], eig.eigenvalues[k_short]);
-    if !(l_long > 0.0 && l_short > 0.0 && l_long.is_finite() && l_short.is_finite()) {
-        return None;
-    }
-    let (sa, sb) = (
-        1.0 / l_long.sqrt(),
-        (1.0 / l_short.sqrt()).max(min_r2.sqrt()),
-    );
+    let (m, sa, sb) = ellipse(pts, resid, lobe, b, min_r2)?;
     if !(sa >= ELONGATED_RATIO * sb && sa < 0.6) {
         return None;
     }
-    let ax = eig.eigenvectors.column(k_long);
-    let m = (ax[0] * e1 + ax[1] * e2).normalize();
-    let st = (sa * sa - sb * sb).sqrt();
-    let step = 0.6 * sb;
-    let k = (3.0 * st / step).ceil() as i64;
-    // Centre first, then outward (0, 1, -1, 2, -2, ...): the first lobe of a set's first
-    // peak is its main one, around which `fit_tails` builds the tail ladder.
-    let shapes: Vec<(DVec3, f64)> = std::iter::once(0)
-        .chain((1..=k).flat_map(|j| [j, -j]))
-        .filter_map(|j| {
-            let t = j as f64 * step;
-            let g = (-(t * t) / (2.0 * st * st)).exp();
-            let d = (c * t.cos() + m * t.sin()).normalize();
-            // Only centres on the peak's side of the horizon (as the tail ladder's rungs).
-            (g > 1e-3 && d.z * c.z.signum() > 0.0).then_some((d, g))
-        })
-        .collect();
+    let shapes = chain_shapes(c, m, sa, sb);
     let r2 = sb * sb;
     let far = far_cosine(r2, -40.0);
     let chain_at = |w: DVec3| -> f64 {
@@ -139,6 +85,82 @@ pub(super) fn elongate(
         })
         .collect();
     (!chain.is_empty()).then_some(chain)
+}
+
+/// The peak's ellipse from a weighted log-quadratic fit of the samples above a tenth of the
+/// peak (gnomonic coordinates about the centre): its long axis (a unit tangent at the
+/// centre) and its long and short widths (the short one at least `sqrt(min_r2)`). `None`
+/// when too few samples or the fit is not a peak.
+fn ellipse(
+    pts: &[DVec3],
+    resid: &[f64],
+    lobe: &Lobe,
+    b: f64,
+    min_r2: f64,
+) -> Option<(DVec3, f64, f64)> {
+    let c = lobe.dir.vec();
+    let (e1, e2) = tangent_basis(c);
+    let sigma = lobe.r2.sqrt();
+    let cos_fit = (3.0 * sigma).min(0.6).cos();
+    let mut ata = nalgebra::Matrix6::<f64>::zeros();
+    let mut atb = nalgebra::Vector6::<f64>::zeros();
+    let mut used = 0usize;
+    for (w, &r) in pts.iter().zip(resid) {
+        let cw = w.dot(c);
+        let y = r - b;
+        if cw < cos_fit || y <= 0.1 * lobe.peak {
+            continue;
+        }
+        let (u, v) = (w.dot(e1) / cw, w.dot(e2) / cw);
+        let row = nalgebra::Vector6::new(1.0, u, v, u * u, v * v, u * v);
+        let wt = (y / lobe.peak).powi(2);
+        ata += wt * row * row.transpose();
+        atb += wt * y.ln() * row;
+        used += 1;
+    }
+    if used < 24 {
+        return None;
+    }
+    let q = ata.lu().solve(&atb)?;
+    // ln y = ... - 1/2 x^T A x with A = -[[2 q3, q5], [q5, 2 q4]].
+    let a = nalgebra::Matrix2::new(-2.0 * q[3], -q[5], -q[5], -2.0 * q[4]);
+    let eig = a.symmetric_eigen();
+    let (k_long, k_short) = if eig.eigenvalues[0] <= eig.eigenvalues[1] {
+        (0, 1)
+    } else {
+        (1, 0)
+    };
+    let (l_long, l_short) = (eig.eigenvalues[k_long], eig.eigenvalues[k_short]);
+    if !(l_long > 0.0 && l_short > 0.0 && l_long.is_finite() && l_short.is_finite()) {
+        return None;
+    }
+    let (sa, sb) = (
+        1.0 / l_long.sqrt(),
+        (1.0 / l_short.sqrt()).max(min_r2.sqrt()),
+    );
+    let ax = eig.eigenvectors.column(k_long);
+    let m = (ax[0] * e1 + ax[1] * e2).normalize();
+    Some((m, sa, sb))
+}
+
+/// The chain's lobe centres along axis `m` through `c`, every `0.6 sb`, each with its weight
+/// in the 1-D Gaussian of width `sqrt(sa^2 - sb^2)`: centre first, then outward (0, 1, -1,
+/// 2, -2, ...), so the first lobe of a set's first peak is its main one, around which
+/// `fit_tails` builds the tail ladder.
+fn chain_shapes(c: DVec3, m: DVec3, sa: f64, sb: f64) -> Vec<(DVec3, f64)> {
+    let st = (sa * sa - sb * sb).sqrt();
+    let step = 0.6 * sb;
+    let k = (3.0 * st / step).ceil() as i64;
+    std::iter::once(0)
+        .chain((1..=k).flat_map(|j| [j, -j]))
+        .filter_map(|j| {
+            let t = j as f64 * step;
+            let g = (-(t * t) / (2.0 * st * st)).exp();
+            let d = (c * t.cos() + m * t.sin()).normalize();
+            // Only centres on the peak's side of the horizon (as the tail ladder's rungs).
+            (g > 1e-3 && d.z * c.z.signum() > 0.0).then_some((d, g))
+        })
+        .collect()
 }
 
 /// Axis ratio from which a peak is tried as a chain ([`elongate`]).

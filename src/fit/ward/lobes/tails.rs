@@ -35,6 +35,39 @@ pub(super) fn fit_tails(
     lobes: &mut Vec<Lobe>,
     opts: &LobeOptions,
 ) {
+    let npeaks = lobes.len();
+    let shapes = dictionary(lobes, opts);
+    if shapes.len() == npeaks {
+        return;
+    }
+    let Some(ne) = NormalEquations::of(pts, vals, cells, count, &shapes, opts.tail_eps) else {
+        return;
+    };
+    let m = shapes.len() + 1;
+    let Some(x) = nnls_gram(&ne.g, &ne.b) else {
+        return;
+    };
+    if !x[..m - 1].iter().any(|&v| v > 0.0) || !ne.tails_pay(&x, npeaks) {
+        return;
+    }
+    let mut out = Vec::with_capacity(m);
+    for (j, &(d, r2)) in shapes.iter().enumerate().take(m - 1) {
+        if x[j] > 0.0 && x[j].is_finite() {
+            if let Some(dir) = Dir::new(d) {
+                out.push(Lobe {
+                    dir,
+                    r2,
+                    peak: x[j],
+                });
+            }
+        }
+    }
+    *lobes = out;
+}
+
+/// The peaks' shapes (centre, sigma squared) followed by the tail dictionary's rungs around
+/// the main peak (`lobes[0]`).
+fn dictionary(lobes: &[Lobe], opts: &LobeOptions) -> Vec<(DVec3, f64)> {
     let main = lobes[0];
     let c = main.dir.vec();
     // Radial direction: away from the detector normal (any if the peak is at the normal).
@@ -47,7 +80,6 @@ pub(super) fn fit_tails(
         }
     };
     let mut shapes: Vec<(DVec3, f64)> = lobes.iter().map(|l| (l.dir.vec(), l.r2)).collect();
-    let npeaks = shapes.len();
     let s0 = main.r2.sqrt();
     let smax = TAIL_MAX_SIGMA_DEG.to_radians();
     // Two narrower rungs too: a microfacet peak is cuspier than a Gaussian, and without them
@@ -80,131 +112,138 @@ pub(super) fn fit_tails(
             }
         }
     }
-    if shapes.len() == npeaks {
-        return;
-    }
-    // One more column, a Lambertian DSF (`|cos|`): a diffuse part is fitted with it and not
-    // with the broad rungs, and then left to the background grid as before (lobes that sit
-    // on the peak would carry diffuse energy along with the peak across incidences).
-    let m = shapes.len() + 1;
-    let eps = opts.tail_eps;
-    // The objective is the sum of two normalised mean squares: relative error (what the log
-    // metric sees, the tail) and error relative to the set's RMS value (what the relative RMS
-    // sees, the peak). Relative error alone trades the apex for the shoulders where the
-    // isotropic lobes cannot follow a lobe squeezed toward the horizon.
-    let (sw, swy2) = vals
-        .iter()
-        .zip(cells)
-        .fold((0.0, 0.0), |(a, b), (&y, &cell)| {
-            let om = 1.0 / count[cell].max(1) as f64;
-            (a + om, b + om * y * y)
-        });
-    if !(sw > 0.0 && swy2 > 0.0) {
-        return;
-    }
-    let abs_w = sw / swy2;
-    // The normal equations G = A^T W A, b = A^T W y, c = y^T W y, accumulated with one matrix
-    // product per block of samples (a rank-1 update per sample was most of the lobe fit's time
-    // on ~80,000-point sets with ~80 columns). Fixed spans of samples are summed in parallel
-    // and their results added in order, so the fit is bit-identical whatever the thread count
-    // or scheduling (a rayon fold/reduce splits where work-stealing happens to).
-    const BLOCK: usize = 256;
-    const SPAN: usize = 16 * BLOCK;
-    // With each column's far cosine: a sample far from a narrow rung (most of them) costs a
-    // dot product there, not an `exp`; the entry is 0 either way.
-    let columns: Vec<(DVec3, f64, f64)> = shapes
-        .iter()
-        .map(|&(d, r2)| (d, 1.0 / r2, far_cosine(r2, -40.0)))
-        .collect();
-    let span_sums: Vec<_> = pts
-        .par_chunks(SPAN)
-        .enumerate()
-        .map(|(si, span)| {
-            let mut g = nalgebra::DMatrix::<f64>::zeros(m, m);
-            let mut b = nalgebra::DVector::<f64>::zeros(m);
-            let mut c = 0.0;
-            let mut a = nalgebra::DMatrix::<f64>::zeros(BLOCK, m);
-            let mut ys = nalgebra::DVector::<f64>::zeros(BLOCK);
-            for (bi, chunk) in span.chunks(BLOCK).enumerate() {
-                // Rows scaled by sqrt(weight), so A^T A carries the weights; rows past the
-                // end of a short last block stay zero.
-                a.fill(0.0);
-                ys.fill(0.0);
-                for (r, &w) in chunk.iter().enumerate() {
-                    let k = si * SPAN + bi * BLOCK + r;
-                    let (y, cell) = (vals[k], cells[k]);
-                    let scale = y.max(0.0) + eps * dsf_weight(w.z);
-                    let wt = (1.0 / (scale * scale) + abs_w) / count[cell].max(1) as f64;
-                    let sq = wt.sqrt();
-                    for (j, (d, inv_r2, far)) in columns.iter().enumerate() {
-                        let cos = d.dot(w);
-                        if cos < *far {
-                            continue;
+    shapes
+}
+
+/// The weighted least-squares problem of the lobes' heights as normal equations
+/// `G = A^T W A`, `b = A^T W y`, `c = y^T W y`. Its columns are the shapes and one more, a
+/// Lambertian DSF (`|cos|`): a diffuse part is fitted with it and not with the broad rungs,
+/// and then left to the background grid (lobes that sit on the peak would carry diffuse
+/// energy along with the peak across incidences).
+struct NormalEquations {
+    g: nalgebra::DMatrix<f64>,
+    b: nalgebra::DVector<f64>,
+    c: f64,
+}
+
+impl NormalEquations {
+    /// `None` for a set without weight or signal.
+    fn of(
+        pts: &[DVec3],
+        vals: &[f64],
+        cells: &[usize],
+        count: &[usize],
+        shapes: &[(DVec3, f64)],
+        eps: f64,
+    ) -> Option<NormalEquations> {
+        let m = shapes.len() + 1;
+        // The objective is the sum of two normalised mean squares: relative error (what the
+        // log metric sees, the tail) and error relative to the set's RMS value (what the
+        // relative RMS sees, the peak). Relative error alone trades the apex for the
+        // shoulders where the isotropic lobes cannot follow a lobe squeezed toward the
+        // horizon.
+        let (sw, swy2) = vals
+            .iter()
+            .zip(cells)
+            .fold((0.0, 0.0), |(a, b), (&y, &cell)| {
+                let om = 1.0 / count[cell].max(1) as f64;
+                (a + om, b + om * y * y)
+            });
+        if !(sw > 0.0 && swy2 > 0.0) {
+            return None;
+        }
+        let abs_w = sw / swy2;
+        // Accumulated with one matrix product per block of samples (a rank-1 update per
+        // sample costs far more on ~80,000-point sets with ~80 columns). Fixed spans of
+        // samples are summed in parallel and their results added in order, so the fit is
+        // bit-identical whatever the thread count or scheduling (a rayon fold/reduce splits
+        // where work-stealing happens to).
+        const BLOCK: usize = 256;
+        const SPAN: usize = 16 * BLOCK;
+        // With each column's far cosine: a sample far from a narrow rung (most of them)
+        // costs a dot product there, not an `exp`; the entry is 0 either way.
+        let columns: Vec<(DVec3, f64, f64)> = shapes
+            .iter()
+            .map(|&(d, r2)| (d, 1.0 / r2, far_cosine(r2, -40.0)))
+            .collect();
+        let span_sums: Vec<_> = pts
+            .par_chunks(SPAN)
+            .enumerate()
+            .map(|(si, span)| {
+                let mut g = nalgebra::DMatrix::<f64>::zeros(m, m);
+                let mut b = nalgebra::DVector::<f64>::zeros(m);
+                let mut c = 0.0;
+                let mut a = nalgebra::DMatrix::<f64>::zeros(BLOCK, m);
+                let mut ys = nalgebra::DVector::<f64>::zeros(BLOCK);
+                for (bi, chunk) in span.chunks(BLOCK).enumerate() {
+                    // Rows scaled by sqrt(weight), so A^T A carries the weights; rows past
+                    // the end of a short last block stay zero.
+                    a.fill(0.0);
+                    ys.fill(0.0);
+                    for (r, &w) in chunk.iter().enumerate() {
+                        let k = si * SPAN + bi * BLOCK + r;
+                        let (y, cell) = (vals[k], cells[k]);
+                        let scale = y.max(0.0) + eps * dsf_weight(w.z);
+                        let wt = (1.0 / (scale * scale) + abs_w) / count[cell].max(1) as f64;
+                        let sq = wt.sqrt();
+                        for (j, (d, inv_r2, far)) in columns.iter().enumerate() {
+                            let cos = d.dot(w);
+                            if cos < *far {
+                                continue;
+                            }
+                            let e = (cos - 1.0) * inv_r2;
+                            a[(r, j)] = if e > -40.0 { sq * fast_exp(e) } else { 0.0 };
                         }
-                        let e = (cos - 1.0) * inv_r2;
-                        a[(r, j)] = if e > -40.0 { sq * fast_exp(e) } else { 0.0 };
+                        a[(r, m - 1)] = sq * dsf_weight(w.z);
+                        ys[r] = sq * y;
+                        c += wt * y * y;
                     }
-                    a[(r, m - 1)] = sq * dsf_weight(w.z);
-                    ys[r] = sq * y;
-                    c += wt * y * y;
+                    // A^T as its own matrix: nalgebra hands `gemm` to matrixmultiply's
+                    // blocked kernel, where `gemm_tr` takes one column dot product per entry.
+                    let at = a.transpose();
+                    g.gemm(1.0, &at, &a, 1.0);
+                    b.gemv_tr(1.0, &a, &ys, 1.0);
                 }
-                // A^T as its own matrix: nalgebra hands `gemm` to matrixmultiply's blocked
-                // kernel, where `gemm_tr` takes one column dot product per entry.
-                let at = a.transpose();
-                g.gemm(1.0, &at, &a, 1.0);
-                b.gemv_tr(1.0, &a, &ys, 1.0);
-            }
-            (g, b, c)
-        })
-        .collect();
-    let mut g = nalgebra::DMatrix::<f64>::zeros(m, m);
-    let mut b = nalgebra::DVector::<f64>::zeros(m);
-    let mut c = 0.0;
-    for (gs, bs, cs) in &span_sums {
-        g += gs;
-        b += bs;
-        c += cs;
+                (g, b, c)
+            })
+            .collect();
+        let mut ne = NormalEquations {
+            g: nalgebra::DMatrix::<f64>::zeros(m, m),
+            b: nalgebra::DVector::<f64>::zeros(m),
+            c: 0.0,
+        };
+        for (gs, bs, cs) in &span_sums {
+            ne.g += gs;
+            ne.b += bs;
+            ne.c += cs;
+        }
+        Some(ne)
     }
-    let Some(x) = nnls_gram(&g, &b) else {
-        return;
-    };
-    if !x[..m - 1].iter().any(|&v| v > 0.0) {
-        return;
-    }
-    // The same objective with the peaks' heights (and the diffuse column) alone: a peak that
-    // is Gaussian to begin with (a redirecting film's beam) gains little from tail lobes,
-    // which would only add lobes to transport and to every tree cell. Keep the tails only
-    // where they cut the objective by a clear factor.
-    let objective = |x: &[f64]| -> f64 {
+
+    /// The objective at heights `x`.
+    fn objective(&self, x: &[f64]) -> f64 {
         let xv = nalgebra::DVector::<f64>::from_column_slice(x);
-        c - 2.0 * b.dot(&xv) + xv.dot(&(&g * &xv))
-    };
-    let base: Vec<usize> = (0..npeaks).chain(std::iter::once(m - 1)).collect();
-    let sub_g = g.select_rows(base.iter()).select_columns(base.iter());
-    let sub_b = b.select_rows(base.iter());
-    let mut x_base = vec![0.0; m];
-    if let Some(xb) = nnls_gram(&sub_g, &sub_b) {
-        for (k, &j) in base.iter().enumerate() {
-            x_base[j] = xb[k];
-        }
+        self.c - 2.0 * self.b.dot(&xv) + xv.dot(&(&self.g * &xv))
     }
-    let (j_full, j_base) = (objective(&x), objective(&x_base));
-    if j_full.is_nan() || j_full > TAIL_MIN_GAIN * j_base {
-        return;
-    }
-    let mut out = Vec::with_capacity(m);
-    for (j, &(d, r2)) in shapes.iter().enumerate().take(m - 1) {
-        if x[j] > 0.0 && x[j].is_finite() {
-            if let Some(dir) = Dir::new(d) {
-                out.push(Lobe {
-                    dir,
-                    r2,
-                    peak: x[j],
-                });
+
+    /// Whether the heights `x` (peaks, tails and diffuse) cut the objective by a clear factor
+    /// below the peaks' heights and the diffuse column alone: a peak that is Gaussian to
+    /// begin with (a redirecting film's beam) gains little from tail lobes, which would only
+    /// add lobes to transport and to every tree cell.
+    fn tails_pay(&self, x: &[f64], npeaks: usize) -> bool {
+        let m = self.b.len();
+        let base: Vec<usize> = (0..npeaks).chain(std::iter::once(m - 1)).collect();
+        let sub_g = self.g.select_rows(base.iter()).select_columns(base.iter());
+        let sub_b = self.b.select_rows(base.iter());
+        let mut x_base = vec![0.0; m];
+        if let Some(xb) = nnls_gram(&sub_g, &sub_b) {
+            for (k, &j) in base.iter().enumerate() {
+                x_base[j] = xb[k];
             }
         }
+        let (j_full, j_base) = (self.objective(x), self.objective(&x_base));
+        !(j_full.is_nan() || j_full > TAIL_MIN_GAIN * j_base)
     }
-    *lobes = out;
 }
 
 /// Non-negative least squares `min |A x - y|^2, x >= 0` from the normal equations
