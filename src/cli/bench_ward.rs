@@ -260,21 +260,9 @@ fn chain(thetas: &[f64]) -> (Vec<Angles>, Vec<Angles>) {
     (measured, unmeasured)
 }
 
-/// The materials of the battery that the presets above do not cover, each one component of
-/// a Walter material (the simulator's model) or a Lambertian, scanned along pgII-like
-/// paths 3 degrees apart.
-fn battery_case(name: &str, step: Option<f64>) -> Result<Option<Case>> {
-    let refl = Component::new(Side::Front, Hemisphere::Reflection);
-    let trans = Component::new(Side::Front, Hemisphere::Transmission);
-    let six = [0.0, 15.0, 30.0, 45.0, 60.0, 75.0];
-    let noisy = |step_deg: f64| ScanPlan {
-        step_deg: step.unwrap_or(step_deg),
-        noise: 0.01,
-        additive_noise: 1e-4,
-        blind_deg: 3.0,
-        ..ScanPlan::default()
-    };
-    let walter = |kd, ksr, f0r, alpha_r, kst, alpha_t| WalterParams {
+/// A Walter material on glass-like optics (eta 1.5 from air, f0t 0.04).
+fn glass_like(kd: f64, ksr: f64, f0r: f64, alpha_r: f64, kst: f64, alpha_t: f64) -> WalterParams {
+    WalterParams {
         kd,
         ksr,
         f0r,
@@ -284,7 +272,21 @@ fn battery_case(name: &str, step: Option<f64>) -> Result<Option<Case>> {
         eta_o: 1.5,
         f0t: 0.04,
         alpha_t,
+    }
+}
+
+/// The materials of the battery that the presets above do not cover, each one component of
+/// a Walter material (the simulator's model) or a Lambertian, scanned along pgII-like
+/// paths 3 degrees apart.
+fn battery_case(name: &str, step: Option<f64>) -> Result<Option<Case>> {
+    let refl = Component::new(Side::Front, Hemisphere::Reflection);
+    let trans = Component::new(Side::Front, Hemisphere::Transmission);
+    let six = [0.0, 15.0, 30.0, 45.0, 60.0, 75.0];
+    let noisy = |step_deg: f64| ScanPlan {
+        noise: 0.01,
+        ..lab_plan(step.unwrap_or(step_deg))
     };
+    let walter = glass_like;
     let translucent = walter(0.35, 0.06, 0.04, 0.4, 0.45, 0.45);
     let glossy_dielectric = walter(0.02, 1.0, 0.04, 0.08, 0.9, 0.12);
     let (truth, component, (measured, unmeasured), plan, patch) = match name {

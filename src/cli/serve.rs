@@ -392,6 +392,31 @@ async fn serve(config: Config) -> Result<()> {
         .send(goniod::acquisition::engine::RunCommand::Shutdown)
         .await;
     let _ = stop_tx.send(true);
+    wait_stopped(deadline, server_end, &engine, workers).await;
+    drop(supervised);
+    drop(device);
+    drop(engine);
+    drop(acq);
+    let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+    if tokio::time::timeout(left.max(Duration::from_millis(200)), store.close())
+        .await
+        .is_err()
+    {
+        tracing::warn!("database connections still busy; closing anyway");
+    }
+    drop(owner);
+    tracing::info!("stopped");
+    Ok(())
+}
+
+/// Waits, up to `deadline`, for the HTTP server, the run engine and the job workers to stop,
+/// and says which did not.
+async fn wait_stopped(
+    deadline: tokio::time::Instant,
+    server_end: impl std::future::Future<Output = ()>,
+    engine: &EngineHandle,
+    workers: Workers,
+) {
     let (server_done, engine_done, workers_done) = tokio::join!(
         tokio::time::timeout_at(deadline, server_end),
         tokio::time::timeout_at(deadline, async {
@@ -413,20 +438,6 @@ async fn serve(config: Config) -> Result<()> {
             "job workers did not stop within the shutdown bound; their leases will expire"
         );
     }
-    drop(supervised);
-    drop(device);
-    drop(engine);
-    drop(acq);
-    let left = deadline.saturating_duration_since(tokio::time::Instant::now());
-    if tokio::time::timeout(left.max(Duration::from_millis(200)), store.close())
-        .await
-        .is_err()
-    {
-        tracing::warn!("database connections still busy; closing anyway");
-    }
-    drop(owner);
-    tracing::info!("stopped");
-    Ok(())
 }
 
 /// Only one process measures into an SQLite file: refuses to start beside another owner.

@@ -342,78 +342,16 @@ async fn compute(
     job: JobRecord,
 ) -> JobOutcome {
     let id = job.id;
-    let options: serde_json::Value = match serde_json::from_str(&job.options_json) {
-        Ok(v) => v,
-        Err(e) => {
-            return JobOutcome::Failed {
-                error: format!("options are not valid JSON: {e}"),
-                retry: false,
-            }
-        }
+    let input = match job_input(queue, loader, job).await {
+        Ok(i) => i,
+        Err(outcome) => return outcome,
     };
-    let sets = match loader(queue.store().clone(), job.scan_ids.clone()).await {
-        Ok(s) => s,
-        Err(e) => {
-            return JobOutcome::Failed {
-                error: e.message,
-                retry: e.retry,
-            }
-        }
-    };
-    // A job named scans that the loader found; their units only label the outputs, so a
-    // store error here is not worth failing the job for.
-    let units = queue
-        .store()
-        .units_of(&job.scan_ids)
-        .await
-        .unwrap_or_else(|_| crate::formats::pabopto::calibration::ABSOLUTE_UNITS.to_string());
-    let raw = queue
-        .store()
-        .any_raw_import(&job.scan_ids)
-        .await
-        .unwrap_or(false);
-    let input = JobInput {
-        job,
-        options,
-        sets,
-        units,
-        raw,
-    };
-    let runner = runner.clone();
     // Progress goes from the job thread to the database through a channel that keeps only
     // the latest report.
     let (ptx, prx) = watch::channel(None::<Report>);
-    // A thread of its own (not the runtime's blocking pool, whose threads also serve device
-    // I/O) at background priority, so acquisition and the API keep their share of the cores.
-    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
-    let spawned = std::thread::Builder::new()
-        .name(format!("goniod-job-{id}"))
-        .spawn(move || {
-            lower_thread_priority();
-            let report = move |fraction: f64, stage: &str, detail: &str| {
-                ptx.send_replace(Some(Report {
-                    fraction,
-                    stage: stage.to_string(),
-                    detail: detail.to_string(),
-                }));
-            };
-            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                runner.compute(&input, &report)
-            }));
-            let _ = done_tx.send(r);
-        });
-    if let Err(e) = spawned {
-        return JobOutcome::Failed {
-            error: format!("cannot start a job thread: {e}"),
-            retry: true,
-        };
-    }
-    let task = async move {
-        match done_rx.await {
-            Ok(Ok(r)) => Ok(r),
-            Ok(Err(_)) => Err("the job panicked".to_string()),
-            Err(_) => Err("the job thread ended without a result".to_string()),
-        }
+    let task = match run_on_thread(runner.clone(), input, ptx) {
+        Ok(t) => t,
+        Err(outcome) => return outcome,
     };
     let progress = tokio::spawn(record_stages(
         queue.clone(),
@@ -436,6 +374,83 @@ async fn compute(
             retry: false,
         },
     }
+}
+
+/// What the job computes from: its options, its scans' samples (through the loader), their
+/// units and whether any was imported raw. A failure is the job's outcome.
+async fn job_input(queue: &Queue, loader: &Loader, job: JobRecord) -> Result<JobInput, JobOutcome> {
+    let options: serde_json::Value =
+        serde_json::from_str(&job.options_json).map_err(|e| JobOutcome::Failed {
+            error: format!("options are not valid JSON: {e}"),
+            retry: false,
+        })?;
+    let sets = loader(queue.store().clone(), job.scan_ids.clone())
+        .await
+        .map_err(|e| JobOutcome::Failed {
+            error: e.message,
+            retry: e.retry,
+        })?;
+    // A job named scans that the loader found; their units only label the outputs, so a
+    // store error here is not worth failing the job for.
+    let units = queue
+        .store()
+        .units_of(&job.scan_ids)
+        .await
+        .unwrap_or_else(|_| crate::formats::pabopto::calibration::ABSOLUTE_UNITS.to_string());
+    let raw = queue
+        .store()
+        .any_raw_import(&job.scan_ids)
+        .await
+        .unwrap_or(false);
+    Ok(JobInput {
+        job,
+        options,
+        sets,
+        units,
+        raw,
+    })
+}
+
+/// The runner's result, or why the job thread gave none.
+type ThreadResult = Result<Result<NewModel, JobError>, String>;
+
+/// Runs the job on a thread of its own (not the runtime's blocking pool, whose threads also
+/// serve device I/O) at background priority, so acquisition and the API keep their share of
+/// the cores. The future resolves to the runner's result, or why the thread gave none.
+fn run_on_thread(
+    runner: Arc<dyn JobRunner>,
+    input: JobInput,
+    progress: watch::Sender<Option<Report>>,
+) -> Result<impl std::future::Future<Output = ThreadResult>, JobOutcome> {
+    let id = input.job.id;
+    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
+    std::thread::Builder::new()
+        .name(format!("goniod-job-{id}"))
+        .spawn(move || {
+            lower_thread_priority();
+            let report = move |fraction: f64, stage: &str, detail: &str| {
+                progress.send_replace(Some(Report {
+                    fraction,
+                    stage: stage.to_string(),
+                    detail: detail.to_string(),
+                }));
+            };
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                runner.compute(&input, &report)
+            }));
+            let _ = done_tx.send(r);
+        })
+        .map_err(|e| JobOutcome::Failed {
+            error: format!("cannot start a job thread: {e}"),
+            retry: true,
+        })?;
+    Ok(async move {
+        match done_rx.await {
+            Ok(Ok(r)) => Ok(r),
+            Ok(Err(_)) => Err("the job panicked".to_string()),
+            Err(_) => Err("the job thread ended without a result".to_string()),
+        }
+    })
 }
 
 /// Records a job's latest progress report and publishes the job: at every new report (at

@@ -140,57 +140,10 @@ pub fn run(args: Args) -> Result<()> {
         };
         bar.note(&format!("{name}: {} files, {samples} samples", files.len()));
 
-        let goniod_xml = d.join("goniod.xml");
-        let summary = d.join("goniod_summary.json");
-        let fit = |extra: &[&std::ffi::OsStr]| -> Result<f64> {
-            let t = Instant::now();
-            let status = Command::new(&exe)
-                .args(["fit", "ward"])
-                .args(&files)
-                .arg("--out")
-                .arg(&goniod_xml)
-                .args(["--rank", &rank.to_string(), "--resolution"])
-                .arg(args.resolution.to_string())
-                .args(extra)
-                .stdout(Stdio::null())
-                .status()
-                .context("cannot run goniod fit ward")?;
-            if !status.success() {
-                bail!("{name}: goniod fit ward failed ({status})");
-            }
-            Ok(t.elapsed().as_secs_f64())
-        };
-        // Timed as a user runs it; then once more with the summary, whose stage errors
-        // (leave-one-out interpolation, the tree against the model) cost extra work.
-        let goniod_s = fit(&[])?;
-        fit(&["--summary".as_ref(), summary.as_os_str()])?;
-        let mut goniod = score_file(&c, &goniod_xml)?;
-        goniod.seconds = goniod_s;
-        let stages = std::fs::read_to_string(&summary)
-            .ok()
-            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-            .and_then(|v| v.get("stages").cloned())
-            .unwrap_or(serde_json::Value::Null);
-
+        let (goniod, stages) = goniod_case(&exe, &c, name, &files, &d, rank, args.resolution)?;
         let radiance_row = match &radiance {
             None => None,
-            Some(r) => {
-                let sir = d.join("radiance.sir");
-                let rad_xml = d.join("radiance.xml");
-                let t = Instant::now();
-                run_to_file(r, "pabopto2bsdf", &["-n".into(), "2".into()], &files, &sir)?;
-                run_to_file(
-                    r,
-                    "bsdf2ttree",
-                    &["-g".into(), args.resolution.to_string()],
-                    std::slice::from_ref(&sir),
-                    &rad_xml,
-                )?;
-                let secs = t.elapsed().as_secs_f64();
-                let mut row = score_file(&c, &rad_xml)?;
-                row.seconds = secs;
-                Some(row)
-            }
+            Some(r) => Some(radiance_case(r, &c, &files, &d, args.resolution)?),
         };
         let floor = floor_row(&c, rank, args.resolution)?;
         let row = CaseRow {
@@ -216,6 +169,76 @@ pub fn run(args: Args) -> Result<()> {
     println!("{}", table(&rows));
     println!("(JSON with per-stage errors: {})", json.display());
     Ok(())
+}
+
+/// goniod's side of a case: `goniod fit ward` timed as a user runs it, then once more with
+/// the summary (whose stage errors, leave-one-out interpolation and the tree against the
+/// model, cost extra work); the tree's scores and the summary's stage errors.
+fn goniod_case(
+    exe: &Path,
+    c: &Case,
+    name: &str,
+    files: &[PathBuf],
+    d: &Path,
+    rank: u32,
+    resolution: u32,
+) -> Result<(ToolRow, serde_json::Value)> {
+    let goniod_xml = d.join("goniod.xml");
+    let summary = d.join("goniod_summary.json");
+    let fit = |extra: &[&std::ffi::OsStr]| -> Result<f64> {
+        let t = Instant::now();
+        let status = Command::new(exe)
+            .args(["fit", "ward"])
+            .args(files)
+            .arg("--out")
+            .arg(&goniod_xml)
+            .args(["--rank", &rank.to_string(), "--resolution"])
+            .arg(resolution.to_string())
+            .args(extra)
+            .stdout(Stdio::null())
+            .status()
+            .context("cannot run goniod fit ward")?;
+        if !status.success() {
+            bail!("{name}: goniod fit ward failed ({status})");
+        }
+        Ok(t.elapsed().as_secs_f64())
+    };
+    let goniod_s = fit(&[])?;
+    fit(&["--summary".as_ref(), summary.as_os_str()])?;
+    let mut goniod = score_file(c, &goniod_xml)?;
+    goniod.seconds = goniod_s;
+    let stages = std::fs::read_to_string(&summary)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v.get("stages").cloned())
+        .unwrap_or(serde_json::Value::Null);
+    Ok((goniod, stages))
+}
+
+/// RADIANCE's side of a case: `pabopto2bsdf -n 2` then `bsdf2ttree -g N`, timed together,
+/// and the tree's scores.
+fn radiance_case(
+    r: &Radiance,
+    c: &Case,
+    files: &[PathBuf],
+    d: &Path,
+    resolution: u32,
+) -> Result<ToolRow> {
+    let sir = d.join("radiance.sir");
+    let rad_xml = d.join("radiance.xml");
+    let t = Instant::now();
+    run_to_file(r, "pabopto2bsdf", &["-n".into(), "2".into()], files, &sir)?;
+    run_to_file(
+        r,
+        "bsdf2ttree",
+        &["-g".into(), resolution.to_string()],
+        std::slice::from_ref(&sir),
+        &rad_xml,
+    )?;
+    let secs = t.elapsed().as_secs_f64();
+    let mut row = score_file(c, &rad_xml)?;
+    row.seconds = secs;
+    Ok(row)
 }
 
 /// Runs a RADIANCE program with `args` then `inputs`, its standard output into `out`.

@@ -14,7 +14,7 @@
 //! runs from 1e-3 (a nearly undeviated sheet) to 2.
 
 use super::problem::{refl_profile, trans_profile, ReflPoint, TransPoint};
-use super::search::{minimise_1d, nelder_mead_2d, newton_polish};
+use super::search::{minimise_1d, nelder_mead_2d, newton_polish, NewtonCheck};
 use super::synth::uniform;
 use super::FitOptions;
 
@@ -251,33 +251,97 @@ fn trans_at(pts: &[TransPoint], x: [f64; 2]) -> (f64, f64) {
     trans_profile(pts, x[0].exp(), 1.0 + x[1].exp())
 }
 
-/// The transmission search of one side.
+/// The transmission search of one side: a grid over (log alpha_t, log(eta - 1)) on a
+/// subsample picks the starts, Nelder–Mead refines each on a larger subsample, and Newton
+/// polishes the best on all samples.
 pub fn fit_transmission(pts: &[TransPoint], opts: &FitOptions) -> ComponentFit {
     let yy: f64 = pts.iter().map(|p| p.w * p.y * p.y).sum();
     if pts.is_empty() || yy.is_nan() || yy <= 0.0 {
         return empty_trans(yy.max(0.0));
     }
-    let lo = [ALPHA_MIN.ln(), ETA_M1_MIN.ln()];
-    let hi = [ALPHA_MAX.ln(), ETA_M1_MAX.ln()];
+    let g = TransGrid::new();
     let grid_pts = subsample(pts, opts.grid_samples, opts.seed, 21);
     let refine_pts = subsample(pts, opts.refine_samples, opts.seed, 22);
-    let d = [
-        (hi[0] - lo[0]) / GRID_A as f64,
-        (hi[1] - lo[1]) / GRID_E as f64,
-    ];
-    let cell = |k: usize| {
-        let (a, e) = (k / GRID_E, k % GRID_E);
-        [
-            lo[0] + (a as f64 + 0.5) * d[0],
-            lo[1] + (e as f64 + 0.5) * d[1],
-        ]
-    };
     let mut evals = 0;
     let f: Vec<f64> = (0..GRID_A * GRID_E)
-        .map(|k| trans_at(&grid_pts, cell(k)).0)
+        .map(|k| trans_at(&grid_pts, g.cell(k)).0)
         .collect();
     evals += f.len();
-    let starts = pick_starts(&f, opts.restarts.max(1), |k| {
+    let starts = pick_starts(&f, opts.restarts.max(1), |k| g.neighbours(k));
+    let start_points: Vec<Vec<f64>> = starts
+        .iter()
+        .map(|&s| {
+            let c = g.cell(s);
+            vec![c[0].exp(), 1.0 + c[1].exp()]
+        })
+        .collect();
+    let mut results: Vec<(f64, [f64; 2])> = Vec::new();
+    for s in starts {
+        let mut obj = |x: [f64; 2]| trans_at(&refine_pts, x).0;
+        let r = nelder_mead_2d(
+            &mut obj,
+            g.cell(s),
+            [0.5 * g.d[0], 0.5 * g.d[1]],
+            g.lo,
+            g.hi,
+            2e-3,
+            1e-7,
+            120,
+        );
+        evals += r.evals;
+        results.push((r.f, r.x));
+    }
+    results.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let restarts_agree =
+        results.len() < 2 || agree((results[0].0, &results[0].1), (results[1].0, &results[1].1));
+    let (x, check) = polish_transmission(pts, results[0].1, &g, yy, &mut evals);
+    let (res, k) = trans_at(pts, x);
+    ComponentFit {
+        nonlinear: vec![x[0].exp(), 1.0 + x[1].exp()],
+        linear: vec![k],
+        residual: res,
+        yy,
+        starts: start_points,
+        restarts: results.iter().map(|r| r.0).collect(),
+        newton_step: check.step.to_vec(),
+        gradient_ok: check.ok || converged_step(&check.step),
+        restarts_agree,
+        empty: k == 0.0,
+        evals,
+    }
+}
+
+/// The start grid of the transmission search: `GRID_A x GRID_E` cells over the bounds of
+/// (log alpha_t, log(eta - 1)).
+struct TransGrid {
+    lo: [f64; 2],
+    hi: [f64; 2],
+    /// Cell sizes.
+    d: [f64; 2],
+}
+
+impl TransGrid {
+    fn new() -> TransGrid {
+        let lo = [ALPHA_MIN.ln(), ETA_M1_MIN.ln()];
+        let hi = [ALPHA_MAX.ln(), ETA_M1_MAX.ln()];
+        let d = [
+            (hi[0] - lo[0]) / GRID_A as f64,
+            (hi[1] - lo[1]) / GRID_E as f64,
+        ];
+        TransGrid { lo, hi, d }
+    }
+
+    /// Centre of cell `k` (alpha slowest).
+    fn cell(&self, k: usize) -> [f64; 2] {
+        let (a, e) = (k / GRID_E, k % GRID_E);
+        [
+            self.lo[0] + (a as f64 + 0.5) * self.d[0],
+            self.lo[1] + (e as f64 + 0.5) * self.d[1],
+        ]
+    }
+
+    /// The up to 8 cells around cell `k`.
+    fn neighbours(&self, k: usize) -> Vec<usize> {
         let (a, e) = ((k / GRID_E) as i64, (k % GRID_E) as i64);
         let mut v = Vec::new();
         for da in -1..=1 {
@@ -292,71 +356,35 @@ pub fn fit_transmission(pts: &[TransPoint], opts: &FitOptions) -> ComponentFit {
             }
         }
         v
-    });
-    let mut results: Vec<(f64, [f64; 2])> = Vec::new();
-    let start_points: Vec<Vec<f64>> = starts
-        .iter()
-        .map(|&s| {
-            let c = cell(s);
-            vec![c[0].exp(), 1.0 + c[1].exp()]
-        })
-        .collect();
-    for s in starts {
-        let mut obj = |x: [f64; 2]| trans_at(&refine_pts, x).0;
-        let r = nelder_mead_2d(
-            &mut obj,
-            cell(s),
-            [0.5 * d[0], 0.5 * d[1]],
-            lo,
-            hi,
-            2e-3,
-            1e-7,
-            120,
-        );
-        evals += r.evals;
-        results.push((r.f, r.x));
     }
-    results.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let restarts_agree =
-        results.len() < 2 || agree((results[0].0, &results[0].1), (results[1].0, &results[1].1));
-    // Stage 3 on all samples: Newton polish; Nelder–Mead then Newton again as the fallback
-    // (a fresh simplex at the best point also gets past a stall on a curved valley).
+}
+
+/// Stage 3 on all samples: Newton polish from `x0`; Nelder–Mead then Newton again as the
+/// fallback (a fresh simplex at the best point also gets past a stall on a curved valley).
+fn polish_transmission(
+    pts: &[TransPoint],
+    x0: [f64; 2],
+    g: &TransGrid,
+    yy: f64,
+    evals: &mut usize,
+) -> ([f64; 2], NewtonCheck<2>) {
+    let (lo, hi) = (g.lo, g.hi);
     let mut obj = |x: [f64; 2]| trans_at(pts, x).0;
-    let x0 = results[0].1;
     let f0 = obj(x0);
-    evals += 1;
+    *evals += 1;
     let (mut r, mut check) =
         newton_polish(&mut obj, x0, f0, lo, hi, 1e-4, 1e-8, 1e-15, 1e-16 * yy, 8);
-    evals += r.evals;
+    *evals += r.evals;
     for step in [2e-2, 3e-3] {
         if converged_step(&check.step) {
             break;
         }
         let n = nelder_mead_2d(&mut obj, r.x, [step, step], lo, hi, 1e-7, 1e-13, 200);
-        evals += n.evals;
+        *evals += n.evals;
         let (x, fx) = if n.f <= r.f { (n.x, n.f) } else { (r.x, r.f) };
         let (r2, c2) = newton_polish(&mut obj, x, fx, lo, hi, 1e-4, 1e-8, 1e-15, 1e-16 * yy, 4);
-        evals += r2.evals;
+        *evals += r2.evals;
         (r, check) = (r2, c2);
     }
-    let x = r.x;
-    let check = Some(check);
-    let (res, k) = trans_at(pts, x);
-    let (gradient_ok, newton_step) = match check {
-        Some(c) => (c.ok || converged_step(&c.step), c.step.to_vec()),
-        None => (false, vec![f64::INFINITY; 2]),
-    };
-    ComponentFit {
-        nonlinear: vec![x[0].exp(), 1.0 + x[1].exp()],
-        linear: vec![k],
-        residual: res,
-        yy,
-        starts: start_points,
-        restarts: results.iter().map(|r| r.0).collect(),
-        newton_step,
-        gradient_ok,
-        restarts_agree,
-        empty: k == 0.0,
-        evals,
-    }
+    (r.x, check)
 }

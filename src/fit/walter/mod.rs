@@ -323,6 +323,74 @@ fn fold_cos(z: f64) -> f64 {
     z.abs()
 }
 
+/// The options and weights a fit can use: `exclude_above` in (0, 90], a positive `eta_i`,
+/// one weight per sample of every set.
+fn check_inputs(
+    sets: &[IncidentSet],
+    weights: &[Vec<f64>],
+    opts: &FitOptions,
+) -> Result<(), FitError> {
+    if !(opts.exclude_above > 0.0 && opts.exclude_above <= 90.0) {
+        return Err(FitError::BadOption {
+            name: "exclude-above",
+            message: format!("must be in (0, 90] degrees, got {}", opts.exclude_above),
+        });
+    }
+    if !(opts.eta_i.is_finite() && opts.eta_i > 0.0) {
+        return Err(FitError::BadOption {
+            name: "eta-i",
+            message: format!("must be a positive number, got {}", opts.eta_i),
+        });
+    }
+    if weights.len() != sets.len() {
+        return Err(FitError::WeightCount {
+            set: weights.len().min(sets.len()),
+            expected: sets.len(),
+            got: weights.len(),
+        });
+    }
+    for (k, (set, w)) in sets.iter().zip(weights).enumerate() {
+        if w.len() != set.samples.len() {
+            return Err(FitError::WeightCount {
+                set: k,
+                expected: set.samples.len(),
+                got: w.len(),
+            });
+        }
+    }
+    Ok(())
+}
+
+impl SideData {
+    /// Adds the usable samples of `set` (weights `w`), split into reflection and
+    /// transmission, with their fit weights; returns how many were skipped as non-finite.
+    fn push_set(&mut self, set: &IncidentSet, w: &[f64], opts: &FitOptions, min_cos: f64) -> usize {
+        let i = set.incident.vec();
+        let cos2 = i.z * i.z;
+        let noise = opts.noise.factors(set, w, min_cos);
+        let mut nonfinite = 0;
+        for (j, (s, &wsa)) in set.samples.iter().zip(w).enumerate() {
+            let o = s.outgoing.vec();
+            if !(s.value.is_finite() && wsa.is_finite() && wsa >= 0.0 && o.is_finite()) {
+                nonfinite += 1;
+                continue;
+            }
+            if fold_cos(o.z) < min_cos {
+                continue;
+            }
+            let q = noise.as_ref().map_or(1.0, |q| q[j]);
+            let wt = wsa * cos2 * opts.objective.compression_weight(s.value) * q;
+            self.wsum += wsa;
+            if i.z * o.z > 0.0 {
+                self.refl.push(ReflPoint::new(i, o, s.value, wt, wsa));
+            } else {
+                self.trans.push(TransPoint::new(i, o, s.value, wt, wsa));
+            }
+        }
+        nonfinite
+    }
+}
+
 impl Prepared {
     /// Precomputes the geometry and weights; applies `exclude_above`.
     pub fn new(
@@ -330,37 +398,12 @@ impl Prepared {
         weights: &[Vec<f64>],
         opts: &FitOptions,
     ) -> Result<Prepared, FitError> {
-        if !(opts.exclude_above > 0.0 && opts.exclude_above <= 90.0) {
-            return Err(FitError::BadOption {
-                name: "exclude-above",
-                message: format!("must be in (0, 90] degrees, got {}", opts.exclude_above),
-            });
-        }
-        if !(opts.eta_i.is_finite() && opts.eta_i > 0.0) {
-            return Err(FitError::BadOption {
-                name: "eta-i",
-                message: format!("must be a positive number, got {}", opts.eta_i),
-            });
-        }
-        if weights.len() != sets.len() {
-            return Err(FitError::WeightCount {
-                set: weights.len().min(sets.len()),
-                expected: sets.len(),
-                got: weights.len(),
-            });
-        }
+        check_inputs(sets, weights, opts)?;
         let min_cos = opts.exclude_above.to_radians().cos().max(1e-6);
         let mut sides = [SideData::default(), SideData::default()];
         let mut groups: Vec<Group> = Vec::new();
         let mut nonfinite = 0;
-        for (k, (set, w)) in sets.iter().zip(weights).enumerate() {
-            if w.len() != set.samples.len() {
-                return Err(FitError::WeightCount {
-                    set: k,
-                    expected: set.samples.len(),
-                    got: w.len(),
-                });
-            }
+        for (set, w) in sets.iter().zip(weights) {
             let i = set.incident.vec();
             if fold_cos(i.z) < min_cos || !i.is_finite() {
                 continue;
@@ -378,27 +421,8 @@ impl Prepared {
                 }
             };
             let sd = &mut sides[side_index(set.incident.side())];
-            let cos2 = i.z * i.z;
             let (r0, t0) = (sd.refl.len(), sd.trans.len());
-            let noise = opts.noise.factors(set, w, min_cos);
-            for (j, (s, &wsa)) in set.samples.iter().zip(w).enumerate() {
-                let o = s.outgoing.vec();
-                if !(s.value.is_finite() && wsa.is_finite() && wsa >= 0.0 && o.is_finite()) {
-                    nonfinite += 1;
-                    continue;
-                }
-                if fold_cos(o.z) < min_cos {
-                    continue;
-                }
-                let q = noise.as_ref().map_or(1.0, |q| q[j]);
-                let wt = wsa * cos2 * opts.objective.compression_weight(s.value) * q;
-                sd.wsum += wsa;
-                if i.z * o.z > 0.0 {
-                    sd.refl.push(ReflPoint::new(i, o, s.value, wt, wsa));
-                } else {
-                    sd.trans.push(TransPoint::new(i, o, s.value, wt, wsa));
-                }
-            }
+            nonfinite += sd.push_set(set, w, opts, min_cos);
             if sd.refl.len() > r0 {
                 sd.refl_ranges.push((g, r0, sd.refl.len()));
             }

@@ -97,7 +97,9 @@ pub fn minimise_1d(
     }
 }
 
-/// Brent's method on `[a, c]` with a known interior point `b`, `fb = f(b)`.
+/// Brent's method on `[a, c]` with a known interior point `b`, `fb = f(b)`. One loop, kept
+/// whole so it reads against Brent (1973), ch. 5: golden-section steps with parabolic
+/// interpolation where it is safe.
 fn brent(
     f: &mut impl FnMut(f64) -> f64,
     mut a: f64,
@@ -186,7 +188,9 @@ fn brent(
 /// into the box before it is evaluated. Stops when the simplex is smaller than `xtol` in every
 /// coordinate and its values agree to `ftol` (relative), or after `max_evals`.
 // Bounds, tolerances and budgets are separate numbers on purpose (no options struct for
-// three internal call sites).
+// three internal call sites). One loop over the simplex, kept whole (longer than most
+// functions here) so it reads step by step against Lagarias et al. (1998): reflect, expand,
+// contract, shrink.
 #[allow(clippy::too_many_arguments)]
 pub fn nelder_mead_2d(
     f: &mut impl FnMut([f64; 2]) -> f64,
@@ -315,7 +319,8 @@ pub struct NewtonCheck<const N: usize> {
 /// Finite-difference gradient and Hessian of `f` at `x` (inside `[lo, hi]`), and the projected
 /// Newton step. `h` is the difference step in the search coordinates; `fx = f(x)`. The test
 /// passes when the step is below `tol` in every free coordinate, or when the remaining possible
-/// decrease `½ gᵀH⁻¹g` is below `ftol_abs` (the objective's rounding level).
+/// decrease `½ gᵀH⁻¹g` is below `ftol_abs` (the objective's rounding level). Kept whole:
+/// the differences, the bound projection and the test share one stencil of evaluations.
 // Bounds, tolerances and budgets are separate numbers on purpose (no options struct for
 // three internal call sites).
 #[allow(clippy::too_many_arguments)]

@@ -73,6 +73,82 @@ fn catmull_rom(t: f64) -> [f64; 4] {
     ]
 }
 
+/// The sum of the broad lobes at the `(TABLE + 1)^2` table nodes (row-major, y slowest).
+fn broad_table(lobes: &[Lobe], is_broad: &dyn Fn(&Lobe) -> bool, zsign: f64) -> Vec<f32> {
+    let m = TABLE + 1;
+    let mut table = vec![0f32; m * m];
+    let broad: Vec<&Lobe> = lobes.iter().filter(|l| is_broad(l)).collect();
+    for iy in 0..m {
+        for ix in 0..m {
+            let w = lobes::from_square(ix as f64 / TABLE as f64, iy as f64 / TABLE as f64, zsign);
+            table[iy * m + ix] = broad.iter().map(|l| l.value(w)).sum::<f64>() as f32;
+        }
+    }
+    table
+}
+
+/// Per bucket of the `BUCKETS x BUCKETS` square, the narrow lobes that reach it.
+///
+/// A lobe reaches as far as its value stays above RELATIVE_CUT of the field's largest peak
+/// (and at most to its own CUTOFF): weak background lobes then reach 2-3 sigma instead of
+/// 6, which shortens the bucket lists several times over.
+fn bucket_lists(lobes: &[Lobe], is_broad: &dyn Fn(&Lobe) -> bool, zsign: f64) -> Vec<Vec<u32>> {
+    let n = BUCKETS;
+    let pmax = lobes.iter().map(|l| l.peak).fold(0.0f64, f64::max);
+    let reach: Vec<Option<(f64, f64, f64)>> = lobes
+        .iter()
+        .map(|l| {
+            let cut = (RELATIVE_CUT * pmax / l.peak).ln().max(CUTOFF);
+            if cut.is_nan() || cut >= 0.0 {
+                return None; // never above the cut anywhere
+            }
+            let a = (1.0 + cut * l.r2).clamp(-1.0, 1.0).acos();
+            let (s, c) = a.sin_cos();
+            Some((s, c, a))
+        })
+        .collect();
+    let mut buckets = vec![Vec::new(); n * n];
+    for iy in 0..n {
+        for ix in 0..n {
+            let f = |a: f64, b: f64| lobes::from_square(a / n as f64, b / n as f64, zsign);
+            let c = f(ix as f64 + 0.5, iy as f64 + 0.5);
+            // The cell's angular radius: farthest corner or edge midpoint from the centre.
+            let mut rho = 0.0f64;
+            for (a, b) in [
+                (0.0, 0.0),
+                (1.0, 0.0),
+                (0.0, 1.0),
+                (1.0, 1.0),
+                (0.5, 0.0),
+                (0.0, 0.5),
+                (1.0, 0.5),
+                (0.5, 1.0),
+            ] {
+                let p = f(ix as f64 + a, iy as f64 + b);
+                rho = rho.max(c.dot(p).clamp(-1.0, 1.0).acos());
+            }
+            let list = &mut buckets[iy * n + ix];
+            let (sr, cr) = (rho * 1.05).min(std::f64::consts::PI).sin_cos();
+            for (k, l) in lobes.iter().enumerate() {
+                if is_broad(l) {
+                    continue;
+                }
+                // angle <= rho + reach  <=>  cos(angle) >= cos(rho + reach), when the sum
+                // is below pi (otherwise every direction is within reach).
+                let Some((sk, ck, ak)) = reach[k] else {
+                    continue;
+                };
+                let cos_sum = cr * ck - sr * sk;
+                let sum_below_pi = (rho * 1.05) + ak < std::f64::consts::PI;
+                if !sum_below_pi || l.dir.vec().dot(c) >= cos_sum {
+                    list.push(k as u32);
+                }
+            }
+        }
+    }
+    buckets
+}
+
 impl LobeField {
     /// The field of `lobes` alone.
     pub fn new(lobes: Vec<Lobe>) -> LobeField {
@@ -101,78 +177,12 @@ impl LobeField {
         let n_broad = lobes.iter().filter(|l| l.r2 >= broad_r2).count();
         let tabulate = n_broad >= MIN_BROAD;
         let is_broad = |l: &Lobe| tabulate && l.r2 >= broad_r2;
-        let mut table = Vec::new();
-        if tabulate {
-            let m = TABLE + 1;
-            table = vec![0f32; m * m];
-            let broad: Vec<&Lobe> = lobes.iter().filter(|l| is_broad(l)).collect();
-            for iy in 0..m {
-                for ix in 0..m {
-                    let w = lobes::from_square(
-                        ix as f64 / TABLE as f64,
-                        iy as f64 / TABLE as f64,
-                        zsign,
-                    );
-                    table[iy * m + ix] = broad.iter().map(|l| l.value(w)).sum::<f64>() as f32;
-                }
-            }
-        }
-        let n = BUCKETS;
-        // A lobe reaches as far as its value stays above RELATIVE_CUT of the field's largest
-        // peak (and at most to its own CUTOFF): weak background lobes then reach 2-3 sigma
-        // instead of 6, which shortens the bucket lists several times over.
-        let pmax = lobes.iter().map(|l| l.peak).fold(0.0f64, f64::max);
-        let reach: Vec<Option<(f64, f64, f64)>> = lobes
-            .iter()
-            .map(|l| {
-                let cut = (RELATIVE_CUT * pmax / l.peak).ln().max(CUTOFF);
-                if cut.is_nan() || cut >= 0.0 {
-                    return None; // never above the cut anywhere
-                }
-                let a = (1.0 + cut * l.r2).clamp(-1.0, 1.0).acos();
-                let (s, c) = a.sin_cos();
-                Some((s, c, a))
-            })
-            .collect();
-        let mut buckets = vec![Vec::new(); n * n];
-        for iy in 0..n {
-            for ix in 0..n {
-                let f = |a: f64, b: f64| lobes::from_square(a / n as f64, b / n as f64, zsign);
-                let c = f(ix as f64 + 0.5, iy as f64 + 0.5);
-                // The cell's angular radius: farthest corner or edge midpoint from the centre.
-                let mut rho = 0.0f64;
-                for (a, b) in [
-                    (0.0, 0.0),
-                    (1.0, 0.0),
-                    (0.0, 1.0),
-                    (1.0, 1.0),
-                    (0.5, 0.0),
-                    (0.0, 0.5),
-                    (1.0, 0.5),
-                    (0.5, 1.0),
-                ] {
-                    let p = f(ix as f64 + a, iy as f64 + b);
-                    rho = rho.max(c.dot(p).clamp(-1.0, 1.0).acos());
-                }
-                let list = &mut buckets[iy * n + ix];
-                let (sr, cr) = (rho * 1.05).min(std::f64::consts::PI).sin_cos();
-                for (k, l) in lobes.iter().enumerate() {
-                    if is_broad(l) {
-                        continue;
-                    }
-                    // angle <= rho + reach  <=>  cos(angle) >= cos(rho + reach), when the sum
-                    // is below pi (otherwise every direction is within reach).
-                    let Some((sk, ck, ak)) = reach[k] else {
-                        continue;
-                    };
-                    let cos_sum = cr * ck - sr * sk;
-                    let sum_below_pi = (rho * 1.05) + ak < std::f64::consts::PI;
-                    if !sum_below_pi || l.dir.vec().dot(c) >= cos_sum {
-                        list.push(k as u32);
-                    }
-                }
-            }
-        }
+        let table = if tabulate {
+            broad_table(&lobes, &is_broad, zsign)
+        } else {
+            Vec::new()
+        };
+        let buckets = bucket_lists(&lobes, &is_broad, zsign);
         let far = lobes
             .iter()
             .map(|l| lobes::far_cosine(l.r2, CUTOFF))

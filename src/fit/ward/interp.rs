@@ -212,6 +212,96 @@ fn along_edge(a: &LobeSet, b: &LobeSet, plan: &Plan, t: f64) -> Vec<Lobe> {
         .collect()
 }
 
+/// An isotropic component's vertices as one chain in the plane of azimuth `phi_ref`: each
+/// rotated there (lobes with it), with normal incidence synthesised when the nearest
+/// measured incidence is more than 1 degree off it (that incidence and its mirror image,
+/// rotated 180 degrees about the normal, displaced half way). True if it was synthesised.
+fn chain_vertices(
+    component: Component,
+    vertices: &mut Vec<LobeSet>,
+    phi_ref: f64,
+) -> Result<bool, WardError> {
+    for v in vertices.iter_mut() {
+        let a = v.incident;
+        if a.z() < (0.5f64).to_radians().cos() {
+            let phi = a.y().atan2(a.x());
+            let rot = phi_ref - phi;
+            v.incident = v.incident.rotated_z(rot);
+            for l in v.lobes.iter_mut() {
+                l.dir = l.dir.rotated_z(rot);
+            }
+        }
+    }
+    let min_theta = vertices
+        .iter()
+        .map(|v| v.incident.z().clamp(-1.0, 1.0).acos())
+        .fold(f64::INFINITY, f64::min);
+    if min_theta <= 1f64.to_radians() {
+        return Ok(false);
+    }
+    let nearest = vertices
+        .iter()
+        .min_by(|a, b| b.incident.z().total_cmp(&a.incident.z()))
+        .cloned()
+        .ok_or_else(|| WardError::Mesh {
+            component,
+            why: "no vertices".into(),
+        })?;
+    let mut mirror = nearest.clone();
+    for l in mirror.lobes.iter_mut() {
+        l.dir = l.dir.rotated_z(std::f64::consts::PI);
+    }
+    let plan =
+        plan_between(&nearest.lobes, &mirror.lobes).map_err(|source| WardError::Transport {
+            component,
+            a: 0,
+            b: 0,
+            source,
+        })?;
+    let lobes = along_edge(&nearest, &mirror, &plan, 0.5);
+    let normal = LobeSet {
+        incident: Dir::FRONT_NORMAL,
+        component,
+        lobes,
+        peaks: 0,
+        error: nearest.error,
+        floor: nearest.floor,
+        diffuse: nearest.diffuse,
+    };
+    vertices.insert(0, normal);
+    Ok(true)
+}
+
+/// The transport plan of every mesh edge, solved in parallel.
+fn plan_edges(
+    component: Component,
+    vertices: &[LobeSet],
+    mesh: &Mesh,
+    neighbourhood_weight: f64,
+) -> Result<BTreeMap<(usize, usize), Plan>, WardError> {
+    type Planned = Result<((usize, usize), Plan), WardError>;
+    let solved: Vec<Planned> = mesh
+        .edges()
+        .par_iter()
+        .map(|&(a, b)| {
+            plan_between_weighted(&vertices[a].lobes, &vertices[b].lobes, neighbourhood_weight)
+                .map(|p| ((a, b), p))
+                .map_err(|source| WardError::Transport {
+                    component,
+                    a,
+                    b,
+                    source,
+                })
+        })
+        .collect();
+    let mut plans = BTreeMap::new();
+    for s in solved {
+        let (k, p) = s?;
+        plans.insert(k, p);
+    }
+    Ok(plans)
+}
+
 impl ComponentModel {
     /// Builds mesh and plans for one component's fitted vertices (canonical order, canonical
     /// frame). `forced` overrides the detected symmetry.
@@ -244,57 +334,8 @@ impl ComponentModel {
             .fold(f64::INFINITY, f64::min);
         let floor = if floor.is_finite() { floor } else { 0.0 };
         let mut synthesised_normal = false;
-        let mut plans = BTreeMap::new();
         let mesh = if symmetry == Symmetry::Isotropic {
-            // Rotate every vertex to the reference azimuth so the chain is in one plane.
-            for v in vertices.iter_mut() {
-                let a = v.incident;
-                if a.z() < (0.5f64).to_radians().cos() {
-                    let phi = a.y().atan2(a.x());
-                    let rot = phi_ref - phi;
-                    v.incident = v.incident.rotated_z(rot);
-                    for l in v.lobes.iter_mut() {
-                        l.dir = l.dir.rotated_z(rot);
-                    }
-                }
-            }
-            let min_theta = vertices
-                .iter()
-                .map(|v| v.incident.z().clamp(-1.0, 1.0).acos())
-                .fold(f64::INFINITY, f64::min);
-            if min_theta > 1f64.to_radians() {
-                // Synthesise normal incidence: the nearest incidence and its mirror image
-                // (rotated 180 degrees about the normal), displaced half way.
-                let nearest = vertices
-                    .iter()
-                    .min_by(|a, b| b.incident.z().total_cmp(&a.incident.z()))
-                    .cloned()
-                    .ok_or_else(|| mesh_err("no vertices".into()))?;
-                let mut mirror = nearest.clone();
-                for l in mirror.lobes.iter_mut() {
-                    l.dir = l.dir.rotated_z(std::f64::consts::PI);
-                }
-                let plan = plan_between(&nearest.lobes, &mirror.lobes).map_err(|source| {
-                    WardError::Transport {
-                        component,
-                        a: 0,
-                        b: 0,
-                        source,
-                    }
-                })?;
-                let lobes = along_edge(&nearest, &mirror, &plan, 0.5);
-                let normal = LobeSet {
-                    incident: Dir::FRONT_NORMAL,
-                    component,
-                    lobes,
-                    peaks: 0,
-                    error: nearest.error,
-                    floor: nearest.floor,
-                    diffuse: nearest.diffuse,
-                };
-                vertices.insert(0, normal);
-                synthesised_normal = true;
-            }
+            synthesised_normal = chain_vertices(component, &mut vertices, phi_ref)?;
             let dirs: Vec<Dir> = vertices.iter().map(|v| v.incident).collect();
             Mesh::theta_chain(&dirs)
         } else {
@@ -303,25 +344,7 @@ impl ComponentModel {
         };
         report.seconds_mesh += clock.seconds() - t0;
         let t1 = clock.seconds();
-        let edges = mesh.edges();
-        type Planned = Result<((usize, usize), Plan), WardError>;
-        let solved: Vec<Planned> = edges
-            .par_iter()
-            .map(|&(a, b)| {
-                plan_between_weighted(&vertices[a].lobes, &vertices[b].lobes, neighbourhood_weight)
-                    .map(|p| ((a, b), p))
-                    .map_err(|source| WardError::Transport {
-                        component,
-                        a,
-                        b,
-                        source,
-                    })
-            })
-            .collect();
-        for s in solved {
-            let (k, p) = s?;
-            plans.insert(k, p);
-        }
+        let plans = plan_edges(component, &vertices, &mesh, neighbourhood_weight)?;
         report.seconds_transport += clock.seconds() - t1;
         Ok(ComponentModel {
             component,
