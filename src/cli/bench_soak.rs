@@ -257,7 +257,7 @@ fn inject_fault(
         3 => {
             tally.second_owner += 1;
             let out = Command::new(std::env::current_exe()?)
-                .current_dir(&dir)
+                .current_dir(dir)
                 .args([
                     "scan",
                     "run",

@@ -88,8 +88,11 @@ pub struct CellFields<'m> {
     /// Per thread, the last incident vector's bits and its cell: the builder calls with one
     /// incident direction for a whole outgoing box, and finding the cell (an `atan2`) was a
     /// tenth of a rank-4 tree.
-    last: ThreadLocal<Cell<Option<([u64; 3], Option<usize>)>>>,
+    last: ThreadLocal<Cell<Option<LastCell>>>,
 }
+
+/// An incident vector's bits and the incident cell it is the centre of (if any).
+type LastCell = ([u64; 3], Option<usize>);
 
 impl<'m> CellFields<'m> {
     pub fn new(model: &'m WardModel, component: Component, rank: u32, log2_res: u32) -> Self {
