@@ -97,17 +97,13 @@ fn db_bytes(path: &Path) -> u64 {
 
 pub(super) async fn new_scan(store: &Store, total: u64) -> Result<i64> {
     Ok(store
-        .create_scan(&NewScan {
-            material: "bench".into(),
-            source: ScanSource::Device,
-            plan_json: "{}".into(),
-            state: "running".into(),
-            total_samples: total,
-            config_hash: None,
-            operator: None,
-            seed: None,
-            instrument: None,
-        })
+        .create_scan(&NewScan::plain(
+            "bench",
+            ScanSource::Device,
+            "{}",
+            "running",
+            total,
+        ))
         .await?)
 }
 

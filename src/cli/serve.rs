@@ -84,11 +84,7 @@ async fn shutdown_signal() {
 pub fn run(args: Args) -> Result<()> {
     let config = Config::load(args.config.as_deref())?;
     init_tracing(&config);
-    // The fits' data-parallel threads run at background priority (see jobs::worker).
-    let _ = rayon::ThreadPoolBuilder::new()
-        .thread_name(|i| format!("goniod-fit-{i}"))
-        .start_handler(|_| goniod::jobs::worker::lower_thread_priority())
-        .build_global();
+    goniod::jobs::worker::init_fit_threads();
     // The API's runtime threads run a little below acquisition (see jobs::worker::API_NICE);
     // the main thread, which creates the acquisition runtime, stays at nice 0.
     let rt = tokio::runtime::Builder::new_multi_thread()

@@ -48,10 +48,7 @@ pub fn run(a: Args) -> Result<()> {
         anyhow::bail!("--lease-s must be at least 1 second, got {}", a.lease_s);
     }
     init_tracing();
-    let _ = rayon::ThreadPoolBuilder::new()
-        .thread_name(|i| format!("goniod-fit-{i}"))
-        .start_handler(|_| goniod::jobs::worker::lower_thread_priority())
-        .build_global();
+    goniod::jobs::worker::init_fit_threads();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .worker_threads(2)

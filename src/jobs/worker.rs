@@ -269,6 +269,16 @@ pub const FIT_NICE: i32 = 10;
 /// status to hundreds of clients must not delay the run engine's next command to the device.
 pub const API_NICE: i32 = 4;
 
+/// Starts rayon's global pool with the fits' data-parallel threads at background priority
+/// (see [`lower_thread_priority`]): the daemon and `goniod worker` both call it first, so
+/// acquisition and the API keep their share of the cores. A pool already started is kept.
+pub fn init_fit_threads() {
+    let _ = rayon::ThreadPoolBuilder::new()
+        .thread_name(|i| format!("goniod-fit-{i}"))
+        .start_handler(|_| lower_thread_priority())
+        .build_global();
+}
+
 /// Lowers the calling thread's scheduling priority (Linux: per-thread nice 10). Fits are
 /// batch work; on two cores the run engine and the API must not wait behind them.
 pub fn lower_thread_priority() {

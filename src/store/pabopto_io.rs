@@ -305,17 +305,13 @@ pub async fn import(
         .map(|(_, p, _)| p.set.samples.len() as u64)
         .sum();
     let scan = store
-        .create_scan(&NewScan {
-            material: material.to_string(),
-            source: ScanSource::Import,
-            plan_json: serde_json::to_string(&plan).unwrap_or_default(),
-            state: "running".into(),
-            total_samples: total,
-            config_hash: None,
-            operator: None,
-            seed: None,
-            instrument: None,
-        })
+        .create_scan(&NewScan::plain(
+            material,
+            ScanSource::Import,
+            serde_json::to_string(&plan).unwrap_or_default(),
+            "running",
+            total,
+        ))
         .await?;
     commit_files(store, scan, &read, &plan).await?;
     store
@@ -618,17 +614,8 @@ mod tests {
                     hemisphere: Hemisphere::Transmission,
                 },
             ];
-            let new = |plan_json: String| NewScan {
-                material: "m".into(),
-                source: ScanSource::Device,
-                plan_json,
-                state: "done".into(),
-                total_samples: 0,
-                config_hash: None,
-                operator: None,
-                seed: None,
-                instrument: None,
-            };
+            let new =
+                |plan_json: String| NewScan::plain("m", ScanSource::Device, plan_json, "done", 0);
             let listed = serde_json::json!({"plan": {"anything": 1}, "blocks": blocks});
             let a = store.create_scan(&new(listed.to_string())).await.unwrap();
             assert_eq!(

@@ -41,6 +41,30 @@ pub struct NewScan {
     pub instrument: Option<String>,
 }
 
+impl NewScan {
+    /// A scan of `material` from `source` in `state`, with no configuration hash, operator,
+    /// seed or instrument (an import, a benchmark's or a test's scan).
+    pub fn plain(
+        material: impl Into<String>,
+        source: ScanSource,
+        plan_json: impl Into<String>,
+        state: &str,
+        total_samples: u64,
+    ) -> NewScan {
+        NewScan {
+            material: material.into(),
+            source,
+            plan_json: plan_json.into(),
+            state: state.into(),
+            total_samples,
+            config_hash: None,
+            operator: None,
+            seed: None,
+            instrument: None,
+        }
+    }
+}
+
 /// A stored scan.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ScanRecord {

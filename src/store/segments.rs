@@ -324,17 +324,13 @@ mod tests {
         for t in crate::store::testing::test_stores("segment_and_progress_commit_together").await {
             let s = t.store.clone();
             let scan = s
-                .create_scan(&NewScan {
-                    material: "m".into(),
-                    source: ScanSource::Device,
-                    plan_json: "{}".into(),
-                    state: "running".into(),
-                    total_samples: 20,
-                    config_hash: None,
-                    operator: None,
-                    seed: None,
-                    instrument: None,
-                })
+                .create_scan(&NewScan::plain(
+                    "m",
+                    ScanSource::Device,
+                    "{}",
+                    "running",
+                    20,
+                ))
                 .await
                 .unwrap();
             let row = SegmentRow {

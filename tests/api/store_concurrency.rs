@@ -40,17 +40,13 @@ async fn two_handles_write_at_once(db: crate::common::TestDb) {
     let mut scans = Vec::new();
     for s in [&a, &b] {
         scans.push(
-            s.create_scan(&NewScan {
-                material: "m".into(),
-                source: ScanSource::Device,
-                plan_json: "{}".into(),
-                state: "running".into(),
-                total_samples: 40 * 500,
-                config_hash: None,
-                operator: None,
-                seed: None,
-                instrument: None,
-            })
+            s.create_scan(&NewScan::plain(
+                "m",
+                ScanSource::Device,
+                "{}",
+                "running",
+                40 * 500,
+            ))
             .await
             .unwrap(),
         );
