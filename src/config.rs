@@ -161,7 +161,8 @@ impl Config {
         Ok(cfg)
     }
 
-    /// Checks value ranges and safety rules that types alone cannot express.
+    /// Checks value ranges and safety rules that types alone cannot express: a flat list of
+    /// independent checks, one per key, in the order their errors are reported.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |key: &str, message: String| {
             Err(ConfigError::Invalid {

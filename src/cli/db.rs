@@ -5,7 +5,7 @@ use goniod::store::{copy, Locator, Store};
 
 /// `goniod db ...`.
 #[derive(clap::Subcommand, Debug)]
-pub enum Command {
+pub enum DbCommand {
     /// Copy every scan, segment, run, job, model and report file into an empty database
     /// (SQLite to PostgreSQL or back), then check both sides' content checksums.
     #[command(
@@ -38,12 +38,12 @@ pub struct ChecksumArgs {
     pub json: bool,
 }
 
-pub fn run(c: Command) -> Result<()> {
+pub fn run(c: DbCommand) -> Result<()> {
     let rt = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
     rt.block_on(async {
         match c {
-            Command::Copy(a) => copy_cmd(a).await,
-            Command::Checksum(a) => checksum_cmd(a).await,
+            DbCommand::Copy(a) => copy_cmd(a).await,
+            DbCommand::Checksum(a) => checksum_cmd(a).await,
         }
     })
 }

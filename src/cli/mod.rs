@@ -92,7 +92,7 @@ pub enum Command {
     Worker(worker::Args),
     /// Copy a lab's data between databases; content checksums.
     #[command(subcommand)]
-    Db(db::Command),
+    Db(db::DbCommand),
     /// Ask a running daemon for its health, device, scans and jobs.
     #[command(after_help = "Example: goniod status --address http://127.0.0.1:8080")]
     Status(status::Args),

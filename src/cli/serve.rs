@@ -288,6 +288,20 @@ impl AcquisitionRuntime {
         // Present from construction until drop.
         self.0.as_ref().expect("acquisition runtime present")
     }
+
+    /// Acquisition gets a runtime (and OS thread) of its own: the driver's I/O tasks and the
+    /// run engine are spawned there, so 200 API readers on the main runtime cannot delay a
+    /// sweep.
+    fn start() -> Result<AcquisitionRuntime> {
+        Ok(AcquisitionRuntime(Some(
+            tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(1)
+                .thread_name("goniod-acquisition")
+                .enable_all()
+                .build()
+                .context("cannot start the acquisition runtime")?,
+        )))
+    }
 }
 
 impl Drop for AcquisitionRuntime {
@@ -319,17 +333,7 @@ async fn serve(config: Config) -> Result<()> {
         );
     }
     let events = EventHub::default();
-
-    // Acquisition gets a runtime (and OS thread) of its own: the driver's I/O tasks and the run
-    // engine are spawned there, so 200 API readers on the main runtime cannot delay a sweep.
-    let acq = AcquisitionRuntime(Some(
-        tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(1)
-            .thread_name("goniod-acquisition")
-            .enable_all()
-            .build()
-            .context("cannot start the acquisition runtime")?,
-    ));
+    let acq = AcquisitionRuntime::start()?;
     let (supervised, instrument) = start_device(&config, acq.rt()).await;
     let device: Arc<dyn Goniometer> = supervised.clone();
     let engine = start_engine(

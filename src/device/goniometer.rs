@@ -13,7 +13,68 @@ use futures::future::BoxFuture;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{broadcast, mpsc};
 
-pub use crate::device::protocol::ErrorCode;
+use std::fmt;
+
+/// Error codes of a device's refusals and faults (on the wire, `ERR` replies and `FAULT`
+/// events; `device::protocol` spells them).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum ErrorCode {
+    UnknownVerb,
+    BadArgument,
+    SoftLimit,
+    NotHomed,
+    Busy,
+    LimitSwitch,
+    Stall,
+    OverRange,
+    Checksum,
+    LineTooLong,
+    /// `RESEND` asked for samples no longer in the device's replay buffer.
+    Gone,
+}
+
+impl ErrorCode {
+    pub const ALL: [ErrorCode; 11] = [
+        ErrorCode::UnknownVerb,
+        ErrorCode::BadArgument,
+        ErrorCode::SoftLimit,
+        ErrorCode::NotHomed,
+        ErrorCode::Busy,
+        ErrorCode::LimitSwitch,
+        ErrorCode::Stall,
+        ErrorCode::OverRange,
+        ErrorCode::Checksum,
+        ErrorCode::LineTooLong,
+        ErrorCode::Gone,
+    ];
+
+    /// Wire spelling.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ErrorCode::UnknownVerb => "unknown-verb",
+            ErrorCode::BadArgument => "bad-argument",
+            ErrorCode::SoftLimit => "soft-limit",
+            ErrorCode::NotHomed => "not-homed",
+            ErrorCode::Busy => "busy",
+            ErrorCode::LimitSwitch => "limit-switch",
+            ErrorCode::Stall => "stall",
+            ErrorCode::OverRange => "over-range",
+            ErrorCode::Checksum => "checksum",
+            ErrorCode::LineTooLong => "line-too-long",
+            ErrorCode::Gone => "gone",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<ErrorCode> {
+        ErrorCode::ALL.into_iter().find(|c| c.as_str() == s)
+    }
+}
+
+impl fmt::Display for ErrorCode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
 
 /// Who the device says it is; recorded with every run for provenance.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]

@@ -530,22 +530,7 @@ impl FitRunner {
             Some(n) => (n, format!("resolution {n} (given)")),
             None => output::auto_resolution(&model, rank),
         };
-        let meta = Metadata {
-            name: input
-                .sets
-                .first()
-                .and_then(|s| s.label.clone())
-                .unwrap_or_default(),
-            manufacturer: "goniod".into(),
-            comment: Some(format!(
-                "goniod {} Ward route: {} lobes, {} edges, rank {rank}, -g {resolution}",
-                crate::VERSION,
-                report.lobes,
-                report.edges
-            )),
-            ..Metadata::default()
-        }
-        .with_units(&input.units);
+        let meta = ward_metadata(input, &report, rank, resolution);
         let doc = tensor_tree_xml_reporting(
             &model,
             &TreeSpec::cells(rank, resolution, plan.prune),
@@ -588,6 +573,31 @@ impl FitRunner {
             units: Some(input.units.clone()),
         })
     }
+}
+
+/// The Ward job's XML metadata: the scans' material label and how the model was made.
+fn ward_metadata(
+    input: &JobInput,
+    report: &crate::fit::ward::FitReport,
+    rank: u32,
+    resolution: u32,
+) -> Metadata {
+    Metadata {
+        name: input
+            .sets
+            .first()
+            .and_then(|s| s.label.clone())
+            .unwrap_or_default(),
+        manufacturer: "goniod".into(),
+        comment: Some(format!(
+            "goniod {} Ward route: {} lobes, {} edges, rank {rank}, -g {resolution}",
+            crate::VERSION,
+            report.lobes,
+            report.edges
+        )),
+        ..Metadata::default()
+    }
+    .with_units(&input.units)
 }
 
 impl FitRunner {

@@ -106,7 +106,8 @@ pub fn tick_text(x: f64) -> String {
     }
 }
 
-/// rel_rms against one cost per candidate, both on log axes.
+/// rel_rms against one cost per candidate, both on log axes: one plotters builder chain
+/// (axes, points, front line, labels, legend) over the same chart context.
 fn scatter(
     c: &Comparison,
     chart_name: &'static str,
@@ -408,7 +409,8 @@ fn diverging(t: f64) -> RGBColor {
 }
 
 /// Chart (d): measured, model and residual on the projected-solid-angle disk
-/// (`r = sin θo`) for one incident direction.
+/// (`r = sin θo`) for one incident direction. The three panels are drawn in one function:
+/// they share the colour scale, the disk's cells and the SVG backend's borrow.
 pub fn hemisphere_map(m: &HemiMap) -> Result<String, ChartError> {
     let name = "hemisphere_map";
     let e = err(name);

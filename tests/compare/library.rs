@@ -5,7 +5,7 @@ use goniod::bsdf::{Angles, Bsdf, Dir, Hemisphere};
 use goniod::fit::compare::candidates::CandidateSpec;
 use goniod::fit::compare::choose::{choose, Evaluated};
 use goniod::fit::compare::scene::Scene;
-use goniod::fit::compare::{compare, CompareOptions, Input, NoMeter, Outcome};
+use goniod::fit::compare::{compare, CompareOptions, CompareOutcome, Input, NoMeter};
 use goniod::fit::walter::synth::{scan, ScanPlan};
 use goniod::formats::material::preset;
 
@@ -32,7 +32,7 @@ pub fn synthetic(
     scan(material, &plan).sets
 }
 
-fn run(material: &str, thetas: &[f64], phis: &[f64], cands: &str) -> Outcome {
+fn run(material: &str, thetas: &[f64], phis: &[f64], cands: &str) -> CompareOutcome {
     let truth = preset(material).unwrap();
     let sets = synthetic(&truth, thetas, phis);
     let opts = CompareOptions {
@@ -59,7 +59,7 @@ fn run(material: &str, thetas: &[f64], phis: &[f64], cands: &str) -> Outcome {
     .unwrap()
 }
 
-fn print(out: &Outcome) {
+fn print(out: &CompareOutcome) {
     for c in &out.comparison.candidates {
         eprintln!(
             "{}: truth {:?} heldout {:?} ({:.1}s, {} bytes)",
@@ -68,7 +68,7 @@ fn print(out: &Outcome) {
     }
 }
 
-fn evaluated(out: &Outcome, only: &[&str]) -> Vec<Evaluated> {
+fn evaluated(out: &CompareOutcome, only: &[&str]) -> Vec<Evaluated> {
     out.comparison
         .candidates
         .iter()
@@ -81,7 +81,7 @@ fn evaluated(out: &Outcome, only: &[&str]) -> Vec<Evaluated> {
         .collect()
 }
 
-fn assert_heldout_agrees(out: &Outcome) {
+fn assert_heldout_agrees(out: &CompareOutcome) {
     for c in &out.comparison.candidates {
         let (tr, ho) = (
             c.truth_error.unwrap().rel_rms,

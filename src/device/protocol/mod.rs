@@ -27,75 +27,15 @@ pub use encoder::{encode, sanitize_text, sanitize_value};
 pub use lines::LineBuffer;
 
 use crate::device::geometry::{Axis, AxisPositions, DetectorPos};
+pub use crate::device::goniometer::ErrorCode;
 use crate::device::goniometer::{RangeMode, SampleStatus, SweepSegment};
 use serde::{Deserialize, Serialize};
-use std::fmt;
 
 /// Longest line accepted, terminator included. Bounds memory on both sides.
 pub const MAX_LINE: usize = 256;
 
 /// Protocol version spoken by this codec (reported by `ID?`).
 pub const PROTOCOL_VERSION: u32 = 1;
-
-/// Error codes of `ERR` replies and `FAULT` events.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub enum ErrorCode {
-    UnknownVerb,
-    BadArgument,
-    SoftLimit,
-    NotHomed,
-    Busy,
-    LimitSwitch,
-    Stall,
-    OverRange,
-    Checksum,
-    LineTooLong,
-    /// `RESEND` asked for samples no longer in the device's replay buffer.
-    Gone,
-}
-
-impl ErrorCode {
-    pub const ALL: [ErrorCode; 11] = [
-        ErrorCode::UnknownVerb,
-        ErrorCode::BadArgument,
-        ErrorCode::SoftLimit,
-        ErrorCode::NotHomed,
-        ErrorCode::Busy,
-        ErrorCode::LimitSwitch,
-        ErrorCode::Stall,
-        ErrorCode::OverRange,
-        ErrorCode::Checksum,
-        ErrorCode::LineTooLong,
-        ErrorCode::Gone,
-    ];
-
-    /// Wire spelling.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            ErrorCode::UnknownVerb => "unknown-verb",
-            ErrorCode::BadArgument => "bad-argument",
-            ErrorCode::SoftLimit => "soft-limit",
-            ErrorCode::NotHomed => "not-homed",
-            ErrorCode::Busy => "busy",
-            ErrorCode::LimitSwitch => "limit-switch",
-            ErrorCode::Stall => "stall",
-            ErrorCode::OverRange => "over-range",
-            ErrorCode::Checksum => "checksum",
-            ErrorCode::LineTooLong => "line-too-long",
-            ErrorCode::Gone => "gone",
-        }
-    }
-
-    pub fn parse(s: &str) -> Option<ErrorCode> {
-        ErrorCode::ALL.into_iter().find(|c| c.as_str() == s)
-    }
-}
-
-impl fmt::Display for ErrorCode {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
 
 /// A streaming sweep request for one segment.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

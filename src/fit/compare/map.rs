@@ -90,7 +90,7 @@ pub fn pick_set(sets: &[IncidentSet], want: Option<Angles>) -> Option<&IncidentS
 /// The hemisphere map of a comparison's most accurate candidate (lowest headline rel_rms).
 pub fn best_map(
     sets: &[IncidentSet],
-    outcome: &super::Outcome,
+    outcome: &super::CompareOutcome,
     want: Option<Angles>,
     n: usize,
 ) -> Option<HemiMap> {

@@ -224,7 +224,7 @@ pub struct Comparison {
 }
 
 /// A comparison plus the files it made (`models/<name>`, text).
-pub struct Outcome {
+pub struct CompareOutcome {
     pub comparison: Comparison,
     pub files: Vec<(String, String)>,
     /// Each candidate's model as stored (parallel to `comparison.candidates`).

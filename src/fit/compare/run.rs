@@ -12,7 +12,7 @@ pub fn compare(
     meter: &dyn Meter,
     clock: &dyn Clock,
     progress: &dyn Fn(f64, &str),
-) -> Result<Outcome, CompareError> {
+) -> Result<CompareOutcome, CompareError> {
     let sets = input.sets;
     check_options(sets, opts)?;
     let need = (
@@ -53,7 +53,7 @@ pub fn compare(
     attach_heldout(&mut rows, held);
     let (pareto_time, pareto_storage) = pareto_fronts(&rows);
     progress(1.0, "done");
-    Ok(Outcome {
+    Ok(CompareOutcome {
         comparison: Comparison {
             version: 1,
             material: input.material.clone(),
@@ -245,27 +245,58 @@ fn build_candidates(
             Method::Walter => full.walter_cost,
             Method::Ward => full.ward_cost,
         };
+        let file = format!("models/{}", spec.file_name());
+        let scored = Scored {
+            input,
+            opts,
+            measured_dirs: &measured_dirs,
+            comps: &comps,
+        };
+        out.rows.push(scored.row(spec, &built, &file, (fit, cost)));
+        out.files.push((file, built.text));
+        out.models.push(built.bsdf);
+    }
+    out
+}
+
+/// What every candidate's row is scored against: the truth (when there is one) at the
+/// measured directions of each measured component, on the comparison's grid.
+struct Scored<'a> {
+    input: &'a Input<'a>,
+    opts: &'a CompareOptions,
+    measured_dirs: &'a [Dir],
+    comps: &'a [Component],
+}
+
+impl Scored<'_> {
+    /// The candidate's row: sizes, the fit's and the output's cost, the truth errors.
+    fn row(
+        &self,
+        spec: CandidateSpec,
+        built: &candidates::Built,
+        file: &str,
+        (fit, cost): (Cost, Cost),
+    ) -> Candidate {
         let (bytes, gzip_bytes) = sizes(built.text.as_bytes());
         let mut per_incident = Vec::new();
-        let truth_error = input.truth.as_ref().map(|(truth, _)| {
+        let truth_error = self.input.truth.as_ref().map(|(truth, _)| {
             let e = error::truth_errors(
                 *truth,
                 built.bsdf.as_ref(),
-                &measured_dirs,
-                &comps,
-                opts.grid,
+                self.measured_dirs,
+                self.comps,
+                self.opts.grid,
             );
             let s = error::summarise(&e);
             per_incident.extend(e);
             s
         });
-        let file = format!("models/{}", spec.file_name());
-        out.rows.push(Candidate {
+        Candidate {
             label: spec.to_string(),
             method: spec.method(),
             format: spec.format().into(),
             resolution: spec.resolution(),
-            file: file.clone(),
+            file: file.to_string(),
             fit_seconds: fit.seconds,
             output_seconds: cost.seconds,
             seconds: fit.seconds + cost.seconds,
@@ -287,11 +318,8 @@ fn build_candidates(
             heldout_samples_error: None,
             heldout_directions_error: None,
             per_incident,
-        });
-        out.files.push((file, built.text));
-        out.models.push(built.bsdf);
+        }
     }
-    out
 }
 
 /// Held-out errors: the routes refitted without a random share of samples, and without each

@@ -176,44 +176,7 @@ pub fn fit_reflection(pts: &[ReflPoint], opts: &FitOptions) -> ComponentFit {
             (results[0].0, &[results[0].1]),
             (results[1].0, &[results[1].1]),
         );
-    // Stage 3 on all samples: Newton polish, with Brent as the fallback.
-    let mut obj = |x: [f64; 1]| refl_profile(pts, x[0].exp()).0;
-    let u0 = results[0].1;
-    let f0 = obj([u0]);
-    evals += 1;
-    let (mut r, mut check) = newton_polish(
-        &mut obj,
-        [u0],
-        f0,
-        [lo],
-        [hi],
-        1e-4,
-        1e-3,
-        1e-12,
-        1e-14 * yy,
-        8,
-    );
-    evals += r.evals;
-    if !converged_step(&check.step) {
-        let mut obj1 = |u: f64| refl_profile(pts, u.exp()).0;
-        let b = minimise_1d(&mut obj1, r.x[0], 2e-3, lo, hi, 1e-8, 80);
-        evals += b.evals;
-        let (r2, c2) = newton_polish(
-            &mut obj,
-            b.x,
-            b.f,
-            [lo],
-            [hi],
-            1e-4,
-            1e-3,
-            1e-12,
-            1e-14 * yy,
-            4,
-        );
-        evals += r2.evals;
-        (r, check) = (r2, c2);
-    }
-    let u = r.x[0];
+    let (u, check) = polish_reflection(pts, results[0].1, (lo, hi), yy, &mut evals);
     let (res, c) = refl_profile(pts, u.exp());
     let empty = c.iter().all(|&v| v == 0.0);
     ComponentFit {
@@ -229,6 +192,53 @@ pub fn fit_reflection(pts: &[ReflPoint], opts: &FitOptions) -> ComponentFit {
         empty,
         evals,
     }
+}
+
+/// Stage 3 of the reflection search on all samples: Newton polish from `u0` (log alpha_r),
+/// with Brent then Newton again as the fallback.
+fn polish_reflection(
+    pts: &[ReflPoint],
+    u0: f64,
+    (lo, hi): (f64, f64),
+    yy: f64,
+    evals: &mut usize,
+) -> (f64, NewtonCheck<1>) {
+    let mut obj = |x: [f64; 1]| refl_profile(pts, x[0].exp()).0;
+    let f0 = obj([u0]);
+    *evals += 1;
+    let (mut r, mut check) = newton_polish(
+        &mut obj,
+        [u0],
+        f0,
+        [lo],
+        [hi],
+        1e-4,
+        1e-3,
+        1e-12,
+        1e-14 * yy,
+        8,
+    );
+    *evals += r.evals;
+    if !converged_step(&check.step) {
+        let mut obj1 = |u: f64| refl_profile(pts, u.exp()).0;
+        let b = minimise_1d(&mut obj1, r.x[0], 2e-3, lo, hi, 1e-8, 80);
+        *evals += b.evals;
+        let (r2, c2) = newton_polish(
+            &mut obj,
+            b.x,
+            b.f,
+            [lo],
+            [hi],
+            1e-4,
+            1e-3,
+            1e-12,
+            1e-14 * yy,
+            4,
+        );
+        *evals += r2.evals;
+        (r, check) = (r2, c2);
+    }
+    (r.x[0], check)
 }
 
 fn empty_trans(yy: f64) -> ComponentFit {

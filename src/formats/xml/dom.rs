@@ -155,6 +155,8 @@ impl Lines<'_> {
 const MAX_DEPTH: usize = 256;
 
 /// Parses a whole document. Total: every malformed input is an error with a line number.
+/// One loop over quick-xml's events with one arm per event kind, kept whole so the element
+/// stack, the depth limit and the line bookkeeping live in one place.
 pub fn parse(text: &str) -> Result<Document, SyntaxError> {
     let mut reader = Reader::from_str(text);
     reader.config_mut().check_end_names = true;

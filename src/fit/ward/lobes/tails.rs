@@ -127,7 +127,9 @@ struct NormalEquations {
 }
 
 impl NormalEquations {
-    /// `None` for a set without weight or signal.
+    /// `None` for a set without weight or signal. Kept whole: the weights, the blocked
+    /// accumulation and its fixed-order reduction are one computation (split, they would
+    /// need the block buffers passed around).
     fn of(
         pts: &[DVec3],
         vals: &[f64],
