@@ -363,6 +363,8 @@ fn run_peer(
     Ok((v, ((c - check) / check).abs()))
 }
 
+/// The benchmark's driver: per size, the fit, the peer (`scipy_peer`) and the end-to-end run
+/// (`end_to_end`) in order, then the tables. Its length is the sequence of what it reports.
 pub fn run(args: Args) -> Result<()> {
     let python = args
         .python

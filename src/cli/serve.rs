@@ -312,6 +312,9 @@ impl Drop for AcquisitionRuntime {
     }
 }
 
+/// The daemon, assembled in order (database, queue, acquisition runtime, device, engine,
+/// workers, API) and taken down in reverse within `[api] shutdown_s`: each part is a named
+/// helper; what stays here is the order, which is the daemon's safety argument.
 async fn serve(config: Config) -> Result<()> {
     let locator = Locator::from_path(&config.database);
     let shown = locator.display();

@@ -287,7 +287,8 @@ fn per_direction(
 }
 
 /// Chart (c): per-incident errors of the candidates on either Pareto front (at most 8), as
-/// grouped bars per measured incident direction.
+/// grouped bars per measured incident direction. One plotters builder chain over one chart
+/// context (the candidates' selection is `on_the_fronts`, the bars' data `per_direction`).
 pub fn per_incident(c: &Comparison) -> Result<String, ChartError> {
     let name = "per_incident";
     let e = err(name);

@@ -625,7 +625,8 @@ impl Prepared {
     /// robust noise scale is 1.4826 × the median absolute deviation. A sample is flagged when it
     /// deviates by more than max(6 σ, `floor`) (σ from samples where the model is above the floor). Flagged samples get weight 0 and the count is
     /// returned, unless more than 25% are flagged: that is not a few outliers but a model that
-    /// does not fit, and nothing is masked.
+    /// does not fit, and nothing is masked. Kept whole: the side's reflection and transmission
+    /// residuals are pooled into one median and one noise scale, and the flags index both.
     fn mask_outliers(&mut self, s: usize, p: &WalterParams, floor: f64) -> usize {
         let sd = &self.sides[s];
         let rms = |ys: &mut dyn Iterator<Item = (f64, f64)>| {

@@ -101,7 +101,9 @@ fn tangent_frame(c: DVec3) -> (DVec3, DVec3) {
     (e1, c.cross(e1))
 }
 
-/// Samples `bsdf` according to `plan`.
+/// Samples `bsdf` according to `plan`. Kept whole: the loops over incidences, hemispheres
+/// and rings share the peak patch's frame and the running set index that seeds each set's
+/// noise.
 pub fn scan(bsdf: &dyn Bsdf, plan: &ScanPlan) -> SynthScan {
     let mut sets = Vec::new();
     let mut weights = Vec::new();

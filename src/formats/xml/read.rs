@@ -120,7 +120,9 @@ pub(super) fn find_path(e: &Element, names: &[&str]) -> Option<Vec<usize>> {
 impl XmlBsdf {
     /// Interprets a parsed document. With `supplied`, the data of each block (in document
     /// order) is taken from it instead of from the `ScatteringData` text (used by the `new_*`
-    /// constructors, whose template has empty data).
+    /// constructors, whose template has empty data). The steps (bases, then each block's
+    /// component and data) are named helpers; what stays here is the walk over the layers in
+    /// document order with the file's line numbers for its errors.
     pub(super) fn from_document(
         doc: Document,
         file: &str,
