@@ -27,6 +27,7 @@ pub mod text;
 
 pub mod acquisition;
 pub mod api;
+pub mod backoff;
 pub mod clock;
 pub mod config;
 pub mod device;

@@ -60,20 +60,7 @@ impl Availability {
 const HEARTBEAT: Duration = Duration::from_secs(2);
 
 /// Backoff between connection attempts.
-#[derive(Clone, Copy, Debug)]
-pub struct Backoff {
-    pub first: Duration,
-    pub max: Duration,
-}
-
-impl Default for Backoff {
-    fn default() -> Self {
-        Backoff {
-            first: Duration::from_millis(500),
-            max: Duration::from_secs(30),
-        }
-    }
-}
+pub use crate::backoff::Backoff;
 
 struct Link {
     dev: Arc<dyn Goniometer>,
@@ -176,7 +163,7 @@ impl Supervised {
                         });
                         drop(me);
                         tokio::time::sleep(delay).await;
-                        delay = (delay * 2).min(backoff.max);
+                        delay = backoff.after(delay);
                     }
                 }
             }

@@ -10,6 +10,7 @@
 //! or says the lease was lost.
 
 use super::queue::{JobOutcome, Queue};
+use crate::backoff::Backoff;
 use crate::bsdf::measured::IncidentSet;
 use crate::events::{EventHub, EventKind};
 use crate::store::{JobRecord, NewModel, Store};
@@ -18,9 +19,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::{watch, Notify};
 
-/// First and longest wait between two attempts while the database cannot be reached.
-const OUTAGE_RETRY_FIRST: Duration = Duration::from_millis(250);
-const OUTAGE_RETRY_MAX: Duration = Duration::from_secs(8);
+/// Waits between two attempts while the database cannot be reached.
+const OUTAGE_RETRY: Backoff = Backoff::new(Duration::from_millis(250), Duration::from_secs(8));
 
 /// Why a job run failed, and whether trying again may help.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -185,11 +185,11 @@ async fn worker_loop(
                 let delay = match &mut outage {
                     None => {
                         tracing::warn!(%owner, error = %e, "claiming a job failed; retrying with backoff until the database answers");
-                        outage = Some((Instant::now(), OUTAGE_RETRY_FIRST));
-                        OUTAGE_RETRY_FIRST
+                        outage = Some((Instant::now(), OUTAGE_RETRY.first));
+                        OUTAGE_RETRY.first
                     }
                     Some((_, d)) => {
-                        *d = (*d * 2).min(OUTAGE_RETRY_MAX);
+                        *d = OUTAGE_RETRY.after(*d);
                         *d
                     }
                 };
@@ -246,7 +246,7 @@ async fn finish_durably(
     backoff_s: f64,
     shutdown: &watch::Receiver<bool>,
 ) -> Result<String, crate::store::StoreError> {
-    let mut delay = OUTAGE_RETRY_FIRST;
+    let mut delay = OUTAGE_RETRY.first;
     let mut logged = false;
     loop {
         match queue.finish(id, owner, token, outcome, backoff_s).await {
@@ -256,7 +256,7 @@ async fn finish_durably(
                     logged = true;
                 }
                 tokio::time::sleep(delay).await;
-                delay = (delay * 2).min(OUTAGE_RETRY_MAX);
+                delay = OUTAGE_RETRY.after(delay);
             }
             r => return r,
         }

@@ -11,6 +11,7 @@
 //! [`LockState`]).
 
 use super::{Locator, Store, StoreError};
+use crate::backoff::Backoff;
 use sqlx::Connection;
 use std::time::Duration;
 use tokio::sync::watch;
@@ -19,8 +20,8 @@ use tokio::sync::watch;
 const KEEP_POLL: Duration = Duration::from_secs(1);
 /// Bound on that check: a server that does not answer within it counts as lost.
 const KEEP_TIMEOUT: Duration = Duration::from_secs(5);
-/// Longest wait between two attempts to take the lock again.
-const RETAKE_MAX: Duration = Duration::from_secs(5);
+/// Waits between two attempts to take the lock again.
+const RETAKE: Backoff = Backoff::new(Duration::from_millis(250), Duration::from_secs(5));
 
 /// Whether this daemon holds its instrument's lock.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -107,7 +108,7 @@ async fn keep(
     tx: watch::Sender<LockState>,
 ) {
     let mut conn = Some(conn);
-    let mut delay = Duration::from_millis(250);
+    let mut delay = RETAKE.first;
     loop {
         match conn.as_mut() {
             Some(c) => {
@@ -120,7 +121,7 @@ async fn keep(
                     tracing::warn!(instrument = %name, error = %e, "instrument lock lost with its connection; taking it again when the server answers");
                     tx.send_replace(LockState::Reconnecting(e));
                     conn = None;
-                    delay = Duration::from_millis(250);
+                    delay = RETAKE.first;
                 }
             }
             None => {
@@ -140,7 +141,7 @@ async fn keep(
                     Ok(Err(_)) | Err(_) => {}
                 }
                 tokio::time::sleep(delay).await;
-                delay = (delay * 2).min(RETAKE_MAX);
+                delay = RETAKE.after(delay);
             }
         }
     }

@@ -5,6 +5,7 @@
 
 use super::{Engine, RunCommand, Stop};
 use crate::acquisition::state::RunState;
+use crate::backoff::Backoff;
 use crate::store::codec::StoredSample;
 use crate::store::instrument::LockState;
 use crate::store::{SegmentRow, Store, StoreError};
@@ -214,7 +215,8 @@ impl Engine {
         F: Fn(Store) -> Fut,
         Fut: std::future::Future<Output = Result<T, StoreError>>,
     {
-        let mut delay = Duration::from_millis(250);
+        let backoff = Backoff::new(Duration::from_millis(250), self.cfg.storage_retry_max);
+        let mut delay = backoff.first;
         let mut failing_since: Option<Instant> = None;
         loop {
             match f(self.store.clone()).await {
@@ -237,7 +239,7 @@ impl Engine {
                     self.degraded
                         .send_replace(Some(format!("storage: {cause}")));
                     tokio::time::sleep(delay).await;
-                    delay = (delay * 2).min(self.cfg.storage_retry_max);
+                    delay = backoff.after(delay);
                 }
                 Err(e) => return Err(e),
             }
@@ -262,7 +264,8 @@ impl Engine {
         tracing::error!(scan, cause = %cause, "scan suspended until the database takes writes again");
         let _ = self.bounded("STOP", self.dev.stop()).await;
         self.close_shutter().await;
-        let mut delay = Duration::from_millis(500);
+        let backoff = Backoff::new(Duration::from_millis(500), self.cfg.storage_retry_max);
+        let mut delay = backoff.first;
         let mut abort: Option<String> = None;
         let mut pause = false;
         loop {
@@ -290,7 +293,7 @@ impl Engine {
                     continue;
                 }
             }
-            delay = (delay * 2).min(self.cfg.storage_retry_max);
+            delay = backoff.after(delay);
             if let Some(why) = self.lock_problem() {
                 cause = why;
                 continue;
