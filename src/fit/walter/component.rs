@@ -13,10 +13,11 @@
 //! Logarithmic coordinates make the bounds scale-free: alpha spans three decades and `eta − 1`
 //! runs from 1e-3 (a nearly undeviated sheet) to 2.
 
-use super::problem::{refl_profile, trans_profile, ReflPoint, TransPoint};
+use super::problem::{refl_profile, trans_profile, ReflPoint, Threads, TransPoint};
 use super::search::{minimise_1d, nelder_mead_2d, newton_polish, NewtonCheck};
 use super::synth::uniform;
 use super::FitOptions;
+use rayon::prelude::*;
 
 /// Roughness bounds. Below ~0.1 degree (0.0017) alpha is below the instrument's resolution.
 pub const ALPHA_MIN: f64 = 0.0015;
@@ -144,8 +145,11 @@ pub fn fit_reflection(pts: &[ReflPoint], opts: &FitOptions) -> ComponentFit {
     let refine_pts = subsample(pts, opts.refine_samples, opts.seed, 12);
     let du = (hi - lo) / GRID_1D as f64;
     let mut evals = 0;
+    // Grid cells and restarts on subsamples: one evaluation per thread, side by side (a
+    // subsample is only a few chunks, too few to share well); on all samples, chunks in parallel.
     let f: Vec<f64> = (0..GRID_1D)
-        .map(|k| refl_profile(&grid_pts, (lo + (k as f64 + 0.5) * du).exp()).0)
+        .into_par_iter()
+        .map(|k| refl_profile(&grid_pts, (lo + (k as f64 + 0.5) * du).exp(), Threads::One).0)
         .collect();
     evals += GRID_1D;
     let starts = pick_starts(&f, opts.restarts.max(1), |k| {
@@ -158,18 +162,20 @@ pub fn fit_reflection(pts: &[ReflPoint], opts: &FitOptions) -> ComponentFit {
         }
         v
     });
-    let mut results: Vec<(f64, f64)> = Vec::new();
     let start_points: Vec<Vec<f64>> = starts
         .iter()
         .map(|&s| vec![(lo + (s as f64 + 0.5) * du).exp()])
         .collect();
-    for s in starts {
-        let u0 = lo + (s as f64 + 0.5) * du;
-        let mut obj = |u: f64| refl_profile(&refine_pts, u.exp()).0;
-        let r = minimise_1d(&mut obj, u0, du, lo, hi, 1e-4, 80);
-        evals += r.evals;
-        results.push((r.f, r.x[0]));
-    }
+    let locals: Vec<_> = starts
+        .par_iter()
+        .map(|&s| {
+            let u0 = lo + (s as f64 + 0.5) * du;
+            let mut obj = |u: f64| refl_profile(&refine_pts, u.exp(), Threads::One).0;
+            minimise_1d(&mut obj, u0, du, lo, hi, 1e-4, 80)
+        })
+        .collect();
+    evals += locals.iter().map(|r| r.evals).sum::<usize>();
+    let mut results: Vec<(f64, f64)> = locals.iter().map(|r| (r.f, r.x[0])).collect();
     results.sort_by(|a, b| a.0.total_cmp(&b.0));
     let restarts_agree = results.len() < 2
         || agree(
@@ -177,7 +183,7 @@ pub fn fit_reflection(pts: &[ReflPoint], opts: &FitOptions) -> ComponentFit {
             (results[1].0, &[results[1].1]),
         );
     let (u, check) = polish_reflection(pts, results[0].1, (lo, hi), yy, &mut evals);
-    let (res, c) = refl_profile(pts, u.exp());
+    let (res, c) = refl_profile(pts, u.exp(), Threads::Many);
     let empty = c.iter().all(|&v| v == 0.0);
     ComponentFit {
         nonlinear: vec![u.exp()],
@@ -203,7 +209,7 @@ fn polish_reflection(
     yy: f64,
     evals: &mut usize,
 ) -> (f64, NewtonCheck<1>) {
-    let mut obj = |x: [f64; 1]| refl_profile(pts, x[0].exp()).0;
+    let mut obj = |x: [f64; 1]| refl_profile(pts, x[0].exp(), Threads::Many).0;
     let f0 = obj([u0]);
     *evals += 1;
     let (mut r, mut check) = newton_polish(
@@ -220,7 +226,7 @@ fn polish_reflection(
     );
     *evals += r.evals;
     if !converged_step(&check.step) {
-        let mut obj1 = |u: f64| refl_profile(pts, u.exp()).0;
+        let mut obj1 = |u: f64| refl_profile(pts, u.exp(), Threads::Many).0;
         let b = minimise_1d(&mut obj1, r.x[0], 2e-3, lo, hi, 1e-8, 80);
         *evals += b.evals;
         let (r2, c2) = newton_polish(
@@ -257,8 +263,8 @@ fn empty_trans(yy: f64) -> ComponentFit {
     }
 }
 
-fn trans_at(pts: &[TransPoint], x: [f64; 2]) -> (f64, f64) {
-    trans_profile(pts, x[0].exp(), 1.0 + x[1].exp())
+fn trans_at(pts: &[TransPoint], x: [f64; 2], threads: Threads) -> (f64, f64) {
+    trans_profile(pts, x[0].exp(), 1.0 + x[1].exp(), threads)
 }
 
 /// The transmission search of one side: a grid over (log alpha_t, log(eta - 1)) on a
@@ -273,8 +279,10 @@ pub fn fit_transmission(pts: &[TransPoint], opts: &FitOptions) -> ComponentFit {
     let grid_pts = subsample(pts, opts.grid_samples, opts.seed, 21);
     let refine_pts = subsample(pts, opts.refine_samples, opts.seed, 22);
     let mut evals = 0;
+    // As in the reflection search: subsample evaluations side by side, one per thread.
     let f: Vec<f64> = (0..GRID_A * GRID_E)
-        .map(|k| trans_at(&grid_pts, g.cell(k)).0)
+        .into_par_iter()
+        .map(|k| trans_at(&grid_pts, g.cell(k), Threads::One).0)
         .collect();
     evals += f.len();
     let starts = pick_starts(&f, opts.restarts.max(1), |k| g.neighbours(k));
@@ -285,27 +293,29 @@ pub fn fit_transmission(pts: &[TransPoint], opts: &FitOptions) -> ComponentFit {
             vec![c[0].exp(), 1.0 + c[1].exp()]
         })
         .collect();
-    let mut results: Vec<(f64, [f64; 2])> = Vec::new();
-    for s in starts {
-        let mut obj = |x: [f64; 2]| trans_at(&refine_pts, x).0;
-        let r = nelder_mead_2d(
-            &mut obj,
-            g.cell(s),
-            [0.5 * g.d[0], 0.5 * g.d[1]],
-            g.lo,
-            g.hi,
-            2e-3,
-            1e-7,
-            120,
-        );
-        evals += r.evals;
-        results.push((r.f, r.x));
-    }
+    let locals: Vec<_> = starts
+        .par_iter()
+        .map(|&s| {
+            let mut obj = |x: [f64; 2]| trans_at(&refine_pts, x, Threads::One).0;
+            nelder_mead_2d(
+                &mut obj,
+                g.cell(s),
+                [0.5 * g.d[0], 0.5 * g.d[1]],
+                g.lo,
+                g.hi,
+                2e-3,
+                1e-7,
+                120,
+            )
+        })
+        .collect();
+    evals += locals.iter().map(|r| r.evals).sum::<usize>();
+    let mut results: Vec<(f64, [f64; 2])> = locals.iter().map(|r| (r.f, r.x)).collect();
     results.sort_by(|a, b| a.0.total_cmp(&b.0));
     let restarts_agree =
         results.len() < 2 || agree((results[0].0, &results[0].1), (results[1].0, &results[1].1));
     let (x, check) = polish_transmission(pts, results[0].1, &g, yy, &mut evals);
-    let (res, k) = trans_at(pts, x);
+    let (res, k) = trans_at(pts, x, Threads::Many);
     ComponentFit {
         nonlinear: vec![x[0].exp(), 1.0 + x[1].exp()],
         linear: vec![k],
@@ -379,7 +389,7 @@ fn polish_transmission(
     evals: &mut usize,
 ) -> ([f64; 2], NewtonCheck<2>) {
     let (lo, hi) = (g.lo, g.hi);
-    let mut obj = |x: [f64; 2]| trans_at(pts, x).0;
+    let mut obj = |x: [f64; 2]| trans_at(pts, x, Threads::Many).0;
     let f0 = obj(x0);
     *evals += 1;
     let (mut r, mut check) =

@@ -53,7 +53,9 @@ use crate::bsdf::{Dir, Side};
 use crate::fit::clock::{Clock, NoClock};
 use crate::fit::metrics::LOG_EPS;
 use component::{fit_reflection, fit_transmission, ComponentFit, ALPHA_MAX, ALPHA_MIN, ETA_M1_MAX};
-use problem::{refl_profile, refl_residual, trans_profile, trans_residual, ReflPoint, TransPoint};
+use problem::{
+    refl_profile, refl_residual, trans_profile, trans_residual, ReflPoint, Threads, TransPoint,
+};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -361,18 +363,31 @@ fn check_inputs(
     Ok(())
 }
 
-impl SideData {
-    /// Adds the usable samples of `set` (weights `w`), split into reflection and
-    /// transmission, with their fit weights; returns how many were skipped as non-finite.
-    fn push_set(&mut self, set: &IncidentSet, w: &[f64], opts: &FitOptions, min_cos: f64) -> usize {
+/// Which samples of one set the fit uses, and their fit weights: the cheap per-set pass
+/// (sets in parallel). The points themselves are built afterwards straight into the side's
+/// arrays ([`SideData::build`]).
+#[derive(Default)]
+struct SetChoice {
+    /// Usable samples in sample order: index, fit weight, whether it is a reflection.
+    picked: Vec<(u32, f64, bool)>,
+    nonfinite: usize,
+}
+
+impl SetChoice {
+    /// The usable samples of `set` (weights `w`) with their fit weights, and how many were
+    /// skipped as non-finite.
+    fn of(set: &IncidentSet, w: &[f64], opts: &FitOptions, min_cos: f64) -> SetChoice {
         let i = set.incident.vec();
         let cos2 = i.z * i.z;
         let noise = opts.noise.factors(set, w, min_cos);
-        let mut nonfinite = 0;
+        let mut out = SetChoice {
+            picked: Vec::with_capacity(set.samples.len()),
+            nonfinite: 0,
+        };
         for (j, (s, &wsa)) in set.samples.iter().zip(w).enumerate() {
             let o = s.outgoing.vec();
             if !(s.value.is_finite() && wsa.is_finite() && wsa >= 0.0 && o.is_finite()) {
-                nonfinite += 1;
+                out.nonfinite += 1;
                 continue;
             }
             if fold_cos(o.z) < min_cos {
@@ -380,14 +395,90 @@ impl SideData {
             }
             let q = noise.as_ref().map_or(1.0, |q| q[j]);
             let wt = wsa * cos2 * opts.objective.compression_weight(s.value) * q;
-            self.wsum += wsa;
-            if i.z * o.z > 0.0 {
-                self.refl.push(ReflPoint::new(i, o, s.value, wt, wsa));
-            } else {
-                self.trans.push(TransPoint::new(i, o, s.value, wt, wsa));
+            out.picked.push((j as u32, wt, i.z * o.z > 0.0));
+        }
+        out
+    }
+}
+
+/// One set on its way into a side: its group, the set, its solid-angle weights, its choice.
+type Member<'a> = (usize, &'a IncidentSet, &'a [f64], &'a SetChoice);
+
+/// A side's sample weights `(w, wsa)` and `wsum`, to undo outlier masking.
+struct SavedWeights {
+    refl: Vec<(f64, f64)>,
+    trans: Vec<(f64, f64)>,
+    wsum: f64,
+}
+
+impl SideData {
+    fn weights(&self) -> SavedWeights {
+        SavedWeights {
+            refl: self.refl.iter().map(|q| (q.w, q.wsa)).collect(),
+            trans: self.trans.iter().map(|q| (q.w, q.wsa)).collect(),
+            wsum: self.wsum,
+        }
+    }
+
+    fn restore(&mut self, saved: SavedWeights) {
+        for (q, (w, wsa)) in self.refl.iter_mut().zip(saved.refl) {
+            (q.w, q.wsa) = (w, wsa);
+        }
+        for (q, (w, wsa)) in self.trans.iter_mut().zip(saved.trans) {
+            (q.w, q.wsa) = (w, wsa);
+        }
+        self.wsum = saved.wsum;
+    }
+
+    /// The side's points from the chosen samples of its sets (`(group, set, choice)` in set
+    /// order): the order-dependent parts (ranges, `wsum` in sample order) in one pass, the
+    /// points by an indexed parallel collect that writes each straight into its place.
+    fn build(members: &[Member]) -> SideData {
+        let mut sd = SideData::default();
+        let (mut refl_at, mut trans_at) = (Vec::new(), Vec::new());
+        for (m, &(g, _, w, choice)) in members.iter().enumerate() {
+            let (r0, t0) = (refl_at.len(), trans_at.len());
+            for &(j, wt, is_refl) in &choice.picked {
+                sd.wsum += w[j as usize];
+                if is_refl {
+                    refl_at.push((m as u32, j, wt));
+                } else {
+                    trans_at.push((m as u32, j, wt));
+                }
+            }
+            if refl_at.len() > r0 {
+                sd.refl_ranges.push((g, r0, refl_at.len()));
+            }
+            if trans_at.len() > t0 {
+                sd.trans_ranges.push((g, t0, trans_at.len()));
             }
         }
-        nonfinite
+        let sample = |&(m, j, wt): &(u32, u32, f64)| {
+            let (_, set, w, _) = members[m as usize];
+            let s = &set.samples[j as usize];
+            (
+                set.incident.vec(),
+                s.outgoing.vec(),
+                s.value,
+                wt,
+                w[j as usize],
+            )
+        };
+        sd.refl = refl_at
+            .par_iter()
+            .map(|x| {
+                let (i, o, y, wt, wsa) = sample(x);
+                ReflPoint::new(i, o, y, wt, wsa)
+            })
+            .collect();
+        sd.trans = trans_at
+            .par_iter()
+            .map(|x| {
+                let (i, o, y, wt, wsa) = sample(x);
+                TransPoint::new(i, o, y, wt, wsa)
+            })
+            .collect();
+        sd
     }
 }
 
@@ -400,14 +491,22 @@ impl Prepared {
     ) -> Result<Prepared, FitError> {
         check_inputs(sets, weights, opts)?;
         let min_cos = opts.exclude_above.to_radians().cos().max(1e-6);
-        let mut sides = [SideData::default(), SideData::default()];
+        let usable = |set: &IncidentSet| {
+            let i = set.incident.vec();
+            fold_cos(i.z) >= min_cos && i.is_finite()
+        };
+        // Which samples each set contributes, sets in parallel; groups, ranges and sums
+        // below in set order.
+        let chosen: Vec<Option<SetChoice>> = sets
+            .par_iter()
+            .zip(weights)
+            .map(|(set, w)| usable(set).then(|| SetChoice::of(set, w, opts, min_cos)))
+            .collect();
         let mut groups: Vec<Group> = Vec::new();
         let mut nonfinite = 0;
-        for (set, w) in sets.iter().zip(weights) {
-            let i = set.incident.vec();
-            if fold_cos(i.z) < min_cos || !i.is_finite() {
-                continue;
-            }
+        let mut members: [Vec<Member>; 2] = Default::default();
+        for ((set, w), choice) in sets.iter().zip(weights).zip(&chosen) {
+            let Some(choice) = choice else { continue };
             let g = match groups
                 .iter()
                 .position(|g| g.incident.angle_to(set.incident) < 1e-9)
@@ -420,16 +519,10 @@ impl Prepared {
                     groups.len() - 1
                 }
             };
-            let sd = &mut sides[side_index(set.incident.side())];
-            let (r0, t0) = (sd.refl.len(), sd.trans.len());
-            nonfinite += sd.push_set(set, w, opts, min_cos);
-            if sd.refl.len() > r0 {
-                sd.refl_ranges.push((g, r0, sd.refl.len()));
-            }
-            if sd.trans.len() > t0 {
-                sd.trans_ranges.push((g, t0, sd.trans.len()));
-            }
+            nonfinite += choice.nonfinite;
+            members[side_index(set.incident.side())].push((g, set, w, choice));
         }
+        let sides = [SideData::build(&members[0]), SideData::build(&members[1])];
         let total: usize = sides.iter().map(|s| s.len()).sum();
         if total == 0 {
             return Err(FitError::NoSamples(format!(
@@ -491,8 +584,8 @@ impl Prepared {
     /// parameters, with the linear weights solved by NNLS; also the resulting parameters.
     pub fn profile(&self, side: Side, alpha_r: f64, alpha_t: f64, eta: f64) -> (f64, WalterParams) {
         let sd = &self.sides[side_index(side)];
-        let (rr, c) = refl_profile(&sd.refl, alpha_r);
-        let (rt, k) = trans_profile(&sd.trans, alpha_t, eta);
+        let (rr, c) = refl_profile(&sd.refl, alpha_r, Threads::Many);
+        let (rt, k) = trans_profile(&sd.trans, alpha_t, eta, Threads::Many);
         let p = self.params(c, alpha_r, k, alpha_t, eta);
         (((rr + rt) / sd.wsum.max(f64::MIN_POSITIVE)).sqrt(), p)
     }
@@ -515,9 +608,10 @@ impl Prepared {
 
     fn fit_side(&self, s: usize) -> (ComponentFit, ComponentFit) {
         let sd = &self.sides[s];
-        (
-            fit_reflection(&sd.refl, &self.opts),
-            fit_transmission(&sd.trans, &self.opts),
+        // Independent problems (no shared parameter): side by side.
+        rayon::join(
+            || fit_reflection(&sd.refl, &self.opts),
+            || fit_transmission(&sd.trans, &self.opts),
         )
     }
 
@@ -547,10 +641,11 @@ impl Prepared {
                 // Each pass flags against a robust noise scale and a falling floor (200%, 100%,
                 // 25%): a fit still biased by the outliers flags only the gross ones, and each
                 // cleaner refit the rest.
-                let saved = self.sides[s].clone();
+                // The weights as they were, taken when the first sample is masked.
+                let mut saved: Option<SavedWeights> = None;
                 for floor in [2.0, 1.0, 0.25] {
                     let p = self.side_params(&r, &t);
-                    let n = self.mask_outliers(s, &p, floor);
+                    let n = self.mask_outliers(s, &p, floor, &mut saved);
                     if n == 0 {
                         break;
                     }
@@ -572,14 +667,16 @@ impl Prepared {
                             back: Some(p),
                         }
                     };
-                    let too_many = outliers as f64 > 0.15 * saved.len() as f64;
+                    let too_many = outliers as f64 > 0.15 * self.sides[s].len() as f64;
                     if too_many
                         || self
                             .per_incident(&model)
                             .iter()
                             .any(|x| x.rel_rms > MISMATCH_RMS)
                     {
-                        self.sides[s] = saved;
+                        if let Some(w) = saved.take() {
+                            self.sides[s].restore(w);
+                        }
                         outliers = 0;
                         (r, t) = self.fit_side(s);
                     }
@@ -625,9 +722,17 @@ impl Prepared {
     /// robust noise scale is 1.4826 × the median absolute deviation. A sample is flagged when it
     /// deviates by more than max(6 σ, `floor`) (σ from samples where the model is above the floor). Flagged samples get weight 0 and the count is
     /// returned, unless more than 25% are flagged: that is not a few outliers but a model that
-    /// does not fit, and nothing is masked. Kept whole: the side's reflection and transmission
-    /// residuals are pooled into one median and one noise scale, and the flags index both.
-    fn mask_outliers(&mut self, s: usize, p: &WalterParams, floor: f64) -> usize {
+    /// does not fit, and nothing is masked. Before the first sample is masked the weights are
+    /// saved into `saved` (if empty), so a rejected rejection can be undone. Kept whole: the
+    /// side's reflection and transmission residuals are pooled into one median and one noise
+    /// scale, and the flags index both.
+    fn mask_outliers(
+        &mut self,
+        s: usize,
+        p: &WalterParams,
+        floor: f64,
+        saved: &mut Option<SavedWeights>,
+    ) -> usize {
         let sd = &self.sides[s];
         let rms = |ys: &mut dyn Iterator<Item = (f64, f64)>| {
             let (mut a, mut b) = (0.0, 0.0);
@@ -648,44 +753,39 @@ impl Prepared {
         let eta = p.eta_o / p.eta_i;
         let c = [p.kd, p.ksr * p.f0r, p.ksr * (1.0 - p.f0r)];
         let k = p.kst * (1.0 - p.f0t);
-        // Relative residuals; NaN marks samples already excluded.
-        let mut rel: Vec<f64> = sd
+        // Relative residuals (NaN marks samples already excluded), and whether the model is
+        // above the floor there: the noise scale comes from samples where the model is not
+        // negligible (where both the model and the data are ~0 the residual is exactly 0 and
+        // would make the MAD vanish).
+        let rel_of = |y: f64, m: f64, wsa: f64, floor: f64| {
+            let r = if wsa > 0.0 {
+                (y - m) / (m.abs() + floor)
+            } else {
+                f64::NAN
+            };
+            (r, m > floor)
+        };
+        let mut scored: Vec<(f64, bool)> = sd
             .refl
             .par_iter()
             .map(|q| {
                 let x = q.row(a2r);
-                let m = c[0] * x[0] + c[1] * x[1] + c[2] * x[2];
-                if q.wsa > 0.0 {
-                    (q.y - m) / (m.abs() + fr)
-                } else {
-                    f64::NAN
-                }
+                rel_of(q.y, c[0] * x[0] + c[1] * x[1] + c[2] * x[2], q.wsa, fr)
             })
             .collect();
-        rel.par_extend(sd.trans.par_iter().map(|q| {
-            let m = k * q.lobe(a2t, eta);
-            if q.wsa > 0.0 {
-                (q.y - m) / (m.abs() + ft)
-            } else {
-                f64::NAN
-            }
-        }));
-        // The noise scale comes from samples where the model is not negligible: where both the
-        // model and the data are ~0 the residual is exactly 0 and would make the MAD vanish.
-        let mut sig: Vec<f64> = sd
-            .refl
+        scored.par_extend(
+            sd.trans
+                .par_iter()
+                .map(|q| rel_of(q.y, k * q.lobe(a2t, eta), q.wsa, ft)),
+        );
+        let rel: Vec<f64> = scored.par_iter().map(|x| x.0).collect();
+        let mut live: Vec<f64> = scored
             .iter()
-            .map(|q| {
-                let x = q.row(a2r);
-                c[0] * x[0] + c[1] * x[1] + c[2] * x[2] > fr
-            })
-            .chain(sd.trans.iter().map(|q| k * q.lobe(a2t, eta) > ft))
-            .zip(&rel)
-            .filter(|(big, v)| *big && v.is_finite())
-            .map(|(_, v)| *v)
+            .filter(|(v, big)| *big && v.is_finite())
+            .map(|x| x.0)
             .collect();
+        drop(scored);
         let live_count = rel.iter().filter(|v| v.is_finite()).count();
-        let mut live = std::mem::take(&mut sig);
         if live.len() < 20 {
             return 0;
         }
@@ -697,7 +797,7 @@ impl Prepared {
         let mad = *live.select_nth_unstable_by(mid, f64::total_cmp).1;
         let limit = (6.0 * 1.4826 * mad).max(floor);
         let flags: Vec<bool> = rel
-            .iter()
+            .par_iter()
             .map(|v| v.is_finite() && (v - med).abs() > limit)
             .collect();
         let n = flags.iter().filter(|&&b| b).count();
@@ -706,6 +806,9 @@ impl Prepared {
             return 0;
         }
         let sd = &mut self.sides[s];
+        if saved.is_none() {
+            *saved = Some(sd.weights());
+        }
         let nr = sd.refl.len();
         for (q, &f) in sd.refl.iter_mut().zip(&flags[..nr]) {
             if f {

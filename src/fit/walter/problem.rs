@@ -59,15 +59,105 @@ pub struct TransPoint {
     pub wsa: f64,
 }
 
+/// `1 + sqrt(1 + alpha² tan²)`: Smith's G1 for GGX is `2 / that`. The lobes multiply the
+/// denominators and divide once (division and square root bound the evaluation's speed).
 #[inline(always)]
-fn g1t(t2: f64, a2: f64) -> f64 {
-    2.0 / (1.0 + (1.0 + a2 * t2).sqrt())
+fn g1_den(t2: f64, a2: f64) -> f64 {
+    1.0 + (1.0 + a2 * t2).sqrt()
 }
 
+/// `4 alpha² / π`: GGX's numerator times the two G1 numerators.
 #[inline(always)]
-fn ggx(c2: f64, a2: f64) -> f64 {
-    let t = c2 * (a2 - 1.0) + 1.0;
-    a2 * FRAC_1_PI / (t * t)
+fn lobe_num(a2: f64) -> f64 {
+    4.0 * a2 * FRAC_1_PI
+}
+
+/// Two f64 lanes of an SSE2 register with the arithmetic operators, for
+/// [`TransPoint::lobe_pair`].
+#[cfg(target_arch = "x86_64")]
+mod lanes {
+    use std::arch::x86_64::*;
+    use std::ops::{Add, Div, Mul, Neg, Sub};
+
+    #[derive(Clone, Copy)]
+    pub struct F2(__m128d);
+
+    impl F2 {
+        #[inline(always)]
+        pub fn new(a: f64, b: f64) -> F2 {
+            // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
+            unsafe { F2(_mm_set_pd(b, a)) }
+        }
+        #[inline(always)]
+        pub fn splat(v: f64) -> F2 {
+            // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
+            unsafe { F2(_mm_set1_pd(v)) }
+        }
+        #[inline(always)]
+        pub fn sqrt(self) -> F2 {
+            // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
+            unsafe { F2(_mm_sqrt_pd(self.0)) }
+        }
+        /// |x|: the sign bit cleared.
+        #[inline(always)]
+        pub fn abs(self) -> F2 {
+            // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
+            unsafe { F2(_mm_andnot_pd(_mm_set1_pd(-0.0), self.0)) }
+        }
+        #[inline(always)]
+        pub fn lanes(self) -> [f64; 2] {
+            // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
+            unsafe {
+                [
+                    _mm_cvtsd_f64(self.0),
+                    _mm_cvtsd_f64(_mm_unpackhi_pd(self.0, self.0)),
+                ]
+            }
+        }
+    }
+
+    impl Add for F2 {
+        type Output = F2;
+        #[inline(always)]
+        fn add(self, o: F2) -> F2 {
+            // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
+            unsafe { F2(_mm_add_pd(self.0, o.0)) }
+        }
+    }
+    impl Sub for F2 {
+        type Output = F2;
+        #[inline(always)]
+        fn sub(self, o: F2) -> F2 {
+            // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
+            unsafe { F2(_mm_sub_pd(self.0, o.0)) }
+        }
+    }
+    impl Mul for F2 {
+        type Output = F2;
+        #[inline(always)]
+        fn mul(self, o: F2) -> F2 {
+            // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
+            unsafe { F2(_mm_mul_pd(self.0, o.0)) }
+        }
+    }
+    impl Div for F2 {
+        type Output = F2;
+        #[inline(always)]
+        fn div(self, o: F2) -> F2 {
+            // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
+            unsafe { F2(_mm_div_pd(self.0, o.0)) }
+        }
+    }
+    impl Neg for F2 {
+        type Output = F2;
+        /// `0 − x` flips the sign exactly as scalar negation does for every non-zero value;
+        /// −0 and +0 only differ in sign, which the lobe squares or multiplies away.
+        #[inline(always)]
+        fn neg(self) -> F2 {
+            // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
+            unsafe { F2(_mm_xor_pd(self.0, _mm_set1_pd(-0.0))) }
+        }
+    }
 }
 
 impl ReflPoint {
@@ -93,7 +183,9 @@ impl ReflPoint {
     /// The microfacet factor `L = D G1 G1 / (4 iz oz)` for `a2 = alpha_r²`.
     #[inline(always)]
     pub fn lobe(&self, a2: f64) -> f64 {
-        let l = ggx(self.hz2, a2) * g1t(self.ti2, a2) * g1t(self.to2, a2) * self.inv4;
+        // D = a2 / (π t²) with t = hz² (a2 − 1) + 1, times 2/g1_den twice, times inv4.
+        let t = self.hz2 * (a2 - 1.0) + 1.0;
+        let l = lobe_num(a2) * self.inv4 / (t * t * g1_den(self.ti2, a2) * g1_den(self.to2, a2));
         if l.is_finite() {
             l
         } else {
@@ -101,11 +193,38 @@ impl ReflPoint {
         }
     }
 
+    /// [`ReflPoint::lobe`] of two points in the two lanes of SSE2 registers (as
+    /// [`TransPoint::lobe_pair`]): each lane is the scalar value, bit for bit.
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    pub fn lobe_pair(p: &ReflPoint, q: &ReflPoint, a2: f64) -> [f64; 2] {
+        use lanes::F2;
+        let one = F2::splat(1.0);
+        let a = F2::splat(a2);
+        let t = F2::new(p.hz2, q.hz2) * F2::splat(a2 - 1.0) + one;
+        let gi = one + (one + a * F2::new(p.ti2, q.ti2)).sqrt();
+        let go = one + (one + a * F2::new(p.to2, q.to2)).sqrt();
+        let l = F2::splat(lobe_num(a2)) * F2::new(p.inv4, q.inv4) / (t * t * gi * go);
+        l.lanes().map(|l| if l.is_finite() { l } else { 0.0 })
+    }
+
+    /// [`ReflPoint::lobe`] of two points (other targets: one after the other).
+    #[cfg(not(target_arch = "x86_64"))]
+    #[inline(always)]
+    pub fn lobe_pair(p: &ReflPoint, q: &ReflPoint, a2: f64) -> [f64; 2] {
+        [p.lobe(a2), q.lobe(a2)]
+    }
+
+    /// The design row for a lobe value `l`.
+    #[inline(always)]
+    pub fn row_of(&self, l: f64) -> [f64; 3] {
+        [FRAC_1_PI, l, l * self.s5]
+    }
+
     /// The design row `[1/π, L, L·s5]`.
     #[inline(always)]
     pub fn row(&self, a2: f64) -> [f64; 3] {
-        let l = self.lobe(a2);
-        [FRAC_1_PI, l, l * self.s5]
+        self.row_of(self.lobe(a2))
     }
 }
 
@@ -127,28 +246,66 @@ impl TransPoint {
     /// with `eta_i = 1`; exactly `WalterParams::eval_transmission / (kst (1 − f0t))`.
     #[inline(always)]
     pub fn lobe(&self, a2: f64, eta: f64) -> f64 {
+        // With the unnormalised half vector h = −(i + eta o), hh = h·h: the cosines are
+        // i·h/|h|, o·h/|h|, h_z/|h|, so |wih woh| / denom² loses |h| and D's t = (h_z² (a2 − 1)
+        // + hh) / hh; only the Fresnel factor needs wih itself. One division and three roots.
         let h = -(self.i + eta * self.o);
-        let nf = 1.0 / h.length();
-        let wih = self.i.dot(h) * nf;
-        let woh = self.o.dot(h) * nf;
-        let hz = h.z * nf;
-        let denom = wih + eta * woh;
+        let hh = h.length_squared();
+        let ih = self.i.dot(h);
+        let oh = self.o.dot(h);
+        let wih = ih / hh.sqrt();
         let m = 1.0 - wih;
         let fres = 1.0 - m * m * m * m * m;
-        let t = (wih * woh).abs()
-            * self.inv_izoz
-            * eta
-            * eta
-            * fres
-            * ggx(hz * hz, a2)
-            * g1t(self.ti2, a2)
-            * g1t(self.to2, a2)
-            / (denom * denom);
+        let denom = ih + eta * oh;
+        let tt = h.z * h.z * (a2 - 1.0) + hh;
+        let t = (ih * oh).abs() * self.inv_izoz * eta * eta * fres * lobe_num(a2) * hh * hh
+            / (denom * denom * tt * tt * g1_den(self.ti2, a2) * g1_den(self.to2, a2));
         if t.is_finite() && t > 0.0 {
             t
         } else {
             0.0
         }
+    }
+
+    /// [`TransPoint::lobe`] of two points at once, the same operations in the same order on
+    /// the two lanes of SSE2 registers (x86-64's baseline): the divisions and square roots
+    /// bound the scalar loop, and each packed one does two. Each lane's value is the scalar
+    /// one, bit for bit (IEEE operations are correctly rounded either way).
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    pub fn lobe_pair(p: &TransPoint, q: &TransPoint, a2: f64, eta: f64) -> [f64; 2] {
+        use lanes::F2;
+        let l = F2::new;
+        let c = F2::splat;
+        let e = c(eta);
+        let (ix, iy, iz) = (l(p.i.x, q.i.x), l(p.i.y, q.i.y), l(p.i.z, q.i.z));
+        let (ox, oy, oz) = (l(p.o.x, q.o.x), l(p.o.y, q.o.y), l(p.o.z, q.o.z));
+        let hx = -(ix + e * ox);
+        let hy = -(iy + e * oy);
+        let hz = -(iz + e * oz);
+        let hh = hx * hx + hy * hy + hz * hz;
+        let ih = ix * hx + iy * hy + iz * hz;
+        let oh = ox * hx + oy * hy + oz * hz;
+        let wih = ih / hh.sqrt();
+        let one = c(1.0);
+        let m = one - wih;
+        let fres = one - m * m * m * m * m;
+        let denom = ih + e * oh;
+        let tt = hz * hz * c(a2 - 1.0) + hh;
+        let gi = one + (one + c(a2) * l(p.ti2, q.ti2)).sqrt();
+        let go = one + (one + c(a2) * l(p.to2, q.to2)).sqrt();
+        let t =
+            (ih * oh).abs() * l(p.inv_izoz, q.inv_izoz) * e * e * fres * c(lobe_num(a2)) * hh * hh
+                / (denom * denom * tt * tt * gi * go);
+        t.lanes()
+            .map(|t| if t.is_finite() && t > 0.0 { t } else { 0.0 })
+    }
+
+    /// [`TransPoint::lobe`] of two points (other targets: one after the other).
+    #[cfg(not(target_arch = "x86_64"))]
+    #[inline(always)]
+    pub fn lobe_pair(p: &TransPoint, q: &TransPoint, a2: f64, eta: f64) -> [f64; 2] {
+        [p.lobe(a2, eta), q.lobe(a2, eta)]
     }
 
     /// Cosine of the half vector to the normal for ratio `eta` (for peak-resolution checks).
@@ -158,58 +315,91 @@ impl TransPoint {
     }
 }
 
-/// Reflection normal equations at `alpha_r`, streamed in parallel.
-pub fn refl_normal(pts: &[ReflPoint], alpha: f64) -> Normal<3> {
+/// How one evaluation uses the threads: its chunks in parallel (a search on all samples), or
+/// on the calling thread (searches on subsamples run side by side, one per thread). Both add
+/// the same chunk sums in the same order, so the value is the same bit for bit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Threads {
+    Many,
+    One,
+}
+
+/// `f` of each `CHUNK` of `pts`, in chunk order.
+fn per_chunk<T: Sync, R: Send>(
+    pts: &[T],
+    threads: Threads,
+    f: impl Fn(&[T]) -> R + Sync + Send,
+) -> Vec<R> {
+    match threads {
+        Threads::Many => pts.par_chunks(CHUNK).map(f).collect(),
+        Threads::One => pts.chunks(CHUNK).map(f).collect(),
+    }
+}
+
+/// Reflection normal equations at `alpha_r`.
+pub fn refl_normal(pts: &[ReflPoint], alpha: f64, threads: Threads) -> Normal<3> {
     let a2 = alpha * alpha;
-    pts.par_chunks(CHUNK)
-        .map(|c| {
-            let mut n = Normal::<3>::default();
-            for p in c {
-                n.add(&p.row(a2), p.y, p.w);
-            }
-            n
-        })
-        .collect::<Vec<_>>()
-        .iter()
-        .fold(Normal::default(), |a, b| a.merge(b))
+    per_chunk(pts, threads, |c| {
+        let mut n = Normal::<3>::default();
+        let pairs = c.chunks_exact(2);
+        let rest = pairs.remainder();
+        for pair in pairs {
+            let l = ReflPoint::lobe_pair(&pair[0], &pair[1], a2);
+            n.add(&pair[0].row_of(l[0]), pair[0].y, pair[0].w);
+            n.add(&pair[1].row_of(l[1]), pair[1].y, pair[1].w);
+        }
+        for p in rest {
+            n.add(&p.row(a2), p.y, p.w);
+        }
+        n
+    })
+    .iter()
+    .fold(Normal::default(), |a, b| a.merge(b))
 }
 
 /// Transmission normal equations at `(alpha_t, eta)`.
-pub fn trans_normal(pts: &[TransPoint], alpha: f64, eta: f64) -> Normal<1> {
+pub fn trans_normal(pts: &[TransPoint], alpha: f64, eta: f64, threads: Threads) -> Normal<1> {
     let a2 = alpha * alpha;
-    pts.par_chunks(CHUNK)
-        .map(|c| {
-            // One unknown: accumulate the three sums directly.
-            let (mut g, mut r, mut yy) = (0.0, 0.0, 0.0);
-            for p in c {
-                let t = p.lobe(a2, eta);
-                let wt = p.w * t;
-                g += wt * t;
-                r += wt * p.y;
-                yy += p.w * p.y * p.y;
-            }
-            Normal {
-                g: [[g]],
-                r: [r],
-                yy,
-            }
-        })
-        .collect::<Vec<_>>()
-        .iter()
-        .fold(Normal::default(), |a, b| a.merge(b))
+    per_chunk(pts, threads, |c| {
+        // One unknown: accumulate the three sums directly.
+        let (mut g, mut r, mut yy) = (0.0, 0.0, 0.0);
+        let mut add = |p: &TransPoint, t: f64| {
+            let wt = p.w * t;
+            g += wt * t;
+            r += wt * p.y;
+            yy += p.w * p.y * p.y;
+        };
+        let pairs = c.chunks_exact(2);
+        let rest = pairs.remainder();
+        for pair in pairs {
+            let t = TransPoint::lobe_pair(&pair[0], &pair[1], a2, eta);
+            add(&pair[0], t[0]);
+            add(&pair[1], t[1]);
+        }
+        for p in rest {
+            add(p, p.lobe(a2, eta));
+        }
+        Normal {
+            g: [[g]],
+            r: [r],
+            yy,
+        }
+    })
+    .iter()
+    .fold(Normal::default(), |a, b| a.merge(b))
 }
 
 /// Profile (variable-projection) objective of reflection: the weighted residual after the
 /// exact NNLS solve, and the linear weights `[kd, a, b]`.
-pub fn refl_profile(pts: &[ReflPoint], alpha: f64) -> (f64, [f64; 3]) {
-    let n = refl_normal(pts, alpha);
+pub fn refl_profile(pts: &[ReflPoint], alpha: f64, threads: Threads) -> (f64, [f64; 3]) {
+    let n = refl_normal(pts, alpha, threads);
     let (c, r) = n.solve_nonneg();
     (r, c)
 }
 
 /// Profile objective of transmission and the weight `K`.
-pub fn trans_profile(pts: &[TransPoint], alpha: f64, eta: f64) -> (f64, f64) {
-    let n = trans_normal(pts, alpha, eta);
+pub fn trans_profile(pts: &[TransPoint], alpha: f64, eta: f64, threads: Threads) -> (f64, f64) {
+    let n = trans_normal(pts, alpha, eta, threads);
     let (c, r) = n.solve_nonneg();
     (r, c[0])
 }
@@ -252,3 +442,100 @@ pub fn trans_residual(pts: &[TransPoint], alpha: f64, eta: f64, k: f64) -> f64 {
 
 /// `(1/π)` exposed for the model value of a reflection point.
 pub const INV_PI: f64 = 1.0 / PI;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bsdf::geom::Angles;
+    use crate::bsdf::walter::WalterParams;
+
+    /// The lobes' one-division forms are the model's own values, to rounding.
+    #[test]
+    fn lobes_are_the_models_values() {
+        let p = WalterParams {
+            kd: 0.1,
+            ksr: 0.7,
+            f0r: 0.04,
+            alpha_r: 0.13,
+            kst: 0.8,
+            eta_i: 1.0,
+            eta_o: 1.45,
+            f0t: 0.034,
+            alpha_t: 0.27,
+        };
+        let mut checked = 0;
+        for ti in [0.0, 20.0, 45.0, 70.0, 84.0] {
+            let i = Angles::new(ti, 0.0).dir().vec();
+            for to in [1.0, 15.0, 40.0, 65.0, 84.5, 95.0, 120.0, 150.0, 179.0] {
+                for po in [0.0, 35.0, 90.0, 180.0, 300.0] {
+                    let o = Angles::new(to, po).dir().vec();
+                    let (want, got) = if i.z * o.z > 0.0 {
+                        let q = ReflPoint::new(i, o, 0.0, 1.0, 1.0);
+                        let x = q.row(p.alpha_r * p.alpha_r);
+                        let c = [p.kd, p.ksr * p.f0r, p.ksr * (1.0 - p.f0r)];
+                        let m = c[0] * x[0] + c[1] * x[1] + c[2] * x[2];
+                        (p.eval_reflection(i, o), m)
+                    } else {
+                        let q = TransPoint::new(i, o, 0.0, 1.0, 1.0);
+                        let k = p.kst * (1.0 - p.f0t);
+                        (
+                            p.eval_transmission(i, o),
+                            k * q.lobe(p.alpha_t * p.alpha_t, p.eta_o),
+                        )
+                    };
+                    assert!(
+                        (got - want).abs() <= 1e-12 * want.abs() + 1e-300,
+                        "theta_i {ti} out ({to}, {po}): {got} vs {want}"
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        assert_eq!(checked, 5 * 9 * 5);
+    }
+
+    /// The two-lane lobes are the scalar ones bit for bit, on every pair of a spread of
+    /// directions, NaN and infinities included (both give 0).
+    #[test]
+    fn lobe_pair_is_the_scalar_lobe() {
+        let mut pts = Vec::new();
+        for ti in [0.0, 33.0, 80.0, 89.9] {
+            let i = Angles::new(ti, 0.0).dir().vec();
+            for to in [90.1, 100.0, 135.0, 179.0, 180.0] {
+                for po in [0.0, 10.0, 180.0, 270.0] {
+                    let o = Angles::new(to, po).dir().vec();
+                    pts.push(TransPoint::new(i, o, 0.1, 1.0, 1.0));
+                }
+            }
+        }
+        let mut odd = TransPoint::new(pts[0].i, pts[0].o, 0.1, 1.0, 1.0);
+        odd.inv_izoz = f64::INFINITY;
+        pts.push(odd);
+        odd.i = DVec3::new(f64::NAN, 0.0, 1.0);
+        pts.push(odd);
+        let mut refl = Vec::new();
+        for p in &pts {
+            let i = p.i;
+            let o = DVec3::new(p.o.x, p.o.y, -p.o.z);
+            refl.push(ReflPoint::new(i, o, 0.1, 1.0, 1.0));
+        }
+        for a2 in [0.09, 2.25e-6, 0.8] {
+            for p in &refl {
+                for q in &refl {
+                    let pair = ReflPoint::lobe_pair(p, q, a2);
+                    assert_eq!(pair[0].to_bits(), p.lobe(a2).to_bits());
+                    assert_eq!(pair[1].to_bits(), q.lobe(a2).to_bits());
+                }
+            }
+        }
+        for (a2, eta) in [(0.09, 1.5), (2.25e-6, 1.001), (0.8, 3.0)] {
+            for p in &pts {
+                for q in &pts {
+                    let pair = TransPoint::lobe_pair(p, q, a2, eta);
+                    assert_eq!(pair[0].to_bits(), p.lobe(a2, eta).to_bits());
+                    assert_eq!(pair[1].to_bits(), q.lobe(a2, eta).to_bits());
+                }
+            }
+        }
+    }
+}
