@@ -104,6 +104,18 @@ mod lanes {
             // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
             unsafe { F2(_mm_andnot_pd(_mm_set1_pd(-0.0), self.0)) }
         }
+        /// Each lane where it is finite and above 0, else 0 (NaN fails both comparisons).
+        #[inline(always)]
+        pub fn positive_finite(self) -> F2 {
+            // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
+            unsafe {
+                let ok = _mm_and_pd(
+                    _mm_cmpgt_pd(self.0, _mm_setzero_pd()),
+                    _mm_cmplt_pd(self.0, _mm_set1_pd(f64::INFINITY)),
+                );
+                F2(_mm_and_pd(ok, self.0))
+            }
+        }
         #[inline(always)]
         pub fn lanes(self) -> [f64; 2] {
             // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
@@ -150,8 +162,7 @@ mod lanes {
     }
     impl Neg for F2 {
         type Output = F2;
-        /// `0 − x` flips the sign exactly as scalar negation does for every non-zero value;
-        /// −0 and +0 only differ in sign, which the lobe squares or multiplies away.
+        /// The sign bit flipped, as scalar negation does (−0 and NaN included).
         #[inline(always)]
         fn neg(self) -> F2 {
             // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
@@ -247,8 +258,10 @@ impl TransPoint {
     #[inline(always)]
     pub fn lobe(&self, a2: f64, eta: f64) -> f64 {
         // With the unnormalised half vector h = −(i + eta o), hh = h·h: the cosines are
-        // i·h/|h|, o·h/|h|, h_z/|h|, so |wih woh| / denom² loses |h| and D's t = (h_z² (a2 − 1)
-        // + hh) / hh; only the Fresnel factor needs wih itself. One division and three roots.
+        // i·h/|h|, o·h/|h|, h_z/|h|, and the model's denominator wih + eta woh is
+        // (i + eta o)·h/|h| = −|h| for unit i and o. So |wih woh| / denom² = |i·h o·h| / hh²,
+        // and D's t = (h_z² (a2 − 1) + hh) / hh brings hh² back: both cancel. Only the Fresnel
+        // factor needs wih itself. One division and three roots.
         let h = -(self.i + eta * self.o);
         let hh = h.length_squared();
         let ih = self.i.dot(h);
@@ -256,14 +269,27 @@ impl TransPoint {
         let wih = ih / hh.sqrt();
         let m = 1.0 - wih;
         let fres = 1.0 - m * m * m * m * m;
-        let denom = ih + eta * oh;
         let tt = h.z * h.z * (a2 - 1.0) + hh;
-        let t = (ih * oh).abs() * self.inv_izoz * eta * eta * fres * lobe_num(a2) * hh * hh
-            / (denom * denom * tt * tt * g1_den(self.ti2, a2) * g1_den(self.to2, a2));
+        let t = (ih * oh).abs() * self.inv_izoz * eta * eta * fres * lobe_num(a2)
+            / (tt * tt * g1_den(self.ti2, a2) * g1_den(self.to2, a2));
         if t.is_finite() && t > 0.0 {
             t
         } else {
             0.0
+        }
+    }
+
+    /// [`TransPoint::lobe`] of two points at once (checked against the scalar form): on
+    /// x86-64 [`TransPoint::lobe_lanes`], elsewhere one after the other.
+    #[cfg(test)]
+    pub fn lobe_pair(p: &TransPoint, q: &TransPoint, a2: f64, eta: f64) -> [f64; 2] {
+        #[cfg(target_arch = "x86_64")]
+        {
+            Self::lobe_lanes(p, q, a2, eta).lanes()
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            [p.lobe(a2, eta), q.lobe(a2, eta)]
         }
     }
 
@@ -273,7 +299,7 @@ impl TransPoint {
     /// one, bit for bit (IEEE operations are correctly rounded either way).
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
-    pub fn lobe_pair(p: &TransPoint, q: &TransPoint, a2: f64, eta: f64) -> [f64; 2] {
+    fn lobe_lanes(p: &TransPoint, q: &TransPoint, a2: f64, eta: f64) -> lanes::F2 {
         use lanes::F2;
         let l = F2::new;
         let c = F2::splat;
@@ -290,22 +316,12 @@ impl TransPoint {
         let one = c(1.0);
         let m = one - wih;
         let fres = one - m * m * m * m * m;
-        let denom = ih + e * oh;
         let tt = hz * hz * c(a2 - 1.0) + hh;
         let gi = one + (one + c(a2) * l(p.ti2, q.ti2)).sqrt();
         let go = one + (one + c(a2) * l(p.to2, q.to2)).sqrt();
-        let t =
-            (ih * oh).abs() * l(p.inv_izoz, q.inv_izoz) * e * e * fres * c(lobe_num(a2)) * hh * hh
-                / (denom * denom * tt * tt * gi * go);
-        t.lanes()
-            .map(|t| if t.is_finite() && t > 0.0 { t } else { 0.0 })
-    }
-
-    /// [`TransPoint::lobe`] of two points (other targets: one after the other).
-    #[cfg(not(target_arch = "x86_64"))]
-    #[inline(always)]
-    pub fn lobe_pair(p: &TransPoint, q: &TransPoint, a2: f64, eta: f64) -> [f64; 2] {
-        [p.lobe(a2, eta), q.lobe(a2, eta)]
+        let t = (ih * oh).abs() * l(p.inv_izoz, q.inv_izoz) * e * e * fres * c(lobe_num(a2))
+            / (tt * tt * gi * go);
+        t.positive_finite()
     }
 
     /// Cosine of the half vector to the normal for ratio `eta` (for peak-resolution checks).
@@ -362,23 +378,7 @@ pub fn trans_normal(pts: &[TransPoint], alpha: f64, eta: f64, threads: Threads) 
     let a2 = alpha * alpha;
     per_chunk(pts, threads, |c| {
         // One unknown: accumulate the three sums directly.
-        let (mut g, mut r, mut yy) = (0.0, 0.0, 0.0);
-        let mut add = |p: &TransPoint, t: f64| {
-            let wt = p.w * t;
-            g += wt * t;
-            r += wt * p.y;
-            yy += p.w * p.y * p.y;
-        };
-        let pairs = c.chunks_exact(2);
-        let rest = pairs.remainder();
-        for pair in pairs {
-            let t = TransPoint::lobe_pair(&pair[0], &pair[1], a2, eta);
-            add(&pair[0], t[0]);
-            add(&pair[1], t[1]);
-        }
-        for p in rest {
-            add(p, p.lobe(a2, eta));
-        }
+        let (g, r, yy) = trans_sums(c, a2, eta);
         Normal {
             g: [[g]],
             r: [r],
@@ -387,6 +387,53 @@ pub fn trans_normal(pts: &[TransPoint], alpha: f64, eta: f64, threads: Threads) 
     })
     .iter()
     .fold(Normal::default(), |a, b| a.merge(b))
+}
+
+/// `(Σ w T², Σ w T y, Σ w y²)` over one chunk. On x86-64 the even and the odd samples are
+/// summed in the two lanes and the lanes added at the end (a fixed order, so the sums do not
+/// depend on threads either).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn trans_sums(c: &[TransPoint], a2: f64, eta: f64) -> (f64, f64, f64) {
+    use lanes::F2;
+    let zero = F2::splat(0.0);
+    let (mut g, mut r, mut yy) = (zero, zero, zero);
+    let pairs = c.chunks_exact(2);
+    let rest = pairs.remainder();
+    for pair in pairs {
+        let (p, q) = (&pair[0], &pair[1]);
+        let t = TransPoint::lobe_lanes(p, q, a2, eta);
+        let (w, y) = (F2::new(p.w, q.w), F2::new(p.y, q.y));
+        let wt = w * t;
+        g = g + wt * t;
+        r = r + wt * y;
+        yy = yy + w * y * y;
+    }
+    let ([g0, g1], [r0, r1], [y0, y1]) = (g.lanes(), r.lanes(), yy.lanes());
+    let (mut g, mut r, mut yy) = (g0 + g1, r0 + r1, y0 + y1);
+    for p in rest {
+        let t = p.lobe(a2, eta);
+        let wt = p.w * t;
+        g += wt * t;
+        r += wt * p.y;
+        yy += p.w * p.y * p.y;
+    }
+    (g, r, yy)
+}
+
+/// `(Σ w T², Σ w T y, Σ w y²)` over one chunk, in sample order (other targets).
+#[cfg(not(target_arch = "x86_64"))]
+#[inline(always)]
+fn trans_sums(c: &[TransPoint], a2: f64, eta: f64) -> (f64, f64, f64) {
+    let (mut g, mut r, mut yy) = (0.0, 0.0, 0.0);
+    for p in c {
+        let t = p.lobe(a2, eta);
+        let wt = p.w * t;
+        g += wt * t;
+        r += wt * p.y;
+        yy += p.w * p.y * p.y;
+    }
+    (g, r, yy)
 }
 
 /// Profile (variable-projection) objective of reflection: the weighted residual after the
