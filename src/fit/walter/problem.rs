@@ -10,11 +10,14 @@
 //!   `K = kst·(1−f0t)`; the half vector moves with `eta`, so only the unit vectors and the `G1`
 //!   tangents are precomputed.
 //!
-//! Each evaluation streams the points in parallel chunks into the ≤3×3 normal equations and
-//! solves them by exact NNLS ([`super::nnls`]): no buffer proportional to the sample count is
-//! allocated per evaluation. The chunk partial sums are collected (one small entry per 8192
-//! samples) and added in chunk order, so the result does not depend on thread scheduling and a
-//! fit is bit-for-bit reproducible for a given seed.
+//! Each evaluation streams the points in chunks into the ≤3×3 normal equations and solves them
+//! by exact NNLS ([`super::nnls`]): no buffer proportional to the sample count is allocated per
+//! evaluation. The chunks run in parallel ([`Threads::Many`], a search on all samples) or on
+//! the calling thread ([`Threads::One`], searches on subsamples side by side); either way the
+//! chunk partial sums (one small entry per 8192 samples) are added in chunk order, so the
+//! result does not depend on thread scheduling and a fit is bit-for-bit reproducible for a
+//! given seed. The lobes evaluate two samples per SSE2 instruction on x86-64 (the `lanes`
+//! module), each lane exactly the scalar form.
 
 use super::nnls::Normal;
 use glam::DVec3;
@@ -72,8 +75,7 @@ fn lobe_num(a2: f64) -> f64 {
     4.0 * a2 * FRAC_1_PI
 }
 
-/// Two f64 lanes of an SSE2 register with the arithmetic operators, for
-/// [`TransPoint::lobe_pair`].
+/// Two f64 lanes of an SSE2 register with the arithmetic operators, for the two-sample lobes.
 #[cfg(target_arch = "x86_64")]
 mod lanes {
     use std::arch::x86_64::*;
