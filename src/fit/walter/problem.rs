@@ -106,6 +106,10 @@ mod lanes {
             // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
             unsafe { F2(_mm_andnot_pd(_mm_set1_pd(-0.0), self.0)) }
         }
+        #[inline(always)]
+        pub fn of(v: [f64; 2]) -> F2 {
+            F2::new(v[0], v[1])
+        }
         /// Each lane where it is finite and above 0, else 0 (NaN fails both comparisons).
         #[inline(always)]
         pub fn positive_finite(self) -> F2 {
@@ -228,16 +232,11 @@ impl ReflPoint {
         [p.lobe(a2), q.lobe(a2)]
     }
 
-    /// The design row for a lobe value `l`.
-    #[inline(always)]
-    pub fn row_of(&self, l: f64) -> [f64; 3] {
-        [FRAC_1_PI, l, l * self.s5]
-    }
-
     /// The design row `[1/π, L, L·s5]`.
     #[inline(always)]
     pub fn row(&self, a2: f64) -> [f64; 3] {
-        self.row_of(self.lobe(a2))
+        let l = self.lobe(a2);
+        [FRAC_1_PI, l, l * self.s5]
     }
 }
 
@@ -357,22 +356,71 @@ fn per_chunk<T: Sync, R: Send>(
 /// Reflection normal equations at `alpha_r`.
 pub fn refl_normal(pts: &[ReflPoint], alpha: f64, threads: Threads) -> Normal<3> {
     let a2 = alpha * alpha;
-    per_chunk(pts, threads, |c| {
-        let mut n = Normal::<3>::default();
-        let pairs = c.chunks_exact(2);
-        let rest = pairs.remainder();
-        for pair in pairs {
-            let l = ReflPoint::lobe_pair(&pair[0], &pair[1], a2);
-            n.add(&pair[0].row_of(l[0]), pair[0].y, pair[0].w);
-            n.add(&pair[1].row_of(l[1]), pair[1].y, pair[1].w);
-        }
-        for p in rest {
-            n.add(&p.row(a2), p.y, p.w);
-        }
-        n
-    })
-    .iter()
-    .fold(Normal::default(), |a, b| a.merge(b))
+    per_chunk(pts, threads, |c| refl_sums(c, a2))
+        .iter()
+        .fold(Normal::default(), |a, b| a.merge(b))
+}
+
+/// One chunk's reflection normal equations. On x86-64 the even and the odd samples are
+/// accumulated in the two lanes (the products of [`Normal::add`], lane by lane) and the lanes
+/// added at the end: a fixed order, independent of threads.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn refl_sums(c: &[ReflPoint], a2: f64) -> Normal<3> {
+    use lanes::F2;
+    let z = F2::splat(0.0);
+    let x0 = F2::splat(FRAC_1_PI);
+    let (mut g00, mut g01, mut g02, mut g11, mut g12, mut g22) = (z, z, z, z, z, z);
+    let (mut r0, mut r1, mut r2, mut yy) = (z, z, z, z);
+    let pairs = c.chunks_exact(2);
+    let rest = pairs.remainder();
+    for pair in pairs {
+        let (p, q) = (&pair[0], &pair[1]);
+        let x1 = F2::of(ReflPoint::lobe_pair(p, q, a2));
+        let x2 = x1 * F2::new(p.s5, q.s5);
+        let (w, y) = (F2::new(p.w, q.w), F2::new(p.y, q.y));
+        let wa = w * x0;
+        r0 = r0 + wa * y;
+        g00 = g00 + wa * x0;
+        g01 = g01 + wa * x1;
+        g02 = g02 + wa * x2;
+        let wa = w * x1;
+        r1 = r1 + wa * y;
+        g11 = g11 + wa * x1;
+        g12 = g12 + wa * x2;
+        let wa = w * x2;
+        r2 = r2 + wa * y;
+        g22 = g22 + wa * x2;
+        yy = yy + w * y * y;
+    }
+    let sum = |v: F2| {
+        let [a, b] = v.lanes();
+        a + b
+    };
+    let mut n = Normal {
+        g: [
+            [sum(g00), sum(g01), sum(g02)],
+            [0.0, sum(g11), sum(g12)],
+            [0.0, 0.0, sum(g22)],
+        ],
+        r: [sum(r0), sum(r1), sum(r2)],
+        yy: sum(yy),
+    };
+    for p in rest {
+        n.add(&p.row(a2), p.y, p.w);
+    }
+    n
+}
+
+/// One chunk's reflection normal equations, in sample order (other targets).
+#[cfg(not(target_arch = "x86_64"))]
+#[inline(always)]
+fn refl_sums(c: &[ReflPoint], a2: f64) -> Normal<3> {
+    let mut n = Normal::<3>::default();
+    for p in c {
+        n.add(&p.row(a2), p.y, p.w);
+    }
+    n
 }
 
 /// Transmission normal equations at `(alpha_t, eta)`.
