@@ -591,6 +591,59 @@ mod tests {
         assert_eq!(checked, 5 * 9 * 5);
     }
 
+    /// The lane sums are the plain sample-order sums to rounding, for any chunk length (odd
+    /// remainders included), and the same bits on one thread as on many.
+    #[test]
+    fn lane_sums_are_the_plain_sums() {
+        let mut k = 0u64;
+        let mut next = || {
+            k += 1;
+            crate::rng::unit_open(crate::rng::hash(&[k]))
+        };
+        for n in [1usize, 2, 3, 17, 8193, 20_001] {
+            let mut refl = Vec::new();
+            let mut trans = Vec::new();
+            for _ in 0..n {
+                let i = Angles::new(80.0 * next(), 360.0 * next()).dir().vec();
+                let o = Angles::new(85.0 * next(), 360.0 * next()).dir().vec();
+                let (y, w) = (next(), next());
+                refl.push(ReflPoint::new(i, o, y, w, w));
+                trans.push(TransPoint::new(i, DVec3::new(o.x, o.y, -o.z), y, w, w));
+            }
+            let (alpha, eta) = (0.2, 1.4);
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1e-300);
+            let mut want = Normal::<3>::default();
+            for p in &refl {
+                want.add(&p.row(alpha * alpha), p.y, p.w);
+            }
+            let got = refl_normal(&refl, alpha, Threads::One);
+            let many = refl_normal(&refl, alpha, Threads::Many);
+            for a in 0..3 {
+                assert!(close(got.r[a], want.r[a]), "n {n} r{a}");
+                for b in a..3 {
+                    assert!(close(got.g[a][b], want.g[a][b]), "n {n} g{a}{b}");
+                    assert_eq!(got.g[a][b].to_bits(), many.g[a][b].to_bits());
+                }
+            }
+            assert!(close(got.yy, want.yy));
+            let (mut g, mut r, mut yy) = (0.0, 0.0, 0.0);
+            for p in &trans {
+                let t = p.lobe(alpha * alpha, eta);
+                g += p.w * t * t;
+                r += p.w * t * p.y;
+                yy += p.w * p.y * p.y;
+            }
+            let got = trans_normal(&trans, alpha, eta, Threads::One);
+            let many = trans_normal(&trans, alpha, eta, Threads::Many);
+            assert!(
+                close(got.g[0][0], g) && close(got.r[0], r) && close(got.yy, yy),
+                "n {n}"
+            );
+            assert_eq!(got.g[0][0].to_bits(), many.g[0][0].to_bits());
+            assert!(n < 17 || g > 0.0, "n {n}: some transmission");
+        }
+    }
+
     /// The two-lane lobes are the scalar ones bit for bit, on every pair of a spread of
     /// directions, NaN and infinities included (both give 0).
     #[test]
