@@ -134,38 +134,25 @@ mod lanes {
         }
     }
 
-    impl Add for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn add(self, o: F2) -> F2 {
-            // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
-            unsafe { F2(_mm_add_pd(self.0, o.0)) }
-        }
+    /// One element-wise operator on both lanes.
+    macro_rules! lane_op {
+        ($trait:ident, $method:ident, $intrinsic:ident) => {
+            impl $trait for F2 {
+                type Output = F2;
+                #[inline(always)]
+                fn $method(self, o: F2) -> F2 {
+                    // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always
+                    // exist.
+                    unsafe { F2($intrinsic(self.0, o.0)) }
+                }
+            }
+        };
     }
-    impl Sub for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn sub(self, o: F2) -> F2 {
-            // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
-            unsafe { F2(_mm_sub_pd(self.0, o.0)) }
-        }
-    }
-    impl Mul for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn mul(self, o: F2) -> F2 {
-            // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
-            unsafe { F2(_mm_mul_pd(self.0, o.0)) }
-        }
-    }
-    impl Div for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn div(self, o: F2) -> F2 {
-            // SAFETY: SSE2 is part of the x86-64 baseline, so these instructions always exist.
-            unsafe { F2(_mm_div_pd(self.0, o.0)) }
-        }
-    }
+    lane_op!(Add, add, _mm_add_pd);
+    lane_op!(Sub, sub, _mm_sub_pd);
+    lane_op!(Mul, mul, _mm_mul_pd);
+    lane_op!(Div, div, _mm_div_pd);
+
     impl Neg for F2 {
         type Output = F2;
         /// The sign bit flipped, as scalar negation does (−0 and NaN included).
