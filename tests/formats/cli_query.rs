@@ -16,12 +16,17 @@ fn run_query(model: &std::path::Path, input: &str) -> std::process::Output {
         .stderr(Stdio::piped())
         .spawn()
         .expect("spawn goniod");
-    child
+    // A process refusing its model exits without reading its input; how much of the input
+    // it took first depends on timing, so a broken pipe here is that refusal, and the exit
+    // status and stderr below are what the tests judge.
+    let written = child
         .stdin
         .take()
         .expect("stdin")
-        .write_all(input.as_bytes())
-        .expect("write stdin");
+        .write_all(input.as_bytes());
+    if let Err(e) = written {
+        assert_eq!(e.kind(), std::io::ErrorKind::BrokenPipe, "write stdin: {e}");
+    }
     child.wait_with_output().expect("wait")
 }
 
