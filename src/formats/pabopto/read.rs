@@ -710,6 +710,34 @@ mod tests {
         );
     }
 
+    /// Throughput on real files, one core: `GONIO_READ_BENCH="a.txt b.txt" cargo test --release
+    /// --lib formats::pabopto::read::tests::bench_read_files -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn bench_read_files() {
+        let Ok(list) = std::env::var("GONIO_READ_BENCH") else {
+            println!("GONIO_READ_BENCH not set: nothing to read");
+            return;
+        };
+        let texts: Vec<Vec<u8>> = list
+            .split_whitespace()
+            .map(|f| std::fs::read(f).unwrap())
+            .collect();
+        for round in 0..3 {
+            let t = std::time::Instant::now();
+            let n: usize = texts
+                .iter()
+                .map(|x| read(&x[..], "bench", &OPTS).unwrap().set.len())
+                .sum();
+            let dt = t.elapsed().as_secs_f64();
+            println!(
+                "round {round}: {n} samples in {:.1} ms on one core: {:.0} ns per sample",
+                dt * 1e3,
+                dt * 1e9 / n as f64
+            );
+        }
+    }
+
     #[test]
     fn io_errors_are_reported_with_the_line() {
         struct Failing(usize);

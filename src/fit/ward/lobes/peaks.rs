@@ -386,14 +386,23 @@ impl PeakModel {
         let e = ((self.d.dot(w) - 1.0) * self.inv_r2).clamp(-40.0, 0.0);
         (e, fast_exp(e))
     }
-    #[inline]
+    #[cfg(test)]
     pub(super) fn value(&self, w: DVec3) -> f64 {
-        self.b + self.p * self.gauss(w).1
+        self.value_of(self.gauss(w).1)
+    }
+    /// The value from this model's Gaussian factor toward a sample.
+    #[inline]
+    fn value_of(&self, g: f64) -> f64 {
+        self.b + self.p * g
     }
     /// Value and analytic gradient with respect to `q`.
-    #[inline]
+    #[cfg(test)]
     pub(super) fn value_grad(&self, w: DVec3) -> (f64, [f64; 5]) {
-        let (e, g) = self.gauss(w);
+        self.value_grad_of(w, self.gauss(w))
+    }
+    /// [`PeakModel::value_grad`] from this model's `gauss(w)`, computed before.
+    #[inline]
+    fn value_grad_of(&self, w: DVec3, (e, g): (f64, f64)) -> (f64, [f64; 5]) {
         let pg = self.p * g;
         let s = pg * self.inv_r2;
         // Where the exponent is clamped the model is flat in the shape parameters.
@@ -424,11 +433,23 @@ pub(super) fn levenberg_marquardt(
     min_r2: f64,
     max_r2: f64,
 ) -> ([f64; 5], f64) {
-    let cost = |q: &[f64; 5]| -> f64 {
+    // The cost at `q`, keeping each sample's Gaussian factor: an accepted step's factors are
+    // the next iteration's, so the Jacobian costs no second `exp` per sample (the same
+    // arithmetic as evaluating them again, so the same bits).
+    let cost = |q: &[f64; 5], gauss: &mut Vec<(f64, f64)>| -> f64 {
         let m = PeakModel::new(q, d0, e1, e2);
-        idx.iter().map(|&i| (m.value(pts[i]) - y[i]).powi(2)).sum()
+        gauss.clear();
+        idx.iter()
+            .map(|&i| {
+                let eg = m.gauss(pts[i]);
+                gauss.push(eg);
+                (m.value_of(eg.1) - y[i]).powi(2)
+            })
+            .sum()
     };
-    let mut c0 = cost(&q);
+    let mut gauss = Vec::with_capacity(idx.len());
+    let mut trial = Vec::with_capacity(idx.len());
+    let mut c0 = cost(&q, &mut gauss);
     let mut lambda = 1e-3;
     let (ln_min, ln_max) = (min_r2.ln(), max_r2.ln());
     // Accepted steps in a row that end on the widest allowed lobe. A candidate pressed
@@ -440,8 +461,8 @@ pub(super) fn levenberg_marquardt(
         let model = PeakModel::new(&q, d0, e1, e2);
         let mut jtj = nalgebra::Matrix5::<f64>::zeros();
         let mut jtr = nalgebra::Vector5::<f64>::zeros();
-        for &i in idx {
-            let (f, g) = model.value_grad(pts[i]);
+        for (&i, &eg) in idx.iter().zip(&gauss) {
+            let (f, g) = model.value_grad_of(pts[i], eg);
             let r = f - y[i];
             let j = nalgebra::Vector5::from(g);
             jtj += j * j.transpose();
@@ -462,10 +483,11 @@ pub(super) fn levenberg_marquardt(
                 qn[k] += step[k];
             }
             qn[3] = qn[3].clamp(ln_min, ln_max);
-            let c1 = cost(&qn);
+            let c1 = cost(&qn, &mut trial);
             if c1.is_finite() && c1 < c0 {
                 let rel = (c0 - c1) / c0.max(1e-300);
                 q = qn;
+                std::mem::swap(&mut gauss, &mut trial);
                 c0 = c1;
                 lambda = (lambda * 0.3).max(1e-9);
                 pinned = if q[3] >= ln_max { pinned + 1 } else { 0 };
