@@ -1,6 +1,7 @@
 //! The nested `{ ... }` text form of a tree: parsing (with line numbers in errors) and writing.
 
 use super::*;
+use rayon::prelude::*;
 
 impl TensorTree {
     /// Parses the nested `{ ... }` text form (pruned or not). Values may be separated by
@@ -62,7 +63,26 @@ impl TensorTree {
                 }
             }
         }
-        walk(&self.root, out);
+        // The root's subtrees are written side by side and joined in order (the same text):
+        // a -g 6 tree is ~100,000 numbers.
+        match &self.root {
+            Node::Branch(ch) if ch.len() > 1 => {
+                let parts: Vec<String> = ch
+                    .par_iter()
+                    .map(|c| {
+                        let mut s = String::new();
+                        walk(c, &mut s);
+                        s
+                    })
+                    .collect();
+                out.push_str("{\n");
+                for p in &parts {
+                    out.push_str(p);
+                }
+                out.push_str("}\n");
+            }
+            root => walk(root, out),
+        }
     }
 
     /// The text form as a new string.
@@ -75,18 +95,105 @@ impl TensorTree {
 
 /// Writes the shortest text that reads back to the same `f32`: plain or exponent notation,
 /// whichever is shorter (`0.17` rather than `1.7e-1`, `1e-5` rather than `0.00001`).
+///
+/// Both notations carry the same shortest digits, so the value is formatted once (`{:e}`, into
+/// a stack buffer) and the plain form is spelled from its digits and exponent: a tree's text
+/// is hundreds of thousands of numbers, and two heap-allocated formats each were most of the
+/// time of writing it.
 pub fn write_f32(out: &mut String, v: f32) {
     if v == 0.0 {
         out.push('0');
         return;
     }
-    let plain = format!("{v}");
-    let exp = format!("{v:e}");
-    out.push_str(if exp.len() < plain.len() {
-        &exp
+    if !v.is_finite() {
+        out.push_str(&format!("{v}"));
+        return;
+    }
+    let mut buf = StackText::default();
+    // A finite f32 in `{:e}` form is at most 15 bytes ("-1.2345678e-45").
+    if std::fmt::Write::write_fmt(&mut buf, format_args!("{v:e}")).is_err() {
+        out.push_str(&format!("{v:e}"));
+        return;
+    }
+    let exp = buf.as_str();
+    let (negative, body) = match exp.strip_prefix('-') {
+        Some(rest) => (true, rest),
+        None => (false, exp),
+    };
+    let Some((mantissa, e)) = body.split_once('e') else {
+        out.push_str(exp);
+        return;
+    };
+    let Ok(e) = e.parse::<i32>() else {
+        out.push_str(exp);
+        return;
+    };
+    let (lead, frac) = mantissa.split_once('.').unwrap_or((mantissa, ""));
+    let n = (lead.len() + frac.len()) as i32;
+    // Plain notation: the digits with the point moved `e` places, zeros filling the gap.
+    let plain_len = negative as i32
+        + if e >= 0 {
+            n.max(e + 1) + i32::from(n > e + 1)
+        } else {
+            2 + (-e - 1) + n
+        };
+    if (exp.len() as i32) < plain_len {
+        out.push_str(exp);
+        return;
+    }
+    if negative {
+        out.push('-');
+    }
+    let digit = |k: i32| -> char {
+        let k = k as usize;
+        let b = if k < lead.len() {
+            lead.as_bytes()[k]
+        } else {
+            frac.as_bytes()[k - lead.len()]
+        };
+        b as char
+    };
+    if e >= 0 {
+        for k in 0..n.max(e + 1) {
+            if k == e + 1 {
+                out.push('.');
+            }
+            out.push(if k < n { digit(k) } else { '0' });
+        }
     } else {
-        &plain
-    });
+        out.push_str("0.");
+        for _ in 0..(-e - 1) {
+            out.push('0');
+        }
+        for k in 0..n {
+            out.push(digit(k));
+        }
+    }
+}
+
+/// A small formatting buffer on the stack (no allocation per number).
+#[derive(Default)]
+struct StackText {
+    bytes: [u8; 32],
+    len: usize,
+}
+
+impl StackText {
+    fn as_str(&self) -> &str {
+        std::str::from_utf8(&self.bytes[..self.len]).unwrap_or("")
+    }
+}
+
+impl std::fmt::Write for StackText {
+    fn write_str(&mut self, s: &str) -> std::fmt::Result {
+        let end = self.len + s.len();
+        if end > self.bytes.len() {
+            return Err(std::fmt::Error);
+        }
+        self.bytes[self.len..end].copy_from_slice(s.as_bytes());
+        self.len = end;
+        Ok(())
+    }
 }
 
 pub(super) enum Tok {
@@ -225,6 +332,64 @@ pub(super) fn parse_node(t: &mut Tokens, rank: usize, depth: usize) -> Result<No
                 log2: log2 as u8,
                 values,
             })
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::write_f32;
+
+    /// The definition: the shorter of Rust's plain and exponent forms, plain on a tie.
+    fn reference(v: f32) -> String {
+        if v == 0.0 {
+            return "0".into();
+        }
+        let (plain, exp) = (format!("{v}"), format!("{v:e}"));
+        if exp.len() < plain.len() {
+            exp
+        } else {
+            plain
+        }
+    }
+
+    #[test]
+    fn shortest_text_is_the_shorter_of_both_notations() {
+        let mut special = vec![
+            0.0f32,
+            -0.0,
+            1.0,
+            -1.0,
+            0.1,
+            0.17,
+            1e-5,
+            1.5e-7,
+            12345.0,
+            1e7,
+            1.2345678e8,
+            f32::MAX,
+            f32::MIN_POSITIVE,
+            1e-45,
+            -3.4e-38,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+        ];
+        for k in -45..=38 {
+            special.push(10f32.powi(k));
+            special.push(-2.5 * 10f32.powi(k));
+        }
+        let mut s = 0x9E37_79B9u32;
+        let random = (0..300_000).map(|_| {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            f32::from_bits(s)
+        });
+        for v in special.into_iter().chain(random) {
+            let mut out = String::new();
+            write_f32(&mut out, v);
+            assert_eq!(out, reference(v), "bits {:#010x}", v.to_bits());
         }
     }
 }

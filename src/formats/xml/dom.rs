@@ -324,14 +324,22 @@ fn push_text(stack: &mut [Element], s: &str, line: usize) -> Result<(), SyntaxEr
 
 /// Escapes text for element content.
 pub fn escape_text(s: &str, out: &mut String) {
-    for c in s.chars() {
-        match c {
-            '&' => out.push_str("&amp;"),
-            '<' => out.push_str("&lt;"),
-            '>' => out.push_str("&gt;"),
-            _ => out.push(c),
-        }
+    // Runs without a special character are copied whole: a tree's text is megabytes of
+    // digits, pushed one `char` at a time it was half the time of writing the document.
+    let mut start = 0;
+    for (i, b) in s.bytes().enumerate() {
+        let entity = match b {
+            b'&' => "&amp;",
+            b'<' => "&lt;",
+            b'>' => "&gt;",
+            _ => continue,
+        };
+        // `i` is at an ASCII byte, so both slices end on character boundaries.
+        out.push_str(&s[start..i]);
+        out.push_str(entity);
+        start = i + 1;
     }
+    out.push_str(&s[start..]);
 }
 
 fn escape_attr(s: &str, out: &mut String) {
@@ -433,6 +441,22 @@ pub fn canonical(e: &Element, skip: &dyn Fn(&Element) -> bool) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn text_escapes_markup_and_keeps_everything_else() {
+        for (text, want) in [
+            ("", ""),
+            ("plain 0.17 1e-5\n", "plain 0.17 1e-5\n"),
+            ("a<b&c>d", "a&lt;b&amp;c&gt;d"),
+            ("&&", "&amp;&amp;"),
+            ("über <Glas> ±1 °", "über &lt;Glas&gt; ±1 °"),
+            ("<", "&lt;"),
+        ] {
+            let mut out = String::from("x");
+            escape_text(text, &mut out);
+            assert_eq!(out, format!("x{want}"), "{text:?}");
+        }
+    }
 
     #[test]
     fn parses_with_lines_entities_and_comments() {
