@@ -6,7 +6,8 @@
 //!   representation behind one [`bsdf::Bsdf`] interface; [`formats`] reads and writes pab-opto
 //!   and LBNL XML text; [`fit`] turns samples into models; [`text`] says which free text
 //!   (names, notes) may be stored and how stored text is shown on a terminal; [`rng`] holds the
-//!   deterministic random numbers and content hashes every layer and the simulator share.
+//!   deterministic random numbers and content hashes every layer and the simulator share;
+//!   [`sort`] the radix sort of (key, index) pairs that solid angles and sample sets use.
 //! * **shell**: [`device`] (protocol, driver, transports), [`acquisition`] (plans and the run
 //!   engine), [`store`] (SQLite through sqlx), [`jobs`] (workers), [`events`] (the event hub
 //!   workers and the API publish to), [`clock`] (the wall clock timed fits are given) and
@@ -23,6 +24,7 @@ pub mod bsdf;
 pub mod fit;
 pub mod formats;
 pub mod rng;
+pub mod sort;
 pub mod text;
 
 pub mod acquisition;

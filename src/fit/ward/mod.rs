@@ -35,6 +35,7 @@ use crate::bsdf::measured::IncidentSet;
 use crate::fit::clock::{timed, Clock, NoClock};
 use rayon::prelude::*;
 use serde::Serialize;
+use std::borrow::Cow;
 use thiserror::Error;
 
 /// Why the route could not build a model.
@@ -169,7 +170,8 @@ pub fn fit_reporting(
     let mut models = Vec::new();
     let n_comps = comps.len();
     for (k_comp, component) in comps.into_iter().enumerate() {
-        let group: Vec<IncidentSet> = sets
+        // Front-source sets are used as given (no copy of their samples).
+        let group: Vec<Cow<'_, IncidentSet>> = sets
             .par_iter()
             .filter(|s| s.component == component)
             .map(canonical)
@@ -239,7 +241,7 @@ pub fn fit_reporting(
 fn leave_one_out(
     component: Component,
     fitted: &[LobeSet],
-    group: &[IncidentSet],
+    group: &[Cow<'_, IncidentSet>],
     opts: &WardOptions,
 ) -> Vec<Option<StageError>> {
     let n = fitted.len();
@@ -318,11 +320,11 @@ fn leave_one_out(
 
 /// Moves a set whose source is on the back into the front frame (z negated on every vector),
 /// so meshes and lobes are always built for a front source.
-fn canonical(s: &IncidentSet) -> IncidentSet {
+fn canonical(s: &IncidentSet) -> Cow<'_, IncidentSet> {
     if s.component.source == Side::Front {
-        return s.clone();
+        return Cow::Borrowed(s);
     }
-    IncidentSet {
+    Cow::Owned(IncidentSet {
         incident: s.incident.flipped_z(),
         component: s.component,
         samples: s
@@ -334,7 +336,7 @@ fn canonical(s: &IncidentSet) -> IncidentSet {
             })
             .collect(),
         label: s.label.clone(),
-    }
+    })
 }
 
 /// The inverse of [`canonical`] for one direction.
@@ -347,18 +349,18 @@ pub(crate) fn uncanonical_dir(d: crate::bsdf::Dir, source: Side) -> crate::bsdf:
 
 /// Sorts sets into a canonical order (theta, then phi) and merges sets measured at the same
 /// incident direction (duplicate files) into one, so the result never depends on file order.
-fn merge_duplicates(mut group: Vec<IncidentSet>) -> Vec<IncidentSet> {
-    let key = |s: &IncidentSet| {
+fn merge_duplicates(mut group: Vec<Cow<'_, IncidentSet>>) -> Vec<Cow<'_, IncidentSet>> {
+    let key = |s: &Cow<'_, IncidentSet>| {
         let a = s.incident.angles();
         let phi = if a.theta < 1e-6 { 0.0 } else { a.phi };
         ((a.theta * 1e6).round() as i64, (phi * 1e6).round() as i64)
     };
     group.sort_by_key(key);
-    let mut out: Vec<IncidentSet> = Vec::new();
+    let mut out: Vec<Cow<'_, IncidentSet>> = Vec::new();
     for s in group {
         if let Some(last) = out.last_mut() {
             if last.incident.angle_to(s.incident) < 1e-6 {
-                last.samples.extend_from_slice(&s.samples);
+                last.to_mut().samples.extend_from_slice(&s.samples);
                 continue;
             }
         }
@@ -369,21 +371,70 @@ fn merge_duplicates(mut group: Vec<IncidentSet>) -> Vec<IncidentSet> {
     // (A set per task, with a plain multiplicative hash: the default SipHash over a set's
     // samples, one set after another, was a sixth of a small fit's time.)
     out.par_iter_mut().for_each(|s| {
-        let mut seen = std::collections::HashSet::with_capacity_and_hasher(
-            s.samples.len(),
-            std::hash::BuildHasherDefault::<SampleHasher>::default(),
-        );
-        s.samples.retain(|x| {
-            let v = x.outgoing.vec();
-            seen.insert([
-                v.x.to_bits(),
-                v.y.to_bits(),
-                v.z.to_bits(),
-                x.value.to_bits(),
-            ])
-        });
+        if let Some(repeat) = repeats(&s.samples) {
+            drop_marked(&mut s.to_mut().samples, &repeat);
+        }
     });
     out
+}
+
+/// Which samples repeat an earlier one exactly (the same direction and value, bit for bit),
+/// `None` when none does. A radix sort of (32-bit hash, index) pairs brings repeats together: a hash
+/// set of a whole set's samples missed the cache on every insert, a sixth of a small fit's
+/// time. Samples sharing a hash are told apart by their bits (a run of many, as in a set of
+/// identical samples, is sorted, not scanned pairwise).
+fn repeats(samples: &[crate::bsdf::measured::Sample]) -> Option<Vec<bool>> {
+    let key = |k: u32| {
+        let x = &samples[k as usize];
+        let v = x.outgoing.vec();
+        [
+            v.x.to_bits(),
+            v.y.to_bits(),
+            v.z.to_bits(),
+            x.value.to_bits(),
+        ]
+    };
+    let mut order: Vec<(u32, u32)> = (0..samples.len() as u32)
+        .map(|k| {
+            let mut h = SampleHasher::default();
+            for w in key(k) {
+                std::hash::Hasher::write_u64(&mut h, w);
+            }
+            ((std::hash::Hasher::finish(&h) >> 32) as u32, k)
+        })
+        .collect();
+    crate::sort::radix_sort(&mut order);
+    let mut repeat = vec![false; samples.len()];
+    let mut any = false;
+    let mut start = 0;
+    while start < order.len() {
+        let mut end = start + 1;
+        while end < order.len() && order[end].0 == order[start].0 {
+            end += 1;
+        }
+        let run = &mut order[start..end];
+        if run.len() > 1 {
+            // Equal samples adjacent, the first (lowest index) of each first.
+            run.sort_unstable_by(|a, b| key(a.1).cmp(&key(b.1)).then(a.1.cmp(&b.1)));
+            for pair in run.windows(2) {
+                if key(pair[0].1) == key(pair[1].1) {
+                    repeat[pair[1].1 as usize] = true;
+                    any = true;
+                }
+            }
+        }
+        start = end;
+    }
+    any.then_some(repeat)
+}
+
+/// Drops the samples marked in `marked` (one flag per sample), keeping the order.
+fn drop_marked(samples: &mut Vec<crate::bsdf::measured::Sample>, marked: &[bool]) {
+    let mut k = 0;
+    samples.retain(|_| {
+        k += 1;
+        !marked[k - 1]
+    });
 }
 
 /// A fast hasher for the bit patterns of samples (no adversary: the keys are the caller's
@@ -414,5 +465,83 @@ impl std::hash::Hasher for SampleHasher {
         h = h.wrapping_mul(0xff51_afd7_ed55_8ccd);
         h ^= h >> 33;
         h
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{drop_marked, repeats};
+    use crate::bsdf::geom::Angles;
+    use crate::bsdf::measured::Sample;
+
+    /// The definition: keep a sample unless an earlier one has the same bits.
+    fn reference(samples: &[Sample]) -> Vec<Sample> {
+        let mut seen = std::collections::HashSet::new();
+        samples
+            .iter()
+            .filter(|x| {
+                let v = x.outgoing.vec();
+                seen.insert([
+                    v.x.to_bits(),
+                    v.y.to_bits(),
+                    v.z.to_bits(),
+                    x.value.to_bits(),
+                ])
+            })
+            .copied()
+            .collect()
+    }
+
+    fn bits(s: &[Sample]) -> Vec<[u64; 4]> {
+        s.iter()
+            .map(|x| {
+                let v = x.outgoing.vec();
+                [
+                    v.x.to_bits(),
+                    v.y.to_bits(),
+                    v.z.to_bits(),
+                    x.value.to_bits(),
+                ]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn repeats_are_dropped_first_kept_in_order() {
+        let at = |t: f64, p: f64, v: f64| Sample {
+            outgoing: Angles::new(t, p).dir(),
+            value: v,
+        };
+        let ring: Vec<Sample> = (0..500)
+            .map(|k| at(10.0 + (k % 7) as f64, k as f64 * 0.7, 0.1 * (k % 5) as f64))
+            .collect();
+        let cases: Vec<Vec<Sample>> = vec![
+            vec![],
+            vec![at(5.0, 0.0, 1.0)],
+            // The same file twice, and a third time shuffled.
+            ring.iter()
+                .chain(&ring)
+                .chain(ring.iter().rev())
+                .copied()
+                .collect(),
+            // Same direction, other values (kept), and 0.0 against -0.0 (other bits, kept).
+            vec![
+                at(5.0, 0.0, 1.0),
+                at(5.0, 0.0, 2.0),
+                at(5.0, 0.0, 0.0),
+                at(5.0, 0.0, -0.0),
+                at(5.0, 0.0, 1.0),
+            ],
+            // Every sample the same.
+            vec![at(30.0, 40.0, 0.5); 2000],
+        ];
+        for (k, case) in cases.into_iter().enumerate() {
+            let want = reference(&case);
+            let mut got = case.clone();
+            if let Some(r) = repeats(&got) {
+                drop_marked(&mut got, &r);
+            }
+            assert_eq!(bits(&got), bits(&want), "case {k}");
+        }
     }
 }
