@@ -70,12 +70,13 @@ impl FractionTable {
     fn row(&self, j: usize) -> &[f64] {
         self.rows[j].get_or_init(|| {
             let sigma = Self::sigma_of_row(j);
+            let nodes = FractionNodes::new(sigma * sigma);
             (0..FT_ELEV)
                 .map(|i| {
                     // Elevation in units of sigma, 0..7 (beyond 7 sigma the fraction is 1).
                     let e = 7.0 * i as f64 / (FT_ELEV - 1) as f64 * sigma;
                     let z = e.min(std::f64::consts::FRAC_PI_2).sin();
-                    hemisphere_fraction_exact(z, sigma * sigma)
+                    nodes.fraction(z)
                 })
                 .collect()
         })
@@ -104,45 +105,74 @@ pub(super) fn fraction_table() -> &'static FractionTable {
 
 /// The exact (quadrature) form of [`hemisphere_fraction`].
 pub fn hemisphere_fraction_exact(abs_z: f64, r2: f64) -> f64 {
-    let sb = abs_z.clamp(0.0, 1.0);
-    let cb = (1.0 - sb * sb).sqrt();
-    let elevation = sb.asin();
-    if elevation > 7.0 * r2.sqrt() {
-        return 1.0;
+    FractionNodes::new(r2).fraction(abs_z)
+}
+
+/// The quadrature of [`hemisphere_fraction_exact`] for one lobe width: the nodes' circles
+/// (`t`, `sqrt(1 - t^2)`) and weights do not depend on the elevation, so a table row (256
+/// elevations of one width) computes them once, and each elevation adds only the visible
+/// parts. The same operations in the same order as evaluating each point alone.
+struct FractionNodes {
+    r2: f64,
+    /// Per node: the circle's cosine to the centre, its sine, and the weighted density.
+    nodes: Vec<(f64, f64, f64)>,
+    /// The sum of the weighted densities.
+    den: f64,
+}
+
+impl FractionNodes {
+    fn new(r2: f64) -> FractionNodes {
+        let smax = (2.0 / r2).min(40.0);
+        // Substituting s = smax x^2 crowds the nodes near s = 0, where the visible part of
+        // the circle changes fastest for a centre near the horizon.
+        let n = 256usize;
+        let h = 1.0 / n as f64;
+        let mut den = 0.0;
+        let nodes = (0..=n)
+            .map(|k| {
+                let x = k as f64 * h;
+                let sv = smax * x * x;
+                let t = 1.0 - sv * r2;
+                let st = (1.0 - t * t).max(0.0).sqrt();
+                let wgt = if k == 0 || k == n {
+                    1.0
+                } else if k % 2 == 1 {
+                    4.0
+                } else {
+                    2.0
+                };
+                let e = fast_exp(-sv) * x * wgt;
+                den += e;
+                (t, st, e)
+            })
+            .collect();
+        FractionNodes { r2, nodes, den }
     }
-    let smax = (2.0 / r2).min(40.0);
-    // Substituting s = smax x^2 crowds the nodes near s = 0, where the visible part of the
-    // circle changes fastest for a centre near the horizon.
-    let n = 256usize;
-    let h = 1.0 / n as f64;
-    let (mut num, mut den) = (0.0, 0.0);
-    for k in 0..=n {
-        let x = k as f64 * h;
-        let sv = smax * x * x;
-        let t = 1.0 - sv * r2;
-        let st = (1.0 - t * t).max(0.0).sqrt();
-        let above = if t * sb >= st * cb {
-            1.0
-        } else if -t * sb >= st * cb {
-            0.0
+
+    /// The fraction above the horizon for a centre at `abs_z` (the sine of its elevation).
+    fn fraction(&self, abs_z: f64) -> f64 {
+        let sb = abs_z.clamp(0.0, 1.0);
+        let cb = (1.0 - sb * sb).sqrt();
+        let elevation = sb.asin();
+        if elevation > 7.0 * self.r2.sqrt() {
+            return 1.0;
+        }
+        let mut num = 0.0;
+        for &(t, st, e) in &self.nodes {
+            let above = if t * sb >= st * cb {
+                1.0
+            } else if -t * sb >= st * cb {
+                0.0
+            } else {
+                (-t * sb / (st * cb)).clamp(-1.0, 1.0).acos() / PI
+            };
+            num += e * above;
+        }
+        if self.den > 0.0 {
+            (num / self.den).clamp(0.0, 1.0)
         } else {
-            (-t * sb / (st * cb)).clamp(-1.0, 1.0).acos() / PI
-        };
-        let wgt = if k == 0 || k == n {
             1.0
-        } else if k % 2 == 1 {
-            4.0
-        } else {
-            2.0
-        };
-        let e = fast_exp(-sv) * x * wgt;
-        num += e * above;
-        den += e;
-    }
-    if den > 0.0 {
-        (num / den).clamp(0.0, 1.0)
-    } else {
-        1.0
+        }
     }
 }
 

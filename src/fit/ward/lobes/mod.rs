@@ -656,6 +656,60 @@ mod tests {
         }
     }
 
+    /// The quadrature as one point evaluates it (the form before the nodes were shared
+    /// across a table row): the shared form must give the same bits.
+    fn fraction_one_point(abs_z: f64, r2: f64) -> f64 {
+        let sb = abs_z.clamp(0.0, 1.0);
+        let cb = (1.0 - sb * sb).sqrt();
+        if sb.asin() > 7.0 * r2.sqrt() {
+            return 1.0;
+        }
+        let smax = (2.0 / r2).min(40.0);
+        let n = 256usize;
+        let h = 1.0 / n as f64;
+        let (mut num, mut den) = (0.0, 0.0);
+        for k in 0..=n {
+            let x = k as f64 * h;
+            let sv = smax * x * x;
+            let t = 1.0 - sv * r2;
+            let st = (1.0 - t * t).max(0.0).sqrt();
+            let above = if t * sb >= st * cb {
+                1.0
+            } else if -t * sb >= st * cb {
+                0.0
+            } else {
+                (-t * sb / (st * cb)).clamp(-1.0, 1.0).acos() / PI
+            };
+            let wgt = if k == 0 || k == n {
+                1.0
+            } else if k % 2 == 1 {
+                4.0
+            } else {
+                2.0
+            };
+            let e = super::super::lobe::fast_exp(-sv) * x * wgt;
+            num += e * above;
+            den += e;
+        }
+        if den > 0.0 {
+            (num / den).clamp(0.0, 1.0)
+        } else {
+            1.0
+        }
+    }
+
+    #[test]
+    fn shared_quadrature_nodes_give_the_same_bits() {
+        for i in 0..=60 {
+            for j in 0..25 {
+                let z = (i as f64 / 60.0).powi(3);
+                let r2 = (0.01 * 1.45f64.powi(j)).to_radians().powi(2);
+                let (a, b) = (hemisphere_fraction_exact(z, r2), fraction_one_point(z, r2));
+                assert_eq!(a.to_bits(), b.to_bits(), "z {z} r2 {r2}: {a} vs {b}");
+            }
+        }
+    }
+
     #[test]
     fn tabulated_fraction_matches_quadrature() {
         for i in 0..40 {
