@@ -6,7 +6,10 @@
 //! cocircular, so any triangulation of them is Delaunay) and every real point lies strictly
 //! inside it, so an insertion never extends the hull and needs no boundary cases. Triangles are
 //! three vertex indices and three neighbour indices in flat arrays; a point is located by a
-//! walk from the last triangle made and inserted by Lawson flips. Both predicates
+//! walk that starts from the triangle last made in its cell of a coarse grid (about two points
+//! per cell; the last triangle made before the cell has one), and inserted by Lawson flips.
+//! The start changes only the walk's length (8.0 -> 5.6 steps per point on pgII rings), never
+//! the triangle it finds. Both predicates
 //! (orientation and in-circle) are exact (`robust`, Shewchuk's adaptive arithmetic), so the
 //! triangulation is a true Delaunay triangulation whatever the rounding: on pgII rings and
 //! regular patches nearly every quadruple of neighbours is close to cocircular. Where four
@@ -49,6 +52,12 @@ pub(super) struct Delaunay<'a> {
     /// Walk steps and flips so far (for the throughput check).
     pub steps: u64,
     pub flips: u64,
+    /// A coarse grid over the real points' box: per cell, a triangle made by the last
+    /// insertion there (`NONE` before any), where the next walk into that cell starts.
+    grid: Vec<u32>,
+    grid_n: usize,
+    grid_lo: f64,
+    grid_scale: f64,
 }
 
 #[inline]
@@ -93,6 +102,19 @@ impl<'a> Delaunay<'a> {
             });
         }
         debug_assert_eq!(tri.len(), n_tri);
+        // The real points' box, and a grid of about two points per cell.
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for p in &pts[ghosts..] {
+            lo = lo.min(p[0]).min(p[1]);
+            hi = hi.max(p[0]).max(p[1]);
+        }
+        let grid_n = ((capacity as f64 / 2.0).sqrt() as usize).clamp(1, 4096);
+        let span = hi - lo;
+        let grid_scale = if span > 0.0 && span.is_finite() {
+            grid_n as f64 / span
+        } else {
+            0.0
+        };
         Delaunay {
             pts,
             tri,
@@ -101,7 +123,19 @@ impl<'a> Delaunay<'a> {
             walk_rng: 0x9E37_79B9_7F4A_7C15,
             steps: 0,
             flips: 0,
+            grid: vec![NONE; grid_n * grid_n],
+            grid_n,
+            grid_lo: if lo.is_finite() { lo } else { 0.0 },
+            grid_scale,
         }
+    }
+
+    /// The grid cell of `p`.
+    #[inline]
+    fn cell(&self, p: [f64; 2]) -> usize {
+        let n = self.grid_n;
+        let q = |v: f64| (((v - self.grid_lo) * self.grid_scale) as usize).min(n - 1);
+        q(p[1]) * n + q(p[0])
     }
 
     #[inline]
@@ -132,11 +166,12 @@ impl<'a> Delaunay<'a> {
     }
 
     /// Locates `p`: the triangle holding it, and the index of the edge it lies on, if any.
-    /// A visibility walk from the last triangle made; the first edge tried at each step is
-    /// chosen at random (a fixed sequence), which makes the walk terminate on any
-    /// triangulation, Delaunay or not.
+    /// A visibility walk from the grid cell's last triangle (else the last triangle made);
+    /// the first edge tried at each step is chosen at random (a fixed sequence), which makes
+    /// the walk terminate on any triangulation, Delaunay or not.
     fn locate(&mut self, p: [f64; 2], point: u32) -> Result<(u32, Option<usize>), InsertError> {
-        let mut t = self.last;
+        let g = self.grid[self.cell(p)];
+        let mut t = if g == NONE { self.last } else { g };
         // The triangle the walk came from: `p` is strictly inside the edge shared with it.
         let mut from = NONE;
         let mut steps = 0usize;
@@ -211,6 +246,8 @@ impl<'a> Delaunay<'a> {
             Some(i) => self.split_edge(t, i, k),
         }
         self.legalize(k);
+        let c = self.cell(p);
+        self.grid[c] = self.last;
         Ok(())
     }
 
