@@ -3,7 +3,8 @@
 //!
 //! Per case: the case's pab-opto files are generated; `goniod fit ward` runs as its own
 //! process (this executable), as a user runs it, and RADIANCE runs `pabopto2bsdf -n 2` then
-//! `bsdf2ttree -g N`. Both trees are scored at the measured incidences and at unmeasured ones
+//! `bsdf2ttree -g N`; a run under 2 s is repeated three times, for both tools alike, and the
+//! fastest counts. Both trees are scored at the measured incidences and at unmeasured ones
 //! between them on the 32 and 256 grids, next to the floor: the truth's own tree at the same
 //! rank and resolution. The table is printed as Markdown (for `docs/benchmarks.md`) and
 //! written as JSON beside the files.
@@ -171,7 +172,8 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// goniod's side of a case: `goniod fit ward` timed as a user runs it, then once more with
+/// goniod's side of a case: `goniod fit ward` timed as a user runs it (the fastest of three
+/// when short, see [`best_of`]), then once more with
 /// the summary (whose stage errors, leave-one-out interpolation and the tree against the
 /// model, cost extra work); the tree's scores and the summary's stage errors.
 fn goniod_case(
@@ -203,7 +205,7 @@ fn goniod_case(
         }
         Ok(t.elapsed().as_secs_f64())
     };
-    let goniod_s = fit(&[])?;
+    let goniod_s = best_of(|| fit(&[]))?;
     fit(&["--summary".as_ref(), summary.as_os_str()])?;
     let mut goniod = score_file(c, &goniod_xml)?;
     goniod.seconds = goniod_s;
@@ -215,8 +217,27 @@ fn goniod_case(
     Ok((goniod, stages))
 }
 
-/// RADIANCE's side of a case: `pabopto2bsdf -n 2` then `bsdf2ttree -g N`, timed together,
-/// and the tree's scores.
+/// Runs shorter than this are repeated (both tools alike) and the fastest is reported: a
+/// 0.1 s process on two shared cores varies by tens of percent from one run to the next.
+const SHORT_RUN_S: f64 = 2.0;
+/// Runs of a short case, the first included.
+const SHORT_RUNS: usize = 3;
+
+/// The fastest of `run`'s times: once, or [`SHORT_RUNS`] times when the first is under
+/// [`SHORT_RUN_S`] (the same rule for goniod and RADIANCE).
+fn best_of(mut run: impl FnMut() -> Result<f64>) -> Result<f64> {
+    let first = run()?;
+    let mut best = first;
+    if first < SHORT_RUN_S {
+        for _ in 1..SHORT_RUNS {
+            best = best.min(run()?);
+        }
+    }
+    Ok(best)
+}
+
+/// RADIANCE's side of a case: `pabopto2bsdf -n 2` then `bsdf2ttree -g N`, timed together
+/// (the fastest of three when short, as goniod's), and the tree's scores.
 fn radiance_case(
     r: &Radiance,
     c: &Case,
@@ -226,16 +247,18 @@ fn radiance_case(
 ) -> Result<ToolRow> {
     let sir = d.join("radiance.sir");
     let rad_xml = d.join("radiance.xml");
-    let t = Instant::now();
-    run_to_file(r, "pabopto2bsdf", &["-n".into(), "2".into()], files, &sir)?;
-    run_to_file(
-        r,
-        "bsdf2ttree",
-        &["-g".into(), resolution.to_string()],
-        std::slice::from_ref(&sir),
-        &rad_xml,
-    )?;
-    let secs = t.elapsed().as_secs_f64();
+    let secs = best_of(|| {
+        let t = Instant::now();
+        run_to_file(r, "pabopto2bsdf", &["-n".into(), "2".into()], files, &sir)?;
+        run_to_file(
+            r,
+            "bsdf2ttree",
+            &["-g".into(), resolution.to_string()],
+            std::slice::from_ref(&sir),
+            &rad_xml,
+        )?;
+        Ok(t.elapsed().as_secs_f64())
+    })?;
     let mut row = score_file(c, &rad_xml)?;
     row.seconds = secs;
     Ok(row)
