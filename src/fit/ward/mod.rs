@@ -379,10 +379,10 @@ fn merge_duplicates(mut group: Vec<Cow<'_, IncidentSet>>) -> Vec<Cow<'_, Inciden
 }
 
 /// Which samples repeat an earlier one exactly (the same direction and value, bit for bit),
-/// `None` when none does. A radix sort of (32-bit hash, index) pairs brings repeats together: a hash
-/// set of a whole set's samples missed the cache on every insert, a sixth of a small fit's
-/// time. Samples sharing a hash are told apart by their bits (a run of many, as in a set of
-/// identical samples, is sorted, not scanned pairwise).
+/// `None` when none does. A radix sort of (32-bit hash, index) pairs brings repeats together:
+/// a hash set of a whole set's samples missed the cache on every insert. Samples sharing a
+/// hash are told apart by their bits (a run of many, as in a set of identical samples, is
+/// sorted, not scanned pairwise).
 fn repeats(samples: &[crate::bsdf::measured::Sample]) -> Option<Vec<bool>> {
     let key = |k: u32| {
         let x = &samples[k as usize];
