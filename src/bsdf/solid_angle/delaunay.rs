@@ -165,12 +165,17 @@ impl<'a> Delaunay<'a> {
         }
     }
 
-    /// Locates `p`: the triangle holding it, and the index of the edge it lies on, if any.
-    /// A visibility walk from the grid cell's last triangle (else the last triangle made);
-    /// the first edge tried at each step is chosen at random (a fixed sequence), which makes
-    /// the walk terminate on any triangulation, Delaunay or not.
-    fn locate(&mut self, p: [f64; 2], point: u32) -> Result<(u32, Option<usize>), InsertError> {
-        let g = self.grid[self.cell(p)];
+    /// Locates `p` (in grid cell `cell`): the triangle holding it, and the index of the edge it
+    /// lies on, if any. A visibility walk from the cell's last triangle (else the last triangle
+    /// made); the first edge tried at each step is chosen at random (a fixed sequence), which
+    /// makes the walk terminate on any triangulation, Delaunay or not.
+    fn locate(
+        &mut self,
+        p: [f64; 2],
+        cell: usize,
+        point: u32,
+    ) -> Result<(u32, Option<usize>), InsertError> {
+        let g = self.grid[cell];
         let mut t = if g == NONE { self.last } else { g };
         // The triangle the walk came from: `p` is strictly inside the edge shared with it.
         let mut from = NONE;
@@ -240,13 +245,13 @@ impl<'a> Delaunay<'a> {
     /// Inserts vertex `k` (its position is `pts[k]`).
     pub fn insert(&mut self, k: u32) -> Result<(), InsertError> {
         let p = self.p(k);
-        let (t, on_edge) = self.locate(p, k)?;
+        let c = self.cell(p);
+        let (t, on_edge) = self.locate(p, c, k)?;
         match on_edge {
             None => self.split_triangle(t, k),
             Some(i) => self.split_edge(t, i, k),
         }
         self.legalize(k);
-        let c = self.cell(p);
         self.grid[c] = self.last;
         Ok(())
     }

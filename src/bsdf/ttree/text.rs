@@ -144,30 +144,21 @@ pub fn write_f32(out: &mut String, v: f32) {
     if negative {
         out.push('-');
     }
-    let digit = |k: i32| -> char {
-        let k = k as usize;
-        let b = if k < lead.len() {
-            lead.as_bytes()[k]
-        } else {
-            frac.as_bytes()[k - lead.len()]
-        };
-        b as char
-    };
+    let mut digits = lead.bytes().chain(frac.bytes()).map(char::from);
     if e >= 0 {
-        for k in 0..n.max(e + 1) {
-            if k == e + 1 {
-                out.push('.');
-            }
-            out.push(if k < n { digit(k) } else { '0' });
+        for _ in 0..=e {
+            out.push(digits.next().unwrap_or('0'));
+        }
+        if n > e + 1 {
+            out.push('.');
+            out.extend(digits);
         }
     } else {
         out.push_str("0.");
         for _ in 0..(-e - 1) {
             out.push('0');
         }
-        for k in 0..n {
-            out.push(digit(k));
-        }
+        out.extend(digits);
     }
 }
 

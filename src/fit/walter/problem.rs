@@ -447,22 +447,25 @@ fn trans_sums(c: &[TransPoint], a2: f64, eta: f64) -> (f64, f64, f64) {
         yy = yy + w * y * y;
     }
     let ([g0, g1], [r0, r1], [y0, y1]) = (g.lanes(), r.lanes(), yy.lanes());
-    let (mut g, mut r, mut yy) = (g0 + g1, r0 + r1, y0 + y1);
-    for p in rest {
-        let t = p.lobe(a2, eta);
-        let wt = p.w * t;
-        g += wt * t;
-        r += wt * p.y;
-        yy += p.w * p.y * p.y;
-    }
-    (g, r, yy)
+    trans_sums_from(rest, a2, eta, (g0 + g1, r0 + r1, y0 + y1))
 }
 
 /// `(Σ w T², Σ w T y, Σ w y²)` over one chunk, in sample order (other targets).
 #[cfg(not(target_arch = "x86_64"))]
 #[inline(always)]
 fn trans_sums(c: &[TransPoint], a2: f64, eta: f64) -> (f64, f64, f64) {
-    let (mut g, mut r, mut yy) = (0.0, 0.0, 0.0);
+    trans_sums_from(c, a2, eta, (0.0, 0.0, 0.0))
+}
+
+/// `start` plus the three transmission sums over `c`, one sample after another: the whole
+/// chunk on other targets, the odd sample left after the lanes on x86-64.
+#[inline(always)]
+fn trans_sums_from(
+    c: &[TransPoint],
+    a2: f64,
+    eta: f64,
+    (mut g, mut r, mut yy): (f64, f64, f64),
+) -> (f64, f64, f64) {
     for p in c {
         let t = p.lobe(a2, eta);
         let wt = p.w * t;
